@@ -1,0 +1,79 @@
+//! The command-line front end: each function runs one `dlo` command and prints its result.
+//! Argument parsing lives in `main.rs`; the work lives in the library modules.
+
+pub mod progress_bar;
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result};
+
+use crate::dataset::{self, Dataset, DatasetInfo, registry};
+use crate::geometry::l3;
+
+/// Global options shared by all commands.
+#[derive(Debug, Clone)]
+pub struct Globals {
+    /// The folder everything is written to (default `runs/`).
+    pub runs: PathBuf,
+}
+
+/// `dlo dataset check DIR`.
+pub fn dataset_check(g: &Globals, dir: &str) -> Result<()> {
+    let dir = registry::resolve(dir, &g.runs);
+    let (meta, counts) = dataset::check(&dir)?;
+    println!("{}: ok", dir.display());
+    if let Some(m) = meta {
+        println!("  {} cable, {:.1} cm, {:?}", m.cable, m.length_m * 100.0, m.origin);
+    }
+    for (split, n) in counts {
+        println!("  {:<5} {:>7} samples", split.name(), n);
+    }
+    Ok(())
+}
+
+/// `dlo dataset info DIR`.
+pub fn dataset_info(g: &Globals, dir: &str, json: bool) -> Result<()> {
+    let dir = registry::resolve(dir, &g.runs);
+    let ds = Dataset::load(&dir)?;
+    let info = DatasetInfo::of(&ds);
+    if json {
+        println!("{}", serde_json::to_string_pretty(&info)?);
+    } else {
+        print!("{}", info.render(ds.meta.as_ref()));
+    }
+    Ok(())
+}
+
+/// `dlo dataset list [DIR...]`.
+pub fn dataset_list(g: &Globals, extra: &[PathBuf]) -> Result<()> {
+    let found = registry::discover(&g.runs, extra);
+    if found.is_empty() {
+        println!("no datasets under {}", registry::datasets_dir(&g.runs).display());
+        return Ok(());
+    }
+    println!("{:<24} {:>8} {:>7} {:>7}  {:<10} {:>8}  folder", "name", "train", "val", "test", "cable", "length");
+    for e in found {
+        let n = |i: usize| e.lines[i].map(|n| n.to_string()).unwrap_or_else(|| "-".into());
+        let (cable, len) = match &e.meta {
+            Some(m) => (m.cable.clone(), format!("{:.1} cm", m.length_m * 100.0)),
+            None => ("?".into(), "?".into()),
+        };
+        println!("{:<24} {:>8} {:>7} {:>7}  {:<10} {:>8}  {}", e.name, n(0), n(1), n(2), cable, len, e.dir.display());
+    }
+    Ok(())
+}
+
+/// `dlo metric l3 A B`.
+pub fn metric_l3(a: &Path, b: &Path) -> Result<()> {
+    let pa = dataset::points::read_points(a)?;
+    let pb = dataset::points::read_points(b)?;
+    let d = l3(&pa, &pb);
+    println!("{d:.9}");
+    Ok(())
+}
+
+/// Reads a dataset with context for the error message.
+pub fn load_dataset(g: &Globals, arg: &str) -> Result<Dataset> {
+    let dir = registry::resolve(arg, &g.runs);
+    Dataset::load(&dir).with_context(|| format!("loading dataset {arg}"))
+}

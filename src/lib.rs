@@ -1,0 +1,15 @@
+//! `dlo`: a workbench for learning and testing quasi-static 3D models of cables (deformable
+//! linear objects) held by two robot arms, after Kicki, Bidziński and Walas, "Learning
+//! Quasi-Static 3D Models of Markerless Deformable Linear Objects for Bimanual Robotic
+//! Manipulation".
+//!
+//! The library holds all the work; the `dlo` binary only parses arguments and calls it.
+
+pub mod cli;
+pub mod dataset;
+pub mod fsutil;
+pub mod geometry;
+pub mod progress;
+pub mod robot;
+pub mod sim;
+pub mod stats;
