@@ -5,11 +5,13 @@
 //!
 //! The library holds all the work; the `dlo` binary only parses arguments and calls it.
 
+pub mod bench;
 pub mod cli;
 pub mod dataset;
 pub mod fsutil;
 pub mod geometry;
 pub mod progress;
+pub mod rng;
 pub mod robot;
 pub mod sim;
 pub mod stats;

@@ -24,6 +24,18 @@ enum Command {
     /// Metrics, for checking by hand.
     #[command(subcommand)]
     Metric(MetricCmd),
+    /// Benchmarks that print timings.
+    #[command(subcommand)]
+    Bench(BenchCmd),
+}
+
+#[derive(Subcommand)]
+enum BenchCmd {
+    /// Write and read a synthetic split of the given size.
+    Io {
+        #[arg(long, default_value_t = 30.0)]
+        megabytes: f64,
+    },
 }
 
 #[derive(Subcommand)]
@@ -57,6 +69,10 @@ fn run(args: Args) -> anyhow::Result<()> {
         Command::Dataset(DatasetCmd::Info { dir, json }) => cli::dataset_info(&g, &dir, json),
         Command::Dataset(DatasetCmd::List { dirs }) => cli::dataset_list(&g, &dirs),
         Command::Metric(MetricCmd::L3 { a, b }) => cli::metric_l3(&a, &b),
+        Command::Bench(BenchCmd::Io { megabytes }) => {
+            print!("{}", dlo::bench::dataset_io(megabytes)?);
+            Ok(())
+        }
     }
 }
 

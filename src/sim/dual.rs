@@ -85,6 +85,21 @@ impl<const N: usize> D2<N> {
         out
     }
 
+    /// The same function seen as one of `N >= M` variables: variable `k` of `self` becomes
+    /// variable `map[k]`. Lets a stencil differentiate each part in as few variables as it
+    /// depends on (an edge's frame in its 3 or 4 unknowns) and combine them at the end.
+    #[inline]
+    pub fn lift<const K: usize>(&self, map: [usize; N]) -> D2<K> {
+        let mut out = D2::<K>::constant(self.v);
+        for (i, &mi) in map.iter().enumerate() {
+            out.g[mi] = self.g[i];
+            for (j, &mj) in map.iter().enumerate() {
+                out.h[mi][mj] = self.h[i][j];
+            }
+        }
+        out
+    }
+
     pub fn recip(self) -> Self {
         let r = 1.0 / self.v;
         self.chain(r, -r * r, 2.0 * r * r * r)
@@ -272,6 +287,18 @@ impl<S: Scalar> V3<S> {
     }
 }
 
+impl<const N: usize> V3<D2<N>> {
+    /// [`D2::lift`] of each component.
+    pub fn lift<const K: usize>(&self, map: [usize; N]) -> V3<D2<K>> {
+        V3([self.0[0].lift(map), self.0[1].lift(map), self.0[2].lift(map)])
+    }
+
+    /// Independent variables `offset .. offset + 3` with the value `v`.
+    pub fn vars(v: &nalgebra::Vector3<f64>, offset: usize) -> Self {
+        V3([D2::var(v.x, offset), D2::var(v.y, offset + 1), D2::var(v.z, offset + 2)])
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -280,6 +307,16 @@ mod tests {
     /// differences of the f64 evaluation.
     fn f<S: Scalar>(x: S, y: S) -> S {
         (x * y).sin() / (x * x + y * y).sqrt() + y.atan2(x * x) + (x * 3.0 - 1.0).cos() * 2.0
+    }
+
+    #[test]
+    fn lifting_equals_differentiating_in_the_larger_space() {
+        // g(a, b) = sin(a) * b^2 computed directly in 3 variables (a=0, b=2) and via lift.
+        let (a0, b0) = (0.4, -1.7);
+        let direct = D2::<3>::var(a0, 0).sin() * D2::<3>::var(b0, 2) * D2::<3>::var(b0, 2);
+        let small = D2::<2>::var(a0, 0).sin() * D2::<2>::var(b0, 1) * D2::<2>::var(b0, 1);
+        let lifted: D2<3> = small.lift([0, 2]);
+        assert_eq!(direct, lifted);
     }
 
     #[test]

@@ -159,44 +159,103 @@ fn transport<S: Scalar>(u: &V3<S>, v: &V3<S>, w: &V3<S>) -> V3<S> {
     w.scale(c).add(&k.cross(w)).add(&k.scale(kw / (c + 1.0)))
 }
 
+/// Tangent and reference frame `(t, a1, a2)` of an edge: the frame stored for the edge,
+/// parallel-transported in time from its stored tangent `t0` to the edge's current tangent.
+fn edge_basis<S: Scalar>(e: &V3<S>, t0: &Vector3<f64>, a10: &Vector3<f64>) -> (V3<S>, V3<S>, V3<S>) {
+    let t = e.scale(S::cst(1.0) / e.norm());
+    let a1 = transport(&V3::cst(t0), &t, &V3::cst(a10));
+    let a2 = t.cross(&a1);
+    (t, a1, a2)
+}
+
+/// Material frame `(m1, m2)` at twist angle `th` from the reference frame.
+fn edge_material<S: Scalar>(a1: &V3<S>, a2: &V3<S>, th: S) -> (V3<S>, V3<S>) {
+    let (s, c) = (th.sin(), th.cos());
+    (a1.scale(c).add(&a2.scale(s)), a2.scale(c).sub(&a1.scale(s)))
+}
+
+/// Curvature binormal `kb = 2 te x tf / (1 + te . tf)` and reference twist of a node: the
+/// angle from `a1e`, transported along the curve to edge f, to `a1f`, continuing the 2 pi
+/// branch of the stored value `ref_twist0`.
+fn binormal_and_reference_twist<S: Scalar>(te: &V3<S>, tf: &V3<S>, a1e: &V3<S>, a1f: &V3<S>, ref_twist0: f64) -> (V3<S>, S) {
+    let kb = te.cross(tf).scale(S::cst(2.0) / (te.dot(tf) + 1.0));
+    let u = transport(te, tf, a1e);
+    let raw = u.cross(a1f).dot(tf).atan2(u.dot(a1f));
+    let two_pi = 2.0 * std::f64::consts::PI;
+    let wrap = ((ref_twist0 - raw.re()) / two_pi).round() * two_pi;
+    (kb, raw + wrap)
+}
+
+/// Material curvature `(kappa1, kappa2)`: `kb` in the mean material frame of the two edges.
+fn material_curvature<S: Scalar>(kb: &V3<S>, m1e: &V3<S>, m2e: &V3<S>, m1f: &V3<S>, m2f: &V3<S>) -> (S, S) {
+    (kb.dot(&m2e.add(m2f)) * 0.5, -(kb.dot(&m1e.add(m1f)) * 0.5))
+}
+
 /// Material curvature `(kappa1, kappa2)` and reference twist of one interior node, from its
 /// two edges and their twist angles (the generic stencil).
 fn node_geometry<S: Scalar>(e: &V3<S>, f: &V3<S>, th_e: S, th_f: S, c: &NodeConsts) -> (S, S, S) {
-    let te = e.scale(S::cst(1.0) / e.norm());
-    let tf = f.scale(S::cst(1.0) / f.norm());
-    let a1e = transport(&V3::cst(&c.te0), &te, &V3::cst(&c.a1e0));
-    let a1f = transport(&V3::cst(&c.tf0), &tf, &V3::cst(&c.a1f0));
-    let a2e = te.cross(&a1e);
-    let a2f = tf.cross(&a1f);
-    let (se, ce) = (th_e.sin(), th_e.cos());
-    let (sf, cf) = (th_f.sin(), th_f.cos());
-    let m1e = a1e.scale(ce).add(&a2e.scale(se));
-    let m2e = a2e.scale(ce).sub(&a1e.scale(se));
-    let m1f = a1f.scale(cf).add(&a2f.scale(sf));
-    let m2f = a2f.scale(cf).sub(&a1f.scale(sf));
-    // Curvature binormal kb = 2 te x tf / (1 + te . tf), in the mean material frame.
-    let kb = te.cross(&tf).scale(S::cst(2.0) / (te.dot(&tf) + 1.0));
-    let k1 = kb.dot(&m2e.add(&m2f)) * 0.5;
-    let k2 = -(kb.dot(&m1e.add(&m1f)) * 0.5);
-    // Reference twist: angle from a1e, transported along the curve to edge f, to a1f; the
-    // 2 pi branch continues the previous value.
-    let u = transport(&te, &tf, &a1e);
-    let raw = u.cross(&a1f).dot(&tf).atan2(u.dot(&a1f));
-    let two_pi = 2.0 * std::f64::consts::PI;
-    let wrap = ((c.ref_twist0 - raw.re()) / two_pi).round() * two_pi;
-    (k1, k2, raw + wrap)
+    let (te, a1e, a2e) = edge_basis(e, &c.te0, &c.a1e0);
+    let (tf, a1f, a2f) = edge_basis(f, &c.tf0, &c.a1f0);
+    let (m1e, m2e) = edge_material(&a1e, &a2e, th_e);
+    let (m1f, m2f) = edge_material(&a1f, &a2f, th_f);
+    let (kb, mref) = binormal_and_reference_twist(&te, &tf, &a1e, &a1f, c.ref_twist0);
+    let (k1, k2) = material_curvature(&kb, &m1e, &m2e, &m1f, &m2f);
+    (k1, k2, mref)
+}
+
+/// The same energy as [`node_energy`] with its gradient and Hessian in the node's eight
+/// reduced variables `(e, f, theta_e, theta_f)`, each part differentiated in the variables it
+/// depends on: edge frames in 3, material frames in 4, binormal and reference twist in 6.
+fn node_energy_d2(e: &EdgeD2, f: &EdgeD2, c: &NodeConsts) -> (D2<8>, D2<8>) {
+    const E6: [usize; 3] = [0, 1, 2];
+    const F6: [usize; 3] = [3, 4, 5];
+    let (te, tf) = (e.t.lift::<6>(E6), f.t.lift::<6>(F6));
+    let (a1e, a1f) = (e.a1.lift::<6>(E6), f.a1.lift::<6>(F6));
+    let (kb6, mref6) = binormal_and_reference_twist(&te, &tf, &a1e, &a1f, c.ref_twist0);
+    let kb: V3<D2<8>> = kb6.lift([0, 1, 2, 3, 4, 5]);
+    let mref: D2<8> = mref6.lift([0, 1, 2, 3, 4, 5]);
+    const E8: [usize; 4] = [0, 1, 2, 6];
+    const F8: [usize; 4] = [3, 4, 5, 7];
+    let (m1e, m2e) = (e.m1.lift::<8>(E8), e.m2.lift::<8>(E8));
+    let (m1f, m2f) = (f.m1.lift::<8>(F8), f.m2.lift::<8>(F8));
+    let (k1, k2) = material_curvature(&kb, &m1e, &m2e, &m1f, &m2f);
+    let (th_e, th_f) = (D2::<8>::var(e.theta, 6), D2::<8>::var(f.theta, 7));
+    bend_twist(k1, k2, th_f - th_e + mref, c)
+}
+
+/// An edge's frames differentiated in its own unknowns: `t`, `a1` in the edge vector (3),
+/// `m1`, `m2` in the edge vector and its twist angle (4).
+struct EdgeD2 {
+    theta: f64,
+    t: V3<D2<3>>,
+    a1: V3<D2<3>>,
+    m1: V3<D2<4>>,
+    m2: V3<D2<4>>,
+}
+
+impl EdgeD2 {
+    fn new(e: &Vector3<f64>, theta: f64, t0: &Vector3<f64>, a10: &Vector3<f64>) -> EdgeD2 {
+        let (t, a1, a2) = edge_basis(&V3::<D2<3>>::vars(e, 0), t0, a10);
+        const M: [usize; 3] = [0, 1, 2];
+        let (m1, m2) = edge_material(&a1.lift::<4>(M), &a2.lift::<4>(M), D2::<4>::var(theta, 3));
+        EdgeD2 { theta, t, a1, m1, m2 }
+    }
+}
+
+/// `EI/(2l) |kappa - kappa_bar|^2` and `GJ/(2l) m^2`.
+fn bend_twist<S: Scalar>(k1: S, k2: S, m: S, c: &NodeConsts) -> (S, S) {
+    let d1 = k1 - c.kappa_bar[0];
+    let d2 = k2 - c.kappa_bar[1];
+    let bend = (d1 * d1 + d2 * d2) * (c.ei / (2.0 * c.voronoi));
+    let twist = m * m * (c.gj / (2.0 * c.voronoi));
+    (bend, twist)
 }
 
 /// Bending and twisting energy of one interior node: `EI/(2l) |kappa - kappa_bar|^2` and
 /// `GJ/(2l) m^2` with twist `m = theta_f - theta_e + reference twist`.
 fn node_energy<S: Scalar>(e: &V3<S>, f: &V3<S>, th_e: S, th_f: S, c: &NodeConsts) -> (S, S) {
     let (k1, k2, mref) = node_geometry(e, f, th_e, th_f, c);
-    let d1 = k1 - c.kappa_bar[0];
-    let d2 = k2 - c.kappa_bar[1];
-    let bend = (d1 * d1 + d2 * d2) * (c.ei / (2.0 * c.voronoi));
-    let m = th_f - th_e + mref;
-    let twist = m * m * (c.gj / (2.0 * c.voronoi));
-    (bend, twist)
+    bend_twist(k1, k2, th_f - th_e + mref, c)
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -488,14 +547,14 @@ impl Rod {
                 }
             }
         }
-        // Bending and twisting, per interior node, by automatic differentiation.
+        // Bending and twisting, per interior node, by automatic differentiation; each edge's
+        // frames are differentiated once and shared by its two nodes.
+        let edges: Vec<EdgeD2> = (0..n)
+            .map(|j| EdgeD2::new(&(self.x[j + 1] - self.x[j]), self.theta[j], &self.ref_t[j], &self.ref_a1[j]))
+            .collect();
         for i in 1..n {
             let c = self.node_consts(i);
-            let ev = self.x[i] - self.x[i - 1];
-            let fv = self.x[i + 1] - self.x[i];
-            let e = V3([D2::<8>::var(ev.x, 0), D2::var(ev.y, 1), D2::var(ev.z, 2)]);
-            let f = V3([D2::<8>::var(fv.x, 3), D2::var(fv.y, 4), D2::var(fv.z, 5)]);
-            let (b, t) = node_energy(&e, &f, D2::var(self.theta[i - 1], 6), D2::var(self.theta[i], 7), &c);
+            let (b, t) = node_energy_d2(&edges[i - 1], &edges[i], &c);
             en.bending += b.v;
             en.twisting += t.v;
             let s = b + t;
@@ -681,25 +740,67 @@ impl Rod {
                 };
                 let neg: Vec<f64> = g.iter().map(|v| -v).collect();
                 let d = chol.solve(&neg);
+                // First-order edge lengths after the step: the projection below keeps these
+                // and removes only the second-order stretch of a linearised rotation.
+                let lengths: Vec<(f64, f64)> = (0..self.n())
+                    .map(|j| {
+                        let e = self.x[j + 1] - self.x[j];
+                        let de = Vector3::new(d[4 * j + 4] - d[4 * j], d[4 * j + 5] - d[4 * j + 1], d[4 * j + 6] - d[4 * j + 2]);
+                        let len = e.norm();
+                        (len, e.dot(&de) / len)
+                    })
+                    .collect();
                 let slope: f64 = d.iter().zip(&g).map(|(a, b)| a * b).sum();
                 // Backtracking line search; a tiny allowance absorbs round-off in E.
                 let round_off = 64.0 * f64::EPSILON * slope_scale;
-                let mut alpha = 1.0;
-                while alpha > 1e-10 {
+                // The plain step and the same step with its edge lengths projected back to first
+                // order; whichever has the lower energy.
+                let trial = |alpha: f64| -> (Vec<f64>, f64) {
                     let q: Vec<f64> = q0.iter().zip(&d).map(|(a, b)| a + alpha * b).collect();
-                    let e_try = self.energy_at(&q);
+                    let e = self.energy_at(&q);
+                    let mut qp = q.clone();
+                    let target: Vec<f64> = lengths.iter().map(|(len, dl)| len + alpha * dl).collect();
+                    self.project_lengths(&mut qp, &target, &fixed);
+                    let ep = self.energy_at(&qp);
+                    if ep < e || !e.is_finite() { (qp, ep) } else { (q, e) }
+                };
+                let mut alpha = 1.0;
+                let mut best: Option<(Vec<f64>, f64)> = None;
+                while alpha > 1e-10 {
+                    let (q, e_try) = trial(alpha);
                     if e_try.is_finite() && e_try <= total + 1e-4 * alpha * slope + round_off && e_try <= total + round_off {
-                        let (x, th) = self.split(&q);
-                        self.x = x;
-                        self.theta = th;
-                        history.push(e_try);
-                        accepted = true;
+                        best = Some((q, e_try));
                         break;
                     }
                     alpha *= 0.5;
                 }
+                // Along a soft mode the energy falls faster than the quadratic model says
+                // (a full step gives more than half the predicted decrease): try longer steps.
+                if alpha == 1.0 {
+                    if let Some((_, e1)) = &best {
+                        let mut e_best = *e1;
+                        if e_best - total < 0.75 * slope {
+                            let mut a = 2.0;
+                            while a <= 8.0 {
+                                let (q, e) = trial(a);
+                                if !(e.is_finite() && e < e_best) {
+                                    break;
+                                }
+                                e_best = e;
+                                best = Some((q, e));
+                                a *= 2.0;
+                            }
+                        }
+                    }
+                }
+                if let Some((q, e_try)) = best {
+                    let (x, th) = self.split(&q);
+                    self.x = x;
+                    self.theta = th;
+                    history.push(e_try);
+                    accepted = true;
+                }
                 if accepted {
-                    if std::env::var("DLO_DEBUG_SOLVE").is_ok() { eprintln!("iter {iter} E {total:.12e} f {fmax:.3e} t {tmax:.3e} lambda {lambda:.1e} alpha {alpha}"); }
                     if alpha == 1.0 {
                         lambda = if lambda < 1e-7 { 0.0 } else { lambda * 0.1 };
                     }
@@ -722,6 +823,63 @@ impl Rod {
             torque_tolerance: opts.torque_tolerance,
             energy: last.2,
         })
+    }
+
+    /// Moves the free nodes of `q` (least squares, two Gauss-Newton steps on the length
+    /// constraints) so that edge `j` has length `target[j]`. The constraint Jacobian couples
+    /// neighbouring edges only, so each step is one tridiagonal solve.
+    fn project_lengths(&self, q: &mut [f64], target: &[f64], fixed: &[bool]) {
+        let n = self.n();
+        let free: Vec<f64> = (0..=n).map(|k| if fixed[4 * k] { 0.0 } else { 1.0 }).collect();
+        let node = |q: &[f64], k: usize| Vector3::new(q[4 * k], q[4 * k + 1], q[4 * k + 2]);
+        for _ in 0..2 {
+            let t: Vec<Vector3<f64>> = (0..n).map(|j| (node(q, j + 1) - node(q, j)).normalize()).collect();
+            let c: Vec<f64> = (0..n).map(|j| (node(q, j + 1) - node(q, j)).norm() - target[j]).collect();
+            // Tridiagonal J J^T: diag = free_j + free_{j+1}, off(j, j+1) = -t_j . t_{j+1} free_{j+1}.
+            // A small ridge keeps it definite when the edges are collinear (a taut rod, where
+            // the lengths between two fixed nodes cannot all change).
+            let mut diag: Vec<f64> = (0..n).map(|j| free[j] + free[j + 1] + 1e-6).collect();
+            let mut rhs = c.clone();
+            let off: Vec<f64> = (0..n.saturating_sub(1)).map(|j| -t[j].dot(&t[j + 1]) * free[j + 1]).collect();
+            for j in 0..n {
+                if free[j] + free[j + 1] == 0.0 {
+                    diag[j] = 1.0;
+                    rhs[j] = 0.0;
+                }
+            }
+            // Thomas algorithm (the matrix is symmetric positive definite).
+            let mut cp = vec![0.0; n];
+            let mut dp = vec![0.0; n];
+            for j in 0..n {
+                let a = if j > 0 { off[j - 1] } else { 0.0 };
+                let m = diag[j] - if j > 0 { a * cp[j - 1] } else { 0.0 };
+                cp[j] = if j + 1 < n { off[j] / m } else { 0.0 };
+                dp[j] = (rhs[j] - if j > 0 { a * dp[j - 1] } else { 0.0 }) / m;
+            }
+            let mut lam = vec![0.0; n];
+            for j in (0..n).rev() {
+                lam[j] = dp[j] - if j + 1 < n { cp[j] * lam[j + 1] } else { 0.0 };
+            }
+            if lam.iter().any(|v| !v.is_finite()) {
+                return;
+            }
+            // dx = -J^T lambda: node k gets -lambda_{k-1} t_{k-1} + lambda_k t_k.
+            for k in 0..=n {
+                if free[k] == 0.0 {
+                    continue;
+                }
+                let mut dx = Vector3::zeros();
+                if k > 0 {
+                    dx -= t[k - 1] * lam[k - 1];
+                }
+                if k < n {
+                    dx += t[k] * lam[k];
+                }
+                for a in 0..3 {
+                    q[4 * k + a] += dx[a];
+                }
+            }
+        }
     }
 
     /// Moves the reference frames to the current tangents (time-parallel transport) and
