@@ -65,3 +65,57 @@ pub fn dataset_io(megabytes: f64) -> std::io::Result<String> {
         back.len()
     ))
 }
+
+/// Median time of one equilibrium solve of the two-wire 50 cable from a warm start: the
+/// cable is settled at a standard pose, then each solve follows a small random gripper
+/// move (one continuation sub-step: up to 1 cm and 6 degrees).
+pub fn sim_solve(rig: &crate::robot::Rig, solves: usize) -> anyhow::Result<String> {
+    use crate::sim::{Cable, Grip, preset};
+    use nalgebra::{Isometry3, UnitQuaternion};
+    let p = preset("two-wire-50").map_err(anyhow::Error::msg)?;
+    let (right, left) = standard_poses(rig);
+    let mut cable = Cable::settle(&p, Grip::along(rig.cable_direction), right, left)?;
+    let mut rng = crate::rng::Rng::new(7);
+    let mut times = Vec::with_capacity(solves);
+    let mut iters = 0;
+    for _ in 0..solves {
+        // A move within one sub-step, around the standard pose.
+        let dl = rng.unit_vector() * rng.range(0.0, 0.01);
+        let rot = UnitQuaternion::from_scaled_axis(rng.unit_vector() * rng.range(0.0, 6f64.to_radians()));
+        let l = Isometry3::from_parts((cable.left_tcp().translation.vector + dl).into(), rot * cable.left_tcp().rotation);
+        let back = (l.translation.vector - left.translation.vector).norm() > 0.05;
+        let l = if back { left } else { l };
+        let r = *cable.right_tcp();
+        let t = Instant::now();
+        let stats = cable.move_to(&r, &l)?;
+        times.push(t.elapsed().as_secs_f64() / stats.substeps as f64);
+        iters += stats.newton_iterations;
+    }
+    times.sort_by(|a, b| a.total_cmp(b));
+    let median = times[times.len() / 2];
+    Ok(format!(
+        "sim: two-wire 50 ({} edges), {} warm-start solves\n  median {:.2} ms per solve (p90 {:.2} ms), {:.1} Newton iterations per solve (target <= 5 ms)\n",
+        p.edges(),
+        solves,
+        median * 1e3,
+        times[times.len() * 9 / 10] * 1e3,
+        iters as f64 / solves as f64
+    ))
+}
+
+/// The standard pose of the rig: grippers 40 cm apart at 25 cm height, facing each other.
+pub fn standard_poses(rig: &crate::robot::Rig) -> (nalgebra::Isometry3<f64>, nalgebra::Isometry3<f64>) {
+    use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+    let dir = Vector3::y();
+    let face = |d: Vector3<f64>| {
+        let z = d;
+        let x = Vector3::x();
+        let y = z.cross(&x);
+        let frame = UnitQuaternion::from_rotation_matrix(&nalgebra::Rotation3::from_matrix_unchecked(nalgebra::Matrix3::from_columns(&[x, y, z])));
+        frame * UnitQuaternion::rotation_between(&rig.cable_direction.into_inner(), &Vector3::z()).unwrap_or_else(UnitQuaternion::identity)
+    };
+    (
+        Isometry3::from_parts(Translation3::new(0.3, 0.15, 0.25), face(dir)),
+        Isometry3::from_parts(Translation3::new(0.3, 0.55, 0.25), face(-dir)),
+    )
+}

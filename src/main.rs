@@ -1,10 +1,12 @@
 //! `dlo`: command-line entry point. Parses arguments and calls the library; nothing else.
 
+use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-use clap::{Parser, Subcommand};
+use clap::{Args as ClapArgs, Parser, Subcommand};
 use dlo::cli::{self, Globals};
+use dlo::robot::ArmSide;
 
 #[derive(Parser)]
 #[command(name = "dlo", version, about = "Workbench for learned quasi-static 3D cable models held by two robot arms")]
@@ -12,15 +14,26 @@ struct Args {
     /// Folder for everything the workbench writes (datasets, checkpoints, experiments, .rrd).
     #[arg(long, global = true, env = "DLO_RUNS", default_value = "runs")]
     runs: PathBuf,
+    /// Rig description (TOML) instead of the built-in robots/rig.toml.
+    #[arg(long, global = true)]
+    rig: Option<PathBuf>,
     #[command(subcommand)]
     command: Command,
 }
 
 #[derive(Subcommand)]
 enum Command {
+    /// Generate a small two-wire 50 cm dataset (once) and print its statistics.
+    Demo,
     /// Dataset files in the paper's format.
     #[command(subcommand)]
     Dataset(DatasetCmd),
+    /// The cable simulation.
+    #[command(subcommand)]
+    Sim(SimCmd),
+    /// The UR3 arms: forward and inverse kinematics.
+    #[command(subcommand)]
+    Robot(RobotCmd),
     /// Metrics, for checking by hand.
     #[command(subcommand)]
     Metric(MetricCmd),
@@ -29,13 +42,53 @@ enum Command {
     Bench(BenchCmd),
 }
 
-#[derive(Subcommand)]
-enum BenchCmd {
-    /// Write and read a synthetic split of the given size.
-    Io {
-        #[arg(long, default_value_t = 30.0)]
-        megabytes: f64,
-    },
+/// Cable parameters that override a preset's (SI units).
+#[derive(ClapArgs, Clone, Default)]
+struct CableOverrides {
+    /// Cable length [m].
+    #[arg(long)]
+    length: Option<f64>,
+    /// Cable diameter [m].
+    #[arg(long)]
+    diameter: Option<f64>,
+    /// Mass per length [kg/m].
+    #[arg(long)]
+    linear_density: Option<f64>,
+    /// Bending stiffness EI [N m^2].
+    #[arg(long)]
+    bending_stiffness: Option<f64>,
+    /// Twisting stiffness GJ [N m^2].
+    #[arg(long)]
+    twisting_stiffness: Option<f64>,
+    /// Stretching stiffness EA [N].
+    #[arg(long)]
+    stretching_stiffness: Option<f64>,
+    /// Largest elastic curvature [1/m] (0: no plasticity).
+    #[arg(long)]
+    yield_curvature: Option<f64>,
+    /// Share of curvature beyond yield that stays elastic, [0, 1].
+    #[arg(long)]
+    hardening: Option<f64>,
+    /// Edges per metre of cable.
+    #[arg(long)]
+    edges_per_metre: Option<f64>,
+}
+
+impl CableOverrides {
+    fn map(&self) -> BTreeMap<String, f64> {
+        let pairs = [
+            ("length", self.length),
+            ("diameter", self.diameter),
+            ("linear_density", self.linear_density),
+            ("bending_stiffness", self.bending_stiffness),
+            ("twisting_stiffness", self.twisting_stiffness),
+            ("stretching_stiffness", self.stretching_stiffness),
+            ("yield_curvature", self.yield_curvature),
+            ("hardening", self.hardening),
+            ("edges_per_metre", self.edges_per_metre),
+        ];
+        pairs.into_iter().filter_map(|(k, v)| v.map(|v| (k.to_string(), v))).collect()
+    }
 }
 
 #[derive(Subcommand)]
@@ -54,6 +107,91 @@ enum DatasetCmd {
     },
     /// Datasets under runs/datasets/ and any folders given.
     List { dirs: Vec<PathBuf> },
+    /// Simulate a dataset of the paper's form (written atomically, resumable).
+    Generate {
+        /// Cable preset (see `dlo sim presets`).
+        #[arg(long, default_value = "two-wire-50", conflicts_with = "all")]
+        preset: String,
+        /// All five presets.
+        #[arg(long)]
+        all: bool,
+        /// Size factor on the paper's split sizes (1 = the paper's).
+        #[arg(long, default_value_t = 1.0)]
+        scale: f64,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Output folder (default runs/datasets/<preset>[-x<scale>][-seed<seed>]).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Parallel sequences (default: all cores).
+        #[arg(long)]
+        jobs: Option<usize>,
+        /// Replace an existing dataset or a partial run with other parameters.
+        #[arg(long)]
+        force: bool,
+        /// No progress bar.
+        #[arg(long)]
+        quiet: bool,
+        #[command(flatten)]
+        cable: CableOverrides,
+    },
+}
+
+#[derive(Subcommand)]
+enum SimCmd {
+    /// The cable presets and their physical parameters.
+    Presets {
+        #[arg(long)]
+        json: bool,
+    },
+    /// Equilibrium of a cable held at two TCP poses (right arm base frame, dataset convention).
+    Solve {
+        #[arg(long, default_value = "two-wire-50")]
+        preset: String,
+        /// Right TCP pose "x y z qx qy qz qw".
+        #[arg(long, allow_hyphen_values = true)]
+        right_tcp: String,
+        /// Left TCP pose "x y z qx qy qz qw".
+        #[arg(long, allow_hyphen_values = true)]
+        left_tcp: String,
+        #[arg(long)]
+        json: bool,
+        #[command(flatten)]
+        cable: CableOverrides,
+    },
+}
+
+#[derive(Subcommand)]
+enum RobotCmd {
+    /// Flange and TCP pose for joint values.
+    Fk {
+        #[arg(long)]
+        arm: ArmSide,
+        /// Six joint values [rad], base to wrist 3.
+        #[arg(long, num_args = 6, allow_hyphen_values = true)]
+        joints: Vec<f64>,
+        #[arg(long)]
+        json: bool,
+    },
+    /// Joint values for a TCP (or flange) pose in the arm's base frame.
+    Ik {
+        #[arg(long)]
+        arm: ArmSide,
+        /// Target pose "x y z qx qy qz qw".
+        #[arg(long, allow_hyphen_values = true)]
+        pose: String,
+        /// The pose is in the dataset's base frame (default: the controller's DH base frame).
+        #[arg(long)]
+        dataset_frame: bool,
+        /// The pose is the flange's, not the TCP's.
+        #[arg(long)]
+        flange: bool,
+        /// Joint values to stay close to.
+        #[arg(long, num_args = 6, allow_hyphen_values = true)]
+        seed: Option<Vec<f64>>,
+        #[arg(long)]
+        json: bool,
+    },
 }
 
 #[derive(Subcommand)]
@@ -62,15 +200,51 @@ enum MetricCmd {
     L3 { a: PathBuf, b: PathBuf },
 }
 
+#[derive(Subcommand)]
+enum BenchCmd {
+    /// Write and read a synthetic split of the given size.
+    Io {
+        #[arg(long, default_value_t = 30.0)]
+        megabytes: f64,
+    },
+    /// Equilibrium solves of the two-wire 50 cable from a warm start.
+    Sim {
+        #[arg(long, default_value_t = 200)]
+        solves: usize,
+    },
+}
+
+fn cores() -> usize {
+    std::thread::available_parallelism().map(|n| n.get()).unwrap_or(2)
+}
+
 fn run(args: Args) -> anyhow::Result<()> {
-    let g = Globals { runs: args.runs };
+    let g = Globals { runs: args.runs, rig: args.rig };
     match args.command {
+        Command::Demo => cli::sim::demo(&g, &g.rig()?),
         Command::Dataset(DatasetCmd::Check { dir }) => cli::dataset_check(&g, &dir),
         Command::Dataset(DatasetCmd::Info { dir, json }) => cli::dataset_info(&g, &dir, json),
         Command::Dataset(DatasetCmd::List { dirs }) => cli::dataset_list(&g, &dirs),
+        Command::Dataset(DatasetCmd::Generate { preset, all, scale, seed, out, jobs, force, quiet, cable }) => {
+            let presets = if all { dlo::sim::presets().into_iter().map(|p| p.name).collect() } else { vec![preset] };
+            let a = cli::sim::GenerateArgs { presets, overrides: cable.map(), scale, seed, out, jobs: jobs.unwrap_or_else(cores), force, quiet };
+            cli::sim::dataset_generate(&g, &g.rig()?, &a).map(|_| ())
+        }
+        Command::Sim(SimCmd::Presets { json }) => cli::sim::list_presets(json),
+        Command::Sim(SimCmd::Solve { preset, right_tcp, left_tcp, json, cable }) => {
+            cli::sim::solve(&g.rig()?, &preset, &cable.map(), &right_tcp, &left_tcp, json)
+        }
+        Command::Robot(RobotCmd::Fk { arm, joints, json }) => cli::robot::fk(&g.rig()?, arm, &joints, json),
+        Command::Robot(RobotCmd::Ik { arm, pose, dataset_frame, flange, seed, json }) => {
+            cli::robot::ik(&g.rig()?, arm, &pose, dataset_frame, flange, seed.as_deref(), json)
+        }
         Command::Metric(MetricCmd::L3 { a, b }) => cli::metric_l3(&a, &b),
         Command::Bench(BenchCmd::Io { megabytes }) => {
             print!("{}", dlo::bench::dataset_io(megabytes)?);
+            Ok(())
+        }
+        Command::Bench(BenchCmd::Sim { solves }) => {
+            print!("{}", dlo::bench::sim_solve(&g.rig()?, solves)?);
             Ok(())
         }
     }

@@ -2,6 +2,8 @@
 //! Argument parsing lives in `main.rs`; the work lives in the library modules.
 
 pub mod progress_bar;
+pub mod robot;
+pub mod sim;
 
 use std::path::{Path, PathBuf};
 
@@ -15,6 +17,17 @@ use crate::geometry::l3;
 pub struct Globals {
     /// The folder everything is written to (default `runs/`).
     pub runs: PathBuf,
+    /// A rig description to use instead of the built-in one.
+    pub rig: Option<PathBuf>,
+}
+
+impl Globals {
+    pub fn rig(&self) -> Result<crate::robot::Rig> {
+        match &self.rig {
+            Some(p) => Ok(crate::robot::Rig::load(p)?),
+            None => Ok(crate::robot::Rig::builtin()),
+        }
+    }
 }
 
 /// `dlo dataset check DIR`.

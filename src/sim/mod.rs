@@ -10,3 +10,5 @@ pub mod rod;
 pub use cable::{Cable, Continuation, Grip, MoveError, MoveStats};
 pub use presets::{CablePreset, preset, presets};
 pub use rod::{End, Energy, Rod, RodParams, SolveError, SolveOptions, SolveReport};
+pub mod generate;
+pub mod sensing;

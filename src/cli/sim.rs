@@ -1,0 +1,183 @@
+//! `dlo sim ...` and `dlo dataset generate`.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result};
+
+use super::{Globals, progress_bar};
+use crate::dataset::{Dataset, DatasetInfo, registry};
+use crate::progress::Reporter;
+use crate::robot::Rig;
+use crate::sim::generate::{GeneratorSpec, generate};
+use crate::sim::{Cable, CablePreset, Grip, preset, presets};
+
+/// `dlo sim presets`.
+pub fn list_presets(json: bool) -> Result<()> {
+    let all = presets();
+    if json {
+        println!("{}", serde_json::to_string_pretty(&all)?);
+        return Ok(());
+    }
+    println!(
+        "{:<12} {:>6} {:>6} {:>8} {:>9} {:>9} {:>7} {:>7} {:>6} {:>6}  {}",
+        "preset", "L [m]", "d [mm]", "rho", "EI", "GJ", "EA [N]", "yield", "hard.", "Lb [m]", "train/val/test"
+    );
+    println!("{:<12} {:>6} {:>6} {:>8} {:>9} {:>9} {:>7} {:>7} {:>6} {:>6}", "", "", "", "[kg/m]", "[N m2]", "[N m2]", "", "[1/m]", "", "");
+    for p in all {
+        println!(
+            "{:<12} {:>6.2} {:>6.1} {:>8.3} {:>9.2e} {:>9.2e} {:>7.0} {:>7.1} {:>6.2} {:>6.3}  {}/{}/{}",
+            p.name,
+            p.length,
+            p.diameter * 1e3,
+            p.linear_density,
+            p.bending_stiffness,
+            p.twisting_stiffness,
+            p.stretching_stiffness,
+            p.yield_curvature,
+            p.hardening,
+            p.bending_length(),
+            p.split_sizes[0],
+            p.split_sizes[1],
+            p.split_sizes[2]
+        );
+    }
+    println!("(Lb: gravity bending length (EI / (rho g))^(1/3); yield: largest elastic curvature; hard.: hardening)");
+    Ok(())
+}
+
+/// A preset with command-line overrides applied.
+pub fn preset_with(name: &str, overrides: &BTreeMap<String, f64>) -> Result<(CablePreset, GeneratorSpec)> {
+    let p = preset(name).map_err(anyhow::Error::msg)?;
+    let spec = GeneratorSpec::new(p, overrides.clone(), 1.0, 0).map_err(anyhow::Error::msg)?;
+    Ok((spec.cable.clone(), spec))
+}
+
+/// `dlo sim solve`.
+pub fn solve(rig: &Rig, name: &str, overrides: &BTreeMap<String, f64>, right: &str, left: &str, json: bool) -> Result<()> {
+    let (cable, _) = preset_with(name, overrides)?;
+    let right = super::robot::parse_pose(right, "--right-tcp")?;
+    let left = super::robot::parse_pose(left, "--left-tcp")?;
+    let t0 = std::time::Instant::now();
+    let c = Cable::settle(&cable, Grip::along(rig.cable_direction), right, left).context("solving the cable's equilibrium")?;
+    let secs = t0.elapsed().as_secs_f64();
+    let e = c.energy();
+    let nodes: Vec<[f64; 3]> = c.nodes().iter().map(|p| [p.x, p.y, p.z]).collect();
+    if json {
+        let v = serde_json::json!({
+            "preset": cable,
+            "frame": "right arm base, dataset convention",
+            "right_tcp": crate::sim::generate::pose_to_array(&right),
+            "left_tcp": crate::sim::generate::pose_to_array(&left),
+            "nodes_m": nodes,
+            "energy_j": e,
+            "max_residual_force_n": c.max_force(),
+            "solve_seconds": secs,
+        });
+        println!("{}", serde_json::to_string_pretty(&v)?);
+    } else {
+        println!("{} in equilibrium ({} edges, {:.1} ms)", cable.name, cable.edges(), secs * 1e3);
+        println!("node positions [m], right arm base frame:");
+        for (i, p) in nodes.iter().enumerate() {
+            println!("  {i:>3} {:>9.5} {:>9.5} {:>9.5}", p[0], p[1], p[2]);
+        }
+        println!(
+            "energy [J]: stretching {:.4e}  bending {:.4e}  twisting {:.4e}  gravity {:.4e}  total {:.6e}",
+            e.stretching, e.bending, e.twisting, e.gravity, e.total()
+        );
+        println!("largest residual force: {:.2e} N", c.max_force());
+    }
+    Ok(())
+}
+
+/// Default folder name of a generated set.
+pub fn default_name(spec: &GeneratorSpec, preset_name: &str) -> String {
+    let mut name = preset_name.to_string();
+    for (k, v) in &spec.overrides {
+        name.push_str(&format!("-{}{}", k.replace('_', ""), v));
+    }
+    if spec.scale != 1.0 {
+        name.push_str(&format!("-x{}", spec.scale));
+    }
+    if spec.seed != 0 {
+        name.push_str(&format!("-seed{}", spec.seed));
+    }
+    name
+}
+
+/// Options of `dlo dataset generate`.
+pub struct GenerateArgs {
+    pub presets: Vec<String>,
+    pub overrides: BTreeMap<String, f64>,
+    pub scale: f64,
+    pub seed: u64,
+    pub out: Option<PathBuf>,
+    pub jobs: usize,
+    pub force: bool,
+    pub quiet: bool,
+}
+
+/// `dlo dataset generate`: returns the folders written.
+pub fn dataset_generate(g: &Globals, rig: &Rig, a: &GenerateArgs) -> Result<Vec<PathBuf>> {
+    let mut written = Vec::new();
+    for name in &a.presets {
+        let p = preset(name).map_err(anyhow::Error::msg)?;
+        let spec = GeneratorSpec::new(p, a.overrides.clone(), a.scale, a.seed).map_err(anyhow::Error::msg)?;
+        let out = match (&a.out, a.presets.len()) {
+            (Some(o), 1) => o.clone(),
+            (Some(o), _) => o.join(default_name(&spec, name)),
+            (None, _) => registry::datasets_dir(&g.runs).join(default_name(&spec, name)),
+        };
+        let (reporter, rx) = Reporter::channel();
+        let drawer = progress_bar::spawn(rx, a.quiet);
+        let t0 = std::time::Instant::now();
+        let res = generate(&spec, rig, &out, a.jobs, a.force, &reporter);
+        drop(reporter);
+        let _ = drawer.join();
+        let s = res.with_context(|| format!("generating {name}"))?;
+        println!(
+            "{}: {} / {} / {} samples from {} / {} / {} sequences in {:.1} s ({} sub-steps, {} Newton iterations, {} moves skipped)",
+            out.display(),
+            s.samples[0],
+            s.samples[1],
+            s.samples[2],
+            s.sequences[0],
+            s.sequences[1],
+            s.sequences[2],
+            t0.elapsed().as_secs_f64(),
+            s.substeps,
+            s.newton_iterations,
+            s.failed_moves
+        );
+        written.push(out);
+    }
+    Ok(written)
+}
+
+/// `dlo demo`: a small two-wire 50 set (generated once) and its statistics.
+pub fn demo(g: &Globals, rig: &Rig) -> Result<()> {
+    let args = GenerateArgs {
+        presets: vec!["two-wire-50".into()],
+        overrides: BTreeMap::new(),
+        scale: 0.02,
+        seed: 0,
+        out: None,
+        jobs: std::thread::available_parallelism().map(|n| n.get()).unwrap_or(2),
+        force: false,
+        quiet: false,
+    };
+    let spec = GeneratorSpec::new(preset("two-wire-50").map_err(anyhow::Error::msg)?, BTreeMap::new(), args.scale, 0).map_err(anyhow::Error::msg)?;
+    let dir = registry::datasets_dir(&g.runs).join(default_name(&spec, "two-wire-50"));
+    if !dir.exists() {
+        dataset_generate(g, rig, &args)?;
+    } else {
+        println!("{} exists; showing it (remove it to generate again)", dir.display());
+    }
+    print_info(&dir)
+}
+
+fn print_info(dir: &Path) -> Result<()> {
+    let ds = Dataset::load(dir)?;
+    print!("{}", DatasetInfo::of(&ds).render(ds.meta.as_ref()));
+    Ok(())
+}
