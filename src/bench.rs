@@ -73,7 +73,7 @@ pub fn sim_solve(rig: &crate::robot::Rig, solves: usize) -> anyhow::Result<Strin
     use crate::sim::{Cable, Grip, preset};
     use nalgebra::{Isometry3, UnitQuaternion};
     let p = preset("two-wire-50").map_err(anyhow::Error::msg)?;
-    let (right, left) = standard_poses(rig);
+    let (right, left) = standard_poses(rig, 0.4);
     let mut cable = Cable::settle(&p, Grip::along(rig.cable_direction), right, left)?;
     let mut rng = crate::rng::Rng::new(7);
     let mut times = Vec::with_capacity(solves);
@@ -103,8 +103,9 @@ pub fn sim_solve(rig: &crate::robot::Rig, solves: usize) -> anyhow::Result<Strin
     ))
 }
 
-/// The standard pose of the rig: grippers 40 cm apart at 25 cm height, facing each other.
-pub fn standard_poses(rig: &crate::robot::Rig) -> (nalgebra::Isometry3<f64>, nalgebra::Isometry3<f64>) {
+/// The standard pose of the rig: grippers `distance` apart (centred at y = 35 cm), 30 cm in
+/// front of the right base, 25 cm high, facing each other.
+pub fn standard_poses(rig: &crate::robot::Rig, distance: f64) -> (nalgebra::Isometry3<f64>, nalgebra::Isometry3<f64>) {
     use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
     let dir = Vector3::y();
     let face = |d: Vector3<f64>| {
@@ -115,7 +116,7 @@ pub fn standard_poses(rig: &crate::robot::Rig) -> (nalgebra::Isometry3<f64>, nal
         frame * UnitQuaternion::rotation_between(&rig.cable_direction.into_inner(), &Vector3::z()).unwrap_or_else(UnitQuaternion::identity)
     };
     (
-        Isometry3::from_parts(Translation3::new(0.3, 0.15, 0.25), face(dir)),
-        Isometry3::from_parts(Translation3::new(0.3, 0.55, 0.25), face(-dir)),
+        Isometry3::from_parts(Translation3::new(0.3, 0.35 - distance / 2.0, 0.25), face(dir)),
+        Isometry3::from_parts(Translation3::new(0.3, 0.35 + distance / 2.0, 0.25), face(-dir)),
     )
 }

@@ -143,6 +143,9 @@ enum SimCmd {
     Presets {
         #[arg(long)]
         json: bool,
+        /// Solve each preset at the standard pose and print its mid-span sag.
+        #[arg(long)]
+        sag: bool,
     },
     /// Equilibrium of a cable held at two TCP poses (right arm base frame, dataset convention).
     Solve {
@@ -230,7 +233,7 @@ fn run(args: Args) -> anyhow::Result<()> {
             let a = cli::sim::GenerateArgs { presets, overrides: cable.map(), scale, seed, out, jobs: jobs.unwrap_or_else(cores), force, quiet };
             cli::sim::dataset_generate(&g, &g.rig()?, &a).map(|_| ())
         }
-        Command::Sim(SimCmd::Presets { json }) => cli::sim::list_presets(json),
+        Command::Sim(SimCmd::Presets { json, sag }) => cli::sim::list_presets(&g.rig()?, json, sag),
         Command::Sim(SimCmd::Solve { preset, right_tcp, left_tcp, json, cable }) => {
             cli::sim::solve(&g.rig()?, &preset, &cable.map(), &right_tcp, &left_tcp, json)
         }

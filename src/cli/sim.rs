@@ -12,9 +12,24 @@ use crate::robot::Rig;
 use crate::sim::generate::{GeneratorSpec, generate};
 use crate::sim::{Cable, CablePreset, Grip, preset, presets};
 
+/// Mid-span sag of a preset at the standard pose (grippers 80 % of the cable length apart at
+/// 25 cm height, facing each other): TCP height minus the height of the middle node [m].
+pub fn standard_sag(rig: &Rig, p: &CablePreset) -> Result<f64> {
+    let (right, left) = crate::bench::standard_poses(rig, 0.8 * p.length);
+    let c = Cable::settle(p, Grip::along(rig.cable_direction), right, left)?;
+    Ok(right.translation.z - c.nodes()[c.nodes().len() / 2].z)
+}
+
 /// `dlo sim presets`.
-pub fn list_presets(json: bool) -> Result<()> {
+pub fn list_presets(rig: &Rig, json: bool, sag: bool) -> Result<()> {
     let all = presets();
+    if sag {
+        println!("mid-span sag at the standard pose (grippers 80 % of the cable length apart, 25 cm high, facing each other):");
+        for p in &all {
+            println!("  {:<12} {:>6.1} cm", p.name, 100.0 * standard_sag(rig, p)?);
+        }
+        return Ok(());
+    }
     if json {
         println!("{}", serde_json::to_string_pretty(&all)?);
         return Ok(());

@@ -438,39 +438,48 @@ pub fn generate(spec: &GeneratorSpec, rig: &Rig, out: &Path, jobs: usize, force:
     crate::fsutil::write_atomic_bytes(&spec_path, spec_text.as_bytes()).map_err(io_err(&spec_path))?;
 
     let pool = rayon::ThreadPoolBuilder::new().num_threads(jobs.max(1)).build().map_err(|e| GenerateError::Sequence { sequence: 0, message: e.to_string() })?;
-    let mut per_split: Vec<Vec<Sequence>> = Vec::new();
     let mut summary = GenerateSummary { dir: out.to_path_buf(), sequences: [0; 3], samples: [0; 3], failed_moves: 0, substeps: 0, newton_iterations: 0 };
-    for (si, split) in Split::ALL.iter().enumerate() {
-        let target = spec.split_sizes[si];
-        let mut seqs: Vec<Sequence> = Vec::new();
-        let mut have = 0usize;
-        // Rounds: estimate how many sequences are missing from the yield so far.
-        while have < target {
-            let per_seq = if seqs.is_empty() { 300.0 } else { (have as f64 / seqs.len() as f64).max(1.0) };
-            let missing = (((target - have) as f64 / per_seq).ceil() as usize).max(1);
-            let ids: Vec<u64> = (seqs.len()..seqs.len() + missing).map(|k| sequence_id(si, k)).collect();
-            reporter.stage(format!("{} {}: sequences", spec.cable.name, split.name()), ids.len() as u64);
-            let done = std::sync::atomic::AtomicU64::new(0);
-            let results: Vec<Result<Sequence, GenerateError>> = pool.install(|| {
-                ids.par_iter()
-                    .map(|id| {
-                        if reporter.is_cancelled() {
-                            return Err(GenerateError::Cancelled { partial: partial.clone() });
-                        }
-                        let r = sequence_cached(spec, rig, &partial, *id);
-                        let d = done.fetch_add(1, std::sync::atomic::Ordering::SeqCst) + 1;
-                        reporter.progress(d, ids.len() as u64);
-                        r
-                    })
-                    .collect()
-            });
-            for r in results {
-                let seq = r?;
-                have += pairs(&seq).len();
-                seqs.push(seq);
+    // Rounds over all three splits at once (so both cores stay busy): from the yield so far,
+    // estimate how many sequences each split still needs. Sequence ids depend only on the
+    // split and the index within it, so the result does not depend on the rounds.
+    let mut per_split: Vec<Vec<Sequence>> = vec![Vec::new(), Vec::new(), Vec::new()];
+    let mut have = [0usize; 3];
+    for round in 1.. {
+        let mut ids: Vec<(usize, u64)> = Vec::new();
+        for si in 0..3 {
+            let target = spec.split_sizes[si];
+            if have[si] >= target {
+                continue;
             }
+            let n = per_split[si].len();
+            let per_seq = if n == 0 { 300.0 } else { (have[si] as f64 / n as f64).max(1.0) };
+            let missing = (((target - have[si]) as f64 / per_seq).ceil() as usize).max(1);
+            ids.extend((n..n + missing).map(|k| (si, sequence_id(si, k))));
         }
-        per_split.push(seqs);
+        if ids.is_empty() {
+            break;
+        }
+        let label = if round == 1 { format!("{}: sequences", spec.cable.name) } else { format!("{}: more sequences", spec.cable.name) };
+        reporter.stage(label, ids.len() as u64);
+        let done = std::sync::atomic::AtomicU64::new(0);
+        let results: Vec<Result<Sequence, GenerateError>> = pool.install(|| {
+            ids.par_iter()
+                .map(|(_, id)| {
+                    if reporter.is_cancelled() {
+                        return Err(GenerateError::Cancelled { partial: partial.clone() });
+                    }
+                    let r = sequence_cached(spec, rig, &partial, *id);
+                    let d = done.fetch_add(1, std::sync::atomic::Ordering::SeqCst) + 1;
+                    reporter.progress(d, ids.len() as u64);
+                    r
+                })
+                .collect()
+        });
+        for ((si, _), r) in ids.iter().zip(results) {
+            let seq = r?;
+            have[*si] += pairs(&seq).len();
+            per_split[*si].push(seq);
+        }
     }
 
     // Assemble: all kept pairs in sequence order, then exactly the target count (a seeded
