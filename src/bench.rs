@@ -120,3 +120,67 @@ pub fn standard_poses(rig: &crate::robot::Rig, distance: f64) -> (nalgebra::Isom
         Isometry3::from_parts(Translation3::new(0.3, 0.35 + distance / 2.0, 0.25), face(-dir)),
     )
 }
+
+/// Synthetic samples that look like the paper's (a sagging cable, moved a little).
+pub fn synthetic_samples(n: usize, seed: u64) -> Vec<Sample> {
+    let mut rng = crate::rng::Rng::new(seed);
+    (0..n)
+        .map(|_| {
+            let rot = |rng: &mut crate::rng::Rng| EulerXyz::new(rng.normal() * 0.3, rng.normal() * 0.3, rng.normal() * 0.3).to_matrix();
+            let t0 = Vector3::new(rng.normal() * 0.02, 0.4 + rng.normal() * 0.02, rng.normal() * 0.02);
+            let t1 = t0 + Vector3::new(rng.normal(), rng.normal(), rng.normal()) * 0.02;
+            let sag0 = 0.1 + rng.normal() * 0.01;
+            let sag1 = sag0 + rng.normal() * 0.02;
+            let state = |t: Vector3<f64>, sag: f64| {
+                std::array::from_fn(|i| {
+                    let s = i as f64 / 63.0;
+                    t * s + Vector3::new(0.0, 0.0, -sag * (std::f64::consts::PI * s).sin())
+                })
+            };
+            Sample { r_left_0: rot(&mut rng), r_right_0: rot(&mut rng), t_left_0: t0, state_0: state(t0, sag0), r_left_1: rot(&mut rng), r_right_1: rot(&mut rng), t_left_1: t1, state_1: state(t1, sag1) }
+        })
+        .collect()
+}
+
+/// Training throughput of a model (batch 128, Adam, L1) on synthetic data, split into
+/// forward, backward and optimiser time.
+pub fn train_throughput(kind: crate::model::ModelKind, steps: usize) -> anyhow::Result<String> {
+    use crate::features::Features;
+    use crate::model::{Model, ModelSpec, l1_loss};
+    use crate::train::adam::{Adam, AdamParams};
+    use candle_core::Device;
+    let samples = synthetic_samples(128 * 16, 1);
+    let f = Features::fit(kind.paper_representation(), &samples);
+    let table = f.table(&samples);
+    let model = Model::new(ModelSpec::paper(kind), f, 0, &Device::Cpu)?;
+    let mut opt = Adam::new(model.params.vars.iter().map(|(k, v)| (k.clone(), v.clone())).collect(), AdamParams::default());
+    let (mut tf, mut tb, mut to, mut tg) = (0.0, 0.0, 0.0, 0.0);
+    let start = Instant::now();
+    for s in 0..steps {
+        let idx: Vec<usize> = (0..128).map(|i| (s * 128 + i) % table.len).collect();
+        let t = Instant::now();
+        let b = table.batch(&idx, &Device::Cpu)?;
+        tg += t.elapsed().as_secs_f64();
+        let t = Instant::now();
+        let loss = l1_loss(&model.forward(&b)?, &b.target)?;
+        tf += t.elapsed().as_secs_f64();
+        let t = Instant::now();
+        let grads = loss.backward()?;
+        tb += t.elapsed().as_secs_f64();
+        let t = Instant::now();
+        opt.step(&grads)?;
+        to += t.elapsed().as_secs_f64();
+    }
+    let total = start.elapsed().as_secs_f64();
+    let per = |x: f64| 1e3 * x / steps as f64;
+    Ok(format!(
+        "train {}: {:.0} samples/s (batch 128, {} steps; per step: batch {:.2} ms, forward {:.2} ms, backward {:.2} ms, Adam {:.2} ms)\n",
+        kind.label(),
+        (steps * 128) as f64 / total,
+        steps,
+        per(tg),
+        per(tf),
+        per(tb),
+        per(to)
+    ))
+}

@@ -8,10 +8,14 @@
 pub mod bench;
 pub mod cli;
 pub mod dataset;
+pub mod eval;
+pub mod features;
 pub mod fsutil;
 pub mod geometry;
+pub mod model;
 pub mod progress;
 pub mod rng;
 pub mod robot;
 pub mod sim;
 pub mod stats;
+pub mod train;

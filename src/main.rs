@@ -34,6 +34,23 @@ enum Command {
     /// The UR3 arms: forward and inverse kinematics.
     #[command(subcommand)]
     Robot(RobotCmd),
+    /// Train a model on a dataset (resumes an interrupted run in the same folder).
+    Train(TrainCli),
+    /// Evaluate a checkpoint (or the no-motion baseline) on a split.
+    Eval(EvalCli),
+    /// Predict one sample with a checkpoint.
+    Predict {
+        #[arg(long)]
+        checkpoint: PathBuf,
+        #[arg(long)]
+        dataset: String,
+        #[arg(long, default_value = "test")]
+        split: dlo::dataset::Split,
+        #[arg(long)]
+        index: usize,
+        #[arg(long)]
+        json: bool,
+    },
     /// Metrics, for checking by hand.
     #[command(subcommand)]
     Metric(MetricCmd),
@@ -89,6 +106,73 @@ impl CableOverrides {
         ];
         pairs.into_iter().filter_map(|(k, v)| v.map(|v| (k.to_string(), v))).collect()
     }
+}
+
+#[derive(ClapArgs)]
+struct TrainCli {
+    /// Dataset folder or name under runs/datasets/.
+    #[arg(long)]
+    dataset: String,
+    #[arg(long)]
+    model: dlo::model::ModelKind,
+    /// Orientation representation (default: the paper's best for the model).
+    #[arg(long)]
+    rotation: Option<dlo::features::Rotation>,
+    /// Move representation: end-pose or difference.
+    #[arg(long = "move")]
+    move_: Option<dlo::features::Move>,
+    /// Cable representation: points or edges.
+    #[arg(long)]
+    cable: Option<dlo::features::Cable>,
+    /// Data augmentation: none or zero-motion.
+    #[arg(long, default_value = "none")]
+    augment: dlo::train::Augment,
+    #[arg(long, default_value_t = 100)]
+    epochs: usize,
+    /// Epochs without validation improvement before stopping.
+    #[arg(long, default_value_t = 10)]
+    patience: usize,
+    #[arg(long, default_value_t = 128)]
+    batch_size: usize,
+    #[arg(long, default_value_t = 5e-4)]
+    learning_rate: f64,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Train on this fraction of the training split (a seeded subset).
+    #[arg(long, default_value_t = 1.0)]
+    train_fraction: f64,
+    /// Stop after this many seconds (the current epoch finishes).
+    #[arg(long)]
+    time_limit: Option<f64>,
+    /// Start from a pretrained checkpoint (same model and representation).
+    #[arg(long)]
+    init_from: Option<PathBuf>,
+    /// Checkpoint folder (default runs/checkpoints/<dataset>-<model>-<representation>[-aug]-seed<N>).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    #[arg(long)]
+    quiet: bool,
+}
+
+#[derive(ClapArgs)]
+struct EvalCli {
+    #[arg(long, required_unless_present = "no_motion")]
+    checkpoint: Option<PathBuf>,
+    /// Evaluate the no-motion baseline (predicts that the cable does not move).
+    #[arg(long)]
+    no_motion: bool,
+    #[arg(long)]
+    dataset: String,
+    #[arg(long, default_value = "test")]
+    split: dlo::dataset::Split,
+    /// Test-time length scaling to a cable of this length [m] (from the checkpoint's).
+    #[arg(long)]
+    scale_to_length: Option<f64>,
+    /// Output folder (default <checkpoint>/eval/<dataset>-<split>).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    #[arg(long)]
+    json: bool,
 }
 
 #[derive(Subcommand)]
@@ -210,6 +294,13 @@ enum BenchCmd {
         #[arg(long, default_value_t = 30.0)]
         megabytes: f64,
     },
+    /// Training throughput (samples/s) of a model at batch 128.
+    Train {
+        #[arg(long, default_value = "mlp")]
+        model: dlo::model::ModelKind,
+        #[arg(long, default_value_t = 100)]
+        steps: usize,
+    },
     /// Equilibrium solves of the two-wire 50 cable from a warm start.
     Sim {
         #[arg(long, default_value_t = 200)]
@@ -241,9 +332,48 @@ fn run(args: Args) -> anyhow::Result<()> {
         Command::Robot(RobotCmd::Ik { arm, pose, dataset_frame, flange, seed, json }) => {
             cli::robot::ik(&g.rig()?, arm, &pose, dataset_frame, flange, seed.as_deref(), json)
         }
+        Command::Train(t) => cli::learn::train_cmd(
+            &g,
+            &cli::learn::TrainArgs {
+                dataset: t.dataset,
+                model: t.model,
+                rotation: t.rotation,
+                move_: t.move_,
+                cable: t.cable,
+                augment: t.augment,
+                epochs: t.epochs,
+                patience: t.patience,
+                batch_size: t.batch_size,
+                learning_rate: t.learning_rate,
+                seed: t.seed,
+                train_fraction: t.train_fraction,
+                time_limit_s: t.time_limit,
+                init_from: t.init_from,
+                out: t.out,
+                quiet: t.quiet,
+            },
+        ),
+        Command::Eval(e) => cli::learn::eval_cmd(
+            &g,
+            &cli::learn::EvalArgs {
+                checkpoint: e.checkpoint,
+                no_motion: e.no_motion,
+                dataset: e.dataset,
+                split: e.split,
+                scale_to_length: e.scale_to_length,
+                out: e.out,
+                json: e.json,
+            },
+        )
+        .map(|_| ()),
+        Command::Predict { checkpoint, dataset, split, index, json } => cli::learn::predict_cmd(&g, &checkpoint, &dataset, split, index, json),
         Command::Metric(MetricCmd::L3 { a, b }) => cli::metric_l3(&a, &b),
         Command::Bench(BenchCmd::Io { megabytes }) => {
             print!("{}", dlo::bench::dataset_io(megabytes)?);
+            Ok(())
+        }
+        Command::Bench(BenchCmd::Train { model, steps }) => {
+            print!("{}", dlo::bench::train_throughput(model, steps)?);
             Ok(())
         }
         Command::Bench(BenchCmd::Sim { solves }) => {

@@ -281,8 +281,21 @@ impl SequenceRun<'_> {
     }
 
     fn run(mut self, id: u64) -> Result<Sequence, String> {
-        let (cr, cl, q0) = self.centre().ok_or("no reachable start configuration found")?;
-        let mut cable = Cable::settle(&self.spec.cable, self.grip, cr, cl).map_err(|e| format!("settling the cable: {e}"))?;
+        // A start where the settling path crosses a singular configuration (a buckling point
+        // Newton cannot pass) is replaced by another random start.
+        let mut last_err = String::new();
+        let mut start = None;
+        for _ in 0..20 {
+            let (cr, cl, q0) = self.centre().ok_or("no reachable start configuration found")?;
+            match Cable::settle(&self.spec.cable, self.grip, cr, cl) {
+                Ok(c) => {
+                    start = Some((cr, cl, q0, c));
+                    break;
+                }
+                Err(e) => last_err = e.to_string(),
+            }
+        }
+        let (cr, cl, q0, mut cable) = start.ok_or_else(|| format!("settling the cable failed from 20 starts; the last: {last_err}"))?;
         let mut noise = Rng::stream(self.spec.seed ^ 0x5e45, id);
         let mut seq = Sequence { id, states: vec![], redrawn_moves: 0, failed_moves: 0, substeps: 0, newton_iterations: 0 };
         seq.states.push(self.record(&cable, &q0, &mut noise)?);

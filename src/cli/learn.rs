@@ -1,0 +1,159 @@
+//! `dlo train`, `dlo eval`, `dlo predict`.
+
+use std::path::PathBuf;
+
+use anyhow::{Context, Result, bail};
+
+use super::{Globals, progress_bar};
+use crate::dataset::{Dataset, Split, registry};
+use crate::eval::{EvalSummary, predict, results, summarize, write_outputs};
+use crate::features::{Cable, Move, Representation, Rotation};
+use crate::model::{ModelKind, ModelSpec};
+use crate::progress::Reporter;
+use crate::train::{Augment, TrainSpec, checkpoint, train};
+
+/// Options of `dlo train`.
+pub struct TrainArgs {
+    pub dataset: String,
+    pub model: ModelKind,
+    pub rotation: Option<Rotation>,
+    pub move_: Option<Move>,
+    pub cable: Option<Cable>,
+    pub augment: Augment,
+    pub epochs: usize,
+    pub patience: usize,
+    pub batch_size: usize,
+    pub learning_rate: f64,
+    pub seed: u64,
+    pub train_fraction: f64,
+    pub time_limit_s: Option<f64>,
+    pub init_from: Option<PathBuf>,
+    pub out: Option<PathBuf>,
+    pub quiet: bool,
+}
+
+/// The representation: the paper's best for the model, with any part overridden.
+pub fn representation(model: ModelKind, rotation: Option<Rotation>, move_: Option<Move>, cable: Option<Cable>) -> Representation {
+    let d = model.paper_representation();
+    Representation { rotation: rotation.unwrap_or(d.rotation), move_: move_.unwrap_or(d.move_), cable: cable.unwrap_or(d.cable) }
+}
+
+/// Default checkpoint folder name.
+pub fn run_name(dataset: &str, model: ModelKind, rep: &Representation, augment: Augment, seed: u64) -> String {
+    let ds = std::path::Path::new(dataset).file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| dataset.to_string());
+    let aug = if augment == Augment::ZeroMotion { "-aug" } else { "" };
+    format!("{ds}-{}-{}-{}-{}{aug}-seed{seed}", model.name(), rep.rotation, rep.move_, rep.cable)
+}
+
+pub fn train_cmd(g: &Globals, a: &TrainArgs) -> Result<()> {
+    if a.model == ModelKind::NoMotion {
+        bail!("the no-motion baseline has nothing to train; evaluate it with `dlo eval --model no-motion`");
+    }
+    let dir = registry::resolve(&a.dataset, &g.runs);
+    let rep = representation(a.model, a.rotation, a.move_, a.cable);
+    let mut spec = TrainSpec::paper(dir.clone(), ModelSpec::paper(a.model), rep, a.augment);
+    spec.epochs = a.epochs;
+    spec.patience = a.patience;
+    spec.batch_size = a.batch_size;
+    spec.optimizer.learning_rate = a.learning_rate;
+    spec.seed = a.seed;
+    spec.train_fraction = a.train_fraction;
+    spec.time_limit_s = a.time_limit_s;
+    spec.init_from = a.init_from.clone();
+    let out = a.out.clone().unwrap_or_else(|| g.runs.join("checkpoints").join(run_name(&dir.display().to_string(), a.model, &rep, a.augment, a.seed)));
+    let (reporter, rx) = Reporter::channel();
+    let drawer = progress_bar::spawn(rx, a.quiet);
+    let res = train(&spec, &out, &reporter);
+    drop(reporter);
+    let _ = drawer.join();
+    let o = res.with_context(|| format!("training into {}", out.display()))?;
+    println!(
+        "{}: {} epochs ({}), best epoch {} with val loss {:.5} and val median relative error {:.2} % (mean {:.2} %), {:.0} samples/s",
+        o.dir.display(),
+        o.epochs,
+        o.stopped,
+        o.best_epoch,
+        o.best.loss,
+        100.0 * o.best.median_rel,
+        100.0 * o.best.mean_rel,
+        o.samples_per_s
+    );
+    Ok(())
+}
+
+/// Options of `dlo eval`.
+pub struct EvalArgs {
+    pub checkpoint: Option<PathBuf>,
+    /// Evaluate the no-motion baseline instead of a checkpoint.
+    pub no_motion: bool,
+    pub dataset: String,
+    pub split: Split,
+    pub scale_to_length: Option<f64>,
+    pub out: Option<PathBuf>,
+    pub json: bool,
+}
+
+pub fn eval_cmd(g: &Globals, a: &EvalArgs) -> Result<EvalSummary> {
+    let dir = registry::resolve(&a.dataset, &g.runs);
+    let ds = Dataset::load(&dir)?;
+    let samples = ds.split(a.split);
+    let (model, train_length, ckpt_name) = match (&a.checkpoint, a.no_motion) {
+        (Some(c), false) => {
+            let (m, man) = checkpoint::load(c)?;
+            (m, man.dataset.length_m, c.display().to_string())
+        }
+        (None, true) => {
+            let rep = ModelKind::NoMotion.paper_representation();
+            let f = crate::features::Features::fit(rep, &samples[..samples.len().min(16)]);
+            (crate::model::Model::new(ModelSpec::NoMotion, f, 0, &candle_core::Device::Cpu)?, ds.cable_length(), "no-motion".into())
+        }
+        _ => bail!("give either --checkpoint C or --no-motion"),
+    };
+    let scale = a.scale_to_length.map(|l| train_length / l);
+    let preds = predict(&model, samples, scale)?;
+    let res = results(samples, &preds);
+    let (rel, l3_cm) = summarize(&res);
+    let summary = EvalSummary {
+        checkpoint: ckpt_name.clone(),
+        model: model.kind().label().into(),
+        representation: model.features.representation.to_string(),
+        dataset: ds.name(),
+        split: a.split,
+        samples: samples.len(),
+        scale,
+        rel,
+        l3_cm,
+    };
+    let out = a.out.clone().unwrap_or_else(|| {
+        let base = a.checkpoint.clone().unwrap_or_else(|| g.runs.join("no-motion"));
+        base.join("eval").join(format!("{}-{}{}", ds.name(), a.split, a.scale_to_length.map(|l| format!("-scaled-to-{l}")).unwrap_or_default()))
+    });
+    let files = write_outputs(&out, &summary, &res, samples, &preds)?;
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&summary)?);
+    } else {
+        print!("{}", summary.render());
+        println!("  written: {}", files.iter().map(|f| f.display().to_string()).collect::<Vec<_>>().join(", "));
+    }
+    Ok(summary)
+}
+
+pub fn predict_cmd(g: &Globals, checkpoint_dir: &PathBuf, dataset: &str, split: Split, index: usize, json: bool) -> Result<()> {
+    let ds = Dataset::load(&registry::resolve(dataset, &g.runs))?;
+    let samples = ds.split(split);
+    let s = samples.get(index).with_context(|| format!("--index {index}: the {split} split has {} samples", samples.len()))?;
+    let (model, _) = checkpoint::load(checkpoint_dir)?;
+    let p = model.predict_states(std::slice::from_ref(s), 1)?.remove(0);
+    let err = crate::geometry::l3(&s.state_1, &p);
+    let motion = crate::geometry::l3(&s.state_1, &s.state_0);
+    if json {
+        let pts: Vec<[f64; 3]> = p.iter().map(|v| [v.x, v.y, v.z]).collect();
+        println!("{}", serde_json::to_string_pretty(&serde_json::json!({ "index": index, "split": split, "prediction_m": pts, "l3_m": err, "relative_error": err / motion }))?);
+    } else {
+        println!("{} sample {index}: L3 {:.3} cm, relative error {:.2} % (the cable moved {:.3} cm)", split, 100.0 * err, 100.0 * err / motion, 100.0 * motion);
+        for (i, v) in p.iter().enumerate() {
+            println!("  {i:>2} {:>9.5} {:>9.5} {:>9.5}", v.x, v.y, v.z);
+        }
+    }
+    Ok(())
+}

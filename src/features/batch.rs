@@ -1,0 +1,180 @@
+//! Feature tables (a whole split turned into whitened numbers once) and batches (tensors).
+
+use candle_core::{Device, Tensor};
+use serde::{Deserialize, Serialize};
+
+use super::Representation;
+use crate::dataset::{N_POINTS, Sample};
+
+/// Per-feature mean and standard deviation of one input group.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Whitening {
+    pub mean: Vec<f32>,
+    pub std: Vec<f32>,
+}
+
+impl Whitening {
+    /// Statistics of the columns of a row-major table of `width` columns (std + 1e-8).
+    fn of(table: &[f64], width: usize) -> Whitening {
+        let n = (table.len() / width).max(1) as f64;
+        let mut mean = vec![0.0f64; width];
+        for row in table.chunks(width) {
+            row.iter().zip(mean.iter_mut()).for_each(|(x, m)| *m += x);
+        }
+        mean.iter_mut().for_each(|m| *m /= n);
+        let mut var = vec![0.0f64; width];
+        for row in table.chunks(width) {
+            row.iter().zip(&mean).zip(var.iter_mut()).for_each(|((x, m), v)| *v += (x - m) * (x - m));
+        }
+        Whitening {
+            mean: mean.iter().map(|m| *m as f32).collect(),
+            std: var.iter().map(|v| ((v / n).sqrt() + 1e-8) as f32).collect(),
+        }
+    }
+
+    fn apply(&self, table: &[f64]) -> Vec<f32> {
+        let w = self.mean.len();
+        table.iter().enumerate().map(|(i, x)| ((*x as f32) - self.mean[i % w]) / self.std[i % w]).collect()
+    }
+}
+
+/// Whitening statistics of the training split, stored with the model.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FeatureStats {
+    pub rot: Whitening,
+    pub trans: Whitening,
+    pub cable: Whitening,
+    pub edges: Whitening,
+}
+
+/// A representation with its whitening: turns samples into network inputs.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Features {
+    pub representation: Representation,
+    pub stats: FeatureStats,
+}
+
+/// Raw (not whitened) feature columns of a set of samples.
+struct Raw {
+    rot: Vec<f64>,
+    trans: Vec<f64>,
+    cable: Vec<f64>,
+    edges: Vec<f64>,
+    move_vec: Vec<f64>,
+    target: Vec<f64>,
+}
+
+fn raw(rep: &Representation, samples: &[Sample]) -> Raw {
+    let n = samples.len();
+    let mut r = Raw {
+        rot: Vec::with_capacity(n * rep.rot_features()),
+        trans: Vec::with_capacity(n * 6),
+        cable: Vec::with_capacity(n * 192),
+        edges: Vec::with_capacity(n * 189),
+        move_vec: Vec::with_capacity(n * rep.move_dim()),
+        target: Vec::with_capacity(n * 192),
+    };
+    for s in samples {
+        rep.rotations(s, &mut r.rot);
+        rep.translations(s, &mut r.trans);
+        rep.cable_of(&s.state_0, &mut r.cable);
+        for w in s.state_0.windows(2) {
+            r.edges.extend_from_slice((w[1] - w[0]).as_slice());
+        }
+        rep.move_vector(s, &mut r.move_vec);
+        for (a, b) in s.state_1.iter().zip(&s.state_0) {
+            r.target.extend_from_slice((a - b).as_slice());
+        }
+    }
+    r
+}
+
+/// A split as whitened `f32` columns, ready to be cut into batches.
+#[derive(Debug, Clone)]
+pub struct FeatureTable {
+    pub len: usize,
+    pub rot_width: usize,
+    pub move_width: usize,
+    pub rot: Vec<f32>,
+    pub trans: Vec<f32>,
+    pub cable: Vec<f32>,
+    pub edges: Vec<f32>,
+    pub move_vec: Vec<f32>,
+    pub target: Vec<f32>,
+}
+
+/// Network inputs of a batch. Shapes in the field comments; `B` = batch size.
+#[derive(Debug, Clone)]
+pub struct Batch {
+    /// `[B, 4 rot_dim]`: `R_l_0`, `R_r_0`, left move, right move (whitened).
+    pub rot: Tensor,
+    /// `[B, 6]`: `t_l_0`, move translation (whitened).
+    pub trans: Tensor,
+    /// `[B, 64, 3]`: the cable in the representation's form (whitened).
+    pub cable: Tensor,
+    /// `[B, 63, 3]`: the edges of the current state (whitened).
+    pub edges: Tensor,
+    /// `[B, 2 rot_dim + 3]`: the move vector (not whitened, zero for no move).
+    pub move_vec: Tensor,
+    /// `[B, 64, 3]`: the displacement `s_1 - s_0` [m].
+    pub target: Tensor,
+}
+
+impl Features {
+    /// Computes the whitening statistics from the training samples.
+    pub fn fit(representation: Representation, train: &[Sample]) -> Features {
+        let r = raw(&representation, train);
+        let stats = FeatureStats {
+            rot: Whitening::of(&r.rot, representation.rot_features()),
+            trans: Whitening::of(&r.trans, 6),
+            cable: Whitening::of(&r.cable, 3 * N_POINTS),
+            edges: Whitening::of(&r.edges, 3 * (N_POINTS - 1)),
+        };
+        Features { representation, stats }
+    }
+
+    /// Whitened feature table of samples.
+    pub fn table(&self, samples: &[Sample]) -> FeatureTable {
+        let r = raw(&self.representation, samples);
+        FeatureTable {
+            len: samples.len(),
+            rot_width: self.representation.rot_features(),
+            move_width: self.representation.move_dim(),
+            rot: self.stats.rot.apply(&r.rot),
+            trans: self.stats.trans.apply(&r.trans),
+            cable: self.stats.cable.apply(&r.cable),
+            edges: self.stats.edges.apply(&r.edges),
+            move_vec: r.move_vec.iter().map(|v| *v as f32).collect(),
+            target: r.target.iter().map(|v| *v as f32).collect(),
+        }
+    }
+
+    /// A batch of samples, straight from the samples.
+    pub fn batch(&self, samples: &[Sample], device: &Device) -> candle_core::Result<Batch> {
+        let t = self.table(samples);
+        t.batch(&(0..t.len).collect::<Vec<_>>(), device)
+    }
+}
+
+fn gather(src: &[f32], width: usize, idx: &[usize]) -> Vec<f32> {
+    let mut out = Vec::with_capacity(idx.len() * width);
+    for &i in idx {
+        out.extend_from_slice(&src[i * width..(i + 1) * width]);
+    }
+    out
+}
+
+impl FeatureTable {
+    /// The batch of rows `idx`.
+    pub fn batch(&self, idx: &[usize], device: &Device) -> candle_core::Result<Batch> {
+        let b = idx.len();
+        Ok(Batch {
+            rot: Tensor::from_vec(gather(&self.rot, self.rot_width, idx), (b, self.rot_width), device)?,
+            trans: Tensor::from_vec(gather(&self.trans, 6, idx), (b, 6), device)?,
+            cable: Tensor::from_vec(gather(&self.cable, 192, idx), (b, N_POINTS, 3), device)?,
+            edges: Tensor::from_vec(gather(&self.edges, 189, idx), (b, N_POINTS - 1, 3), device)?,
+            move_vec: Tensor::from_vec(gather(&self.move_vec, self.move_width, idx), (b, self.move_width), device)?,
+            target: Tensor::from_vec(gather(&self.target, 192, idx), (b, N_POINTS, 3), device)?,
+        })
+    }
+}

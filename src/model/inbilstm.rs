@@ -1,0 +1,105 @@
+//! IN-biLSTM (the paper's Fig. 2d: Yan et al.'s interaction network with a bidirectional
+//! LSTM, adapted): latent 128, tanh. Edges and reversed edges share a 4 x Dense(128) edge
+//! encoder. The left move (left orientations and the translations) and the right move (right
+//! orientations) each pass 2 x Dense(128). Relation tokens, one per point: [first reversed
+//! edge + right move, reversed edge k + edge k-1 for the inner points, last edge + left move],
+//! then 2 bidirectional LSTM layers (64 units each way, concatenated). Points pass a
+//! 4 x Dense(128) encoder; concatenated with the LSTM output they pass 3 x Dense(128) and
+//! Dense(3, tanh) per point.
+
+use candle_core::{Module, Result, Tensor};
+use serde::{Deserialize, Serialize};
+
+use super::layers::{Activation, Lstm, ParamStore, Stack};
+use crate::features::{Batch, Representation};
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct InBiLstmSpec {
+    #[serde(default = "latent")]
+    pub latent: usize,
+    /// Units per LSTM direction.
+    #[serde(default = "lstm_units")]
+    pub lstm_units: usize,
+    #[serde(default = "lstm_layers")]
+    pub lstm_layers: usize,
+}
+
+fn latent() -> usize {
+    128
+}
+fn lstm_units() -> usize {
+    64
+}
+fn lstm_layers() -> usize {
+    2
+}
+
+impl Default for InBiLstmSpec {
+    fn default() -> Self {
+        InBiLstmSpec { latent: latent(), lstm_units: lstm_units(), lstm_layers: lstm_layers() }
+    }
+}
+
+#[derive(Debug, Clone)]
+pub struct InBiLstm {
+    pub edge_encoder: Stack,
+    pub left_move: Stack,
+    pub right_move: Stack,
+    pub lstm: Vec<(Lstm, Lstm)>,
+    pub point_encoder: Stack,
+    pub head: Stack,
+    pub rot_dim: usize,
+}
+
+impl InBiLstm {
+    pub fn new(spec: &InBiLstmSpec, rep: &Representation, p: &mut ParamStore) -> Result<InBiLstm> {
+        let l = spec.latent;
+        let rd = rep.rot_dim();
+        let mut lstm = Vec::new();
+        let mut input = l;
+        for i in 0..spec.lstm_layers {
+            lstm.push((
+                Lstm::new(p, &format!("inbilstm.lstm.{i}.forward"), input, spec.lstm_units)?,
+                Lstm::new(p, &format!("inbilstm.lstm.{i}.backward"), input, spec.lstm_units)?,
+            ));
+            input = 2 * spec.lstm_units;
+        }
+        Ok(InBiLstm {
+            edge_encoder: Stack::new(p, "inbilstm.edge_encoder", &[3, l, l, l, l], Activation::Tanh, false)?,
+            left_move: Stack::new(p, "inbilstm.left_move", &[2 * rd + 6, l, l], Activation::Tanh, false)?,
+            right_move: Stack::new(p, "inbilstm.right_move", &[2 * rd, l, l], Activation::Tanh, false)?,
+            lstm,
+            point_encoder: Stack::new(p, "inbilstm.point_encoder", &[3, l, l, l, l], Activation::Tanh, false)?,
+            head: Stack::new(p, "inbilstm.head", &[input + l, l, l, l, 3], Activation::Tanh, false)?,
+            rot_dim: rd,
+        })
+    }
+
+    /// `-> [B, 64, 3]`.
+    pub fn forward(&self, b: &Batch) -> Result<Tensor> {
+        let rd = self.rot_dim;
+        let n_edges = b.edges.dim(1)?;
+        // Left: R_l_0, left move rotation, translations. Right: R_r_0, right move rotation.
+        let left_in = Tensor::cat(&[b.rot.narrow(1, 0, rd)?, b.rot.narrow(1, 2 * rd, rd)?, b.trans.clone()], 1)?;
+        let right_in = Tensor::cat(&[b.rot.narrow(1, rd, rd)?, b.rot.narrow(1, 3 * rd, rd)?], 1)?;
+        let left = self.left_move.forward(&left_in)?.unsqueeze(1)?;
+        let right = self.right_move.forward(&right_in)?.unsqueeze(1)?;
+        let e = self.edge_encoder.forward(&b.edges)?;
+        let r = self.edge_encoder.forward(&b.edges.neg()?)?;
+        let tokens = Tensor::cat(
+            &[
+                (r.narrow(1, 0, 1)? + right)?,
+                (r.narrow(1, 1, n_edges - 1)? + e.narrow(1, 0, n_edges - 1)?)?,
+                (e.narrow(1, n_edges - 1, 1)? + left)?,
+            ],
+            1,
+        )?;
+        let mut h = tokens;
+        for (fwd, bwd) in &self.lstm {
+            h = Tensor::cat(&[fwd.forward(&h, false)?, bwd.forward(&h, true)?], 2)?;
+        }
+        let pts = self.point_encoder.forward(&b.cable)?;
+        self.head.forward(&Tensor::cat(&[h, pts], 2)?)
+    }
+}

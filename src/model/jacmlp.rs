@@ -1,0 +1,77 @@
+//! JacMLP (the paper's Fig. 2c, after Yu et al. 2023): the MLP's embeddings of the current
+//! state only (`R_l_0`, `R_r_0`, `t_l_0`, the cable), whose head outputs a Jacobian
+//! `[64 x 3] x (3 + 2 rot_dim)`; the displacement is that Jacobian times the move vector
+//! (left rotation change, right rotation change, left translation change), so no move gives
+//! no displacement by construction.
+
+use candle_core::{Module, Result, Tensor};
+use serde::{Deserialize, Serialize};
+
+use super::layers::{Activation, Dense, ParamStore, Stack, tanh};
+use crate::features::{Batch, Representation};
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct JacMlpSpec {
+    #[serde(default = "default_hidden")]
+    pub hidden: usize,
+    #[serde(default = "default_layers")]
+    pub layers: usize,
+}
+
+fn default_hidden() -> usize {
+    256
+}
+
+fn default_layers() -> usize {
+    3
+}
+
+impl Default for JacMlpSpec {
+    fn default() -> Self {
+        JacMlpSpec { hidden: default_hidden(), layers: default_layers() }
+    }
+}
+
+#[derive(Debug, Clone)]
+pub struct JacMlp {
+    pub rot: Dense,
+    pub trans: Dense,
+    pub cable: Dense,
+    pub trunk: Stack,
+    pub head: Dense,
+    pub rot_dim: usize,
+    pub move_dim: usize,
+}
+
+impl JacMlp {
+    pub fn new(spec: &JacMlpSpec, rep: &Representation, p: &mut ParamStore) -> Result<JacMlp> {
+        let h = spec.hidden;
+        Ok(JacMlp {
+            rot: Dense::new(p, "jacmlp.rot_embed", 2 * rep.rot_dim(), h)?,
+            trans: Dense::new(p, "jacmlp.trans_embed", 3, h)?,
+            cable: Dense::new(p, "jacmlp.cable_embed", Representation::CABLE_FEATURES, h)?,
+            trunk: Stack::new(p, "jacmlp.trunk", &[vec![3 * h], vec![h; spec.layers]].concat(), Activation::Tanh, false)?,
+            head: Dense::new(p, "jacmlp.head", h, Representation::CABLE_FEATURES * rep.move_dim())?,
+            rot_dim: rep.rot_dim(),
+            move_dim: rep.move_dim(),
+        })
+    }
+
+    /// The Jacobian `[B, 192, move_dim]`.
+    pub fn jacobian(&self, b: &Batch) -> Result<Tensor> {
+        let (n, _, _) = b.cable.dims3()?;
+        let r = tanh(&self.rot.forward(&b.rot.narrow(1, 0, 2 * self.rot_dim)?)?)?;
+        let t = tanh(&self.trans.forward(&b.trans.narrow(1, 0, 3)?)?)?;
+        let c = tanh(&self.cable.forward(&b.cable.reshape((n, 192))?)?)?;
+        let h = self.trunk.forward(&Tensor::cat(&[r, t, c], 1)?)?;
+        self.head.forward(&h)?.reshape((n, 192, self.move_dim))
+    }
+
+    /// `-> [B, 64, 3]`.
+    pub fn forward(&self, b: &Batch) -> Result<Tensor> {
+        let n = b.move_vec.dim(0)?;
+        let j = self.jacobian(b)?;
+        j.matmul(&b.move_vec.unsqueeze(2)?)?.reshape((n, 64, 3))
+    }
+}

@@ -1,0 +1,350 @@
+//! Training (the paper's section V): Adam at 5e-4, batch 128, the L1 loss, shuffling by seed,
+//! validation every epoch, early stopping with patience, the best checkpoint kept, progress
+//! reported as events, and resumable from the last finished epoch.
+
+pub mod adam;
+pub mod checkpoint;
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use candle_core::Device;
+use serde::{Deserialize, Serialize};
+
+use crate::dataset::{Dataset, Sample};
+use crate::features::{Features, Representation, zero_motion};
+use crate::geometry::l3_ratio;
+use crate::model::{Model, ModelSpec, l1_loss};
+use crate::progress::{EpochReport, Event, Reporter};
+use crate::rng::Rng;
+use adam::{Adam, AdamParams};
+use checkpoint::{CheckpointError, DatasetRef, Manifest, ValMetrics};
+
+/// Data augmentation.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Augment {
+    None,
+    ZeroMotion,
+}
+
+impl std::str::FromStr for Augment {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "none" => Ok(Augment::None),
+            "zero-motion" => Ok(Augment::ZeroMotion),
+            _ => Err(format!("unknown augmentation {s:?} (none, zero-motion)")),
+        }
+    }
+}
+
+impl std::fmt::Display for Augment {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Augment::None => "none",
+            Augment::ZeroMotion => "zero-motion",
+        })
+    }
+}
+
+/// Everything that determines a training run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrainSpec {
+    /// Dataset folder.
+    pub dataset: PathBuf,
+    pub model: ModelSpec,
+    pub representation: Representation,
+    pub augment: Augment,
+    pub epochs: usize,
+    pub batch_size: usize,
+    pub optimizer: AdamParams,
+    /// Epochs without validation improvement before stopping.
+    pub patience: usize,
+    pub seed: u64,
+    /// Use this fraction of the training split (a subset drawn by `subset_seed`).
+    pub train_fraction: f64,
+    pub subset_seed: u64,
+    /// Stop after this many seconds of training (the current epoch finishes).
+    pub time_limit_s: Option<f64>,
+    /// Start from this checkpoint's weights (and its whitening) instead of at random.
+    pub init_from: Option<PathBuf>,
+}
+
+impl TrainSpec {
+    /// The paper's settings for a model on a dataset.
+    pub fn paper(dataset: PathBuf, model: ModelSpec, representation: Representation, augment: Augment) -> TrainSpec {
+        TrainSpec {
+            dataset,
+            model,
+            representation,
+            augment,
+            epochs: 100,
+            batch_size: 128,
+            optimizer: AdamParams::default(),
+            patience: 10,
+            seed: 0,
+            train_fraction: 1.0,
+            subset_seed: 0,
+            time_limit_s: None,
+            init_from: None,
+        }
+    }
+}
+
+/// Errors of training.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum TrainError {
+    #[error(transparent)]
+    Dataset(#[from] crate::dataset::DatasetError),
+    #[error(transparent)]
+    Checkpoint(#[from] CheckpointError),
+    #[error("tensor error: {0}")]
+    Tensor(#[from] candle_core::Error),
+    #[error("{}: {source}", path.display())]
+    Io { path: PathBuf, source: std::io::Error },
+    #[error("{}: a run with other settings is there ({message}); use another --out or remove it", path.display())]
+    OtherRun { path: PathBuf, message: String },
+    #[error("{0}")]
+    Invalid(String),
+}
+
+/// The state saved after every epoch so that a killed run continues.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+struct ResumeState {
+    spec: TrainSpec,
+    epoch: usize,
+    best: Option<(usize, ValMetrics)>,
+    since_best: usize,
+    trained_s: f64,
+    history: Vec<EpochReport>,
+}
+
+/// What a training run ended with.
+#[derive(Debug, Clone)]
+pub struct TrainOutcome {
+    pub dir: PathBuf,
+    pub epochs: usize,
+    pub best_epoch: usize,
+    pub best: ValMetrics,
+    pub history: Vec<EpochReport>,
+    pub stopped: &'static str,
+    pub samples_per_s: f64,
+}
+
+const RESUME: &str = "resume";
+
+/// The training samples after subset and augmentation.
+pub fn training_samples(spec: &TrainSpec, train: &[Sample]) -> Vec<Sample> {
+    let mut idx: Vec<usize> = (0..train.len()).collect();
+    if spec.train_fraction < 1.0 {
+        Rng::stream(spec.subset_seed, 0x5b5e7).shuffle(&mut idx);
+        let n = ((train.len() as f64 * spec.train_fraction).round() as usize).max(1);
+        idx.truncate(n);
+        idx.sort_unstable();
+    }
+    let mut out: Vec<Sample> = idx.iter().map(|&i| train[i].clone()).collect();
+    if spec.augment == Augment::ZeroMotion {
+        let extra: Vec<Sample> = out.iter().map(zero_motion).collect();
+        out.extend(extra);
+    }
+    out
+}
+
+/// Loss and relative errors of a model on samples.
+pub fn validate(model: &Model, samples: &[Sample], batch: usize) -> Result<ValMetrics, TrainError> {
+    let table = model.features.table(samples);
+    let mut loss_sum = 0.0;
+    let mut rel = Vec::with_capacity(samples.len());
+    for start in (0..samples.len()).step_by(batch.max(1)) {
+        let idx: Vec<usize> = (start..(start + batch).min(samples.len())).collect();
+        let b = table.batch(&idx, &Device::Cpu)?;
+        let pred = model.forward(&b)?;
+        loss_sum += l1_loss(&pred, &b.target)?.to_scalar::<f32>()? as f64 * idx.len() as f64;
+        let d = pred.flatten_all()?.to_vec1::<f32>()?;
+        for (k, &i) in idx.iter().enumerate() {
+            let s = &samples[i];
+            let p: Vec<nalgebra::Vector3<f64>> = (0..64)
+                .map(|j| s.state_0[j] + nalgebra::Vector3::new(d[k * 192 + 3 * j] as f64, d[k * 192 + 3 * j + 1] as f64, d[k * 192 + 3 * j + 2] as f64))
+                .collect();
+            rel.push(l3_ratio(&s.state_1, &p, &s.state_0));
+        }
+    }
+    Ok(ValMetrics {
+        loss: loss_sum / samples.len().max(1) as f64,
+        median_rel: crate::stats::median(&rel),
+        mean_rel: crate::stats::mean(&rel),
+    })
+}
+
+fn dataset_ref(ds: &Dataset) -> DatasetRef {
+    DatasetRef {
+        path: ds.dir.display().to_string(),
+        name: ds.name(),
+        cable: ds.meta.as_ref().map(|m| m.cable.clone()),
+        length_m: ds.cable_length(),
+    }
+}
+
+fn read_resume(dir: &Path) -> Option<ResumeState> {
+    let text = std::fs::read_to_string(dir.join(RESUME).join("state.json")).ok()?;
+    serde_json::from_str(&text).ok()
+}
+
+/// Trains a model into the checkpoint folder `out`; a run already there with the same spec
+/// is resumed from its last finished epoch.
+pub fn train(spec: &TrainSpec, out: &Path, reporter: &Reporter) -> Result<TrainOutcome, TrainError> {
+    if !(spec.train_fraction > 0.0 && spec.train_fraction <= 1.0) {
+        return Err(TrainError::Invalid(format!("train fraction {} must be in (0, 1]", spec.train_fraction)));
+    }
+    if spec.batch_size == 0 {
+        return Err(TrainError::Invalid("batch size must be positive".into()));
+    }
+    let ds = Dataset::load(&spec.dataset)?;
+    let train_samples = training_samples(spec, &ds.train);
+    // A pretrained start keeps the pretrained model's whitening: its weights expect it.
+    let model = match &spec.init_from {
+        Some(dir) => checkpoint::load_expecting(dir, &spec.model, &spec.representation)?.0,
+        None => {
+            let features = Features::fit(spec.representation, &train_samples);
+            Model::new(spec.model.clone(), features, spec.seed, &Device::Cpu)?
+        }
+    };
+    let mut opt = Adam::new(model.params.vars.iter().map(|(k, v)| (k.clone(), v.clone())).collect(), spec.optimizer);
+    let mut state = ResumeState { spec: spec.clone(), epoch: 0, best: None, since_best: 0, trained_s: 0.0, history: vec![] };
+    let resume_dir = out.join(RESUME);
+    if let Some(prev) = read_resume(out) {
+        if prev.spec != *spec {
+            return Err(TrainError::OtherRun { path: out.to_path_buf(), message: "its train spec differs".into() });
+        }
+        let weights = checkpoint::read_tensors(&resume_dir.join("model.safetensors"), None)?;
+        model.params.load(&weights).map_err(|m| TrainError::Invalid(format!("{}: {m}", resume_dir.display())))?;
+        let ost = checkpoint::read_tensors(&resume_dir.join("optimizer.safetensors"), None)?;
+        opt.load_state(&ost).map_err(|m| TrainError::Invalid(format!("{}: {m}", resume_dir.display())))?;
+        reporter.log(format!("resuming {} after epoch {}", out.display(), prev.epoch));
+        state = prev;
+    } else if out.join(checkpoint::MANIFEST).exists() {
+        return Err(TrainError::OtherRun { path: out.to_path_buf(), message: "a finished checkpoint without resume state".into() });
+    }
+    std::fs::create_dir_all(out).map_err(|source| TrainError::Io { path: out.to_path_buf(), source })?;
+    let spec_path = out.join("train.json");
+    crate::fsutil::write_atomic_bytes(&spec_path, serde_json::to_string_pretty(spec).unwrap_or_default().as_bytes())
+        .map_err(|source| TrainError::Io { path: spec_path.clone(), source })?;
+
+    let table = model.features.table(&train_samples);
+    let n = train_samples.len();
+    let started = Instant::now();
+    let t_offset = state.trained_s;
+    let mut stopped = "epochs";
+    let mut samples_seen = 0usize;
+    reporter.stage(format!("training {} on {}", spec.model.kind().label(), ds.name()), spec.epochs as u64);
+    while state.epoch < spec.epochs {
+        if reporter.is_cancelled() {
+            stopped = "cancelled";
+            break;
+        }
+        if let Some(limit) = spec.time_limit_s {
+            if t_offset + started.elapsed().as_secs_f64() >= limit {
+                stopped = "time limit";
+                break;
+            }
+        }
+        if state.since_best >= spec.patience && state.best.is_some() {
+            stopped = "early stopping";
+            break;
+        }
+        let epoch = state.epoch + 1;
+        let t_epoch = Instant::now();
+        let mut idx: Vec<usize> = (0..n).collect();
+        Rng::stream(spec.seed, epoch as u64).shuffle(&mut idx);
+        let mut loss_sum = 0.0;
+        for chunk in idx.chunks(spec.batch_size) {
+            if reporter.is_cancelled() {
+                break;
+            }
+            let b = table.batch(chunk, &Device::Cpu)?;
+            let loss = l1_loss(&model.forward(&b)?, &b.target)?;
+            let grads = loss.backward()?;
+            opt.step(&grads)?;
+            loss_sum += loss.to_scalar::<f32>()? as f64 * chunk.len() as f64;
+        }
+        if reporter.is_cancelled() {
+            stopped = "cancelled";
+            break;
+        }
+        let train_s = t_epoch.elapsed().as_secs_f64();
+        samples_seen += n;
+        let val = validate(&model, &ds.val, 512)?;
+        state.epoch = epoch;
+        let improved = state.best.is_none_or(|(_, b)| val.loss < b.loss);
+        if improved {
+            state.best = Some((epoch, val));
+            state.since_best = 0;
+            let manifest = Manifest {
+                format: checkpoint::FORMAT.into(),
+                crate_version: env!("CARGO_PKG_VERSION").into(),
+                model: spec.model.clone(),
+                representation: spec.representation,
+                features: model.features.clone(),
+                dataset: dataset_ref(&ds),
+                augment: spec.augment,
+                epoch,
+                seed: spec.seed,
+                val: Some(val),
+                train: serde_json::to_value(spec).unwrap_or_default(),
+                weights: checkpoint::WeightsRef { file: checkpoint::WEIGHTS.into(), bytes: 0, fnv64: String::new(), parameters: 0 },
+            };
+            checkpoint::save(out, &model, manifest)?;
+        } else {
+            state.since_best += 1;
+        }
+        let elapsed = t_offset + started.elapsed().as_secs_f64();
+        state.trained_s = elapsed;
+        let per_epoch = elapsed / epoch as f64;
+        let report = EpochReport {
+            epoch,
+            epochs: spec.epochs,
+            step: opt.steps(),
+            train_loss: loss_sum / n as f64,
+            val_loss: val.loss,
+            val_median_rel: val.median_rel,
+            samples_per_s: n as f64 / train_s,
+            eta_s: per_epoch * (spec.epochs - epoch) as f64,
+        };
+        state.history.push(report.clone());
+        // Resume state: weights and moments first, then the state that points at them.
+        let weights: std::collections::HashMap<_, _> = model.params.tensors().into_iter().collect();
+        checkpoint::write_tensors(&resume_dir.join("model.safetensors"), &weights)?;
+        checkpoint::write_tensors(&resume_dir.join("optimizer.safetensors"), &opt.state()?)?;
+        let sp = resume_dir.join("state.json");
+        crate::fsutil::write_atomic_bytes(&sp, serde_json::to_string(&state).unwrap_or_default().as_bytes())
+            .map_err(|source| TrainError::Io { path: sp.clone(), source })?;
+        reporter.emit(Event::Epoch(report));
+        reporter.progress(epoch as u64, spec.epochs as u64);
+    }
+    if state.since_best >= spec.patience && stopped == "epochs" && state.epoch < spec.epochs {
+        stopped = "early stopping";
+    }
+    let (best_epoch, best) = state.best.ok_or_else(|| TrainError::Invalid("stopped before the first epoch finished".into()))?;
+    let secs = started.elapsed().as_secs_f64();
+    reporter.emit(Event::Finished {
+        summary: format!(
+            "{}: best epoch {best_epoch} of {}, val loss {:.5}, val median relative error {:.2} % ({stopped})",
+            out.display(),
+            state.epoch,
+            best.loss,
+            100.0 * best.median_rel
+        ),
+    });
+    Ok(TrainOutcome {
+        dir: out.to_path_buf(),
+        epochs: state.epoch,
+        best_epoch,
+        best,
+        history: state.history,
+        stopped,
+        samples_per_s: if secs > 0.0 { samples_seen as f64 / secs } else { 0.0 },
+    })
+}
