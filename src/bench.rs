@@ -142,45 +142,98 @@ pub fn synthetic_samples(n: usize, seed: u64) -> Vec<Sample> {
         .collect()
 }
 
-/// Training throughput of a model (batch 128, Adam, L1) on synthetic data, split into
-/// forward, backward and optimiser time.
-pub fn train_throughput(kind: crate::model::ModelKind, steps: usize) -> anyhow::Result<String> {
+/// Training throughput of a model (batch 128, Adam, L1, the batch split over `threads`) on
+/// synthetic data, with the time split into gradient and optimiser.
+pub fn train_throughput(kind: crate::model::ModelKind, steps: usize, threads: usize) -> anyhow::Result<String> {
     use crate::features::Features;
-    use crate::model::{Model, ModelSpec, l1_loss};
+    use crate::model::fast::{FastModel, Inputs};
+    use crate::model::{Model, ModelSpec};
     use crate::train::adam::{Adam, AdamParams};
     use candle_core::Device;
     let samples = synthetic_samples(128 * 16, 1);
     let f = Features::fit(kind.paper_representation(), &samples);
     let table = f.table(&samples);
     let model = Model::new(ModelSpec::paper(kind), f, 0, &Device::Cpu)?;
-    let mut opt = Adam::new(model.params.vars.iter().map(|(k, v)| (k.clone(), v.clone())).collect(), AdamParams::default());
-    let (mut tf, mut tb, mut to, mut tg) = (0.0, 0.0, 0.0, 0.0);
+    let mut fast = FastModel::of(&model).map_err(anyhow::Error::msg)?;
+    let mut opt = Adam::new(&fast.params, AdamParams::default());
+    let mut grads = Vec::new();
+    let (mut tg, mut to) = (0.0, 0.0);
     let start = Instant::now();
     for s in 0..steps {
         let idx: Vec<usize> = (0..128).map(|i| (s * 128 + i) % table.len).collect();
+        let x = Inputs::gather(&table, &idx);
         let t = Instant::now();
-        let b = table.batch(&idx, &Device::Cpu)?;
+        let (_, parts) = fast.loss_and_grad(&x, threads, &mut grads);
         tg += t.elapsed().as_secs_f64();
         let t = Instant::now();
-        let loss = l1_loss(&model.forward(&b)?, &b.target)?;
-        tf += t.elapsed().as_secs_f64();
-        let t = Instant::now();
-        let grads = loss.backward()?;
-        tb += t.elapsed().as_secs_f64();
-        let t = Instant::now();
-        opt.step(&grads)?;
+        opt.step_sum(&mut fast.params, &mut grads[..parts]);
         to += t.elapsed().as_secs_f64();
     }
     let total = start.elapsed().as_secs_f64();
     let per = |x: f64| 1e3 * x / steps as f64;
     Ok(format!(
-        "train {}: {:.0} samples/s (batch 128, {} steps; per step: batch {:.2} ms, forward {:.2} ms, backward {:.2} ms, Adam {:.2} ms)\n",
+        "train {}: {:.0} samples/s (batch 128, {threads} threads, {steps} steps; per step: forward+backward {:.2} ms, Adam {:.2} ms)\n",
         kind.label(),
         (steps * 128) as f64 / total,
-        steps,
         per(tg),
-        per(tf),
-        per(tb),
         per(to)
     ))
+}
+
+/// Inference time per call of each model at batch 1, 16, 128 and 512 on the fast path
+/// (median of many calls after warm-up), next to the candle reference path and the
+/// targets of the learning issue.
+pub fn inference(kinds: &[crate::model::ModelKind], threads: usize) -> anyhow::Result<String> {
+    use crate::features::Features;
+    use crate::model::fast::{FastModel, Inputs};
+    use crate::model::{Model, ModelKind, ModelSpec};
+    use candle_core::Device;
+    use std::fmt::Write;
+    let samples = synthetic_samples(512, 3);
+    let mut out = String::new();
+    let _ = writeln!(out, "inference [ms per call], fast path ({threads} threads for batches >= 16) vs the candle reference");
+    let _ = writeln!(out, "{:<12} {:>6} {:>10} {:>10} {:>8}   {}", "model", "batch", "fast", "candle", "ratio", "target (batch 1 / batch 512)");
+    for &kind in kinds {
+        let f = Features::fit(kind.paper_representation(), &samples);
+        let model = Model::new(ModelSpec::paper(kind), f.clone(), 0, &Device::Cpu)?;
+        let fast = FastModel::of(&model).map_err(anyhow::Error::msg)?;
+        let table = f.table(&samples);
+        let target = match kind {
+            ModelKind::Mlp => "0.040 / 6",
+            ModelKind::Jacmlp => "0.080 / 14",
+            ModelKind::Transformer => "0.8 / 1200",
+            ModelKind::Inbilstm => "0.8 / 480",
+            ModelKind::NoMotion => "-",
+        };
+        for batch in [1usize, 16, 128, 512] {
+            let idx: Vec<usize> = (0..batch).collect();
+            let x = Inputs::gather(&table, &idx);
+            let reps = match (kind, batch) {
+                (ModelKind::Transformer | ModelKind::Inbilstm, b) if b >= 128 => 3,
+                (ModelKind::Transformer | ModelKind::Inbilstm, _) => 20,
+                (_, b) if b >= 128 => 30,
+                _ => 300,
+            };
+            let t = if batch >= 16 { threads } else { 1 };
+            let fast_s = median_time(2, reps, || {
+                std::hint::black_box(fast.forward_parallel(&x, t));
+            });
+            let b = table.batch(&idx, &Device::Cpu)?;
+            let candle_reps = (reps / 3).max(2);
+            let candle_s = median_time(1, candle_reps, || {
+                std::hint::black_box(model.forward(&b).ok());
+            });
+            let _ = writeln!(
+                out,
+                "{:<12} {:>6} {:>10.4} {:>10.4} {:>7.1}x   {}",
+                kind.label(),
+                batch,
+                fast_s * 1e3,
+                candle_s * 1e3,
+                candle_s / fast_s,
+                if batch == 1 || batch == 512 { target } else { "" }
+            );
+        }
+    }
+    Ok(out)
 }

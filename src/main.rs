@@ -300,6 +300,16 @@ enum BenchCmd {
         model: dlo::model::ModelKind,
         #[arg(long, default_value_t = 100)]
         steps: usize,
+        #[arg(long, default_value_t = 2)]
+        threads: usize,
+    },
+    /// Inference time per call of each model at batch 1, 16, 128, 512.
+    Infer {
+        /// One model (default: all four).
+        #[arg(long)]
+        model: Option<dlo::model::ModelKind>,
+        #[arg(long, default_value_t = 2)]
+        threads: usize,
     },
     /// Equilibrium solves of the two-wire 50 cable from a warm start.
     Sim {
@@ -372,8 +382,13 @@ fn run(args: Args) -> anyhow::Result<()> {
             print!("{}", dlo::bench::dataset_io(megabytes)?);
             Ok(())
         }
-        Command::Bench(BenchCmd::Train { model, steps }) => {
-            print!("{}", dlo::bench::train_throughput(model, steps)?);
+        Command::Bench(BenchCmd::Train { model, steps, threads }) => {
+            print!("{}", dlo::bench::train_throughput(model, steps, threads)?);
+            Ok(())
+        }
+        Command::Bench(BenchCmd::Infer { model, threads }) => {
+            let kinds = model.map(|m| vec![m]).unwrap_or_else(|| dlo::model::ModelKind::LEARNED.to_vec());
+            print!("{}", dlo::bench::inference(&kinds, threads)?);
             Ok(())
         }
         Command::Bench(BenchCmd::Sim { solves }) => {

@@ -9,6 +9,10 @@ use crate::progress::Event;
 
 /// Draws events from `rx` until the sender is dropped. Returns the drawing thread.
 pub fn spawn(rx: Receiver<Event>, quiet: bool) -> JoinHandle<()> {
+    use std::io::IsTerminal;
+    if !quiet && !std::io::stderr().is_terminal() {
+        return spawn_plain(rx);
+    }
     std::thread::spawn(move || {
         let target = || if quiet { ProgressDrawTarget::hidden() } else { ProgressDrawTarget::stderr() };
         let style = ProgressStyle::with_template("{msg:<28} [{bar:30}] {pos}/{len} ({elapsed}, eta {eta})")
@@ -33,10 +37,7 @@ pub fn spawn(rx: Receiver<Event>, quiet: bool) -> JoinHandle<()> {
                     }
                 }
                 Event::Epoch(r) => {
-                    let line = format!(
-                        "epoch {:>3}/{}  train {:.5}  val {:.5}  val median rel {:.2} %  {:.0} samples/s  eta {:.0} s",
-                        r.epoch, r.epochs, r.train_loss, r.val_loss, 100.0 * r.val_median_rel, r.samples_per_s, r.eta_s
-                    );
+                    let line = epoch_line(&r);
                     match &bar {
                         Some(b) => b.println(line),
                         None if !quiet => eprintln!("{line}"),
@@ -60,6 +61,28 @@ pub fn spawn(rx: Receiver<Event>, quiet: bool) -> JoinHandle<()> {
         }
         if let Some(b) = bar.take() {
             b.finish();
+        }
+    })
+}
+
+fn epoch_line(r: &crate::progress::EpochReport) -> String {
+    format!(
+        "epoch {:>3}/{}  train {:.5}  val {:.5}  val median rel {:.2} %  {:.0} samples/s  eta {:.0} s",
+        r.epoch, r.epochs, r.train_loss, r.val_loss, 100.0 * r.val_median_rel, r.samples_per_s, r.eta_s
+    )
+}
+
+/// Without a terminal (logs, pipes): one line per stage, epoch and log line, no bars.
+fn spawn_plain(rx: Receiver<Event>) -> JoinHandle<()> {
+    std::thread::spawn(move || {
+        for ev in rx {
+            match ev {
+                Event::Stage { label, total } => eprintln!("{label} ({total})"),
+                Event::Progress { .. } => {}
+                Event::Epoch(r) => eprintln!("{}", epoch_line(&r)),
+                Event::Log { line } => eprintln!("{line}"),
+                Event::Finished { summary } => eprintln!("{summary}"),
+            }
         }
     })
 }

@@ -252,7 +252,7 @@ mod tests {
                 let mut id = Vec::new();
                 r.encode_rotation(&Matrix3::identity(), &mut id);
                 let d = r.rot_dim();
-                assert_eq!(&rot[2 * d..3 * d], &id[..]);
+                assert!(rot[2 * d..3 * d].iter().zip(&id).all(|(a, b)| (a - b).abs() < 1e-12), "{r}");
             }
         }
         assert_eq!(Representation::all().len(), 12);

@@ -71,7 +71,7 @@ impl InBiLstm {
             right_move: Stack::new(p, "inbilstm.right_move", &[2 * rd, l, l], Activation::Tanh, false)?,
             lstm,
             point_encoder: Stack::new(p, "inbilstm.point_encoder", &[3, l, l, l, l], Activation::Tanh, false)?,
-            head: Stack::new(p, "inbilstm.head", &[input + l, l, l, l, 3], Activation::Tanh, false)?,
+            head: Stack::with_output(p, "inbilstm.head", &[input + l, l, l, l, 3], Activation::Tanh, false)?,
             rot_dim: rd,
         })
     }

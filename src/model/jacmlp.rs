@@ -52,7 +52,7 @@ impl JacMlp {
             trans: Dense::new(p, "jacmlp.trans_embed", 3, h)?,
             cable: Dense::new(p, "jacmlp.cable_embed", Representation::CABLE_FEATURES, h)?,
             trunk: Stack::new(p, "jacmlp.trunk", &[vec![3 * h], vec![h; spec.layers]].concat(), Activation::Tanh, false)?,
-            head: Dense::new(p, "jacmlp.head", h, Representation::CABLE_FEATURES * rep.move_dim())?,
+            head: Dense::output(p, "jacmlp.head", h, Representation::CABLE_FEATURES * rep.move_dim())?,
             rot_dim: rep.rot_dim(),
             move_dim: rep.move_dim(),
         })

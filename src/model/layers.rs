@@ -26,6 +26,8 @@ pub struct ParamStore {
 #[derive(Debug, Clone, Copy)]
 pub enum Init {
     Glorot,
+    /// Glorot uniform scaled by a factor (output layers: see [`Dense::output`]).
+    GlorotScaled(f64),
     Zeros,
     Ones,
     Orthogonal,
@@ -54,9 +56,10 @@ impl ParamStore {
             Init::Zeros => vec![0.0; n],
             Init::Ones => vec![1.0; n],
             Init::Constant(c) => vec![c; n],
-            Init::Glorot => {
+            Init::Glorot | Init::GlorotScaled(_) => {
                 let (fan_in, fan_out) = if shape.len() >= 2 { (shape[0], shape[shape.len() - 1]) } else { (n, n) };
-                let limit = (6.0 / (fan_in + fan_out) as f64).sqrt();
+                let k = if let Init::GlorotScaled(k) = init { k } else { 1.0 };
+                let limit = k * (6.0 / (fan_in + fan_out) as f64).sqrt();
                 (0..n).map(|_| rng.range(-limit, limit) as f32).collect()
             }
             Init::Orthogonal => orthogonal(shape[0], n / shape[0], &mut rng),
@@ -121,6 +124,9 @@ fn orthogonal(rows: usize, cols: usize, rng: &mut Rng) -> Vec<f32> {
     out
 }
 
+/// Scale of the output layers' initial weights relative to Glorot.
+pub const OUTPUT_INIT_SCALE: f64 = 0.01;
+
 /// `y = x W + b` over the last axis.
 #[derive(Debug, Clone)]
 pub struct Dense {
@@ -132,6 +138,17 @@ impl Dense {
     pub fn new(p: &mut ParamStore, name: &str, fan_in: usize, fan_out: usize) -> Result<Dense> {
         Ok(Dense {
             kernel: p.get(&format!("{name}.kernel"), &[fan_in, fan_out], Init::Glorot)?,
+            bias: p.get(&format!("{name}.bias"), &[fan_out], Init::Zeros)?,
+        })
+    }
+
+    /// An output layer: Glorot at 1/100 scale, so that a fresh network predicts almost no
+    /// motion. (With Keras' plain Glorot a fresh network predicts displacements of about a
+    /// metre, two orders of magnitude above the data, and spends its first hundreds of steps
+    /// shrinking them; measured in `tests/model_training.rs`.)
+    pub fn output(p: &mut ParamStore, name: &str, fan_in: usize, fan_out: usize) -> Result<Dense> {
+        Ok(Dense {
+            kernel: p.get(&format!("{name}.kernel"), &[fan_in, fan_out], Init::GlorotScaled(OUTPUT_INIT_SCALE))?,
             bias: p.get(&format!("{name}.bias"), &[fan_out], Init::Zeros)?,
         })
     }
@@ -189,6 +206,17 @@ impl Stack {
         let layers = sizes.windows(2).enumerate().map(|(i, w)| Dense::new(p, &format!("{name}.{i}"), w[0], w[1])).collect::<Result<_>>()?;
         Ok(Stack { layers, act, linear_last })
     }
+
+    /// A stack whose last layer is an output layer ([`Dense::output`]).
+    pub fn with_output(p: &mut ParamStore, name: &str, sizes: &[usize], act: Activation, linear_last: bool) -> Result<Stack> {
+        let n = sizes.len() - 1;
+        let layers = sizes
+            .windows(2)
+            .enumerate()
+            .map(|(i, w)| if i + 1 == n { Dense::output(p, &format!("{name}.{i}"), w[0], w[1]) } else { Dense::new(p, &format!("{name}.{i}"), w[0], w[1]) })
+            .collect::<Result<_>>()?;
+        Ok(Stack { layers, act, linear_last })
+    }
 }
 
 impl Module for Stack {
@@ -232,11 +260,13 @@ impl Module for LayerNorm {
 }
 
 /// Multi-head attention with separate query, key, value and output projections (candle 0.11
-/// has no such module). `heads` heads of width `key_dim` each.
+/// has no such module). `heads` heads of width `key_dim` each. The key projection has no
+/// bias: a bias on the keys adds the same amount to all scores of a query, which the softmax
+/// ignores, so it could never learn anything.
 #[derive(Debug, Clone)]
 pub struct Attention {
     pub q: Dense,
-    pub k: Dense,
+    pub k: Tensor,
     pub v: Dense,
     pub o: Dense,
     pub heads: usize,
@@ -248,7 +278,7 @@ impl Attention {
         let inner = heads * key_dim;
         Ok(Attention {
             q: Dense::new(p, &format!("{name}.query"), model_dim, inner)?,
-            k: Dense::new(p, &format!("{name}.key"), model_dim, inner)?,
+            k: p.get(&format!("{name}.key.kernel"), &[model_dim, inner], Init::Glorot)?,
             v: Dense::new(p, &format!("{name}.value"), model_dim, inner)?,
             o: Dense::new(p, &format!("{name}.output"), inner, model_dim)?,
             heads,
@@ -263,7 +293,7 @@ impl Attention {
         let (h, dk) = (self.heads, self.key_dim);
         let split = |x: Tensor, n: usize| x.reshape((b, n, h, dk))?.transpose(1, 2)?.contiguous();
         let q = split(self.q.forward(query)?, nq)?;
-        let k = split(self.k.forward(context)?, nk)?;
+        let k = split(context.reshape((b * nk, context.dim(2)?))?.matmul(&self.k)?, nk)?;
         let v = split(self.v.forward(context)?, nk)?;
         let scores = (q.matmul(&k.transpose(2, 3)?.contiguous()?)? / (dk as f64).sqrt())?;
         let weights = candle_nn::ops::softmax(&scores, D::Minus1)?;

@@ -49,7 +49,7 @@ impl Mlp {
             trans: Dense::new(p, "mlp.trans_embed", Representation::TRANS_FEATURES, h)?,
             cable: Dense::new(p, "mlp.cable_embed", Representation::CABLE_FEATURES, h)?,
             trunk: Stack::new(p, "mlp.trunk", &[vec![3 * h], vec![h; spec.layers]].concat(), Activation::Tanh, false)?,
-            head: Dense::new(p, "mlp.head", h, Representation::CABLE_FEATURES)?,
+            head: Dense::output(p, "mlp.head", h, Representation::CABLE_FEATURES)?,
         })
     }
 

@@ -3,6 +3,7 @@
 //! floor of every report.
 
 pub mod inbilstm;
+pub mod fast;
 pub mod jacmlp;
 pub mod layers;
 pub mod mlp;
@@ -168,12 +169,14 @@ impl Model {
     }
 
     /// Predicted next states of samples (their `state_0` plus the predicted displacement), in
-    /// batches of `batch` on the CPU.
+    /// batches of `batch`, on the fast path.
     pub fn predict_states(&self, samples: &[Sample], batch: usize) -> Result<Vec<State>> {
+        let fast = fast::FastModel::of(self).map_err(candle_core::Error::Msg)?;
         let mut out = Vec::with_capacity(samples.len());
         for chunk in samples.chunks(batch.max(1)) {
-            let b = self.features.batch(chunk, &Device::Cpu)?;
-            let d = self.forward(&b)?.flatten_all()?.to_vec1::<f32>()?;
+            let t = self.features.table(chunk);
+            let x = fast::Inputs::gather(&t, &(0..chunk.len()).collect::<Vec<_>>());
+            let d = fast.forward(&x);
             for (k, s) in chunk.iter().enumerate() {
                 out.push(std::array::from_fn(|i| {
                     let j = k * 192 + 3 * i;

@@ -116,7 +116,7 @@ impl Transformer {
             embed: Dense::new(p, "transformer.embed", 3, d)?,
             positions: Tensor::from_vec(positional_encoding(N_POINTS, d), (1, N_POINTS, d), p.device())?,
             layers,
-            head: Dense::new(p, "transformer.head", d, 3)?,
+            head: Dense::output(p, "transformer.head", d, 3)?,
             model_dim: d,
         })
     }

@@ -1,14 +1,13 @@
-//! Adam (Kingma and Ba) updating each parameter in place in one pass over its storage, with
-//! its moment estimates kept beside it: no temporaries per step, and the moments can be saved
-//! so that an interrupted training resumes exactly. `weight_decay` is decoupled (AdamW); the
-//! paper's setting is plain Adam (0).
+//! Adam (Kingma and Ba) over flat parameter vectors, in one fused pass per parameter, with
+//! its moment estimates kept beside it so that an interrupted training resumes exactly.
+//! `weight_decay` is decoupled (AdamW); the paper's setting is plain Adam (0).
 
 use std::collections::HashMap;
-use std::sync::Mutex;
 
-use candle_core::backprop::GradStore;
-use candle_core::{CpuStorage, Device, InplaceOp2, Layout, Result, Tensor, Var};
+use candle_core::{Device, Tensor};
 use serde::{Deserialize, Serialize};
+
+use crate::model::fast::FlatParams;
 
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct AdamParams {
@@ -26,107 +25,120 @@ impl Default for AdamParams {
     }
 }
 
-struct Moments {
-    m: Vec<f32>,
-    v: Vec<f32>,
-}
-
+#[derive(Debug, Clone)]
 pub struct Adam {
     pub params: AdamParams,
-    vars: Vec<(String, Var)>,
-    moments: Vec<Mutex<Moments>>,
+    m: FlatParams,
+    v: FlatParams,
     step: u64,
 }
 
-struct Update<'a> {
-    moments: &'a Mutex<Moments>,
-    lr_t: f32,
-    b1: f32,
-    b2: f32,
-    eps_t: f32,
-    decay: f32,
-}
-
-impl InplaceOp2 for Update<'_> {
-    fn name(&self) -> &'static str {
-        "adam-update"
-    }
-
-    fn cpu_fwd(&self, param: &mut CpuStorage, pl: &Layout, grad: &CpuStorage, gl: &Layout) -> Result<()> {
-        let (CpuStorage::F32(p), CpuStorage::F32(g)) = (param, grad) else {
-            return Err(candle_core::Error::Msg("adam needs f32 parameters".into()));
-        };
-        let (Some((p0, p1)), Some((g0, g1))) = (pl.contiguous_offsets(), gl.contiguous_offsets()) else {
-            return Err(candle_core::Error::Msg("adam needs contiguous tensors".into()));
-        };
-        let mut mo = self.moments.lock().map_err(|_| candle_core::Error::Msg("poisoned".into()))?;
-        let Moments { m, v } = &mut *mo;
-        let (p, g) = (&mut p[p0..p1], &g[g0..g1]);
-        let (b1, b2, c1, c2) = (self.b1, self.b2, 1.0 - self.b1, 1.0 - self.b2);
-        let (lr, eps, decay) = (self.lr_t, self.eps_t, self.decay);
-        for (((pi, gi), mi), vi) in p.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
-            *mi = b1 * *mi + c1 * gi;
-            *vi = b2 * *vi + c2 * gi * gi;
-            *pi -= lr * *mi / (vi.sqrt() + eps) + decay * *pi;
-        }
-        Ok(())
-    }
-}
-
 impl Adam {
-    pub fn new(vars: Vec<(String, Var)>, params: AdamParams) -> Adam {
-        let moments = vars.iter().map(|(_, v)| Mutex::new(Moments { m: vec![0.0; v.elem_count()], v: vec![0.0; v.elem_count()] })).collect();
-        Adam { params, vars, moments, step: 0 }
+    pub fn new(like: &FlatParams, params: AdamParams) -> Adam {
+        Adam { params, m: like.zeros_like(), v: like.zeros_like(), step: 0 }
     }
 
     pub fn steps(&self) -> u64 {
         self.step
     }
 
-    /// One update from the gradients of a backward pass.
-    pub fn step(&mut self, grads: &GradStore) -> Result<()> {
+    /// One update of `p` from a gradient.
+    pub fn step(&mut self, p: &mut FlatParams, g: &mut FlatParams) {
+        self.step_sum(p, std::slice::from_mut(g));
+    }
+
+    /// One update of `p` from the sum of gradient parts. The parts are zeroed as they are
+    /// consumed, ready for the next batch's accumulation. (One thread: the update is bound
+    /// by memory bandwidth, and a second thread measured slower.)
+    pub fn step_sum(&mut self, p: &mut FlatParams, parts: &mut [FlatParams]) {
         self.step += 1;
         let t = self.step as f64;
-        let p = self.params;
+        let a = self.params;
         // Bias correction folded into the step size and epsilon (the Adam paper's form).
-        let c1 = 1.0 - p.beta1.powf(t);
-        let c2 = 1.0 - p.beta2.powf(t);
-        let lr_t = (p.learning_rate * c2.sqrt() / c1) as f32;
-        let eps_t = (p.eps * c2.sqrt()) as f32;
-        for ((_, var), moments) in self.vars.iter().zip(&self.moments) {
-            let Some(g) = grads.get(var) else { continue };
-            let g = g.contiguous()?;
-            let op = Update { moments, lr_t, b1: p.beta1 as f32, b2: p.beta2 as f32, eps_t, decay: (p.learning_rate * p.weight_decay) as f32 };
-            var.as_tensor().inplace_op2(&g, &op)?;
+        let c1 = 1.0 - a.beta1.powf(t);
+        let c2 = 1.0 - a.beta2.powf(t);
+        let lr = (a.learning_rate * c2.sqrt() / c1) as f32;
+        let eps = (a.eps * c2.sqrt()) as f32;
+        let (b1, b2) = (a.beta1 as f32, a.beta2 as f32);
+        let decay = (a.learning_rate * a.weight_decay) as f32;
+        let step = move |pi: &mut f32, mi: &mut f32, vi: &mut f32, gi: f32| {
+            *mi = b1 * *mi + (1.0 - b1) * gi;
+            *vi = b2 * *vi + (1.0 - b2) * gi * gi;
+            *pi -= lr * *mi / (vi.sqrt() + eps) + decay * *pi;
+        };
+        // One work item per parameter tensor: the parameter, its moments and its gradient
+        // parts (at most two parts are fused; more are summed into the first).
+        let nparts = parts.len();
+        let (first, rest) = parts.split_at_mut(1);
+        if nparts > 2 {
+            for g in rest[1..].iter_mut() {
+                for (a, b) in first[0].values.iter_mut().zip(g.values.iter_mut()) {
+                    a.iter_mut().zip(b.iter_mut()).for_each(|(x, y)| {
+                        *x += *y;
+                        *y = 0.0;
+                    });
+                }
+            }
         }
-        Ok(())
+        let second: Vec<Option<&mut Vec<f32>>> = match rest.first_mut() {
+            Some(g) => g.values.iter_mut().map(Some).collect(),
+            None => first[0].values.iter().map(|_| None).collect(),
+        };
+        type Item<'a> = (&'a mut Vec<f32>, &'a mut Vec<f32>, &'a mut Vec<f32>, &'a mut Vec<f32>, Option<&'a mut Vec<f32>>);
+        let work: Vec<Item> = p
+            .values
+            .iter_mut()
+            .zip(self.m.values.iter_mut())
+            .zip(self.v.values.iter_mut())
+            .zip(first[0].values.iter_mut())
+            .zip(second)
+            .map(|((((pv, mv), vv), g0), g1)| (pv, mv, vv, g0, g1))
+            .collect();
+        let run = |items: Vec<Item>| {
+            for (pv, mv, vv, g0, g1) in items {
+                match g1 {
+                    None => {
+                        for (((pi, mi), vi), gi) in pv.iter_mut().zip(mv.iter_mut()).zip(vv.iter_mut()).zip(g0.iter_mut()) {
+                            step(pi, mi, vi, *gi);
+                            *gi = 0.0;
+                        }
+                    }
+                    Some(g1) => {
+                        for ((((pi, mi), vi), a), b) in pv.iter_mut().zip(mv.iter_mut()).zip(vv.iter_mut()).zip(g0.iter_mut()).zip(g1.iter_mut()) {
+                            step(pi, mi, vi, *a + *b);
+                            *a = 0.0;
+                            *b = 0.0;
+                        }
+                    }
+                }
+            }
+        };
+        run(work);
     }
 
     /// Moments and step count as tensors (`<name>.m`, `<name>.v`, `step`), for resuming.
-    pub fn state(&self) -> Result<HashMap<String, Tensor>> {
+    pub fn state(&self) -> candle_core::Result<HashMap<String, Tensor>> {
         let mut out = HashMap::new();
-        for ((name, var), mo) in self.vars.iter().zip(&self.moments) {
-            let mo = mo.lock().map_err(|_| candle_core::Error::Msg("poisoned".into()))?;
-            out.insert(format!("{name}.m"), Tensor::from_slice(&mo.m, var.dims(), &Device::Cpu)?);
-            out.insert(format!("{name}.v"), Tensor::from_slice(&mo.v, var.dims(), &Device::Cpu)?);
+        for ((name, shape), (m, v)) in self.m.names.iter().zip(&self.m.shapes).zip(self.m.values.iter().zip(&self.v.values)) {
+            out.insert(format!("{name}.m"), Tensor::from_slice(m, shape.as_slice(), &Device::Cpu)?);
+            out.insert(format!("{name}.v"), Tensor::from_slice(v, shape.as_slice(), &Device::Cpu)?);
         }
         out.insert("step".into(), Tensor::from_slice(&[self.step as f64], 1, &Device::Cpu)?);
         Ok(out)
     }
 
     /// Restores [`Adam::state`].
-    pub fn load_state(&mut self, state: &HashMap<String, Tensor>) -> std::result::Result<(), String> {
-        for ((name, var), mo) in self.vars.iter().zip(&self.moments) {
-            let get = |k: String| -> std::result::Result<Vec<f32>, String> {
+    pub fn load_state(&mut self, state: &HashMap<String, Tensor>) -> Result<(), String> {
+        for (i, name) in self.m.names.clone().iter().enumerate() {
+            for (suffix, dst) in [("m", &mut self.m.values[i]), ("v", &mut self.v.values[i])] {
+                let k = format!("{name}.{suffix}");
                 let t = state.get(&k).ok_or_else(|| format!("optimiser state lacks {k}"))?;
-                if t.elem_count() != var.elem_count() {
-                    return Err(format!("optimiser state {k} has {} values, the parameter {}", t.elem_count(), var.elem_count()));
+                let v = t.flatten_all().and_then(|t| t.to_vec1::<f32>()).map_err(|e| e.to_string())?;
+                if v.len() != dst.len() {
+                    return Err(format!("optimiser state {k} has {} values, the parameter {}", v.len(), dst.len()));
                 }
-                t.flatten_all().and_then(|t| t.to_vec1::<f32>()).map_err(|e| e.to_string())
-            };
-            let mut mo = mo.lock().map_err(|_| "poisoned".to_string())?;
-            mo.m = get(format!("{name}.m"))?;
-            mo.v = get(format!("{name}.v"))?;
+                *dst = v;
+            }
         }
         let step = state.get("step").ok_or("optimiser state lacks step")?;
         self.step = step.to_vec1::<f64>().map_err(|e| e.to_string())?.first().copied().unwrap_or(0.0) as u64;

@@ -14,7 +14,8 @@ use serde::{Deserialize, Serialize};
 use crate::dataset::{Dataset, Sample};
 use crate::features::{Features, Representation, zero_motion};
 use crate::geometry::l3_ratio;
-use crate::model::{Model, ModelSpec, l1_loss};
+use crate::model::fast::{FastModel, FlatParams, Inputs};
+use crate::model::{Model, ModelSpec};
 use crate::progress::{EpochReport, Event, Reporter};
 use crate::rng::Rng;
 use adam::{Adam, AdamParams};
@@ -70,6 +71,9 @@ pub struct TrainSpec {
     pub time_limit_s: Option<f64>,
     /// Start from this checkpoint's weights (and its whitening) instead of at random.
     pub init_from: Option<PathBuf>,
+    /// Threads each batch is split over (part of the spec: the summation order of the
+    /// gradient parts changes the last bits of the result).
+    pub threads: usize,
 }
 
 impl TrainSpec {
@@ -89,6 +93,7 @@ impl TrainSpec {
             subset_seed: 0,
             time_limit_s: None,
             init_from: None,
+            threads: 2,
         }
     }
 }
@@ -153,17 +158,16 @@ pub fn training_samples(spec: &TrainSpec, train: &[Sample]) -> Vec<Sample> {
     out
 }
 
-/// Loss and relative errors of a model on samples.
-pub fn validate(model: &Model, samples: &[Sample], batch: usize) -> Result<ValMetrics, TrainError> {
-    let table = model.features.table(samples);
+/// Loss and relative errors of a model on samples (fast path, batches of `batch`).
+pub fn validate(model: &FastModel, features: &Features, samples: &[Sample], batch: usize) -> Result<ValMetrics, TrainError> {
+    let table = features.table(samples);
     let mut loss_sum = 0.0;
     let mut rel = Vec::with_capacity(samples.len());
     for start in (0..samples.len()).step_by(batch.max(1)) {
         let idx: Vec<usize> = (start..(start + batch).min(samples.len())).collect();
-        let b = table.batch(&idx, &Device::Cpu)?;
-        let pred = model.forward(&b)?;
-        loss_sum += l1_loss(&pred, &b.target)?.to_scalar::<f32>()? as f64 * idx.len() as f64;
-        let d = pred.flatten_all()?.to_vec1::<f32>()?;
+        let x = Inputs::gather(&table, &idx);
+        let d = model.forward(&x);
+        loss_sum += crate::model::fast::l1_and_grad(&d, &x.target, idx.len()).0 as f64 * idx.len() as f64;
         for (k, &i) in idx.iter().enumerate() {
             let s = &samples[i];
             let p: Vec<nalgebra::Vector3<f64>> = (0..64)
@@ -212,7 +216,8 @@ pub fn train(spec: &TrainSpec, out: &Path, reporter: &Reporter) -> Result<TrainO
             Model::new(spec.model.clone(), features, spec.seed, &Device::Cpu)?
         }
     };
-    let mut opt = Adam::new(model.params.vars.iter().map(|(k, v)| (k.clone(), v.clone())).collect(), spec.optimizer);
+    let mut fast = FastModel::of(&model).map_err(TrainError::Invalid)?;
+    let mut opt = Adam::new(&fast.params, spec.optimizer);
     let mut state = ResumeState { spec: spec.clone(), epoch: 0, best: None, since_best: 0, trained_s: 0.0, history: vec![] };
     let resume_dir = out.join(RESUME);
     if let Some(prev) = read_resume(out) {
@@ -221,6 +226,7 @@ pub fn train(spec: &TrainSpec, out: &Path, reporter: &Reporter) -> Result<TrainO
         }
         let weights = checkpoint::read_tensors(&resume_dir.join("model.safetensors"), None)?;
         model.params.load(&weights).map_err(|m| TrainError::Invalid(format!("{}: {m}", resume_dir.display())))?;
+        fast = FastModel::of(&model).map_err(TrainError::Invalid)?;
         let ost = checkpoint::read_tensors(&resume_dir.join("optimizer.safetensors"), None)?;
         opt.load_state(&ost).map_err(|m| TrainError::Invalid(format!("{}: {m}", resume_dir.display())))?;
         reporter.log(format!("resuming {} after epoch {}", out.display(), prev.epoch));
@@ -234,6 +240,7 @@ pub fn train(spec: &TrainSpec, out: &Path, reporter: &Reporter) -> Result<TrainO
         .map_err(|source| TrainError::Io { path: spec_path.clone(), source })?;
 
     let table = model.features.table(&train_samples);
+    let mut grads: Vec<FlatParams> = Vec::new();
     let n = train_samples.len();
     let started = Instant::now();
     let t_offset = state.trained_s;
@@ -264,11 +271,10 @@ pub fn train(spec: &TrainSpec, out: &Path, reporter: &Reporter) -> Result<TrainO
             if reporter.is_cancelled() {
                 break;
             }
-            let b = table.batch(chunk, &Device::Cpu)?;
-            let loss = l1_loss(&model.forward(&b)?, &b.target)?;
-            let grads = loss.backward()?;
-            opt.step(&grads)?;
-            loss_sum += loss.to_scalar::<f32>()? as f64 * chunk.len() as f64;
+            let x = Inputs::gather(&table, chunk);
+            let (loss, parts) = fast.loss_and_grad(&x, spec.threads, &mut grads);
+            opt.step_sum(&mut fast.params, &mut grads[..parts]);
+            loss_sum += loss as f64 * chunk.len() as f64;
         }
         if reporter.is_cancelled() {
             stopped = "cancelled";
@@ -276,7 +282,8 @@ pub fn train(spec: &TrainSpec, out: &Path, reporter: &Reporter) -> Result<TrainO
         }
         let train_s = t_epoch.elapsed().as_secs_f64();
         samples_seen += n;
-        let val = validate(&model, &ds.val, 512)?;
+        let val = validate(&fast, &model.features, &ds.val, 512)?;
+        fast.params.write_to(&model.params)?;
         state.epoch = epoch;
         let improved = state.best.is_none_or(|(_, b)| val.loss < b.loss);
         if improved {

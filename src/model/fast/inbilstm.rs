@@ -1,0 +1,303 @@
+//! IN-biLSTM on the fast path (see `model/inbilstm.rs` for the network), with an LSTM whose
+//! backward pass is back-propagation through time.
+
+use std::collections::HashMap;
+
+use super::ops::matmul;
+use super::transformer::exp_f32;
+use super::{DenseRef, FlatParams, Inputs, StackCache, StackRef};
+use crate::model::layers::tanh_f32;
+use crate::model::InBiLstmSpec;
+
+const T: usize = 64;
+
+fn sigmoid(x: f32) -> f32 {
+    1.0 / (1.0 + exp_f32(-x))
+}
+
+#[derive(Debug, Clone)]
+struct LstmRef {
+    kernel: usize,
+    recurrent: usize,
+    bias: usize,
+    input: usize,
+    units: usize,
+}
+
+#[derive(Debug, Clone, Default)]
+struct LstmCache {
+    /// Gates after their activations, `[B, T, 4u]` (i, f, g, o), in time order.
+    gates: Vec<f32>,
+    /// Cell states and their tanh, `[B, T, u]`.
+    c: Vec<f32>,
+    tc: Vec<f32>,
+    /// Outputs `[B, T, u]`.
+    h: Vec<f32>,
+}
+
+impl LstmRef {
+    fn new(idx: &HashMap<String, usize>, p: &FlatParams, name: &str) -> Result<LstmRef, String> {
+        let get = |k: &str| idx.get(&format!("{name}.{k}")).copied().ok_or_else(|| format!("no parameter {name}.{k}"));
+        let kernel = get("kernel")?;
+        Ok(LstmRef { kernel, recurrent: get("recurrent_kernel")?, bias: get("bias")?, input: p.shapes[kernel][0], units: p.shapes[kernel][1] / 4 })
+    }
+
+    /// `x [B, T, input]` -> cache with outputs `[B, T, u]`.
+    fn forward(&self, p: &FlatParams, x: &[f32], b: usize, reverse: bool) -> LstmCache {
+        let u = self.units;
+        let g4 = 4 * u;
+        let mut zx = vec![0.0; b * T * g4];
+        let dense = DenseRef { w: self.kernel, b: self.bias, fan_in: self.input, fan_out: g4 };
+        dense.forward(p, x, self.input, b * T, &mut zx, g4);
+        let mut cache = LstmCache { gates: vec![0.0; b * T * g4], c: vec![0.0; b * T * u], tc: vec![0.0; b * T * u], h: vec![0.0; b * T * u] };
+        let mut h_prev = vec![0.0; b * u];
+        let mut c_prev = vec![0.0; b * u];
+        let mut z = vec![0.0; b * g4];
+        for step in 0..T {
+            let t = if reverse { T - 1 - step } else { step };
+            // z = zx[:, t] + h_prev W_hh
+            for s in 0..b {
+                z[s * g4..(s + 1) * g4].copy_from_slice(&zx[(s * T + t) * g4..(s * T + t + 1) * g4]);
+            }
+            matmul(b, g4, u, &h_prev, u, false, &p.values[self.recurrent], g4, false, &mut z, g4, true);
+            for s in 0..b {
+                let zr = &z[s * g4..(s + 1) * g4];
+                let base = (s * T + t) * g4;
+                let cb = (s * T + t) * u;
+                for j in 0..u {
+                    let i = sigmoid(zr[j]);
+                    let f = sigmoid(zr[u + j]);
+                    let g = tanh_f32(zr[2 * u + j]);
+                    let o = sigmoid(zr[3 * u + j]);
+                    let c = f * c_prev[s * u + j] + i * g;
+                    let tc = tanh_f32(c);
+                    cache.gates[base + j] = i;
+                    cache.gates[base + u + j] = f;
+                    cache.gates[base + 2 * u + j] = g;
+                    cache.gates[base + 3 * u + j] = o;
+                    cache.c[cb + j] = c;
+                    cache.tc[cb + j] = tc;
+                    cache.h[cb + j] = o * tc;
+                    c_prev[s * u + j] = c;
+                    h_prev[s * u + j] = o * tc;
+                }
+            }
+        }
+        cache
+    }
+
+    /// Back-propagation through time from `dh [B, T, u]`; returns `dx [B, T, input]`.
+    fn backward(&self, p: &FlatParams, g: &mut FlatParams, x: &[f32], b: usize, reverse: bool, c: &LstmCache, dh_out: &[f32]) -> Vec<f32> {
+        let u = self.units;
+        let g4 = 4 * u;
+        let mut dzx = vec![0.0; b * T * g4];
+        let mut dh_next = vec![0.0; b * u];
+        let mut dc_next = vec![0.0; b * u];
+        let mut dz = vec![0.0; b * g4];
+        let mut h_prev = vec![0.0; b * u];
+        for step in (0..T).rev() {
+            let t = if reverse { T - 1 - step } else { step };
+            let tp = if reverse { t + 1 } else { t.wrapping_sub(1) };
+            let has_prev = step > 0;
+            for s in 0..b {
+                let base = (s * T + t) * g4;
+                let cb = (s * T + t) * u;
+                for j in 0..u {
+                    let (i, f, gg, o) = (c.gates[base + j], c.gates[base + u + j], c.gates[base + 2 * u + j], c.gates[base + 3 * u + j]);
+                    let tc = c.tc[cb + j];
+                    let c_prev = if has_prev { c.c[(s * T + tp) * u + j] } else { 0.0 };
+                    let dh = dh_out[cb + j] + dh_next[s * u + j];
+                    let d_o = dh * tc;
+                    let dc = dh * o * (1.0 - tc * tc) + dc_next[s * u + j];
+                    let di = dc * gg;
+                    let dg = dc * i;
+                    let df = dc * c_prev;
+                    dc_next[s * u + j] = dc * f;
+                    dz[s * g4 + j] = di * i * (1.0 - i);
+                    dz[s * g4 + u + j] = df * f * (1.0 - f);
+                    dz[s * g4 + 2 * u + j] = dg * (1.0 - gg * gg);
+                    dz[s * g4 + 3 * u + j] = d_o * o * (1.0 - o);
+                    h_prev[s * u + j] = if has_prev { c.h[(s * T + tp) * u + j] } else { 0.0 };
+                }
+                dzx[(s * T + t) * g4..(s * T + t + 1) * g4].copy_from_slice(&dz[s * g4..(s + 1) * g4]);
+            }
+            // dW_hh += h_prev^T dz; dh_next = dz W_hh^T
+            matmul(u, g4, b, &h_prev, u, true, &dz, g4, false, &mut g.values[self.recurrent], g4, true);
+            matmul(b, u, g4, &dz, g4, false, &p.values[self.recurrent], g4, true, &mut dh_next, u, false);
+        }
+        let dense = DenseRef { w: self.kernel, b: self.bias, fan_in: self.input, fan_out: g4 };
+        let mut dx = vec![0.0; b * T * self.input];
+        dense.backward(p, g, x, self.input, b * T, &dzx, g4, Some((&mut dx, self.input)));
+        dx
+    }
+}
+
+#[derive(Debug, Clone)]
+pub struct FastInBiLstm {
+    edge_encoder: StackRef,
+    left_move: StackRef,
+    right_move: StackRef,
+    lstm: Vec<(LstmRef, LstmRef)>,
+    point_encoder: StackRef,
+    head: StackRef,
+    rot_dim: usize,
+    latent: usize,
+}
+
+#[derive(Debug, Clone)]
+pub struct InBiLstmCache {
+    left_in: Vec<f32>,
+    right_in: Vec<f32>,
+    neg_edges: Vec<f32>,
+    left: StackCache,
+    right: StackCache,
+    e: StackCache,
+    r: StackCache,
+    /// Inputs of each LSTM layer, and each layer's two directions.
+    lstm_in: Vec<Vec<f32>>,
+    lstm: Vec<(LstmCache, LstmCache)>,
+    pts: StackCache,
+    head_in: Vec<f32>,
+    head: StackCache,
+}
+
+impl FastInBiLstm {
+    pub fn new(idx: &HashMap<String, usize>, p: &FlatParams, spec: &InBiLstmSpec, rot_dim: usize) -> Result<FastInBiLstm, String> {
+        let lstm = (0..spec.lstm_layers)
+            .map(|i| Ok((LstmRef::new(idx, p, &format!("inbilstm.lstm.{i}.forward"))?, LstmRef::new(idx, p, &format!("inbilstm.lstm.{i}.backward"))?)))
+            .collect::<Result<_, String>>()?;
+        Ok(FastInBiLstm {
+            edge_encoder: StackRef::new(idx, p, "inbilstm.edge_encoder", 4, false)?,
+            left_move: StackRef::new(idx, p, "inbilstm.left_move", 2, false)?,
+            right_move: StackRef::new(idx, p, "inbilstm.right_move", 2, false)?,
+            lstm,
+            point_encoder: StackRef::new(idx, p, "inbilstm.point_encoder", 4, false)?,
+            head: StackRef::new(idx, p, "inbilstm.head", 4, false)?,
+            rot_dim,
+            latent: spec.latent,
+        })
+    }
+
+    pub fn forward(&self, p: &FlatParams, x: &Inputs) -> (Vec<f32>, InBiLstmCache) {
+        let b = x.batch;
+        let rd = self.rot_dim;
+        let l = self.latent;
+        let rw = x.rot_width;
+        let mut left_in = Vec::with_capacity(b * (2 * rd + 6));
+        let mut right_in = Vec::with_capacity(b * 2 * rd);
+        for s in 0..b {
+            let r = &x.rot[s * rw..(s + 1) * rw];
+            left_in.extend_from_slice(&r[0..rd]);
+            left_in.extend_from_slice(&r[2 * rd..3 * rd]);
+            left_in.extend_from_slice(&x.trans[s * 6..(s + 1) * 6]);
+            right_in.extend_from_slice(&r[rd..2 * rd]);
+            right_in.extend_from_slice(&r[3 * rd..4 * rd]);
+        }
+        let left = self.left_move.forward(p, &left_in, 2 * rd + 6, b);
+        let right = self.right_move.forward(p, &right_in, 2 * rd, b);
+        let ne = T - 1;
+        let neg_edges: Vec<f32> = x.edges.iter().map(|v| -v).collect();
+        let e = self.edge_encoder.forward(p, &x.edges, 3, b * ne);
+        let r = self.edge_encoder.forward(p, &neg_edges, 3, b * ne);
+        let (eo, ro) = (e.outs.last().cloned().unwrap_or_default(), r.outs.last().cloned().unwrap_or_default());
+        let (lo, rgo) = (left.outs.last().cloned().unwrap_or_default(), right.outs.last().cloned().unwrap_or_default());
+        let mut tokens = vec![0.0; b * T * l];
+        for s in 0..b {
+            for k in 0..T {
+                let dst = &mut tokens[(s * T + k) * l..(s * T + k + 1) * l];
+                let (a, bb): (&[f32], &[f32]) = if k == 0 {
+                    (&ro[s * ne * l..(s * ne + 1) * l], &rgo[s * l..(s + 1) * l])
+                } else if k == T - 1 {
+                    (&eo[(s * ne + ne - 1) * l..(s * ne + ne) * l], &lo[s * l..(s + 1) * l])
+                } else {
+                    (&ro[(s * ne + k) * l..(s * ne + k + 1) * l], &eo[(s * ne + k - 1) * l..(s * ne + k) * l])
+                };
+                for ((d, x1), x2) in dst.iter_mut().zip(a).zip(bb) {
+                    *d = x1 + x2;
+                }
+            }
+        }
+        let mut lstm_in = Vec::new();
+        let mut lstm = Vec::new();
+        let mut hcur = tokens;
+        for (fw, bw) in &self.lstm {
+            let cf = fw.forward(p, &hcur, b, false);
+            let cb = bw.forward(p, &hcur, b, true);
+            let (uf, ub) = (fw.units, bw.units);
+            let mut next = vec![0.0; b * T * (uf + ub)];
+            for r in 0..b * T {
+                next[r * (uf + ub)..r * (uf + ub) + uf].copy_from_slice(&cf.h[r * uf..(r + 1) * uf]);
+                next[r * (uf + ub) + uf..(r + 1) * (uf + ub)].copy_from_slice(&cb.h[r * ub..(r + 1) * ub]);
+            }
+            lstm_in.push(hcur);
+            lstm.push((cf, cb));
+            hcur = next;
+        }
+        let pts = self.point_encoder.forward(p, &x.cable, 3, b * T);
+        let lw = hcur.len() / (b * T);
+        let hw = lw + l;
+        let po = pts.outs.last().cloned().unwrap_or_default();
+        let mut head_in = vec![0.0; b * T * hw];
+        for r in 0..b * T {
+            head_in[r * hw..r * hw + lw].copy_from_slice(&hcur[r * lw..(r + 1) * lw]);
+            head_in[r * hw + lw..(r + 1) * hw].copy_from_slice(&po[r * l..(r + 1) * l]);
+        }
+        let head = self.head.forward(p, &head_in, hw, b * T);
+        let out = head.outs.last().cloned().unwrap_or_default();
+        (out, InBiLstmCache { left_in, right_in, neg_edges, left, right, e, r, lstm_in, lstm, pts, head_in, head })
+    }
+
+    pub fn backward(&self, p: &FlatParams, g: &mut FlatParams, x: &Inputs, c: &InBiLstmCache, dout: Vec<f32>) {
+        let b = x.batch;
+        let rd = self.rot_dim;
+        let l = self.latent;
+        let ne = T - 1;
+        let hw = c.head_in.len() / (b * T);
+        let lw = hw - l;
+        let dhead = self.head.backward(p, g, &c.head, &c.head_in, hw, b * T, dout, true).unwrap_or_default();
+        let mut dl = vec![0.0; b * T * lw];
+        let mut dpts = vec![0.0; b * T * l];
+        for r in 0..b * T {
+            dl[r * lw..(r + 1) * lw].copy_from_slice(&dhead[r * hw..r * hw + lw]);
+            dpts[r * l..(r + 1) * l].copy_from_slice(&dhead[r * hw + lw..(r + 1) * hw]);
+        }
+        self.point_encoder.backward(p, g, &c.pts, &x.cable, 3, b * T, dpts, false);
+        for ((fw, bw), ((cf, cb), xin)) in self.lstm.iter().zip(c.lstm.iter().zip(&c.lstm_in)).rev() {
+            let (uf, ub) = (fw.units, bw.units);
+            let mut dhf = vec![0.0; b * T * uf];
+            let mut dhb = vec![0.0; b * T * ub];
+            for r in 0..b * T {
+                dhf[r * uf..(r + 1) * uf].copy_from_slice(&dl[r * (uf + ub)..r * (uf + ub) + uf]);
+                dhb[r * ub..(r + 1) * ub].copy_from_slice(&dl[r * (uf + ub) + uf..(r + 1) * (uf + ub)]);
+            }
+            let dxf = fw.backward(p, g, xin, b, false, cf, &dhf);
+            let dxb = bw.backward(p, g, xin, b, true, cb, &dhb);
+            dl = dxf.iter().zip(&dxb).map(|(a, bb)| a + bb).collect();
+        }
+        // dl is now the gradient of the relation tokens [B, T, l].
+        let mut de = vec![0.0; b * ne * l];
+        let mut dr = vec![0.0; b * ne * l];
+        let mut dleft = vec![0.0; b * l];
+        let mut dright = vec![0.0; b * l];
+        for s in 0..b {
+            for k in 0..T {
+                let src = &dl[(s * T + k) * l..(s * T + k + 1) * l];
+                let add = |dst: &mut [f32]| dst.iter_mut().zip(src).for_each(|(a, v)| *a += v);
+                if k == 0 {
+                    add(&mut dr[s * ne * l..(s * ne + 1) * l]);
+                    add(&mut dright[s * l..(s + 1) * l]);
+                } else if k == T - 1 {
+                    add(&mut de[(s * ne + ne - 1) * l..(s * ne + ne) * l]);
+                    add(&mut dleft[s * l..(s + 1) * l]);
+                } else {
+                    add(&mut dr[(s * ne + k) * l..(s * ne + k + 1) * l]);
+                    add(&mut de[(s * ne + k - 1) * l..(s * ne + k) * l]);
+                }
+            }
+        }
+        self.edge_encoder.backward(p, g, &c.e, &x.edges, 3, b * ne, de, false);
+        self.edge_encoder.backward(p, g, &c.r, &c.neg_edges, 3, b * ne, dr, false);
+        self.left_move.backward(p, g, &c.left, &c.left_in, 2 * rd + 6, b, dleft, false);
+        self.right_move.backward(p, g, &c.right, &c.right_in, 2 * rd, b, dright, false);
+    }
+}

@@ -1,0 +1,154 @@
+//! MLP and JacMLP on the fast path (see `model/mlp.rs`, `model/jacmlp.rs` for the networks).
+
+use std::collections::HashMap;
+
+use super::ops::{matmul, tanh_backward, tanh_inplace};
+use super::{DenseRef, FlatParams, Inputs, StackCache, StackRef};
+
+/// The three tanh embeddings written side by side into one `[B, 3h]` buffer.
+#[derive(Debug, Clone)]
+struct Embeddings {
+    rot: DenseRef,
+    trans: DenseRef,
+    cable: DenseRef,
+}
+
+impl Embeddings {
+    fn new(idx: &HashMap<String, usize>, p: &FlatParams, prefix: &str) -> Result<Embeddings, String> {
+        Ok(Embeddings {
+            rot: DenseRef::new(idx, p, &format!("{prefix}.rot_embed"))?,
+            trans: DenseRef::new(idx, p, &format!("{prefix}.trans_embed"))?,
+            cable: DenseRef::new(idx, p, &format!("{prefix}.cable_embed"))?,
+        })
+    }
+
+    fn width(&self) -> usize {
+        self.rot.fan_out + self.trans.fan_out + self.cable.fan_out
+    }
+
+    /// Each embedding reads the first `fan_in` columns of its group (JacMLP's rotation and
+    /// translation embeddings see only the current state: `R_l_0`, `R_r_0`, `t_l_0`).
+    fn forward(&self, p: &FlatParams, x: &Inputs) -> Vec<f32> {
+        let b = x.batch;
+        let w = self.width();
+        let mut h = vec![0.0; b * w];
+        let (h1, h2) = (self.rot.fan_out, self.rot.fan_out + self.trans.fan_out);
+        self.rot.forward(p, &x.rot, x.rot_width, b, &mut h, w);
+        self.trans.forward(p, &x.trans, 6, b, &mut h[h1..], w);
+        self.cable.forward(p, &x.cable, 192, b, &mut h[h2..], w);
+        tanh_inplace(&mut h);
+        h
+    }
+
+    /// `dh` is the gradient of the (activated) embeddings; no input gradients are needed.
+    fn backward(&self, p: &FlatParams, g: &mut FlatParams, x: &Inputs, h: &[f32], mut dh: Vec<f32>) {
+        let b = x.batch;
+        let w = self.width();
+        tanh_backward(&mut dh, h);
+        let (h1, h2) = (self.rot.fan_out, self.rot.fan_out + self.trans.fan_out);
+        self.rot.backward(p, g, &x.rot, x.rot_width, b, &dh, w, None);
+        self.trans.backward(p, g, &x.trans, 6, b, &dh[h1..], w, None);
+        self.cable.backward(p, g, &x.cable, 192, b, &dh[h2..], w, None);
+    }
+}
+
+#[derive(Debug, Clone)]
+pub struct FastMlp {
+    emb: Embeddings,
+    trunk: StackRef,
+    head: DenseRef,
+}
+
+#[derive(Debug, Clone)]
+pub struct MlpCache {
+    h: Vec<f32>,
+    trunk: StackCache,
+}
+
+impl FastMlp {
+    pub fn new(idx: &HashMap<String, usize>, p: &FlatParams, layers: usize) -> Result<FastMlp, String> {
+        Ok(FastMlp { emb: Embeddings::new(idx, p, "mlp")?, trunk: StackRef::new(idx, p, "mlp.trunk", layers, false)?, head: DenseRef::new(idx, p, "mlp.head")? })
+    }
+
+    pub fn forward(&self, p: &FlatParams, x: &Inputs) -> (Vec<f32>, MlpCache) {
+        let b = x.batch;
+        let h = self.emb.forward(p, x);
+        let trunk = self.trunk.forward(p, &h, self.emb.width(), b);
+        let last = trunk.outs.last().map(|v| &v[..]).unwrap_or(&h);
+        let mut out = vec![0.0; b * 192];
+        self.head.forward(p, last, self.head.fan_in, b, &mut out, 192);
+        (out, MlpCache { h, trunk })
+    }
+
+    pub fn backward(&self, p: &FlatParams, g: &mut FlatParams, x: &Inputs, c: &MlpCache, dout: Vec<f32>) {
+        let b = x.batch;
+        let last = c.trunk.outs.last().map(|v| &v[..]).unwrap_or(&c.h);
+        let mut dlast = vec![0.0; b * self.head.fan_in];
+        self.head.backward(p, g, last, self.head.fan_in, b, &dout, 192, Some((&mut dlast, self.head.fan_in)));
+        let dh = self.trunk.backward(p, g, &c.trunk, &c.h, self.emb.width(), b, dlast, true).unwrap_or_default();
+        self.emb.backward(p, g, x, &c.h, dh);
+    }
+}
+
+/// JacMLP: embeddings of the current state only, a Jacobian head, displacement = J a.
+#[derive(Debug, Clone)]
+pub struct FastJacMlp {
+    emb: Embeddings,
+    trunk: StackRef,
+    head: DenseRef,
+    move_dim: usize,
+}
+
+#[derive(Debug, Clone)]
+pub struct JacCache {
+    h: Vec<f32>,
+    trunk: StackCache,
+}
+
+impl FastJacMlp {
+    pub fn new(idx: &HashMap<String, usize>, p: &FlatParams, layers: usize, move_dim: usize) -> Result<FastJacMlp, String> {
+        Ok(FastJacMlp {
+            emb: Embeddings::new(idx, p, "jacmlp")?,
+            trunk: StackRef::new(idx, p, "jacmlp.trunk", layers, false)?,
+            head: DenseRef::new(idx, p, "jacmlp.head")?,
+            move_dim,
+        })
+    }
+
+    pub fn forward(&self, p: &FlatParams, x: &Inputs) -> (Vec<f32>, JacCache) {
+        let b = x.batch;
+        let m = self.move_dim;
+        let h = self.emb.forward(p, x);
+        let trunk = self.trunk.forward(p, &h, self.emb.width(), b);
+        let last = trunk.outs.last().map(|v| &v[..]).unwrap_or(&h);
+        let mut jac = vec![0.0; b * 192 * m];
+        self.head.forward(p, last, self.head.fan_in, b, &mut jac, 192 * m);
+        let mut out = vec![0.0; b * 192];
+        for s in 0..b {
+            // [192 x m] times [m]
+            matmul(192, 1, m, &jac[s * 192 * m..], m, false, &x.move_vec[s * m..], 1, false, &mut out[s * 192..], 1, false);
+        }
+        (out, JacCache { h, trunk })
+    }
+
+    pub fn backward(&self, p: &FlatParams, g: &mut FlatParams, x: &Inputs, c: &JacCache, dout: Vec<f32>) {
+        let b = x.batch;
+        let m = self.move_dim;
+        // dJ[s, i, j] = dout[s, i] a[s, j]
+        let mut djac = vec![0.0; b * 192 * m];
+        for s in 0..b {
+            for i in 0..192 {
+                let d = dout[s * 192 + i];
+                let row = &mut djac[(s * 192 + i) * m..(s * 192 + i + 1) * m];
+                for (r, a) in row.iter_mut().zip(&x.move_vec[s * m..(s + 1) * m]) {
+                    *r = d * a;
+                }
+            }
+        }
+        let last = c.trunk.outs.last().map(|v| &v[..]).unwrap_or(&c.h);
+        let mut dlast = vec![0.0; b * self.head.fan_in];
+        self.head.backward(p, g, last, self.head.fan_in, b, &djac, 192 * m, Some((&mut dlast, self.head.fan_in)));
+        let dh = self.trunk.backward(p, g, &c.trunk, &c.h, self.emb.width(), b, dlast, true).unwrap_or_default();
+        self.emb.backward(p, g, x, &c.h, dh);
+    }
+}

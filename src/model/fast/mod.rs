@@ -1,0 +1,361 @@
+//! The fast path: the same four networks as the candle models, with hand-written forward
+//! and backward passes over flat `f32` buffers. Used for training (the backward pass) and
+//! for inference (no graph, no per-op tensors). It reads and writes the same named
+//! parameters, so checkpoints are shared; `tests/fast_path.rs` checks that its outputs and
+//! gradients equal the candle models' (which stay the readable reference).
+
+pub mod inbilstm;
+pub mod mlp;
+pub mod ops;
+pub mod transformer;
+
+use std::collections::HashMap;
+
+use super::layers::ParamStore;
+use super::{Model, ModelSpec};
+use crate::features::batch::FeatureTable;
+
+/// Parameters (or their gradients) as flat vectors in the order of the names.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FlatParams {
+    pub names: Vec<String>,
+    pub shapes: Vec<Vec<usize>>,
+    pub values: Vec<Vec<f32>>,
+}
+
+impl FlatParams {
+    pub fn from_store(store: &ParamStore) -> candle_core::Result<FlatParams> {
+        let mut p = FlatParams { names: vec![], shapes: vec![], values: vec![] };
+        for (name, var) in &store.vars {
+            p.names.push(name.clone());
+            p.shapes.push(var.dims().to_vec());
+            p.values.push(var.as_tensor().flatten_all()?.to_vec1::<f32>()?);
+        }
+        Ok(p)
+    }
+
+    /// Zeros of the same shapes (a gradient buffer).
+    pub fn zeros_like(&self) -> FlatParams {
+        FlatParams { names: self.names.clone(), shapes: self.shapes.clone(), values: self.values.iter().map(|v| vec![0.0; v.len()]).collect() }
+    }
+
+    pub fn index(&self) -> HashMap<String, usize> {
+        self.names.iter().enumerate().map(|(i, n)| (n.clone(), i)).collect()
+    }
+
+    pub fn clear(&mut self) {
+        self.values.iter_mut().for_each(|v| v.iter_mut().for_each(|x| *x = 0.0));
+    }
+
+    /// `self += other`.
+    pub fn add(&mut self, other: &FlatParams) {
+        for (a, b) in self.values.iter_mut().zip(&other.values) {
+            a.iter_mut().zip(b).for_each(|(x, y)| *x += y);
+        }
+    }
+
+    /// Copies the values into the candle parameters of `store` (same names).
+    pub fn write_to(&self, store: &ParamStore) -> candle_core::Result<()> {
+        for ((name, shape), v) in self.names.iter().zip(&self.shapes).zip(&self.values) {
+            if let Some(var) = store.vars.get(name) {
+                var.set(&candle_core::Tensor::from_slice(v, shape.as_slice(), &candle_core::Device::Cpu)?)?;
+            }
+        }
+        Ok(())
+    }
+}
+
+/// A batch of inputs as flat rows (`B` samples).
+#[derive(Debug, Clone)]
+pub struct Inputs {
+    pub batch: usize,
+    pub rot_width: usize,
+    pub move_width: usize,
+    pub rot: Vec<f32>,
+    pub trans: Vec<f32>,
+    pub cable: Vec<f32>,
+    pub edges: Vec<f32>,
+    pub move_vec: Vec<f32>,
+    pub target: Vec<f32>,
+}
+
+impl Inputs {
+    /// Rows `idx` of a feature table.
+    pub fn gather(t: &FeatureTable, idx: &[usize]) -> Inputs {
+        let g = |src: &[f32], w: usize| {
+            let mut out = Vec::with_capacity(idx.len() * w);
+            for &i in idx {
+                out.extend_from_slice(&src[i * w..(i + 1) * w]);
+            }
+            out
+        };
+        Inputs {
+            batch: idx.len(),
+            rot_width: t.rot_width,
+            move_width: t.move_width,
+            rot: g(&t.rot, t.rot_width),
+            trans: g(&t.trans, 6),
+            cable: g(&t.cable, 192),
+            edges: g(&t.edges, 189),
+            move_vec: g(&t.move_vec, t.move_width),
+            target: g(&t.target, 192),
+        }
+    }
+
+    /// Rows `lo..hi`.
+    pub fn slice(&self, lo: usize, hi: usize) -> Inputs {
+        let s = |v: &[f32], w: usize| v[lo * w..hi * w].to_vec();
+        Inputs {
+            batch: hi - lo,
+            rot_width: self.rot_width,
+            move_width: self.move_width,
+            rot: s(&self.rot, self.rot_width),
+            trans: s(&self.trans, 6),
+            cable: s(&self.cable, 192),
+            edges: s(&self.edges, 189),
+            move_vec: s(&self.move_vec, self.move_width),
+            target: s(&self.target, 192),
+        }
+    }
+}
+
+/// A dense layer addressed in [`FlatParams`].
+#[derive(Debug, Clone, Copy)]
+pub struct DenseRef {
+    pub w: usize,
+    pub b: usize,
+    pub fan_in: usize,
+    pub fan_out: usize,
+}
+
+impl DenseRef {
+    pub fn new(idx: &HashMap<String, usize>, p: &FlatParams, name: &str) -> Result<DenseRef, String> {
+        let w = *idx.get(&format!("{name}.kernel")).ok_or_else(|| format!("no parameter {name}.kernel"))?;
+        let b = *idx.get(&format!("{name}.bias")).ok_or_else(|| format!("no parameter {name}.bias"))?;
+        Ok(DenseRef { w, b, fan_in: p.shapes[w][0], fan_out: p.shapes[w][1] })
+    }
+
+    /// `y (rows x fan_out, row stride ldy) = x (rows x fan_in, row stride ldx) W + b`.
+    pub fn forward(&self, p: &FlatParams, x: &[f32], ldx: usize, rows: usize, y: &mut [f32], ldy: usize) {
+        ops::matmul(rows, self.fan_out, self.fan_in, x, ldx, false, &p.values[self.w], self.fan_out, false, y, ldy, false);
+        ops::add_bias(y, rows, self.fan_out, ldy, &p.values[self.b]);
+    }
+
+    /// Accumulates `dW += x^T dy`, `db += sum dy`; writes `dx = dy W^T` when asked.
+    #[allow(clippy::too_many_arguments)]
+    pub fn backward(&self, p: &FlatParams, g: &mut FlatParams, x: &[f32], ldx: usize, rows: usize, dy: &[f32], ldy: usize, dx: Option<(&mut [f32], usize)>) {
+        ops::matmul(self.fan_in, self.fan_out, rows, x, ldx, true, dy, ldy, false, &mut g.values[self.w], self.fan_out, true);
+        ops::bias_grad(dy, rows, self.fan_out, ldy, &mut g.values[self.b]);
+        if let Some((dx, lddx)) = dx {
+            ops::matmul(rows, self.fan_in, self.fan_out, dy, ldy, false, &p.values[self.w], self.fan_out, true, dx, lddx, false);
+        }
+    }
+}
+
+/// A stack of tanh dense layers (all activated unless `linear_last`).
+#[derive(Debug, Clone)]
+pub struct StackRef {
+    pub layers: Vec<DenseRef>,
+    pub linear_last: bool,
+}
+
+/// Activations of a [`StackRef`]: the input and each layer's output.
+#[derive(Debug, Clone, Default)]
+pub struct StackCache {
+    pub outs: Vec<Vec<f32>>,
+}
+
+impl StackRef {
+    pub fn new(idx: &HashMap<String, usize>, p: &FlatParams, name: &str, n: usize, linear_last: bool) -> Result<StackRef, String> {
+        let layers = (0..n).map(|i| DenseRef::new(idx, p, &format!("{name}.{i}"))).collect::<Result<_, _>>()?;
+        Ok(StackRef { layers, linear_last })
+    }
+
+    pub fn fan_out(&self) -> usize {
+        self.layers.last().map(|l| l.fan_out).unwrap_or(0)
+    }
+
+    pub fn forward(&self, p: &FlatParams, x: &[f32], ldx: usize, rows: usize) -> StackCache {
+        let mut outs: Vec<Vec<f32>> = Vec::with_capacity(self.layers.len());
+        for (i, l) in self.layers.iter().enumerate() {
+            let mut y = vec![0.0; rows * l.fan_out];
+            match outs.last() {
+                None => l.forward(p, x, ldx, rows, &mut y, l.fan_out),
+                Some(prev) => l.forward(p, prev, l.fan_in, rows, &mut y, l.fan_out),
+            }
+            if !(self.linear_last && i + 1 == self.layers.len()) {
+                ops::tanh_inplace(&mut y);
+            }
+            outs.push(y);
+        }
+        StackCache { outs }
+    }
+
+    /// Backward from `dy` (gradient of the last output); returns `dx` if `want_dx`.
+    #[allow(clippy::too_many_arguments)]
+    pub fn backward(&self, p: &FlatParams, g: &mut FlatParams, cache: &StackCache, x: &[f32], ldx: usize, rows: usize, mut dy: Vec<f32>, want_dx: bool) -> Option<Vec<f32>> {
+        let n = self.layers.len();
+        for i in (0..n).rev() {
+            let l = &self.layers[i];
+            if !(self.linear_last && i + 1 == n) {
+                ops::tanh_backward(&mut dy, &cache.outs[i]);
+            }
+            let need_dx = i > 0 || want_dx;
+            let mut dx = if need_dx { vec![0.0; rows * l.fan_in] } else { Vec::new() };
+            let (xin, ld) = if i == 0 { (x, ldx) } else { (&cache.outs[i - 1][..], l.fan_in) };
+            l.backward(p, g, xin, ld, rows, &dy, l.fan_out, if need_dx { Some((&mut dx[..], l.fan_in)) } else { None });
+            if i == 0 {
+                return want_dx.then_some(dx);
+            }
+            dy = dx;
+        }
+        None
+    }
+}
+
+/// A network on the fast path.
+#[derive(Debug, Clone)]
+pub enum FastNet {
+    Mlp(mlp::FastMlp),
+    Jacmlp(mlp::FastJacMlp),
+    Transformer(transformer::FastTransformer),
+    Inbilstm(inbilstm::FastInBiLstm),
+    NoMotion,
+}
+
+impl FastNet {
+    /// The fast twin of a model (its parameter layout).
+    pub fn of(model: &Model, p: &FlatParams) -> Result<FastNet, String> {
+        let idx = p.index();
+        let rep = model.features.representation;
+        Ok(match &model.spec {
+            ModelSpec::Mlp(s) => FastNet::Mlp(mlp::FastMlp::new(&idx, p, s.layers)?),
+            ModelSpec::Jacmlp(s) => FastNet::Jacmlp(mlp::FastJacMlp::new(&idx, p, s.layers, rep.move_dim())?),
+            ModelSpec::Transformer(s) => FastNet::Transformer(transformer::FastTransformer::new(&idx, p, s)?),
+            ModelSpec::Inbilstm(s) => FastNet::Inbilstm(inbilstm::FastInBiLstm::new(&idx, p, s, rep.rot_dim())?),
+            ModelSpec::NoMotion => FastNet::NoMotion,
+        })
+    }
+
+    /// Predicted displacements `[B, 192]`.
+    pub fn forward(&self, p: &FlatParams, x: &Inputs) -> Vec<f32> {
+        match self {
+            FastNet::Mlp(m) => m.forward(p, x).0,
+            FastNet::Jacmlp(m) => m.forward(p, x).0,
+            FastNet::Transformer(m) => m.forward(p, x).0,
+            FastNet::Inbilstm(m) => m.forward(p, x).0,
+            FastNet::NoMotion => vec![0.0; x.batch * 192],
+        }
+    }
+
+    /// The L1 loss of a batch (normalised by `rows` samples, so that the gradients of the
+    /// parts of a split batch add up to the whole batch's) with its gradient accumulated
+    /// into `g`.
+    pub fn loss_and_grad(&self, p: &FlatParams, g: &mut FlatParams, x: &Inputs, rows: usize) -> f32 {
+        match self {
+            FastNet::Mlp(m) => {
+                let (out, cache) = m.forward(p, x);
+                let (loss, dout) = l1_and_grad(&out, &x.target, rows);
+                m.backward(p, g, x, &cache, dout);
+                loss
+            }
+            FastNet::Jacmlp(m) => {
+                let (out, cache) = m.forward(p, x);
+                let (loss, dout) = l1_and_grad(&out, &x.target, rows);
+                m.backward(p, g, x, &cache, dout);
+                loss
+            }
+            FastNet::Transformer(m) => {
+                let (out, cache) = m.forward(p, x);
+                let (loss, dout) = l1_and_grad(&out, &x.target, rows);
+                m.backward(p, g, x, &cache, dout);
+                loss
+            }
+            FastNet::Inbilstm(m) => {
+                let (out, cache) = m.forward(p, x);
+                let (loss, dout) = l1_and_grad(&out, &x.target, rows);
+                m.backward(p, g, x, &cache, dout);
+                loss
+            }
+            FastNet::NoMotion => l1_and_grad(&vec![0.0; x.batch * 192], &x.target, rows).0,
+        }
+    }
+}
+
+/// The paper's L1 loss (mean over `rows` samples and their 64 points of the summed absolute
+/// xyz error) of `pred` against `target`, and its gradient.
+pub fn l1_and_grad(pred: &[f32], target: &[f32], rows: usize) -> (f32, Vec<f32>) {
+    let scale = 1.0 / (rows * 64) as f32;
+    let mut loss = 0.0f64;
+    let grad = pred
+        .iter()
+        .zip(target)
+        .map(|(p, t)| {
+            let d = p - t;
+            loss += d.abs() as f64;
+            if d > 0.0 { scale } else if d < 0.0 { -scale } else { 0.0 }
+        })
+        .collect();
+    ((loss * scale as f64) as f32, grad)
+}
+
+/// A model's network with a snapshot of its parameters: the fast inference and training
+/// path.
+#[derive(Debug, Clone)]
+pub struct FastModel {
+    pub net: FastNet,
+    pub params: FlatParams,
+}
+
+impl FastModel {
+    pub fn of(model: &Model) -> Result<FastModel, String> {
+        let params = FlatParams::from_store(&model.params).map_err(|e| e.to_string())?;
+        let net = FastNet::of(model, &params)?;
+        Ok(FastModel { net, params })
+    }
+
+    /// Predicted displacements `[B, 192]`.
+    pub fn forward(&self, x: &Inputs) -> Vec<f32> {
+        self.net.forward(&self.params, x)
+    }
+
+    /// [`FastModel::forward`] with the batch split over `threads` threads.
+    pub fn forward_parallel(&self, x: &Inputs, threads: usize) -> Vec<f32> {
+        let threads = threads.clamp(1, x.batch.max(1));
+        if threads == 1 {
+            return self.forward(x);
+        }
+        let per = x.batch.div_ceil(threads);
+        let parts: Vec<Inputs> = (0..threads).map(|t| x.slice((t * per).min(x.batch), ((t + 1) * per).min(x.batch))).collect();
+        let outs: Vec<Vec<f32>> = std::thread::scope(|s| {
+            let handles: Vec<_> = parts.iter().map(|part| s.spawn(move || self.forward(part))).collect();
+            handles.into_iter().map(|h| h.join().unwrap_or_default()).collect()
+        });
+        outs.concat()
+    }
+
+    /// L1 loss and gradient of a batch, the batch split over `threads` threads: each part's
+    /// gradient lands in `grads[t]`; their sum is the whole batch's (the optimiser adds them).
+    /// Returns the loss and the number of parts used.
+    pub fn loss_and_grad(&self, x: &Inputs, threads: usize, grads: &mut Vec<FlatParams>) -> (f32, usize) {
+        let threads = threads.clamp(1, x.batch.max(1));
+        // The buffers arrive zeroed: new, or zeroed by the optimiser that consumed them.
+        while grads.len() < threads {
+            grads.push(self.params.zeros_like());
+        }
+        if threads == 1 {
+            return (self.net.loss_and_grad(&self.params, &mut grads[0], x, x.batch), 1);
+        }
+        let per = x.batch.div_ceil(threads);
+        let parts: Vec<Inputs> = (0..threads).map(|t| x.slice((t * per).min(x.batch), ((t + 1) * per).min(x.batch))).collect();
+        let losses: Vec<f32> = std::thread::scope(|s| {
+            let handles: Vec<_> = parts
+                .iter()
+                .zip(grads.iter_mut())
+                .map(|(part, g)| s.spawn(move || if part.batch == 0 { 0.0 } else { self.net.loss_and_grad(&self.params, g, part, x.batch) }))
+                .collect();
+            handles.into_iter().map(|h| h.join().unwrap_or(f32::NAN)).collect()
+        });
+        (losses.iter().sum(), threads)
+    }
+}

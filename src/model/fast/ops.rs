@@ -1,0 +1,305 @@
+//! Dense kernels of the fast path: matrix products (the `gemm` crate for large ones, an
+//! FMA-vectorised loop for the few-row products of small batches), activations and layer
+//! norm, each with its backward pass. Row-major `f32` throughout.
+
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+use gemm::Parallelism;
+
+/// Threads a large matrix product may use (1: none). Products smaller than
+/// [`PARALLEL_MIN_MACS`] always run on the calling thread: handing them off costs more than
+/// it saves.
+static MATMUL_THREADS: AtomicUsize = AtomicUsize::new(1);
+pub const PARALLEL_MIN_MACS: usize = 1 << 21;
+
+pub fn set_matmul_threads(n: usize) {
+    MATMUL_THREADS.store(n.max(1), Ordering::Relaxed);
+}
+
+/// `c (m x n, row stride ldc) = [c +] op(a) op(b)` where `op(a)` is `m x k` and `op(b)` is
+/// `k x n`; `a` is stored `m x k` with row stride `lda` (or `k x m` if `ta`), `b` likewise.
+#[allow(clippy::too_many_arguments)]
+pub fn matmul(m: usize, n: usize, k: usize, a: &[f32], lda: usize, ta: bool, b: &[f32], ldb: usize, tb: bool, c: &mut [f32], ldc: usize, acc: bool) {
+    if m == 0 || n == 0 {
+        return;
+    }
+    if k == 0 {
+        if !acc {
+            for r in 0..m {
+                c[r * ldc..r * ldc + n].iter_mut().for_each(|v| *v = 0.0);
+            }
+        }
+        return;
+    }
+    if m <= 4 && !ta && !tb {
+        small_rows(m, n, k, a, lda, b, ldb, c, ldc, acc);
+        return;
+    }
+    let (a_rs, a_cs) = if ta { (1isize, lda as isize) } else { (lda as isize, 1isize) };
+    let (b_rs, b_cs) = if tb { (1isize, ldb as isize) } else { (ldb as isize, 1isize) };
+    // Bounds the pointers will touch (checked here so the unsafe call cannot read out of range).
+    let a_need = if ta { (k - 1) * lda + m } else { (m - 1) * lda + k };
+    let b_need = if tb { (n - 1) * ldb + k } else { (k - 1) * ldb + n };
+    assert!(a.len() >= a_need && b.len() >= b_need && c.len() >= (m - 1) * ldc + n, "matmul operands too short");
+    // SAFETY: the strides and sizes above keep every access inside the three slices.
+    unsafe {
+        gemm::gemm(
+            m,
+            n,
+            k,
+            c.as_mut_ptr(),
+            1,
+            ldc as isize,
+            acc,
+            a.as_ptr(),
+            a_cs,
+            a_rs,
+            b.as_ptr(),
+            b_cs,
+            b_rs,
+            if acc { 1.0 } else { 0.0 },
+            1.0,
+            false,
+            false,
+            false,
+            parallelism(m * n * k),
+        );
+    }
+}
+
+fn parallelism(macs: usize) -> Parallelism {
+    let t = MATMUL_THREADS.load(Ordering::Relaxed);
+    if t > 1 && macs >= PARALLEL_MIN_MACS { Parallelism::Rayon(t) } else { Parallelism::None }
+}
+
+/// Few-row product: each output row accumulates scaled rows of `b` (vectorised by the
+/// compiler; with AVX2 + FMA where the CPU has them).
+#[allow(clippy::too_many_arguments)]
+fn small_rows(m: usize, n: usize, k: usize, a: &[f32], lda: usize, b: &[f32], ldb: usize, c: &mut [f32], ldc: usize, acc: bool) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+            // SAFETY: the CPU supports the features the function is compiled for.
+            unsafe { small_rows_avx2(m, n, k, a, lda, b, ldb, c, ldc, acc) };
+            return;
+        }
+    }
+    small_rows_generic(m, n, k, a, lda, b, ldb, c, ldc, acc);
+}
+
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn small_rows_generic(m: usize, n: usize, k: usize, a: &[f32], lda: usize, b: &[f32], ldb: usize, c: &mut [f32], ldc: usize, acc: bool) {
+    for r in 0..m {
+        let row = &mut c[r * ldc..r * ldc + n];
+        if !acc {
+            row.iter_mut().for_each(|v| *v = 0.0);
+        }
+        let ar = &a[r * lda..r * lda + k];
+        for (i, &x) in ar.iter().enumerate() {
+            let br = &b[i * ldb..i * ldb + n];
+            for (y, w) in row.iter_mut().zip(br) {
+                *y = x.mul_add(*w, *y);
+            }
+        }
+    }
+}
+
+/// AVX2 + FMA few-row product: 32 output columns at a time are held in four registers while
+/// the whole `k` loop runs, so each multiply-add needs one load of `b` (the bound is the
+/// bandwidth of streaming `b`, which small batches cannot avoid).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn small_rows_avx2(m: usize, n: usize, k: usize, a: &[f32], lda: usize, b: &[f32], ldb: usize, c: &mut [f32], ldc: usize, acc: bool) {
+    // SAFETY: the bounds are asserted first; see the loop comments.
+    unsafe {
+        use std::arch::x86_64::*;
+        assert!(a.len() >= (m - 1) * lda + k && b.len() >= (k - 1) * ldb + n && c.len() >= (m - 1) * ldc + n);
+        for r in 0..m {
+            let ar = a.as_ptr().add(r * lda);
+            let cr = c.as_mut_ptr().add(r * ldc);
+            let mut j = 0;
+            // SAFETY: j + 32 <= n keeps every load and store inside row r of c and rows of b.
+            while j + 32 <= n {
+                let (mut c0, mut c1, mut c2, mut c3) = if acc {
+                    (_mm256_loadu_ps(cr.add(j)), _mm256_loadu_ps(cr.add(j + 8)), _mm256_loadu_ps(cr.add(j + 16)), _mm256_loadu_ps(cr.add(j + 24)))
+                } else {
+                    (_mm256_setzero_ps(), _mm256_setzero_ps(), _mm256_setzero_ps(), _mm256_setzero_ps())
+                };
+                for i in 0..k {
+                    let x = _mm256_set1_ps(*ar.add(i));
+                    let br = b.as_ptr().add(i * ldb + j);
+                    c0 = _mm256_fmadd_ps(x, _mm256_loadu_ps(br), c0);
+                    c1 = _mm256_fmadd_ps(x, _mm256_loadu_ps(br.add(8)), c1);
+                    c2 = _mm256_fmadd_ps(x, _mm256_loadu_ps(br.add(16)), c2);
+                    c3 = _mm256_fmadd_ps(x, _mm256_loadu_ps(br.add(24)), c3);
+                }
+                _mm256_storeu_ps(cr.add(j), c0);
+                _mm256_storeu_ps(cr.add(j + 8), c1);
+                _mm256_storeu_ps(cr.add(j + 16), c2);
+                _mm256_storeu_ps(cr.add(j + 24), c3);
+                j += 32;
+            }
+            while j + 8 <= n {
+                let mut c0 = if acc { _mm256_loadu_ps(cr.add(j)) } else { _mm256_setzero_ps() };
+                for i in 0..k {
+                    c0 = _mm256_fmadd_ps(_mm256_set1_ps(*ar.add(i)), _mm256_loadu_ps(b.as_ptr().add(i * ldb + j)), c0);
+                }
+                _mm256_storeu_ps(cr.add(j), c0);
+                j += 8;
+            }
+            for jj in j..n {
+                let mut s = if acc { *cr.add(jj) } else { 0.0 };
+                for i in 0..k {
+                    s = (*ar.add(i)).mul_add(*b.as_ptr().add(i * ldb + jj), s);
+                }
+                *cr.add(jj) = s;
+            }
+        }
+    }
+}
+
+/// `y[r] += bias` for each of `rows` rows of width `n` (row stride `ld`).
+pub fn add_bias(y: &mut [f32], rows: usize, n: usize, ld: usize, bias: &[f32]) {
+    for r in 0..rows {
+        for (v, b) in y[r * ld..r * ld + n].iter_mut().zip(bias) {
+            *v += b;
+        }
+    }
+}
+
+/// `db += column sums of dy` (`rows x n`, row stride `ld`).
+pub fn bias_grad(dy: &[f32], rows: usize, n: usize, ld: usize, db: &mut [f32]) {
+    for r in 0..rows {
+        for (g, d) in db.iter_mut().zip(&dy[r * ld..r * ld + n]) {
+            *g += d;
+        }
+    }
+}
+
+pub fn tanh_inplace(v: &mut [f32]) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+            // SAFETY: the CPU supports the features the function is compiled for.
+            unsafe { tanh_avx2(v) };
+            return;
+        }
+    }
+    crate::model::layers::tanh_slice(v);
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn tanh_avx2(v: &mut [f32]) {
+    for x in v.iter_mut() {
+        *x = crate::model::layers::tanh_f32(*x);
+    }
+}
+
+/// `dz = dy * (1 - y^2)` for `y = tanh(z)`, in place on `dy`.
+pub fn tanh_backward(dy: &mut [f32], y: &[f32]) {
+    for (d, t) in dy.iter_mut().zip(y) {
+        *d *= 1.0 - t * t;
+    }
+}
+
+pub fn sigmoid(x: f32) -> f32 {
+    0.5 * (crate::model::layers::tanh_f32(0.5 * x) + 1.0)
+}
+
+/// Layer norm over rows of width `n`: `y = (x - mean) / sqrt(var + eps) * gamma + beta`;
+/// keeps the normalised values and the inverse deviations for the backward pass.
+pub fn layer_norm(x: &[f32], n: usize, gamma: &[f32], beta: &[f32], eps: f32, y: &mut [f32], xhat: &mut [f32], inv: &mut [f32]) {
+    for (r, ((xr, yr), hr)) in x.chunks(n).zip(y.chunks_mut(n)).zip(xhat.chunks_mut(n)).enumerate() {
+        let mean = xr.iter().sum::<f32>() / n as f32;
+        let var = xr.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / n as f32;
+        let s = 1.0 / (var + eps).sqrt();
+        inv[r] = s;
+        for i in 0..n {
+            hr[i] = (xr[i] - mean) * s;
+            yr[i] = hr[i] * gamma[i] + beta[i];
+        }
+    }
+}
+
+/// Backward of [`layer_norm`]: `dx` from `dy`; accumulates `dgamma`, `dbeta`.
+pub fn layer_norm_backward(dy: &[f32], xhat: &[f32], inv: &[f32], n: usize, gamma: &[f32], dx: &mut [f32], dgamma: &mut [f32], dbeta: &mut [f32]) {
+    for (r, ((dyr, hr), dxr)) in dy.chunks(n).zip(xhat.chunks(n)).zip(dx.chunks_mut(n)).enumerate() {
+        let mut sum_g = 0.0f32;
+        let mut sum_gh = 0.0f32;
+        for i in 0..n {
+            let g = dyr[i] * gamma[i];
+            sum_g += g;
+            sum_gh += g * hr[i];
+            dgamma[i] += dyr[i] * hr[i];
+            dbeta[i] += dyr[i];
+        }
+        let (mg, mgh) = (sum_g / n as f32, sum_gh / n as f32);
+        for i in 0..n {
+            dxr[i] = inv[r] * (dyr[i] * gamma[i] - mg - hr[i] * mgh);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn naive(m: usize, n: usize, k: usize, a: &[f32], b: &[f32]) -> Vec<f32> {
+        let mut c = vec![0.0; m * n];
+        for i in 0..m {
+            for j in 0..n {
+                for l in 0..k {
+                    c[i * n + j] += a[i * k + l] * b[l * n + j];
+                }
+            }
+        }
+        c
+    }
+
+    #[test]
+    fn matmul_agrees_with_the_definition_in_every_layout() {
+        for (m, n, k) in [(1, 7, 5), (3, 4, 9), (17, 13, 11)] {
+            let a: Vec<f32> = (0..m * k).map(|i| (i as f32 * 0.37).sin()).collect();
+            let b: Vec<f32> = (0..k * n).map(|i| (i as f32 * 0.11).cos()).collect();
+            let want = naive(m, n, k, &a, &b);
+            let mut c = vec![0.0; m * n];
+            matmul(m, n, k, &a, k, false, &b, n, false, &mut c, n, false);
+            assert!(c.iter().zip(&want).all(|(x, y)| (x - y).abs() < 1e-4));
+            // Transposed operands: at (k x m) and bt (n x k).
+            let at: Vec<f32> = (0..k * m).map(|i| a[(i % m) * k + i / m]).collect();
+            let bt: Vec<f32> = (0..n * k).map(|i| b[(i % k) * n + i / k]).collect();
+            let mut c2 = vec![1.0; m * n];
+            matmul(m, n, k, &at, m, true, &bt, k, true, &mut c2, n, true);
+            assert!(c2.iter().zip(&want).all(|(x, y)| (x - 1.0 - y).abs() < 1e-4));
+        }
+    }
+
+    #[test]
+    fn layer_norm_backward_matches_finite_differences() {
+        let n = 6;
+        let x: Vec<f32> = (0..2 * n).map(|i| (i as f32 * 0.7).sin() * 2.0).collect();
+        let gamma: Vec<f32> = (0..n).map(|i| 0.5 + i as f32 * 0.1).collect();
+        let beta = vec![0.1f32; n];
+        let w: Vec<f32> = (0..2 * n).map(|i| (i as f32 * 1.3).cos()).collect();
+        let f = |x: &[f32]| {
+            let (mut y, mut h, mut inv) = (vec![0.0; 2 * n], vec![0.0; 2 * n], vec![0.0; 2]);
+            layer_norm(x, n, &gamma, &beta, 1e-3, &mut y, &mut h, &mut inv);
+            (y.iter().zip(&w).map(|(a, b)| (a * b) as f64).sum::<f64>(), h, inv)
+        };
+        let (_, h, inv) = f(&x);
+        let mut dx = vec![0.0; 2 * n];
+        let (mut dg, mut db) = (vec![0.0; n], vec![0.0; n]);
+        layer_norm_backward(&w, &h, &inv, n, &gamma, &mut dx, &mut dg, &mut db);
+        for i in 0..2 * n {
+            let mut xp = x.clone();
+            let mut xm = x.clone();
+            xp[i] += 1e-3;
+            xm[i] -= 1e-3;
+            let fd = (f(&xp).0 - f(&xm).0) / 2e-3;
+            assert!((fd - dx[i] as f64).abs() < 1e-3, "{i}: {fd} vs {}", dx[i]);
+        }
+    }
+}

@@ -1,0 +1,350 @@
+//! The Transformer on the fast path (see `model/transformer.rs` for the network).
+
+use std::collections::HashMap;
+
+use super::ops::{layer_norm, layer_norm_backward, matmul};
+use super::{DenseRef, FlatParams, Inputs};
+use crate::model::layers::LAYER_NORM_EPS;
+use crate::model::transformer::positional_encoding;
+use crate::model::TransformerSpec;
+
+const T: usize = 64;
+
+#[derive(Debug, Clone)]
+struct NormRef {
+    gamma: usize,
+    beta: usize,
+}
+
+impl NormRef {
+    fn new(idx: &HashMap<String, usize>, name: &str) -> Result<NormRef, String> {
+        let get = |k: &str| idx.get(&format!("{name}.{k}")).copied().ok_or_else(|| format!("no parameter {name}.{k}"));
+        Ok(NormRef { gamma: get("gamma")?, beta: get("beta")? })
+    }
+}
+
+#[derive(Debug, Clone)]
+struct LayerRef {
+    q: DenseRef,
+    /// The key projection (no bias).
+    k: usize,
+    v: DenseRef,
+    o: DenseRef,
+    norm1: NormRef,
+    cv: DenseRef,
+    co: DenseRef,
+    norm2: NormRef,
+    ff1: DenseRef,
+    ff2: DenseRef,
+    norm3: NormRef,
+}
+
+#[derive(Debug, Clone)]
+pub struct FastTransformer {
+    c1: DenseRef,
+    c2: DenseRef,
+    embed: DenseRef,
+    layers: Vec<LayerRef>,
+    head: DenseRef,
+    d: usize,
+    heads: usize,
+    dk: usize,
+    pe: Vec<f32>,
+}
+
+/// Activations of one decoder layer kept for the backward pass.
+#[derive(Debug, Clone, Default)]
+struct LayerCache {
+    x: Vec<f32>,
+    q: Vec<f32>,
+    k: Vec<f32>,
+    v: Vec<f32>,
+    p: Vec<f32>,
+    o: Vec<f32>,
+    h1: Vec<f32>,
+    inv1: Vec<f32>,
+    x1: Vec<f32>,
+    cv: Vec<f32>,
+    h2: Vec<f32>,
+    inv2: Vec<f32>,
+    x2: Vec<f32>,
+    f1: Vec<f32>,
+    h3: Vec<f32>,
+    inv3: Vec<f32>,
+}
+
+#[derive(Debug, Clone)]
+pub struct TransformerCache {
+    ctx_in: Vec<f32>,
+    c1: Vec<f32>,
+    ctx: Vec<f32>,
+    layers: Vec<LayerCache>,
+    last: Vec<f32>,
+}
+
+/// `exp` for `f32` by range reduction and a degree-6 polynomial (Cephes' `expf`), vectorisable;
+/// relative error about 2e-7 on the softmax range.
+#[inline(always)]
+pub fn exp_f32(x: f32) -> f32 {
+    let x = x.clamp(-87.0, 88.0);
+    let n = (x * std::f32::consts::LOG2_E).round();
+    let r = x - n * 0.693_359_4 + n * 2.121_944_4e-4;
+    let p = 1.987_569_1e-4f32;
+    let p = p * r + 1.398_199_9e-3;
+    let p = p * r + 8.333_451_9e-3;
+    let p = p * r + 4.166_579_6e-2;
+    let p = p * r + 1.666_666_5e-1;
+    let p = p * r + 5.000_000_1e-1;
+    let y = p * r * r + r + 1.0;
+    y * f32::from_bits((((n as i32) + 127) as u32) << 23)
+}
+
+/// Row-wise softmax of `rows x n`, in place.
+fn softmax_rows(s: &mut [f32], n: usize) {
+    for row in s.chunks_mut(n) {
+        let m = row.iter().cloned().fold(f32::NEG_INFINITY, f32::max);
+        let mut sum = 0.0;
+        for v in row.iter_mut() {
+            *v = exp_f32(*v - m);
+            sum += *v;
+        }
+        let inv = 1.0 / sum;
+        row.iter_mut().for_each(|v| *v *= inv);
+    }
+}
+
+impl FastTransformer {
+    pub fn new(idx: &HashMap<String, usize>, p: &FlatParams, spec: &TransformerSpec) -> Result<FastTransformer, String> {
+        let layers = (0..spec.layers)
+            .map(|i| {
+                let n = format!("transformer.decoder.{i}");
+                Ok(LayerRef {
+                    q: DenseRef::new(idx, p, &format!("{n}.self_attention.query"))?,
+                    k: idx.get(&format!("{n}.self_attention.key.kernel")).copied().ok_or("no key kernel")?,
+                    v: DenseRef::new(idx, p, &format!("{n}.self_attention.value"))?,
+                    o: DenseRef::new(idx, p, &format!("{n}.self_attention.output"))?,
+                    norm1: NormRef::new(idx, &format!("{n}.norm1"))?,
+                    cv: DenseRef::new(idx, p, &format!("{n}.cross_attention.value"))?,
+                    co: DenseRef::new(idx, p, &format!("{n}.cross_attention.output"))?,
+                    norm2: NormRef::new(idx, &format!("{n}.norm2"))?,
+                    ff1: DenseRef::new(idx, p, &format!("{n}.ff1"))?,
+                    ff2: DenseRef::new(idx, p, &format!("{n}.ff2"))?,
+                    norm3: NormRef::new(idx, &format!("{n}.norm3"))?,
+                })
+            })
+            .collect::<Result<_, String>>()?;
+        Ok(FastTransformer {
+            c1: DenseRef::new(idx, p, "transformer.context.0")?,
+            c2: DenseRef::new(idx, p, "transformer.context.1")?,
+            embed: DenseRef::new(idx, p, "transformer.embed")?,
+            layers,
+            head: DenseRef::new(idx, p, "transformer.head")?,
+            d: spec.model_dim,
+            heads: spec.heads,
+            dk: spec.key_dim,
+            pe: positional_encoding(T, spec.model_dim),
+        })
+    }
+
+    pub fn forward(&self, p: &FlatParams, x: &Inputs) -> (Vec<f32>, TransformerCache) {
+        let b = x.batch;
+        let (d, h, dk) = (self.d, self.heads, self.dk);
+        let inner = h * dk;
+        let rows = b * T;
+        let cw = x.rot_width + 6;
+        let mut ctx_in = vec![0.0; b * cw];
+        for s in 0..b {
+            ctx_in[s * cw..s * cw + x.rot_width].copy_from_slice(&x.rot[s * x.rot_width..(s + 1) * x.rot_width]);
+            ctx_in[s * cw + x.rot_width..(s + 1) * cw].copy_from_slice(&x.trans[s * 6..(s + 1) * 6]);
+        }
+        let mut c1 = vec![0.0; b * d];
+        self.c1.forward(p, &ctx_in, cw, b, &mut c1, d);
+        let mut ctx = vec![0.0; b * d];
+        self.c2.forward(p, &c1, d, b, &mut ctx, d);
+        let mut xs = vec![0.0; rows * d];
+        self.embed.forward(p, &x.cable, 3, rows, &mut xs, d);
+        let scale = (d as f32).sqrt();
+        for (r, row) in xs.chunks_mut(d).enumerate() {
+            let pe = &self.pe[(r % T) * d..(r % T + 1) * d];
+            for (v, e) in row.iter_mut().zip(pe) {
+                *v = *v * scale + e;
+            }
+        }
+        let inv_sqrt_dk = 1.0 / (dk as f32).sqrt();
+        let eps = LAYER_NORM_EPS as f32;
+        let mut caches = Vec::with_capacity(self.layers.len());
+        for l in &self.layers {
+            let mut c = LayerCache { x: xs.clone(), ..Default::default() };
+            c.q = vec![0.0; rows * inner];
+            c.k = vec![0.0; rows * inner];
+            c.v = vec![0.0; rows * inner];
+            l.q.forward(p, &xs, d, rows, &mut c.q, inner);
+            matmul(rows, inner, d, &xs, d, false, &p.values[l.k], inner, false, &mut c.k, inner, false);
+            l.v.forward(p, &xs, d, rows, &mut c.v, inner);
+            c.p = vec![0.0; b * h * T * T];
+            c.o = vec![0.0; rows * inner];
+            for s in 0..b {
+                for hh in 0..h {
+                    let off = s * T * inner + hh * dk;
+                    let pm = &mut c.p[(s * h + hh) * T * T..(s * h + hh + 1) * T * T];
+                    // S = Q K^T / sqrt(dk)
+                    matmul(T, T, dk, &c.q[off..], inner, false, &c.k[off..], inner, true, pm, T, false);
+                    pm.iter_mut().for_each(|v| *v *= inv_sqrt_dk);
+                    softmax_rows(pm, T);
+                    matmul(T, dk, T, pm, T, false, &c.v[off..], inner, false, &mut c.o[off..], inner, false);
+                }
+            }
+            let mut r1 = vec![0.0; rows * d];
+            l.o.forward(p, &c.o, inner, rows, &mut r1, d);
+            r1.iter_mut().zip(&xs).for_each(|(a, x)| *a += x);
+            c.h1 = vec![0.0; rows * d];
+            c.inv1 = vec![0.0; rows];
+            c.x1 = vec![0.0; rows * d];
+            layer_norm(&r1, d, &p.values[l.norm1.gamma], &p.values[l.norm1.beta], eps, &mut c.x1, &mut c.h1, &mut c.inv1);
+            // Cross-attention to the one context token: output(value(ctx)), per sample.
+            c.cv = vec![0.0; b * inner];
+            l.cv.forward(p, &ctx, d, b, &mut c.cv, inner);
+            let mut co = vec![0.0; b * d];
+            l.co.forward(p, &c.cv, inner, b, &mut co, d);
+            let mut r2 = c.x1.clone();
+            for (r, row) in r2.chunks_mut(d).enumerate() {
+                row.iter_mut().zip(&co[(r / T) * d..(r / T + 1) * d]).for_each(|(a, v)| *a += v);
+            }
+            c.h2 = vec![0.0; rows * d];
+            c.inv2 = vec![0.0; rows];
+            c.x2 = vec![0.0; rows * d];
+            layer_norm(&r2, d, &p.values[l.norm2.gamma], &p.values[l.norm2.beta], eps, &mut c.x2, &mut c.h2, &mut c.inv2);
+            let ff = l.ff1.fan_out;
+            c.f1 = vec![0.0; rows * ff];
+            l.ff1.forward(p, &c.x2, d, rows, &mut c.f1, ff);
+            c.f1.iter_mut().for_each(|v| *v = v.max(0.0));
+            let mut r3 = vec![0.0; rows * d];
+            l.ff2.forward(p, &c.f1, ff, rows, &mut r3, d);
+            r3.iter_mut().zip(&c.x2).for_each(|(a, x)| *a += x);
+            c.h3 = vec![0.0; rows * d];
+            c.inv3 = vec![0.0; rows];
+            let mut x3 = vec![0.0; rows * d];
+            layer_norm(&r3, d, &p.values[l.norm3.gamma], &p.values[l.norm3.beta], eps, &mut x3, &mut c.h3, &mut c.inv3);
+            xs = x3;
+            caches.push(c);
+        }
+        let mut out = vec![0.0; rows * 3];
+        self.head.forward(p, &xs, d, rows, &mut out, 3);
+        (out, TransformerCache { ctx_in, c1, ctx, layers: caches, last: xs })
+    }
+
+    pub fn backward(&self, p: &FlatParams, g: &mut FlatParams, x: &Inputs, c: &TransformerCache, dout: Vec<f32>) {
+        let b = x.batch;
+        let (d, h, dk) = (self.d, self.heads, self.dk);
+        let inner = h * dk;
+        let rows = b * T;
+        let inv_sqrt_dk = 1.0 / (dk as f32).sqrt();
+        let mut dx = vec![0.0; rows * d];
+        self.head.backward(p, g, &c.last, d, rows, &dout, 3, Some((&mut dx, d)));
+        let mut dctx = vec![0.0; b * d];
+        for (l, lc) in self.layers.iter().zip(&c.layers).rev() {
+            // LN3 and the feed-forward block.
+            let mut dr3 = vec![0.0; rows * d];
+            {
+                let (gg, gb) = two_mut(&mut g.values, l.norm3.gamma, l.norm3.beta);
+                layer_norm_backward(&dx, &lc.h3, &lc.inv3, d, &p.values[l.norm3.gamma], &mut dr3, gg, gb);
+            }
+            let ff = l.ff1.fan_out;
+            let mut df1 = vec![0.0; rows * ff];
+            l.ff2.backward(p, g, &lc.f1, ff, rows, &dr3, d, Some((&mut df1, ff)));
+            df1.iter_mut().zip(&lc.f1).for_each(|(g, f)| if *f <= 0.0 { *g = 0.0 });
+            let mut dx2 = vec![0.0; rows * d];
+            l.ff1.backward(p, g, &lc.x2, d, rows, &df1, ff, Some((&mut dx2, d)));
+            dx2.iter_mut().zip(&dr3).for_each(|(a, r)| *a += r);
+            // LN2 and the cross-attention to the context.
+            let mut dr2 = vec![0.0; rows * d];
+            {
+                let (gg, gb) = two_mut(&mut g.values, l.norm2.gamma, l.norm2.beta);
+                layer_norm_backward(&dx2, &lc.h2, &lc.inv2, d, &p.values[l.norm2.gamma], &mut dr2, gg, gb);
+            }
+            let mut dco = vec![0.0; b * d];
+            for (r, row) in dr2.chunks(d).enumerate() {
+                dco[(r / T) * d..(r / T + 1) * d].iter_mut().zip(row).for_each(|(a, v)| *a += v);
+            }
+            let mut dcv = vec![0.0; b * inner];
+            l.co.backward(p, g, &lc.cv, inner, b, &dco, d, Some((&mut dcv, inner)));
+            let mut dctx_l = vec![0.0; b * d];
+            l.cv.backward(p, g, &c.ctx, d, b, &dcv, inner, Some((&mut dctx_l, d)));
+            dctx.iter_mut().zip(&dctx_l).for_each(|(a, v)| *a += v);
+            // LN1 and self-attention.
+            let mut dr1 = vec![0.0; rows * d];
+            {
+                let (gg, gb) = two_mut(&mut g.values, l.norm1.gamma, l.norm1.beta);
+                layer_norm_backward(&dr2, &lc.h1, &lc.inv1, d, &p.values[l.norm1.gamma], &mut dr1, gg, gb);
+            }
+            let mut d_o = vec![0.0; rows * inner];
+            l.o.backward(p, g, &lc.o, inner, rows, &dr1, d, Some((&mut d_o, inner)));
+            let mut dq = vec![0.0; rows * inner];
+            let mut dkk = vec![0.0; rows * inner];
+            let mut dv = vec![0.0; rows * inner];
+            let mut dp = vec![0.0; T * T];
+            for s in 0..b {
+                for hh in 0..h {
+                    let off = s * T * inner + hh * dk;
+                    let pm = &lc.p[(s * h + hh) * T * T..(s * h + hh + 1) * T * T];
+                    // dP = dO V^T, dV = P^T dO
+                    matmul(T, T, dk, &d_o[off..], inner, false, &lc.v[off..], inner, true, &mut dp, T, false);
+                    matmul(T, dk, T, pm, T, true, &d_o[off..], inner, false, &mut dv[off..], inner, false);
+                    // dS = P (dP - rowsum(dP P)) / sqrt(dk)
+                    for (dr, pr) in dp.chunks_mut(T).zip(pm.chunks(T)) {
+                        let dot: f32 = dr.iter().zip(pr).map(|(a, b)| a * b).sum();
+                        dr.iter_mut().zip(pr).for_each(|(a, b)| *a = b * (*a - dot) * inv_sqrt_dk);
+                    }
+                    // dQ = dS K, dK = dS^T Q
+                    matmul(T, dk, T, &dp, T, false, &lc.k[off..], inner, false, &mut dq[off..], inner, false);
+                    matmul(T, dk, T, &dp, T, true, &lc.q[off..], inner, false, &mut dkk[off..], inner, false);
+                }
+            }
+            let mut dxin = dr1;
+            let mut tmp = vec![0.0; rows * d];
+            for (lay, dz) in [(&l.q, &dq), (&l.v, &dv)] {
+                lay.backward(p, g, &lc.x, d, rows, dz, inner, Some((&mut tmp, d)));
+                dxin.iter_mut().zip(&tmp).for_each(|(a, t)| *a += t);
+            }
+            // Keys: dW_k += x^T dK, dx += dK W_k^T.
+            matmul(d, inner, rows, &lc.x, d, true, &dkk, inner, false, &mut g.values[l.k], inner, true);
+            matmul(rows, d, inner, &dkk, inner, false, &p.values[l.k], inner, true, &mut dxin, d, true);
+            dx = dxin;
+        }
+        // Embedding: x0 = (cable W + b) sqrt(d) + pe.
+        let scale = (d as f32).sqrt();
+        dx.iter_mut().for_each(|v| *v *= scale);
+        self.embed.backward(p, g, &x.cable, 3, rows, &dx, d, None);
+        // Context: ctx = (ctx_in W1 + b1) W2 + b2.
+        let mut dc1 = vec![0.0; b * d];
+        self.c2.backward(p, g, &c.c1, d, b, &dctx, d, Some((&mut dc1, d)));
+        self.c1.backward(p, g, &c.ctx_in, x.rot_width + 6, b, &dc1, d, None);
+    }
+}
+
+/// Two distinct elements of a vector mutably.
+fn two_mut<T>(v: &mut [T], i: usize, j: usize) -> (&mut T, &mut T) {
+    assert_ne!(i, j);
+    if i < j {
+        let (a, b) = v.split_at_mut(j);
+        (&mut a[i], &mut b[0])
+    } else {
+        let (a, b) = v.split_at_mut(i);
+        (&mut b[0], &mut a[j])
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn fast_exp_is_accurate() {
+        let mut worst = 0.0f32;
+        for i in -8000..=1000 {
+            let x = i as f32 * 0.01;
+            worst = worst.max(((exp_f32(x) - x.exp()) / x.exp()).abs());
+        }
+        assert!(worst < 1e-6, "relative error {worst}");
+    }
+}

@@ -1,0 +1,53 @@
+//! The fast path (hand-written forward and backward) equals the candle models (the
+//! readable reference): outputs and every parameter's gradient, for every model and a spread
+//! of representations.
+
+mod common;
+
+use candle_core::Device;
+use dlo::features::{Features, Representation};
+use dlo::model::fast::{FastNet, FlatParams, Inputs};
+use dlo::model::{Model, ModelKind, ModelSpec, l1_loss};
+
+fn max_rel(a: &[f32], b: &[f32]) -> f32 {
+    let scale = b.iter().map(|v| v.abs()).fold(0.0f32, f32::max).max(1e-6);
+    a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0f32, f32::max) / scale
+}
+
+#[test]
+fn fast_path_equals_candle_in_outputs_and_gradients() {
+    let samples = common::synthetic_samples(6, 4);
+    let reps = Representation::all();
+    for kind in ModelKind::LEARNED {
+        for (i, rep) in reps.iter().enumerate() {
+            // Every model on 4 of the 12 representations, covering each option.
+            if i % 3 != ModelKind::LEARNED.iter().position(|k| *k == kind).unwrap() % 3 {
+                continue;
+            }
+            let features = Features::fit(*rep, &samples);
+            let model = Model::new(ModelSpec::paper(kind), features.clone(), 7, &Device::Cpu).unwrap();
+            let table = features.table(&samples);
+            let idx: Vec<usize> = (0..samples.len()).collect();
+            let batch = table.batch(&idx, &Device::Cpu).unwrap();
+            let pred = model.forward(&batch).unwrap();
+            let loss = l1_loss(&pred, &batch.target).unwrap();
+            let grads = loss.backward().unwrap();
+            let want_out = pred.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+
+            let p = FlatParams::from_store(&model.params).unwrap();
+            let net = FastNet::of(&model, &p).unwrap();
+            let x = Inputs::gather(&table, &idx);
+            let out = net.forward(&p, &x);
+            assert!(max_rel(&out, &want_out) < 1e-4, "{kind} {rep}: outputs differ by {}", max_rel(&out, &want_out));
+            let mut g = p.zeros_like();
+            let fast_loss = net.loss_and_grad(&p, &mut g, &x, samples.len());
+            let cl = loss.to_scalar::<f32>().unwrap();
+            assert!((fast_loss - cl).abs() < 1e-4 * cl.abs(), "{kind} {rep}: loss {fast_loss} vs {cl}");
+            for (name, gv) in g.names.iter().zip(&g.values) {
+                let want = grads.get(&model.params.vars[name]).unwrap().flatten_all().unwrap().to_vec1::<f32>().unwrap();
+                let e = max_rel(gv, &want);
+                assert!(e < 2e-3, "{kind} {rep}: gradient of {name} differs by {e}");
+            }
+        }
+    }
+}

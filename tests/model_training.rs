@@ -1,0 +1,164 @@
+//! Training, checkpoints, augmentation and length scaling.
+
+mod common;
+
+use std::path::PathBuf;
+
+use candle_core::Device;
+use dlo::features::{Features, zero_motion};
+use dlo::model::fast::{FastModel, Inputs};
+use dlo::model::{Model, ModelKind, ModelSpec};
+use dlo::progress::{Event, Reporter};
+use dlo::train::adam::{Adam, AdamParams};
+use dlo::train::checkpoint::{self, CheckpointError};
+use dlo::train::{Augment, TrainSpec, train, training_samples, validate};
+
+/// Full-batch Adam steps on `samples`; returns the training median relative error.
+fn overfit(kind: ModelKind, samples: &[dlo::dataset::Sample], steps: usize, lr: f64) -> f64 {
+    let f = Features::fit(kind.paper_representation(), samples);
+    let model = Model::new(ModelSpec::paper(kind), f.clone(), 1, &Device::Cpu).unwrap();
+    let mut fast = FastModel::of(&model).unwrap();
+    let table = f.table(samples);
+    let x = Inputs::gather(&table, &(0..samples.len()).collect::<Vec<_>>());
+    let mut opt = Adam::new(&fast.params, AdamParams { learning_rate: lr, ..Default::default() });
+    let mut grads = Vec::new();
+    for _ in 0..steps {
+        let (_, parts) = fast.loss_and_grad(&x, 2, &mut grads);
+        opt.step_sum(&mut fast.params, &mut grads[..parts]);
+    }
+    validate(&fast, &f, samples, 64).unwrap().median_rel
+}
+
+#[test]
+fn each_architecture_overfits_a_small_generated_set() {
+    let ds = common::tiny_dataset();
+    let small = &ds.train[..16];
+    for kind in ModelKind::LEARNED {
+        let steps = 250;
+        let rel = overfit(kind, small, steps, 1e-3);
+        eprintln!("{kind}: training median relative error {:.1} % after {steps} steps", 100.0 * rel);
+        assert!(rel < 0.2, "{kind}: {:.1} % (no motion is 100 %)", 100.0 * rel);
+    }
+}
+
+fn spec(dir: PathBuf, kind: ModelKind, epochs: usize) -> TrainSpec {
+    let mut s = TrainSpec::paper(dir, ModelSpec::paper(kind), kind.paper_representation(), Augment::None);
+    s.epochs = epochs;
+    s.batch_size = 32;
+    s
+}
+
+fn tiny_dir() -> PathBuf {
+    common::tiny_dataset().dir.clone()
+}
+
+#[test]
+fn save_load_predict_is_bit_identical_and_mismatches_are_refused() {
+    let out = tempfile::tempdir().unwrap();
+    let ck = out.path().join("mlp");
+    let o = train(&spec(tiny_dir(), ModelKind::Mlp, 2), &ck, &Reporter::silent()).unwrap();
+    assert_eq!(o.epochs, 2);
+    let ds = common::tiny_dataset();
+    let (m1, man) = checkpoint::load(&ck).unwrap();
+    assert_eq!(man.model, ModelSpec::paper(ModelKind::Mlp));
+    assert_eq!(man.dataset.length_m, 0.5);
+    assert!(man.val.is_some() && man.weights.parameters > 100_000);
+    let p1 = m1.predict_states(&ds.test, 16).unwrap();
+    let (m2, _) = checkpoint::load(&ck).unwrap();
+    let p2 = m2.predict_states(&ds.test, 7).unwrap();
+    for (a, b) in p1.iter().zip(&p2) {
+        for (x, y) in a.iter().zip(b) {
+            assert_eq!(x, y, "predictions after reloading differ");
+        }
+    }
+    // The fast path and the candle model agree on the loaded weights.
+    let b = m1.features.batch(&ds.test[..4], &Device::Cpu).unwrap();
+    let reference = m1.forward(&b).unwrap().flatten_all().unwrap().to_vec1::<f32>().unwrap();
+    for (k, st) in p1.iter().take(4).enumerate() {
+        for i in 0..64 {
+            let d = st[i] - ds.test[k].state_0[i];
+            assert!((d.x as f32 - reference[k * 192 + 3 * i]).abs() < 1e-5);
+        }
+    }
+    // A checkpoint of another architecture or representation is refused by name.
+    let e = checkpoint::load_expecting(&ck, &ModelSpec::paper(ModelKind::Jacmlp), &ModelKind::Mlp.paper_representation()).unwrap_err();
+    assert!(e.to_string().contains("holds a MLP") && e.to_string().contains("not the requested JacMLP"), "{e}");
+    let e = checkpoint::load_expecting(&ck, &ModelSpec::paper(ModelKind::Mlp), &ModelKind::Transformer.paper_representation()).unwrap_err();
+    assert!(e.to_string().contains("uses representation rotmat/end-pose/points, not the requested axis-angle/difference/edges"), "{e}");
+    // Weights that do not fit the manifest's model.
+    let other = out.path().join("other");
+    std::fs::create_dir_all(&other).unwrap();
+    let jm = Model::new(ModelSpec::paper(ModelKind::Jacmlp), m1.features.clone(), 0, &Device::Cpu).unwrap();
+    let tensors: std::collections::HashMap<_, _> = jm.params.tensors().into_iter().collect();
+    let w = checkpoint::write_tensors(&other.join("model.safetensors"), &tensors).unwrap();
+    let mut man2 = man.clone();
+    man2.weights = w;
+    std::fs::write(other.join("manifest.json"), serde_json::to_string(&man2).unwrap()).unwrap();
+    let e = checkpoint::load(&other).unwrap_err();
+    assert!(matches!(e, CheckpointError::Incompatible { .. }) && e.to_string().contains("not those of a MLP"), "{e}");
+    // Truncated and corrupt weights.
+    let bytes = std::fs::read(ck.join("model.safetensors")).unwrap();
+    std::fs::write(ck.join("model.safetensors"), &bytes[..bytes.len() / 2]).unwrap();
+    let e = checkpoint::load(&ck).unwrap_err();
+    assert!(e.to_string().contains("model.safetensors: does not match its manifest"), "{e}");
+    std::fs::write(ck.join("model.safetensors"), b"this is not a tensor file").unwrap();
+    let e = checkpoint::read_tensors(&ck.join("model.safetensors"), None).unwrap_err();
+    assert!(e.to_string().contains("not a valid safetensors file"), "{e}");
+}
+
+#[test]
+fn a_killed_run_resumes_and_ends_exactly_where_an_uninterrupted_one_does() {
+    let out = tempfile::tempdir().unwrap();
+    let s = spec(tiny_dir(), ModelKind::Mlp, 3);
+    let whole = train(&s, &out.path().join("whole"), &Reporter::silent()).unwrap();
+    // Kill after the first epoch.
+    let (rep, rx) = Reporter::channel();
+    let r2 = rep.clone();
+    let watcher = std::thread::spawn(move || {
+        for ev in rx {
+            if matches!(ev, Event::Epoch(_)) {
+                r2.cancel();
+                break;
+            }
+        }
+    });
+    let dir = out.path().join("killed");
+    let first = train(&s, &dir, &rep).unwrap();
+    drop(rep);
+    let _ = watcher.join();
+    assert_eq!(first.epochs, 1);
+    assert_eq!(first.stopped, "cancelled");
+    let resumed = train(&s, &dir, &Reporter::silent()).unwrap();
+    assert_eq!(resumed.epochs, 3);
+    assert_eq!(resumed.history.len(), 3);
+    // Same losses and metrics epoch by epoch (timings aside).
+    let untimed = |h: &[dlo::progress::EpochReport]| h.iter().map(|r| (r.epoch, r.step, r.train_loss, r.val_loss, r.val_median_rel)).collect::<Vec<_>>();
+    assert_eq!(untimed(&resumed.history), untimed(&whole.history));
+    let a = std::fs::read(out.path().join("whole/model.safetensors")).unwrap();
+    let b = std::fs::read(dir.join("model.safetensors")).unwrap();
+    assert_eq!(a, b, "resumed training reaches the same weights");
+    // Another spec in the same folder is refused rather than mixed in.
+    let mut s2 = s.clone();
+    s2.seed = 9;
+    assert!(train(&s2, &dir, &Reporter::silent()).unwrap_err().to_string().contains("a run with other settings is there"));
+}
+
+#[test]
+fn zero_motion_adds_one_no_move_sample_per_sample() {
+    let ds = common::tiny_dataset();
+    let mut s = spec(tiny_dir(), ModelKind::Mlp, 1);
+    s.augment = Augment::ZeroMotion;
+    let aug = training_samples(&s, &ds.train);
+    assert_eq!(aug.len(), 2 * ds.train.len());
+    for (orig, z) in ds.train.iter().zip(&aug[ds.train.len()..]) {
+        assert_eq!(z, &zero_motion(orig));
+        assert_eq!(z.state_1, z.state_0, "target equals input");
+        assert_eq!((z.r_left_1, z.r_right_1, z.t_left_1), (orig.r_left_0, orig.r_right_0, orig.t_left_0));
+    }
+    s.augment = Augment::None;
+    s.train_fraction = 0.25;
+    let sub = training_samples(&s, &ds.train);
+    assert_eq!(sub.len(), (ds.train.len() as f64 * 0.25).round() as usize);
+    s.subset_seed = 1;
+    assert_ne!(training_samples(&s, &ds.train), sub, "another subset seed, another subset");
+}
