@@ -14,6 +14,7 @@ pub mod fsutil;
 pub mod geometry;
 pub mod model;
 pub mod progress;
+pub mod record;
 pub mod rng;
 pub mod robot;
 pub mod sim;

@@ -51,6 +51,9 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Rerun recordings (.rrd) of dataset samples and evaluations.
+    #[command(subcommand)]
+    Record(RecordCmd),
     /// Metrics, for checking by hand.
     #[command(subcommand)]
     Metric(MetricCmd),
@@ -108,6 +111,56 @@ impl CableOverrides {
     }
 }
 
+/// Where a command writes its Rerun recording.
+#[derive(ClapArgs, Clone, Default)]
+struct RrdArgs {
+    /// Recording file (default: in the run's folder).
+    #[arg(long)]
+    rrd: Option<PathBuf>,
+    /// Write no recording.
+    #[arg(long, conflicts_with = "rrd")]
+    no_rrd: bool,
+    /// Also stream the recording to a running viewer (default rerun+http://127.0.0.1:9876/proxy).
+    #[arg(long, num_args = 0..=1)]
+    connect: Option<Option<String>>,
+}
+
+#[derive(Subcommand)]
+enum RecordCmd {
+    /// Dataset samples: both arms, s_0 and s_1.
+    Dataset {
+        dir: String,
+        #[arg(long, default_value = "test")]
+        split: dlo::dataset::Split,
+        /// The first N samples (default 20).
+        #[arg(long, conflicts_with = "indices")]
+        samples: Option<usize>,
+        /// These samples.
+        #[arg(long, num_args = 1..)]
+        indices: Vec<usize>,
+        #[arg(long)]
+        rrd: Option<PathBuf>,
+        #[arg(long, num_args = 0..=1)]
+        connect: Option<Option<String>>,
+    },
+    /// The best, median and worst (5th / 50th / 95th percentile) samples of an evaluation.
+    Eval {
+        #[arg(long)]
+        checkpoint: PathBuf,
+        #[arg(long)]
+        dataset: String,
+        #[arg(long, default_value = "test")]
+        split: dlo::dataset::Split,
+        /// Further samples to include.
+        #[arg(long, num_args = 1..)]
+        indices: Vec<usize>,
+        #[arg(long)]
+        rrd: Option<PathBuf>,
+        #[arg(long, num_args = 0..=1)]
+        connect: Option<Option<String>>,
+    },
+}
+
 #[derive(ClapArgs)]
 struct TrainCli {
     /// Dataset folder or name under runs/datasets/.
@@ -152,6 +205,11 @@ struct TrainCli {
     out: Option<PathBuf>,
     #[arg(long)]
     quiet: bool,
+    /// Validation samples (with predictions) drawn into the recording after training.
+    #[arg(long, default_value_t = 8)]
+    record_samples: usize,
+    #[command(flatten)]
+    rrd: RrdArgs,
 }
 
 #[derive(ClapArgs)]
@@ -173,6 +231,8 @@ struct EvalCli {
     out: Option<PathBuf>,
     #[arg(long)]
     json: bool,
+    #[command(flatten)]
+    rrd: RrdArgs,
 }
 
 #[derive(Subcommand)]
@@ -361,6 +421,8 @@ fn run(args: Args) -> anyhow::Result<()> {
                 init_from: t.init_from,
                 out: t.out,
                 quiet: t.quiet,
+                record_samples: t.record_samples,
+                rrd: (!t.rrd.no_rrd).then(|| (t.rrd.rrd.clone(), cli::record::connect_url(&t.rrd.connect))),
             },
         ),
         Command::Eval(e) => cli::learn::eval_cmd(
@@ -373,9 +435,16 @@ fn run(args: Args) -> anyhow::Result<()> {
                 scale_to_length: e.scale_to_length,
                 out: e.out,
                 json: e.json,
+                rrd: (!e.rrd.no_rrd).then(|| (e.rrd.rrd.clone(), cli::record::connect_url(&e.rrd.connect))),
             },
         )
         .map(|_| ()),
+        Command::Record(RecordCmd::Dataset { dir, split, samples, indices, rrd, connect }) => {
+            cli::record::record_dataset_cmd(&g, &dir, split, samples, &indices, rrd, cli::record::connect_url(&connect))
+        }
+        Command::Record(RecordCmd::Eval { checkpoint, dataset, split, indices, rrd, connect }) => {
+            cli::record::record_eval_cmd(&g, &checkpoint, &dataset, split, &indices, rrd, cli::record::connect_url(&connect), false).map(|_| ())
+        }
         Command::Predict { checkpoint, dataset, split, index, json } => cli::learn::predict_cmd(&g, &checkpoint, &dataset, split, index, json),
         Command::Metric(MetricCmd::L3 { a, b }) => cli::metric_l3(&a, &b),
         Command::Bench(BenchCmd::Io { megabytes }) => {

@@ -30,6 +30,10 @@ pub struct TrainArgs {
     pub init_from: Option<PathBuf>,
     pub out: Option<PathBuf>,
     pub quiet: bool,
+    /// Validation samples drawn into the recording after training.
+    pub record_samples: usize,
+    /// `(path, viewer)` of the recording, if any (path default `<checkpoint>/train.rrd`).
+    pub rrd: Option<(Option<PathBuf>, Option<String>)>,
 }
 
 /// The representation: the paper's best for the model, with any part overridden.
@@ -62,11 +66,40 @@ pub fn train_cmd(g: &Globals, a: &TrainArgs) -> Result<()> {
     spec.init_from = a.init_from.clone();
     let out = a.out.clone().unwrap_or_else(|| g.runs.join("checkpoints").join(run_name(&dir.display().to_string(), a.model, &rep, a.augment, a.seed)));
     let (reporter, rx) = Reporter::channel();
-    let drawer = progress_bar::spawn(rx, a.quiet);
+    let recorder = match &a.rrd {
+        Some((path, connect)) => {
+            let p = path.clone().unwrap_or_else(|| out.join("train.rrd"));
+            Some(std::sync::Arc::new(crate::record::Recorder::create("dlo_train", &p, connect.as_deref())?))
+        }
+        None => None,
+    };
+    let drawer = match &recorder {
+        Some(r) => {
+            let r = r.clone();
+            progress_bar::spawn_with(rx, a.quiet, Box::new(move |ev| {
+                if let crate::progress::Event::Epoch(report) = ev {
+                    let _ = crate::record::scene::log_epoch(&r.rec, report);
+                }
+            }))
+        }
+        None => progress_bar::spawn(rx, a.quiet),
+    };
     let res = train(&spec, &out, &reporter);
     drop(reporter);
     let _ = drawer.join();
     let o = res.with_context(|| format!("training into {}", out.display()))?;
+    if let Some(r) = recorder {
+        let rec = std::sync::Arc::try_unwrap(r).map_err(|_| anyhow::anyhow!("recorder still in use"))?;
+        let ds = Dataset::load(&dir)?;
+        let (model, _) = checkpoint::load(&out)?;
+        let n = a.record_samples.min(ds.val.len());
+        let idx: Vec<usize> = (0..n).collect();
+        let val: Vec<_> = idx.iter().map(|&i| ds.val[i].clone()).collect();
+        let preds = model.predict_states(&val, 64)?;
+        crate::record::views::record_samples(&rec, &g.rig()?, &ds, Split::Val, &idx, Some(&preds), &|i| format!("validation sample {i}, best epoch {}", o.best_epoch))?;
+        let path = rec.finish()?;
+        println!("recording: {}", path.display());
+    }
     println!(
         "{}: {} epochs ({}), best epoch {} with val loss {:.5} and val median relative error {:.2} % (mean {:.2} %), {:.0} samples/s",
         o.dir.display(),
@@ -91,6 +124,8 @@ pub struct EvalArgs {
     pub scale_to_length: Option<f64>,
     pub out: Option<PathBuf>,
     pub json: bool,
+    /// `(path, viewer)` of a recording of the 5th / 50th / 95th percentile samples.
+    pub rrd: Option<(Option<PathBuf>, Option<String>)>,
 }
 
 pub fn eval_cmd(g: &Globals, a: &EvalArgs) -> Result<EvalSummary> {
@@ -129,6 +164,16 @@ pub fn eval_cmd(g: &Globals, a: &EvalArgs) -> Result<EvalSummary> {
         base.join("eval").join(format!("{}-{}{}", ds.name(), a.split, a.scale_to_length.map(|l| format!("-scaled-to-{l}")).unwrap_or_default()))
     });
     let files = write_outputs(&out, &summary, &res, samples, &preds)?;
+    if let (Some((path, connect)), Some(c)) = (&a.rrd, &a.checkpoint) {
+        let p = path.clone().unwrap_or_else(|| out.join("eval.rrd"));
+        let quiet = a.json;
+        let recorded = super::record::record_eval_cmd(g, c, &a.dataset, a.split, &[], Some(p), connect.clone(), true);
+        if let Err(e) = recorded {
+            if !quiet {
+                eprintln!("warning: no recording: {e:#}");
+            }
+        }
+    }
     if a.json {
         println!("{}", serde_json::to_string_pretty(&summary)?);
     } else {

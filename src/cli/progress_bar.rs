@@ -7,6 +7,23 @@ use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 
 use crate::progress::Event;
 
+/// A second listener of the same events (e.g. a recorder).
+pub type Listener = Box<dyn FnMut(&Event) + Send>;
+
+/// Forwards events to `listener` as well as drawing them.
+pub fn spawn_with(rx: Receiver<Event>, quiet: bool, mut listener: Listener) -> JoinHandle<()> {
+    let (tx, rx2) = std::sync::mpsc::channel();
+    let drawer = spawn(rx2, quiet);
+    std::thread::spawn(move || {
+        for ev in rx {
+            listener(&ev);
+            let _ = tx.send(ev);
+        }
+        drop(tx);
+        let _ = drawer.join();
+    })
+}
+
 /// Draws events from `rx` until the sender is dropped. Returns the drawing thread.
 pub fn spawn(rx: Receiver<Event>, quiet: bool) -> JoinHandle<()> {
     use std::io::IsTerminal;

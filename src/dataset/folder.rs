@@ -211,3 +211,16 @@ pub fn check(dir: &Path) -> Result<(Option<Meta>, Vec<(Split, usize)>), DatasetE
     }
     Ok((meta, counts))
 }
+
+/// The joint values of a generated dataset's samples (`joints/<split>.tsv`: right and left
+/// arm before the move, then after; 24 numbers per line), if the folder has them.
+pub fn read_joints(dir: &Path, split: Split) -> Option<Vec<[f64; 24]>> {
+    let text = std::fs::read_to_string(dir.join("joints").join(split.file_name())).ok()?;
+    text.lines()
+        .filter(|l| !l.trim().is_empty())
+        .map(|l| {
+            let v: Vec<f64> = l.split('\t').filter_map(|x| x.trim().parse().ok()).collect();
+            (v.len() == 24).then(|| std::array::from_fn(|i| v[i]))
+        })
+        .collect()
+}
