@@ -237,3 +237,66 @@ pub fn inference(kinds: &[crate::model::ModelKind], threads: usize) -> anyhow::R
     }
     Ok(out)
 }
+
+/// Plan time of CEM with an MLP at the paper's settings (64 samples, 8 elites, 10
+/// iterations), feasibility checks included, no recording: median over `plans` plans.
+pub fn plan_time(plans: usize, checkpoint: Option<&std::path::Path>) -> anyhow::Result<String> {
+    use crate::features::Features;
+    use crate::model::fast::FastModel;
+    use crate::model::{Model, ModelKind, ModelSpec};
+    use crate::plan::{CemSpec, ModelPredictor, Problem, plan};
+    use crate::robot::rig::RigPose;
+    use crate::robot::{ArmSide, Rig};
+    let rig = Rig::builtin();
+    let (right, left) = standard_poses(&rig, 0.4);
+    let seed = [0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0];
+    let joints = RigPose { right: rig.ik_tcp(ArmSide::Right, &right, &seed)?, left: rig.ik_tcp(ArmSide::Left, &left, &seed)? };
+    let cable = crate::sim::Cable::settle(&crate::sim::preset("two-wire-50").map_err(anyhow::Error::msg)?, crate::sim::Grip::along(rig.cable_direction), right, left)?;
+    let state = crate::plan::relative_exact(&cable);
+    let (mut predictor, what) = match checkpoint {
+        Some(c) => (crate::plan::model_predictor(c, None).map_err(anyhow::Error::msg)?, c.display().to_string()),
+        None => {
+            let samples = synthetic_samples(256, 5);
+            let f = Features::fit(ModelKind::Mlp.paper_representation(), &samples);
+            let m = Model::new(ModelSpec::paper(ModelKind::Mlp), f.clone(), 0, &candle_core::Device::Cpu)?;
+            (ModelPredictor { model: FastModel::of(&m).map_err(anyhow::Error::msg)?, features: f, scale: None }, "an untrained MLP".into())
+        }
+    };
+    let desired = state.map(|p| p + Vector3::new(0.0, 0.01, 0.02 * (p.y * 8.0).sin()));
+    let problem = Problem { right, left, joints, state, desired, cable_length: 0.5 };
+    let mut times = Vec::new();
+    let mut predict_s = 0.0;
+    for k in 0..plans + 2 {
+        let spec = CemSpec { seed: k as u64, ..CemSpec::default() };
+        let t = Instant::now();
+        let mut timed = Timed { inner: &mut predictor, seconds: 0.0 };
+        let p = plan(&mut timed, &rig, &problem, &spec, &mut |_| {});
+        let s = t.elapsed().as_secs_f64();
+        if k >= 2 {
+            times.push(s);
+            predict_s += timed.seconds;
+        }
+        anyhow::ensure!(p.is_some(), "no executable plan");
+    }
+    times.sort_by(|a, b| a.total_cmp(b));
+    Ok(format!(
+        "plan: CEM 64 samples / 8 elites / 10 iterations with {what}: median {:.2} ms per plan over {plans} plans (of which model predictions {:.2} ms; target <= 3 ms; the paper: < 100 ms)\n",
+        1e3 * times[times.len() / 2],
+        1e3 * predict_s / plans as f64
+    ))
+}
+
+/// A predictor that times the one it wraps.
+struct Timed<'a> {
+    inner: &'a mut dyn crate::plan::Predictor,
+    seconds: f64,
+}
+
+impl crate::plan::Predictor for Timed<'_> {
+    fn predict(&mut self, samples: &[Sample]) -> Vec<crate::dataset::State> {
+        let t = Instant::now();
+        let r = self.inner.predict(samples);
+        self.seconds += t.elapsed().as_secs_f64();
+        r
+    }
+}

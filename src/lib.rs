@@ -13,6 +13,7 @@ pub mod features;
 pub mod fsutil;
 pub mod geometry;
 pub mod model;
+pub mod plan;
 pub mod progress;
 pub mod record;
 pub mod rng;

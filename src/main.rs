@@ -51,6 +51,10 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Plan gripper moves that bring the cable to targets (CEM with a model), executed in the simulator.
+    Plan(PlanCli),
+    /// Closed-loop shaping: plan, execute, observe, repeat until close to the target.
+    Shape(PlanCli),
     /// Rerun recordings (.rrd) of dataset samples and evaluations.
     #[command(subcommand)]
     Record(RecordCmd),
@@ -123,6 +127,61 @@ struct RrdArgs {
     /// Also stream the recording to a running viewer (default rerun+http://127.0.0.1:9876/proxy).
     #[arg(long, num_args = 0..=1)]
     connect: Option<Option<String>>,
+}
+
+#[derive(ClapArgs)]
+struct PlanCli {
+    #[arg(long)]
+    checkpoint: PathBuf,
+    #[arg(long)]
+    dataset: String,
+    #[arg(long, default_value = "test")]
+    split: dlo::dataset::Split,
+    /// Targets: the s_1 of these samples (start: their s_0).
+    #[arg(long, num_args = 1.., required = true)]
+    indices: Vec<usize>,
+    #[arg(long, default_value_t = 64)]
+    samples: usize,
+    #[arg(long, default_value_t = 8)]
+    elites: usize,
+    #[arg(long, default_value_t = 10)]
+    iterations: usize,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Closed loop (`shape`): most plans per target.
+    #[arg(long, default_value_t = 5)]
+    rounds: usize,
+    /// Closed loop: stop when the executed L3 is below this [m].
+    #[arg(long, default_value_t = 0.01)]
+    threshold: f64,
+    /// Test-time length scaling to a cable of this length [m].
+    #[arg(long)]
+    scale_to_length: Option<f64>,
+    /// Output folder (default runs/plans/<checkpoint>-<dataset>-<split>).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    #[arg(long)]
+    json: bool,
+    #[command(flatten)]
+    rrd: RrdArgs,
+}
+
+impl PlanCli {
+    fn args(self, closed_loop: bool) -> cli::plan::PlanArgs {
+        cli::plan::PlanArgs {
+            checkpoint: self.checkpoint,
+            dataset: self.dataset,
+            split: self.split,
+            indices: self.indices,
+            cem: dlo::plan::CemSpec { samples: self.samples, elites: self.elites, iterations: self.iterations, seed: self.seed, ..Default::default() },
+            rounds: if closed_loop { self.rounds } else { 1 },
+            threshold: self.threshold,
+            scale_to_length: self.scale_to_length,
+            out: self.out,
+            rrd: (!self.rrd.no_rrd).then(|| (self.rrd.rrd.clone(), cli::record::connect_url(&self.rrd.connect))),
+            json: self.json,
+        }
+    }
 }
 
 #[derive(Subcommand)]
@@ -371,6 +430,14 @@ enum BenchCmd {
         #[arg(long, default_value_t = 2)]
         threads: usize,
     },
+    /// CEM plan time with an MLP at the paper's settings.
+    Plan {
+        #[arg(long, default_value_t = 50)]
+        plans: usize,
+        /// A trained MLP checkpoint (default: an untrained one of the same size).
+        #[arg(long)]
+        checkpoint: Option<PathBuf>,
+    },
     /// Equilibrium solves of the two-wire 50 cable from a warm start.
     Sim {
         #[arg(long, default_value_t = 200)]
@@ -439,6 +506,8 @@ fn run(args: Args) -> anyhow::Result<()> {
             },
         )
         .map(|_| ()),
+        Command::Plan(p) => cli::plan::run(&g, &p.args(false)).map(|_| ()),
+        Command::Shape(p) => cli::plan::run(&g, &p.args(true)).map(|_| ()),
         Command::Record(RecordCmd::Dataset { dir, split, samples, indices, rrd, connect }) => {
             cli::record::record_dataset_cmd(&g, &dir, split, samples, &indices, rrd, cli::record::connect_url(&connect))
         }
@@ -458,6 +527,10 @@ fn run(args: Args) -> anyhow::Result<()> {
         Command::Bench(BenchCmd::Infer { model, threads }) => {
             let kinds = model.map(|m| vec![m]).unwrap_or_else(|| dlo::model::ModelKind::LEARNED.to_vec());
             print!("{}", dlo::bench::inference(&kinds, threads)?);
+            Ok(())
+        }
+        Command::Bench(BenchCmd::Plan { plans, checkpoint }) => {
+            print!("{}", dlo::bench::plan_time(plans, checkpoint.as_deref())?);
             Ok(())
         }
         Command::Bench(BenchCmd::Sim { solves }) => {

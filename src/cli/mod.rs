@@ -2,6 +2,7 @@
 //! Argument parsing lives in `main.rs`; the work lives in the library modules.
 
 pub mod learn;
+pub mod plan;
 pub mod record;
 pub mod progress_bar;
 pub mod robot;

@@ -224,3 +224,16 @@ pub fn read_joints(dir: &Path, split: Split) -> Option<Vec<[f64; 24]>> {
         })
         .collect()
 }
+
+/// Where each sample of a generated dataset came from (`provenance/<split>.tsv`): the
+/// sequence id and the indices of its two states in that sequence.
+pub fn read_provenance(dir: &Path, split: Split) -> Option<Vec<(u64, usize, usize)>> {
+    let text = std::fs::read_to_string(dir.join("provenance").join(split.file_name())).ok()?;
+    text.lines()
+        .filter(|l| !l.trim().is_empty())
+        .map(|l| {
+            let v: Vec<&str> = l.split('\t').collect();
+            Some((v.first()?.parse().ok()?, v.get(1)?.parse().ok()?, v.get(2)?.parse().ok()?))
+        })
+        .collect()
+}

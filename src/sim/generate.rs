@@ -280,7 +280,9 @@ impl SequenceRun<'_> {
         })
     }
 
-    fn run(mut self, id: u64) -> Result<Sequence, String> {
+    /// Simulates the sequence; with `stop_at = Some(k)`, stops after state `k` and returns
+    /// the cable (its full physical state) and the arms' joints there too.
+    fn run(mut self, id: u64, stop_at: Option<usize>) -> Result<(Sequence, Option<(Cable, RigPose)>), String> {
         // A start where the settling path crosses a singular configuration (a buckling point
         // Newton cannot pass) is replaced by another random start.
         let mut last_err = String::new();
@@ -299,6 +301,9 @@ impl SequenceRun<'_> {
         let mut noise = Rng::stream(self.spec.seed ^ 0x5e45, id);
         let mut seq = Sequence { id, states: vec![], redrawn_moves: 0, failed_moves: 0, substeps: 0, newton_iterations: 0 };
         seq.states.push(self.record(&cable, &q0, &mut noise)?);
+        if stop_at == Some(0) {
+            return Ok((seq, Some((cable, RigPose { right: q0.right, left: q0.left }))));
+        }
         let mut q = q0;
         let m = self.spec.moves;
         let amp = self.rng.range(m.amplitude[0], m.amplitude[1]);
@@ -325,6 +330,9 @@ impl SequenceRun<'_> {
                     q = q_new;
                     seq.states.push(self.record(&cable, &q, &mut noise)?);
                     made += 1;
+                    if stop_at == Some(made) {
+                        return Ok((seq, Some((cable, q))));
+                    }
                 }
                 Err(_) => {
                     cable = before;
@@ -332,14 +340,25 @@ impl SequenceRun<'_> {
                 }
             }
         }
-        Ok(seq)
+        Ok((seq, None))
     }
+}
+
+fn sequence_run<'a>(spec: &'a GeneratorSpec, rig: &Rig, id: u64) -> SequenceRun<'a> {
+    SequenceRun { spec, rig: rig.clone(), grip: Grip::along(rig.cable_direction), rng: Rng::stream(spec.seed, id) }
 }
 
 /// Simulates sequence `id` of a dataset.
 pub fn simulate_sequence(spec: &GeneratorSpec, rig: &Rig, id: u64) -> Result<Sequence, GenerateError> {
-    let run = SequenceRun { spec, rig: rig.clone(), grip: Grip::along(rig.cable_direction), rng: Rng::stream(spec.seed, id) };
-    run.run(id).map_err(|message| GenerateError::Sequence { sequence: id, message })
+    sequence_run(spec, rig, id).run(id, None).map(|r| r.0).map_err(|message| GenerateError::Sequence { sequence: id, message })
+}
+
+/// The cable (with its twist and plastic memory) and the joints of state `state` of
+/// sequence `id`, simulated again exactly as the generator did: the physical start of any
+/// sample of a generated dataset (its `provenance/` file names the sequence and states).
+pub fn replay_state(spec: &GeneratorSpec, rig: &Rig, id: u64, state: usize) -> Result<(Cable, RigPose), GenerateError> {
+    let (_, at) = sequence_run(spec, rig, id).run(id, Some(state)).map_err(|message| GenerateError::Sequence { sequence: id, message })?;
+    at.ok_or_else(|| GenerateError::Sequence { sequence: id, message: format!("the sequence has no state {state}") })
 }
 
 fn to_state(points: &[[f64; 3]], origin: &Vector3<f64>) -> State {
@@ -508,6 +527,7 @@ pub fn generate(spec: &GeneratorSpec, rig: &Rig, out: &Path, jobs: usize, force:
     let mut sensed_ds = Dataset { dir: tmp.clone(), meta: None, train: vec![], val: vec![], test: vec![] };
     let mut exact_ds = Dataset { dir: tmp.join("exact"), meta: None, train: vec![], val: vec![], test: vec![] };
     let mut joints: Vec<Vec<Vec<f64>>> = vec![];
+    let mut provenance: Vec<Vec<(u64, usize, usize)>> = vec![];
     for (si, seqs) in per_split.iter().enumerate() {
         let mut all: Vec<(usize, usize, usize)> = Vec::new();
         for (k, seq) in seqs.iter().enumerate() {
@@ -526,8 +546,10 @@ pub fn generate(spec: &GeneratorSpec, rig: &Rig, out: &Path, jobs: usize, force:
         let mut sensed = Vec::with_capacity(target);
         let mut exact = Vec::with_capacity(target);
         let mut qs = Vec::with_capacity(target);
+        let mut prov = Vec::with_capacity(target);
         for c in chosen {
             let (k, i, j) = all[c];
+            prov.push((seqs[k].id, i, j));
             let (a, b) = (&seqs[k].states[i], &seqs[k].states[j]);
             sensed.push(sample_of(a, b, false));
             exact.push(sample_of(a, b, true));
@@ -541,6 +563,7 @@ pub fn generate(spec: &GeneratorSpec, rig: &Rig, out: &Path, jobs: usize, force:
             Split::Test => (sensed_ds.test, exact_ds.test) = (sensed, exact),
         }
         joints.push(qs);
+        provenance.push(prov);
     }
     let generator = serde_json::json!({
         "spec": spec,
@@ -555,7 +578,7 @@ pub fn generate(spec: &GeneratorSpec, rig: &Rig, out: &Path, jobs: usize, force:
         generator: Some(generator.clone()),
         seed: Some(spec.seed),
         notes: Some(format!(
-            "{} simulated by dlo {}; states as sensed by the tracker model; noise-free states in exact/, joint values in joints/",
+            "{} simulated by dlo {}; states as sensed by the tracker model; noise-free states in exact/, joint values in joints/, the sequence and states of each sample in provenance/",
             spec.cable.name, spec.generator_version
         )),
     };
@@ -569,6 +592,9 @@ pub fn generate(spec: &GeneratorSpec, rig: &Rig, out: &Path, jobs: usize, force:
     for (si, qs) in joints.iter().enumerate() {
         let path = tmp.join("joints").join(Split::ALL[si].file_name());
         write_joints(&path, qs)?;
+        let path = tmp.join("provenance").join(Split::ALL[si].file_name());
+        let text: String = provenance[si].iter().map(|(id, i, j)| format!("{id}\t{i}\t{j}\n")).collect();
+        crate::fsutil::write_atomic_bytes(&path, text.as_bytes()).map_err(io_err(&path))?;
     }
     // Swap in atomically; an old folder (with --force) is removed only once the new one is in.
     if out.exists() {

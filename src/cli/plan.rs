@@ -1,0 +1,198 @@
+//! `dlo plan` and `dlo shape`.
+
+use std::path::PathBuf;
+
+use anyhow::{Context, Result};
+use serde::Serialize;
+
+use super::Globals;
+use crate::dataset::{Dataset, Split, State, registry};
+use crate::plan::{CemSpec, ShapeOutcome, model_predictor, scenario, shape};
+use crate::record::scene::{self, CableRole};
+use crate::record::Recorder;
+use crate::sim::sensing::SensingParams;
+
+/// Options shared by `plan` and `shape`.
+pub struct PlanArgs {
+    pub checkpoint: PathBuf,
+    pub dataset: String,
+    pub split: Split,
+    pub indices: Vec<usize>,
+    pub cem: CemSpec,
+    pub rounds: usize,
+    pub threshold: f64,
+    pub scale_to_length: Option<f64>,
+    pub out: Option<PathBuf>,
+    pub rrd: Option<(Option<PathBuf>, Option<String>)>,
+    pub json: bool,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct PlanSummary {
+    pub checkpoint: String,
+    pub dataset: String,
+    pub split: Split,
+    pub targets: usize,
+    pub rounds: usize,
+    pub cem: CemSpec,
+    /// Medians over the targets [cm].
+    pub median_no_motion_cm: f64,
+    pub median_predicted_cm: f64,
+    pub median_executed_first_cm: Option<f64>,
+    pub p95_executed_first_cm: Option<f64>,
+    pub median_executed_final_cm: Option<f64>,
+    pub p95_executed_final_cm: Option<f64>,
+    /// Shares of targets whose final executed L3 is under 1 / 1.5 / 2 cm.
+    pub success_1cm: Option<f64>,
+    pub success_1_5cm: Option<f64>,
+    pub success_2cm: Option<f64>,
+    pub median_plan_ms: f64,
+    pub outcomes: Vec<ShapeOutcome>,
+}
+
+pub fn summarize(checkpoint: &str, dataset: &str, split: Split, rounds: usize, cem: CemSpec, outcomes: Vec<ShapeOutcome>) -> PlanSummary {
+    use crate::stats::{median, percentile};
+    let cm = |v: Vec<f64>| v.into_iter().map(|x| 100.0 * x).collect::<Vec<_>>();
+    let first: Vec<f64> = cm(outcomes.iter().filter_map(|o| o.executed_l3.first().copied()).collect());
+    let last: Vec<f64> = cm(outcomes.iter().filter_map(|o| o.executed_l3.last().copied()).collect());
+    let share = |lim: f64| (!last.is_empty()).then(|| last.iter().filter(|v| **v < lim).count() as f64 / last.len() as f64);
+    let times: Vec<f64> = outcomes.iter().flat_map(|o| o.plan_seconds.iter().map(|s| 1e3 * s)).collect();
+    PlanSummary {
+        checkpoint: checkpoint.into(),
+        dataset: dataset.into(),
+        split,
+        targets: outcomes.len(),
+        rounds,
+        cem,
+        median_no_motion_cm: median(&cm(outcomes.iter().map(|o| o.no_motion_l3).collect())),
+        median_predicted_cm: median(&cm(outcomes.iter().map(|o| o.predicted_l3).collect())),
+        median_executed_first_cm: (!first.is_empty()).then(|| median(&first)),
+        p95_executed_first_cm: (!first.is_empty()).then(|| percentile(&first, 95.0)),
+        median_executed_final_cm: (!last.is_empty()).then(|| median(&last)),
+        p95_executed_final_cm: (!last.is_empty()).then(|| percentile(&last, 95.0)),
+        success_1cm: share(1.0),
+        success_1_5cm: share(1.5),
+        success_2cm: share(2.0),
+        median_plan_ms: median(&times),
+        outcomes,
+    }
+}
+
+impl PlanSummary {
+    pub fn render(&self) -> String {
+        use std::fmt::Write;
+        let mut s = String::new();
+        let _ = writeln!(s, "{:>6} {:>12} {:>12} {:>12} {:>12} {:>8}", "target", "no motion", "predicted", "executed 1", "executed", "plan ms");
+        for o in &self.outcomes {
+            let f = |v: Option<&f64>| v.map(|x| format!("{:.2}", 100.0 * x)).unwrap_or_else(|| "-".into());
+            let _ = writeln!(
+                s,
+                "{:>6} {:>12.2} {:>12.2} {:>12} {:>12} {:>8.1}",
+                o.index,
+                100.0 * o.no_motion_l3,
+                100.0 * o.predicted_l3,
+                f(o.executed_l3.first()),
+                f(o.executed_l3.last()),
+                1e3 * o.plan_seconds.first().copied().unwrap_or(f64::NAN)
+            );
+        }
+        let opt = |v: Option<f64>| v.map(|x| format!("{x:.2}")).unwrap_or_else(|| "n/a (no simulator for this dataset)".into());
+        let pct = |v: Option<f64>| v.map(|x| format!("{:.0} %", 100.0 * x)).unwrap_or_else(|| "-".into());
+        let _ = writeln!(
+            s,
+            "{} targets, L3 [cm]: no motion median {:.2}; predicted median {:.2}; executed after one plan median {} (p95 {}); after up to {} rounds median {} (p95 {}); under 1 / 1.5 / 2 cm: {} / {} / {}; plan time median {:.1} ms",
+            self.targets,
+            self.median_no_motion_cm,
+            self.median_predicted_cm,
+            opt(self.median_executed_first_cm),
+            opt(self.p95_executed_first_cm),
+            self.rounds,
+            opt(self.median_executed_final_cm),
+            opt(self.p95_executed_final_cm),
+            pct(self.success_1cm),
+            pct(self.success_1_5cm),
+            pct(self.success_2cm),
+            self.median_plan_ms
+        );
+        s
+    }
+}
+
+fn pts(v: &[[f64; 3]]) -> State {
+    std::array::from_fn(|i| nalgebra::Vector3::from(v[i]))
+}
+
+/// Plans (and with `rounds > 1` shapes in closed loop) for the targets; writes the summary
+/// and a recording.
+pub fn run(g: &Globals, a: &PlanArgs) -> Result<PlanSummary> {
+    let dir = registry::resolve(&a.dataset, &g.runs);
+    let ds = Dataset::load(&dir)?;
+    let rig = g.rig()?;
+    let mut predictor = model_predictor(&a.checkpoint, a.scale_to_length).map_err(anyhow::Error::msg)?;
+    let sensing = ds
+        .meta
+        .as_ref()
+        .and_then(|m| m.generator.as_ref())
+        .and_then(|g| serde_json::from_value::<SensingParams>(g["spec"]["sensing"].clone()).ok())
+        .unwrap_or_default();
+    let ck_name = a.checkpoint.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let out = a.out.clone().unwrap_or_else(|| g.runs.join("plans").join(format!("{ck_name}-{}-{}", ds.name(), a.split)));
+    let recorder = match &a.rrd {
+        Some((p, c)) => Some(Recorder::create("dlo_plan", &p.clone().unwrap_or_else(|| out.join("plan.rrd")), c.as_deref())?),
+        None => None,
+    };
+    if let Some(r) = &recorder {
+        scene::log_robot_geometry(&r.rec, &rig)?;
+    }
+    let mut outcomes = Vec::new();
+    for (k, &i) in a.indices.iter().enumerate() {
+        let sc = scenario(&rig, &ds, a.split, i).map_err(anyhow::Error::msg).with_context(|| format!("target {i}"))?;
+        let origin = sc.problem.right.translation.vector;
+        if let Some(r) = &recorder {
+            r.rec.set_time_sequence("sample", k as i64);
+            r.rec.set_time_sequence("iteration", 0);
+            scene::log_arms(&r.rec, &rig, &sc.problem.joints.right, &sc.problem.joints.left)?;
+            scene::log_cable(&r.rec, CableRole::Initial, &sc.problem.state, &origin)?;
+            scene::log_cable(&r.rec, CableRole::Desired, &sc.problem.desired, &origin)?;
+        }
+        let rec = recorder.as_ref().map(|r| &r.rec);
+        let mut observe = |round: usize, it: &crate::plan::cem::Iteration, p: &crate::plan::Problem| {
+            if let Some(rec) = rec {
+                let o = p.right.translation.vector;
+                let _ = scene::log_cem_iteration(rec, round * a.cem.iterations + it.index, &it.predictions, &it.costs, &it.elites, it.mean_prediction.as_ref(), &o);
+            }
+        };
+        let mut executed = |round: usize, p: &crate::plan::Plan, st: Option<&State>| {
+            if let Some(rec) = rec {
+                rec.set_time_sequence("iteration", ((round + 1) * a.cem.iterations) as i64);
+                let _ = scene::log_chosen(rec, &pts(&p.predicted), &origin);
+                let _ = scene::log_arms(rec, &rig, &p.joints_right, &p.joints_left);
+                if let Some(st) = st {
+                    let o = crate::sim::generate::pose_from_array(&p.right_tcp).translation.vector;
+                    let _ = scene::log_cable(rec, CableRole::Executed, st, &o);
+                }
+            }
+        };
+        let o = shape(&mut predictor, &rig, &sc, &a.cem, a.rounds, a.threshold, &sensing, &mut observe, &mut executed).map_err(anyhow::Error::msg).with_context(|| format!("target {i}"))?;
+        if let Some(r) = &recorder {
+            let _ = r.rec.log("sample/description", &rerun::TextLog::new(format!("target {i}: executed L3 {:?} cm", o.executed_l3.iter().map(|v| format!("{:.2}", 100.0 * v)).collect::<Vec<_>>())));
+        }
+        outcomes.push(o);
+    }
+    let summary = summarize(&a.checkpoint.display().to_string(), &ds.name(), a.split, a.rounds, a.cem, outcomes);
+    std::fs::create_dir_all(&out)?;
+    crate::fsutil::write_atomic_bytes(&out.join("summary.json"), serde_json::to_string_pretty(&summary)?.as_bytes())?;
+    if let Some(r) = recorder {
+        let p = r.finish()?;
+        if !a.json {
+            println!("recording: {}", p.display());
+        }
+    }
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&summary)?);
+    } else {
+        print!("{}", summary.render());
+        println!("written: {}", out.join("summary.json").display());
+    }
+    Ok(summary)
+}

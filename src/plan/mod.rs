@@ -1,0 +1,190 @@
+//! Shaping a cable: CEM planning with a learned model (or any [`cem::Predictor`]), the
+//! execution check in the simulator, and closed-loop shaping.
+
+pub mod cem;
+
+use std::path::Path;
+
+use nalgebra::{Isometry3, Vector3};
+use serde::{Deserialize, Serialize};
+
+use crate::dataset::{Dataset, Sample, Split, State};
+use crate::features::{Features, scale_sample};
+use crate::geometry::l3;
+use crate::model::fast::{FastModel, Inputs};
+use crate::robot::rig::RigPose;
+use crate::robot::{ArmSide, Rig};
+use crate::sim::Cable;
+use crate::sim::generate::{GeneratorSpec, pose_from_array, replay_state};
+use crate::sim::sensing::{SensingParams, exact_state, sensed_state};
+pub use cem::{CemSpec, Move, Plan, Predictor, Problem, plan};
+
+/// A learned model as a predictor: all candidates in one batch on the fast path, with
+/// test-time length scaling when `scale` is set.
+pub struct ModelPredictor {
+    pub model: FastModel,
+    pub features: Features,
+    pub scale: Option<f64>,
+}
+
+impl Predictor for ModelPredictor {
+    fn predict(&mut self, samples: &[Sample]) -> Vec<State> {
+        let k = self.scale.unwrap_or(1.0);
+        let scaled: Vec<Sample> = if self.scale.is_some() { samples.iter().map(|s| scale_sample(s, k)).collect() } else { samples.to_vec() };
+        let t = self.features.table(&scaled);
+        let x = Inputs::gather(&t, &(0..samples.len()).collect::<Vec<_>>());
+        let d = self.model.forward_parallel(&x, 2);
+        samples
+            .iter()
+            .enumerate()
+            .map(|(b, s)| std::array::from_fn(|i| s.state_0[i] + Vector3::new(d[b * 192 + 3 * i] as f64, d[b * 192 + 3 * i + 1] as f64, d[b * 192 + 3 * i + 2] as f64) / k))
+            .collect()
+    }
+}
+
+/// The simulator as a predictor (each candidate executed from a copy of the start cable):
+/// exact, and far too slow for real planning, but the truth a learned model approximates.
+pub struct SimPredictor {
+    pub cable: Cable,
+}
+
+impl Predictor for SimPredictor {
+    fn predict(&mut self, samples: &[Sample]) -> Vec<State> {
+        let right = *self.cable.right_tcp();
+        samples
+            .iter()
+            .map(|s| {
+                let (r1, l1) = world_poses(s, &right.translation.vector);
+                let mut c = self.cable.clone();
+                match c.move_to(&r1, &l1) {
+                    Ok(_) => relative_exact(&c),
+                    Err(_) => s.state_0.map(|p| p + Vector3::new(1.0, 1.0, 1.0)),
+                }
+            })
+            .collect()
+    }
+}
+
+/// World TCP poses after a sample's move, with the right TCP at `right_tcp`.
+fn world_poses(s: &Sample, right_tcp: &Vector3<f64>) -> (Isometry3<f64>, Isometry3<f64>) {
+    let iso = |r: &nalgebra::Matrix3<f64>, p: Vector3<f64>| Isometry3::from_parts(p.into(), nalgebra::UnitQuaternion::from_rotation_matrix(&nalgebra::Rotation3::from_matrix_unchecked(*r)));
+    (iso(&s.r_right_1, *right_tcp), iso(&s.r_left_1, right_tcp + s.t_left_1))
+}
+
+/// The cable's noise-free state relative to its right TCP.
+pub fn relative_exact(c: &Cable) -> State {
+    let o = c.right_tcp().translation.vector;
+    exact_state(c.nodes(), 16).map(|s| s.map(|p| p - o)).unwrap_or([Vector3::zeros(); 64])
+}
+
+/// A planning scenario from a dataset sample: start at its `s_0`, aim at its `s_1`. For a
+/// generated dataset the physical start is replayed exactly (`cable` is set); for recorded
+/// data the right TCP sits at the nominal pose and there is no simulator to execute in.
+pub struct Scenario {
+    pub index: usize,
+    pub problem: Problem,
+    pub cable: Option<Cable>,
+    pub sample: Sample,
+}
+
+/// Builds the scenario of sample `index` of `split`.
+pub fn scenario(rig: &Rig, ds: &Dataset, split: Split, index: usize) -> Result<Scenario, String> {
+    let s = ds.split(split).get(index).ok_or_else(|| format!("sample {index}: the {split} split has {} samples", ds.split(split).len()))?.clone();
+    let length = ds.cable_length();
+    let spec: Option<GeneratorSpec> = ds.meta.as_ref().and_then(|m| m.generator.as_ref()).and_then(|g| serde_json::from_value(g["spec"].clone()).ok());
+    let prov = crate::dataset::folder::read_provenance(&ds.dir, split);
+    if let (Some(spec), Some(prov)) = (spec, prov) {
+        let (seq, i, _) = *prov.get(index).ok_or_else(|| format!("provenance of sample {index} is missing"))?;
+        let (cable, joints) = replay_state(&spec, rig, seq, i).map_err(|e| e.to_string())?;
+        let problem = Problem { right: *cable.right_tcp(), left: *cable.left_tcp(), joints, state: s.state_0, desired: s.state_1, cable_length: length };
+        return Ok(Scenario { index, problem, cable: Some(cable), sample: s });
+    }
+    let origin = Vector3::from(crate::record::scene::NOMINAL_RIGHT_TCP);
+    let (right, left) = crate::record::scene::sample_tcps(&s, &origin, true);
+    let seed = [0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0];
+    let qr = rig.ik_tcp(ArmSide::Right, &right, &seed).map_err(|e| e.to_string())?;
+    let ql = rig.ik_tcp(ArmSide::Left, &left, &seed).map_err(|e| e.to_string())?;
+    let problem = Problem { right, left, joints: RigPose { right: qr, left: ql }, state: s.state_0, desired: s.state_1, cable_length: length };
+    Ok(Scenario { index, problem, cable: None, sample: s })
+}
+
+/// Applies a plan in the simulator: the cable after the planned move (noise-free, relative
+/// to the right TCP).
+pub fn execute(cable: &Cable, plan: &Plan) -> Result<(Cable, State), String> {
+    let mut c = cable.clone();
+    c.move_to(&pose_from_array(&plan.right_tcp), &pose_from_array(&plan.left_tcp)).map_err(|e| e.to_string())?;
+    let st = relative_exact(&c);
+    Ok((c, st))
+}
+
+/// The outcome of shaping one target.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct ShapeOutcome {
+    pub index: usize,
+    /// L3 between the desired cable and the start (what no motion leaves) [m].
+    pub no_motion_l3: f64,
+    /// L3 between the desired cable and the model's prediction of the first plan [m].
+    pub predicted_l3: f64,
+    /// L3 between the desired cable and the executed result after each plan [m].
+    pub executed_l3: Vec<f64>,
+    pub plan_seconds: Vec<f64>,
+    pub rejected: usize,
+}
+
+/// Plans, executes, observes and repeats up to `rounds` times or until the executed L3 is
+/// below `threshold` [m]. Observations after the first round are sensed with `sensing`.
+#[allow(clippy::too_many_arguments)]
+pub fn shape(
+    predictor: &mut dyn Predictor,
+    rig: &Rig,
+    sc: &Scenario,
+    spec: &CemSpec,
+    rounds: usize,
+    threshold: f64,
+    sensing: &SensingParams,
+    observe: &mut dyn FnMut(usize, &cem::Iteration, &Problem),
+    executed: &mut dyn FnMut(usize, &Plan, Option<&State>),
+) -> Result<ShapeOutcome, String> {
+    let mut problem = sc.problem.clone();
+    let mut cable = sc.cable.clone();
+    let mut out = ShapeOutcome { index: sc.index, no_motion_l3: l3(&problem.desired, &problem.state), predicted_l3: f64::NAN, executed_l3: vec![], plan_seconds: vec![], rejected: 0 };
+    let mut noise = crate::rng::Rng::stream(spec.seed ^ 0x0b5e, sc.index as u64);
+    for round in 0..rounds.max(1) {
+        let round_spec = CemSpec { seed: spec.seed.wrapping_add(round as u64 * 7919), ..*spec };
+        let p = plan(predictor, rig, &problem, &round_spec, &mut |it| observe(round, it, &problem)).ok_or("no executable move was found")?;
+        out.plan_seconds.push(p.seconds);
+        out.rejected += p.rejected;
+        let predicted: State = std::array::from_fn(|i| Vector3::from(p.predicted[i]));
+        if round == 0 {
+            out.predicted_l3 = l3(&problem.desired, &predicted);
+        }
+        let Some(c) = &cable else {
+            executed(round, &p, None);
+            break;
+        };
+        let (c2, st) = execute(c, &p)?;
+        let err = l3(&problem.desired, &st);
+        out.executed_l3.push(err);
+        executed(round, &p, Some(&st));
+        if err < threshold || round + 1 == rounds {
+            break;
+        }
+        // Observe: the tracker's view of the new state, then plan again from there.
+        let o = c2.right_tcp().translation.vector;
+        let exact = exact_state(c2.nodes(), 16).map_err(|e| e.to_string())?;
+        let seen = sensed_state(&exact, &rig.camera, sensing, &mut noise).map_err(|e| e.to_string())?;
+        problem.state = seen.map(|pt| pt - o);
+        problem.right = *c2.right_tcp();
+        problem.left = *c2.left_tcp();
+        problem.joints = RigPose { right: p.joints_right, left: p.joints_left };
+        cable = Some(c2);
+    }
+    Ok(out)
+}
+
+/// Loads a checkpoint as a predictor for a dataset (length-scaled when `scale_to_length`).
+pub fn model_predictor(checkpoint: &Path, scale_to_length: Option<f64>) -> Result<ModelPredictor, String> {
+    let (model, man) = crate::train::checkpoint::load(checkpoint).map_err(|e| e.to_string())?;
+    let fast = FastModel::of(&model)?;
+    Ok(ModelPredictor { model: fast, features: model.features.clone(), scale: scale_to_length.map(|l| man.dataset.length_m / l) })
+}

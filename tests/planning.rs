@@ -1,0 +1,74 @@
+//! CEM planning: with the simulator itself as the model it finds a move that really works;
+//! with a learned model the CLI plans, executes in the simulator, and records it all.
+
+mod common;
+
+use std::process::Command;
+
+use dlo::plan::{CemSpec, Move, Problem, SimPredictor, execute, plan, relative_exact};
+use dlo::robot::rig::RigPose;
+use dlo::robot::{ArmSide, Rig};
+use dlo::sim::{Cable, Grip, preset};
+
+#[test]
+fn with_the_simulator_as_the_model_cem_finds_a_move_that_works() {
+    let rig = Rig::builtin();
+    let (right, left) = dlo::bench::standard_poses(&rig, 0.4);
+    let seed = [0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0];
+    let joints = RigPose { right: rig.ik_tcp(ArmSide::Right, &right, &seed).unwrap(), left: rig.ik_tcp(ArmSide::Left, &left, &seed).unwrap() };
+    let cable = Cable::settle(&preset("two-wire-50").unwrap(), Grip::along(rig.cable_direction), right, left).unwrap();
+    // The target: what a known move does to the cable.
+    let truth = Move { left_translation: [0.02, -0.03, 0.015], left_rotation: [0.15, 0.0, 0.1], right_rotation: [0.0, 0.1, -0.1] };
+    let (r1, l1) = truth.apply(&right, &left);
+    let mut moved = cable.clone();
+    moved.move_to(&r1, &l1).unwrap();
+    let problem = Problem { right, left, joints, state: relative_exact(&cable), desired: relative_exact(&moved), cable_length: 0.5 };
+    let no_motion = dlo::geometry::l3(&problem.desired, &problem.state);
+    let spec = CemSpec { samples: 32, elites: 4, iterations: 8, ..Default::default() };
+    let mut sim = SimPredictor { cable: cable.clone() };
+    let mut iterations = 0;
+    let p = plan(&mut sim, &rig, &problem, &spec, &mut |_| iterations += 1).expect("an executable move");
+    assert_eq!(iterations, 8);
+    let (_, executed) = execute(&cable, &p).unwrap();
+    let err = dlo::geometry::l3(&problem.desired, &executed);
+    assert!(err < 0.004, "executed L3 {:.2} mm (the move itself is {:.1} mm)", 1e3 * err, 1e3 * no_motion);
+    assert!(no_motion > 0.03);
+    // The plan is executable: its joints reach its TCP poses.
+    let r = rig.tcp_world(ArmSide::Right, &p.joints_right);
+    assert!((r.translation.vector - dlo::sim::generate::pose_from_array(&p.right_tcp).translation.vector).norm() < 1e-9);
+}
+
+fn dlo(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_dlo")).args(args).output().expect("run dlo")
+}
+
+#[test]
+fn plan_and_shape_with_a_trained_model_execute_and_record() {
+    let ds = common::tiny_dataset();
+    let d = ds.dir.to_str().unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let ck = dir.path().join("mlp");
+    let o = dlo(&["train", "--dataset", d, "--model", "mlp", "--augment", "zero-motion", "--epochs", "15", "--batch-size", "32", "--out", ck.to_str().unwrap(), "--quiet", "--no-rrd"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let out = dir.path().join("shape");
+    let o = dlo(&[
+        "shape", "--checkpoint", ck.to_str().unwrap(), "--dataset", d, "--indices", "0", "7", "--rounds", "2", "--iterations", "4",
+        "--out", out.to_str().unwrap(), "--json",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(v["targets"], 2);
+    for t in v["outcomes"].as_array().unwrap() {
+        let ex = t["executed_l3"].as_array().unwrap();
+        assert!(!ex.is_empty() && ex.len() <= 2, "executed in the simulator: {t}");
+        assert!(ex.iter().all(|e| e.as_f64().unwrap().is_finite()));
+    }
+    assert!(v["median_executed_final_cm"].as_f64().unwrap() < v["median_no_motion_cm"].as_f64().unwrap(), "planning beats standing still");
+    let rrd = out.join("plan.rrd");
+    let list = String::from_utf8_lossy(&Command::new("rerun").args(["rrd", "print", rrd.to_str().unwrap()]).output().expect("rerun CLI").stdout).into_owned();
+    for e in ["/plan/candidates", "/plan/elites", "/plan/mean", "/plan/chosen", "/world/cable/desired", "/world/cable/executed", "/world/robots/left/links/tool0"] {
+        assert!(list.contains(e), "{e} missing");
+    }
+    let verbose = String::from_utf8_lossy(&Command::new("rerun").args(["rrd", "print", "-vv", rrd.to_str().unwrap()]).output().unwrap().stdout).into_owned();
+    assert!(verbose.contains("index_name: iteration") && verbose.contains("index_name: sample"));
+}
