@@ -180,6 +180,30 @@ pub fn train_throughput(kind: crate::model::ModelKind, steps: usize, threads: us
     ))
 }
 
+/// Median time per call [ms] of a model (the paper's size, untrained) on the fast path at
+/// each batch size; `reps` calls per size after warm-up (0: chosen by size).
+pub fn inference_times(kind: crate::model::ModelKind, batches: &[usize], reps: usize) -> anyhow::Result<Vec<(usize, f64)>> {
+    use crate::features::Features;
+    use crate::model::fast::{FastModel, Inputs};
+    use crate::model::{Model, ModelSpec};
+    let n = batches.iter().copied().max().unwrap_or(1);
+    let samples = synthetic_samples(n, 3);
+    let f = Features::fit(kind.paper_representation(), &samples);
+    let model = Model::new(ModelSpec::paper(kind), f.clone(), 0, &candle_core::Device::Cpu)?;
+    let fast = FastModel::of(&model).map_err(anyhow::Error::msg)?;
+    let table = f.table(&samples);
+    let mut out = Vec::new();
+    for &b in batches {
+        let x = Inputs::gather(&table, &(0..b).collect::<Vec<_>>());
+        let r = if reps > 0 { reps } else { (2000 / b.max(1)).clamp(3, 200) };
+        let t = if b >= 16 { 2 } else { 1 };
+        out.push((b, 1e3 * median_time(2, r, || {
+            std::hint::black_box(fast.forward_parallel(&x, t));
+        })));
+    }
+    Ok(out)
+}
+
 /// Inference time per call of each model at batch 1, 16, 128 and 512 on the fast path
 /// (median of many calls after warm-up), next to the candle reference path and the
 /// targets of the learning issue.

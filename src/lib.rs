@@ -9,6 +9,7 @@ pub mod bench;
 pub mod cli;
 pub mod dataset;
 pub mod eval;
+pub mod experiment;
 pub mod features;
 pub mod fsutil;
 pub mod geometry;

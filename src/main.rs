@@ -55,6 +55,9 @@ enum Command {
     Plan(PlanCli),
     /// Closed-loop shaping: plan, execute, observe, repeat until close to the target.
     Shape(PlanCli),
+    /// Experiment sweeps: run (resumable), status, report.
+    #[command(subcommand)]
+    Sweep(SweepCmd),
     /// Rerun recordings (.rrd) of dataset samples and evaluations.
     #[command(subcommand)]
     Record(RecordCmd),
@@ -182,6 +185,27 @@ impl PlanCli {
             json: self.json,
         }
     }
+}
+
+#[derive(Subcommand)]
+enum SweepCmd {
+    /// Run every cell not done yet (interrupted cells resume); writes the report at the end.
+    Run {
+        /// Experiment spec (TOML; examples in experiments/).
+        spec: PathBuf,
+        /// Cells at once (each gets cores / jobs threads).
+        #[arg(long, default_value_t = 1)]
+        jobs: usize,
+        /// Tiny datasets and 2 epochs per cell: the whole sweep in minutes.
+        #[arg(long)]
+        quick: bool,
+        #[arg(long)]
+        quiet: bool,
+    },
+    /// Cells and their states: done, running, failed (with the error), interrupted, pending.
+    Status { name: String },
+    /// Write report.md, results.csv, figures/*.svg and sweep.rrd.
+    Report { name: String },
 }
 
 #[derive(Subcommand)]
@@ -506,6 +530,9 @@ fn run(args: Args) -> anyhow::Result<()> {
             },
         )
         .map(|_| ()),
+        Command::Sweep(SweepCmd::Run { spec, jobs, quick, quiet }) => cli::sweep::run(&g, &spec, jobs, quick, quiet),
+        Command::Sweep(SweepCmd::Status { name }) => cli::sweep::status(&g, &name),
+        Command::Sweep(SweepCmd::Report { name }) => cli::sweep::report(&g, &name),
         Command::Plan(p) => cli::plan::run(&g, &p.args(false)).map(|_| ()),
         Command::Shape(p) => cli::plan::run(&g, &p.args(true)).map(|_| ()),
         Command::Record(RecordCmd::Dataset { dir, split, samples, indices, rrd, connect }) => {

@@ -7,6 +7,7 @@ pub mod record;
 pub mod progress_bar;
 pub mod robot;
 pub mod sim;
+pub mod sweep;
 
 use std::path::{Path, PathBuf};
 

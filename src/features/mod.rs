@@ -20,7 +20,7 @@ use crate::geometry::{AxisAngle, Quat};
 
 pub use batch::{Batch, FeatureStats, Features};
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Rotation {
     Quat,
@@ -28,14 +28,14 @@ pub enum Rotation {
     AxisAngle,
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Move {
     EndPose,
     Difference,
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Cable {
     Points,
@@ -67,7 +67,7 @@ parse_enum!(Move, "end-pose" => Move::EndPose, "difference" => Move::Difference)
 parse_enum!(Cable, "points" => Cable::Points, "edges" => Cable::Edges);
 
 /// A representation: one of the paper's 12 combinations.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Representation {
     pub rotation: Rotation,

@@ -2,6 +2,7 @@
 //! execution check in the simulator, and closed-loop shaping.
 
 pub mod cem;
+pub mod summary;
 
 use std::path::Path;
 
