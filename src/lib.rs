@@ -22,3 +22,4 @@ pub mod robot;
 pub mod sim;
 pub mod stats;
 pub mod train;
+pub mod tui;

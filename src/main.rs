@@ -17,12 +17,15 @@ struct Args {
     /// Rig description (TOML) instead of the built-in robots/rig.toml.
     #[arg(long, global = true)]
     rig: Option<PathBuf>,
+    /// Without a command: the terminal workbench.
     #[command(subcommand)]
-    command: Command,
+    command: Option<Command>,
 }
 
 #[derive(Subcommand)]
 enum Command {
+    /// The terminal workbench (also what `dlo` without a command opens).
+    Tui,
     /// Generate a small two-wire 50 cm dataset (once) and print its statistics.
     Demo,
     /// Dataset files in the paper's format.
@@ -475,7 +478,9 @@ fn cores() -> usize {
 
 fn run(args: Args) -> anyhow::Result<()> {
     let g = Globals { runs: args.runs, rig: args.rig };
-    match args.command {
+    let Some(command) = args.command else { return dlo::tui::run(&g.runs) };
+    match command {
+        Command::Tui => dlo::tui::run(&g.runs),
         Command::Demo => cli::sim::demo(&g, &g.rig()?),
         Command::Dataset(DatasetCmd::Check { dir }) => cli::dataset_check(&g, &dir),
         Command::Dataset(DatasetCmd::Info { dir, json }) => cli::dataset_info(&g, &dir, json),

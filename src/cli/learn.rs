@@ -42,13 +42,6 @@ pub fn representation(model: ModelKind, rotation: Option<Rotation>, move_: Optio
     Representation { rotation: rotation.unwrap_or(d.rotation), move_: move_.unwrap_or(d.move_), cable: cable.unwrap_or(d.cable) }
 }
 
-/// Default checkpoint folder name.
-pub fn run_name(dataset: &str, model: ModelKind, rep: &Representation, augment: Augment, seed: u64) -> String {
-    let ds = std::path::Path::new(dataset).file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| dataset.to_string());
-    let aug = if augment == Augment::ZeroMotion { "-aug" } else { "" };
-    format!("{ds}-{}-{}-{}-{}{aug}-seed{seed}", model.name(), rep.rotation, rep.move_, rep.cable)
-}
-
 pub fn train_cmd(g: &Globals, a: &TrainArgs) -> Result<()> {
     if a.model == ModelKind::NoMotion {
         bail!("the no-motion baseline has nothing to train; evaluate it with `dlo eval --model no-motion`");
@@ -64,7 +57,7 @@ pub fn train_cmd(g: &Globals, a: &TrainArgs) -> Result<()> {
     spec.train_fraction = a.train_fraction;
     spec.time_limit_s = a.time_limit_s;
     spec.init_from = a.init_from.clone();
-    let out = a.out.clone().unwrap_or_else(|| g.runs.join("checkpoints").join(run_name(&dir.display().to_string(), a.model, &rep, a.augment, a.seed)));
+    let out = a.out.clone().unwrap_or_else(|| g.runs.join("checkpoints").join(crate::train::run_name(&dir.display().to_string(), a.model, &rep, a.augment, a.seed)));
     let (reporter, rx) = Reporter::channel();
     let recorder = match &a.rrd {
         Some((path, connect)) => {

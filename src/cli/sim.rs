@@ -105,21 +105,6 @@ pub fn solve(rig: &Rig, name: &str, overrides: &BTreeMap<String, f64>, right: &s
     Ok(())
 }
 
-/// Default folder name of a generated set.
-pub fn default_name(spec: &GeneratorSpec, preset_name: &str) -> String {
-    let mut name = preset_name.to_string();
-    for (k, v) in &spec.overrides {
-        name.push_str(&format!("-{}{}", k.replace('_', ""), v));
-    }
-    if spec.scale != 1.0 {
-        name.push_str(&format!("-x{}", spec.scale));
-    }
-    if spec.seed != 0 {
-        name.push_str(&format!("-seed{}", spec.seed));
-    }
-    name
-}
-
 /// Options of `dlo dataset generate`.
 pub struct GenerateArgs {
     pub presets: Vec<String>,
@@ -140,8 +125,8 @@ pub fn dataset_generate(g: &Globals, rig: &Rig, a: &GenerateArgs) -> Result<Vec<
         let spec = GeneratorSpec::new(p, a.overrides.clone(), a.scale, a.seed).map_err(anyhow::Error::msg)?;
         let out = match (&a.out, a.presets.len()) {
             (Some(o), 1) => o.clone(),
-            (Some(o), _) => o.join(default_name(&spec, name)),
-            (None, _) => registry::datasets_dir(&g.runs).join(default_name(&spec, name)),
+            (Some(o), _) => o.join(crate::sim::generate::default_name(&spec, name)),
+            (None, _) => registry::datasets_dir(&g.runs).join(crate::sim::generate::default_name(&spec, name)),
         };
         let (reporter, rx) = Reporter::channel();
         let drawer = progress_bar::spawn(rx, a.quiet);
@@ -182,7 +167,7 @@ pub fn demo(g: &Globals, rig: &Rig) -> Result<()> {
         quiet: false,
     };
     let spec = GeneratorSpec::new(preset("two-wire-50").map_err(anyhow::Error::msg)?, BTreeMap::new(), args.scale, 0).map_err(anyhow::Error::msg)?;
-    let dir = registry::datasets_dir(&g.runs).join(default_name(&spec, "two-wire-50"));
+    let dir = registry::datasets_dir(&g.runs).join(crate::sim::generate::default_name(&spec, "two-wire-50"));
     if !dir.exists() {
         dataset_generate(g, rig, &args)?;
     } else {

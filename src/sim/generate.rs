@@ -627,3 +627,19 @@ fn write_joints(path: &Path, rows: &[Vec<f64>]) -> Result<(), DatasetError> {
     })
     .map_err(|e| DatasetError::Io { path: path.to_path_buf(), source: e })
 }
+
+/// Default folder name of a generated set.
+pub fn default_name(spec: &GeneratorSpec, preset_name: &str) -> String {
+    let mut name = preset_name.to_string();
+    for (k, v) in &spec.overrides {
+        name.push_str(&format!("-{}{}", k.replace('_', ""), v));
+    }
+    if spec.scale != 1.0 {
+        name.push_str(&format!("-x{}", spec.scale));
+    }
+    if spec.seed != 0 {
+        name.push_str(&format!("-seed{}", spec.seed));
+    }
+    name
+}
+

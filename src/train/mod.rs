@@ -355,3 +355,11 @@ pub fn train(spec: &TrainSpec, out: &Path, reporter: &Reporter) -> Result<TrainO
         samples_per_s: if secs > 0.0 { samples_seen as f64 / secs } else { 0.0 },
     })
 }
+
+/// Default checkpoint folder name.
+pub fn run_name(dataset: &str, model: crate::model::ModelKind, rep: &Representation, augment: Augment, seed: u64) -> String {
+    let ds = std::path::Path::new(dataset).file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| dataset.to_string());
+    let aug = if augment == Augment::ZeroMotion { "-aug" } else { "" };
+    format!("{ds}-{}-{}-{}-{}{aug}-seed{seed}", model.name(), rep.rotation, rep.move_, rep.cable)
+}
+

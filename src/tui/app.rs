@@ -1,0 +1,316 @@
+//! The workbench's state and key handling (the screen is drawn from it by `ui.rs`).
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
+
+use ratatui::crossterm::event::{KeyCode, KeyEvent, KeyModifiers};
+
+use super::forms::{Form, FormKind};
+use super::jobs::{Job, JobSpec, JobStatus};
+use crate::dataset::registry::{self, DatasetEntry};
+use crate::experiment::{CellState, ExperimentSpec};
+use crate::train::checkpoint::Manifest;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Tab {
+    Datasets,
+    Checkpoints,
+    Experiments,
+    Jobs,
+}
+
+impl Tab {
+    pub const ALL: [Tab; 4] = [Tab::Datasets, Tab::Checkpoints, Tab::Experiments, Tab::Jobs];
+
+    pub fn title(self) -> &'static str {
+        match self {
+            Tab::Datasets => "Datasets",
+            Tab::Checkpoints => "Checkpoints",
+            Tab::Experiments => "Experiments",
+            Tab::Jobs => "Jobs",
+        }
+    }
+
+    fn index(self) -> usize {
+        Tab::ALL.iter().position(|t| *t == self).unwrap_or(0)
+    }
+
+    /// The keys of this view, for the footer and the help.
+    pub fn keys(self) -> &'static [(&'static str, &'static str)] {
+        match self {
+            Tab::Datasets => &[("g", "generate"), ("t", "train"), ("r", "refresh")],
+            Tab::Checkpoints => &[("e", "evaluate"), ("t", "fine-tune"), ("r", "refresh")],
+            Tab::Experiments => &[("s", "start a sweep"), ("r", "refresh")],
+            Tab::Jobs => &[("c", "cancel")],
+        }
+    }
+}
+
+pub const GLOBAL_KEYS: &[(&str, &str)] = &[("1-4", "views"), ("↑↓", "select"), ("?", "help"), ("q", "quit")];
+
+/// A checkpoint folder under `runs/checkpoints/`.
+#[derive(Debug, Clone)]
+pub struct CheckpointEntry {
+    pub name: String,
+    pub dir: PathBuf,
+    pub manifest: Result<Manifest, String>,
+    pub bytes: u64,
+}
+
+/// A sweep under `runs/experiments/`.
+#[derive(Debug, Clone)]
+pub struct ExperimentEntry {
+    pub name: String,
+    pub dir: PathBuf,
+    pub spec: Result<ExperimentSpec, String>,
+    pub cells: Vec<(String, CellState, Option<(f64, f64)>)>,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub enum Mode {
+    Normal,
+    Help,
+    Form(Form),
+}
+
+pub struct App {
+    pub runs: PathBuf,
+    pub tab: Tab,
+    pub mode: Mode,
+    pub datasets: Vec<DatasetEntry>,
+    pub checkpoints: Vec<CheckpointEntry>,
+    pub experiments: Vec<ExperimentEntry>,
+    pub jobs: Vec<Job>,
+    pub selected: [usize; 4],
+    /// Dataset statistics, computed off the UI thread (text, or the error).
+    pub dataset_info: Arc<Mutex<HashMap<PathBuf, Result<String, String>>>>,
+    pub message: String,
+    pub quit: bool,
+    job_counter: usize,
+}
+
+fn dir_size(p: &Path) -> u64 {
+    std::fs::read_dir(p).map(|rd| rd.filter_map(|e| e.ok()).map(|e| e.metadata().map(|m| if m.is_file() { m.len() } else { 0 }).unwrap_or(0)).sum()).unwrap_or(0)
+}
+
+/// Checkpoints under `runs/checkpoints/`.
+pub fn find_checkpoints(runs: &Path) -> Vec<CheckpointEntry> {
+    let mut dirs: Vec<PathBuf> = std::fs::read_dir(runs.join("checkpoints")).map(|rd| rd.filter_map(|e| e.ok().map(|e| e.path())).filter(|p| p.is_dir()).collect()).unwrap_or_default();
+    dirs.sort();
+    dirs.into_iter()
+        .map(|d| CheckpointEntry {
+            name: d.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default(),
+            manifest: crate::train::checkpoint::read_manifest(&d).map_err(|e| e.to_string()),
+            bytes: dir_size(&d),
+            dir: d,
+        })
+        .collect()
+}
+
+/// Sweeps under `runs/experiments/`.
+pub fn find_experiments(runs: &Path) -> Vec<ExperimentEntry> {
+    let mut dirs: Vec<PathBuf> = std::fs::read_dir(runs.join("experiments")).map(|rd| rd.filter_map(|e| e.ok().map(|e| e.path())).filter(|p| p.join("spec.json").exists()).collect()).unwrap_or_default();
+    dirs.sort();
+    dirs.into_iter()
+        .map(|d| {
+            let spec = crate::experiment::runner::stored_spec(&d).map_err(|e| e.to_string());
+            let cells = match &spec {
+                Ok(s) => {
+                    let res = crate::experiment::runner::results(&d, s);
+                    s.cells()
+                        .iter()
+                        .map(|c| {
+                            let st = crate::experiment::cell_state(&d, &c.id);
+                            let m = res.iter().find(|r| r.id == c.id).and_then(|r| r.evals.first()).map(|e| (e.median_rel, e.mean_rel));
+                            (c.id.clone(), st, m)
+                        })
+                        .collect()
+                }
+                Err(_) => vec![],
+            };
+            ExperimentEntry { name: d.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default(), dir: d, spec, cells }
+        })
+        .collect()
+}
+
+impl App {
+    pub fn new(runs: &Path) -> App {
+        let mut app = App {
+            runs: runs.to_path_buf(),
+            tab: Tab::Datasets,
+            mode: Mode::Normal,
+            datasets: vec![],
+            checkpoints: vec![],
+            experiments: vec![],
+            jobs: vec![],
+            selected: [0; 4],
+            dataset_info: Arc::new(Mutex::new(HashMap::new())),
+            message: String::new(),
+            quit: false,
+            job_counter: 0,
+        };
+        app.refresh();
+        app
+    }
+
+    /// Reads the runs folder again.
+    pub fn refresh(&mut self) {
+        self.datasets = registry::discover(&self.runs, &[]);
+        self.checkpoints = find_checkpoints(&self.runs);
+        self.experiments = find_experiments(&self.runs);
+        for (i, len) in [self.datasets.len(), self.checkpoints.len(), self.experiments.len(), self.jobs.len()].into_iter().enumerate() {
+            self.selected[i] = self.selected[i].min(len.saturating_sub(1));
+        }
+        self.request_info();
+    }
+
+    fn len(&self, tab: Tab) -> usize {
+        match tab {
+            Tab::Datasets => self.datasets.len(),
+            Tab::Checkpoints => self.checkpoints.len(),
+            Tab::Experiments => self.experiments.len(),
+            Tab::Jobs => self.jobs.len(),
+        }
+    }
+
+    pub fn selection(&self) -> usize {
+        self.selected[self.tab.index()]
+    }
+
+    pub fn selected_dataset(&self) -> Option<&DatasetEntry> {
+        self.datasets.get(self.selected[0])
+    }
+
+    /// Starts computing the selected dataset's statistics in the background.
+    fn request_info(&self) {
+        let Some(d) = self.selected_dataset() else { return };
+        let dir = d.dir.clone();
+        let cache = self.dataset_info.clone();
+        if cache.lock().map(|c| c.contains_key(&dir)).unwrap_or(true) {
+            return;
+        }
+        if let Ok(mut c) = cache.lock() {
+            c.insert(dir.clone(), Err("computing...".into()));
+        }
+        std::thread::spawn(move || {
+            let r = crate::dataset::Dataset::load(&dir).map(|ds| crate::dataset::DatasetInfo::of(&ds).render(ds.meta.as_ref())).map_err(|e| e.to_string());
+            if let Ok(mut c) = cache.lock() {
+                c.insert(dir, r);
+            }
+        });
+    }
+
+    /// Takes in the jobs' progress; refreshes the lists when a job ends.
+    pub fn tick(&mut self) -> bool {
+        let mut changed = false;
+        let mut ended = false;
+        for j in &mut self.jobs {
+            let was = j.status.clone();
+            changed |= j.poll();
+            if was == JobStatus::Running && j.status != JobStatus::Running {
+                ended = true;
+                self.message = format!("job {} ended: {:?}", j.id, j.status);
+            }
+        }
+        if ended {
+            self.refresh();
+        }
+        changed
+    }
+
+    pub fn start_job(&mut self, spec: JobSpec) {
+        self.job_counter += 1;
+        let stamp = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_secs()).unwrap_or(0);
+        let id = format!("{stamp}-{}", self.job_counter);
+        self.message = format!("started job {id}: {}", spec.label());
+        self.jobs.push(Job::start(id, spec, &self.runs));
+        self.tab = Tab::Jobs;
+        self.selected[3] = self.jobs.len() - 1;
+    }
+
+    pub fn on_key(&mut self, k: KeyEvent) {
+        if k.modifiers.contains(KeyModifiers::CONTROL) && k.code == KeyCode::Char('c') {
+            self.quit = true;
+            return;
+        }
+        match &mut self.mode {
+            Mode::Help => {
+                self.mode = Mode::Normal;
+                return;
+            }
+            Mode::Form(form) => {
+                match form.on_key(k) {
+                    super::forms::FormResult::Editing => {}
+                    super::forms::FormResult::Cancel => self.mode = Mode::Normal,
+                    super::forms::FormResult::Submit => {
+                        let form = form.clone();
+                        self.mode = Mode::Normal;
+                        match form.to_job(&self.runs) {
+                            Ok(spec) => self.start_job(spec),
+                            Err(e) => self.message = format!("cannot start: {e}"),
+                        }
+                    }
+                }
+                return;
+            }
+            Mode::Normal => {}
+        }
+        let t = self.tab.index();
+        match k.code {
+            KeyCode::Char('q') => self.quit = true,
+            KeyCode::Char('?') | KeyCode::Char('h') => self.mode = Mode::Help,
+            KeyCode::Tab | KeyCode::Right => self.tab = Tab::ALL[(t + 1) % 4],
+            KeyCode::BackTab | KeyCode::Left => self.tab = Tab::ALL[(t + 3) % 4],
+            KeyCode::Char(c @ '1'..='4') => self.tab = Tab::ALL[c as usize - '1' as usize],
+            KeyCode::Down | KeyCode::Char('j') => {
+                let n = self.len(self.tab);
+                if n > 0 {
+                    self.selected[t] = (self.selected[t] + 1).min(n - 1);
+                }
+                self.request_info();
+            }
+            KeyCode::Up | KeyCode::Char('k') => {
+                self.selected[t] = self.selected[t].saturating_sub(1);
+                self.request_info();
+            }
+            KeyCode::Char('r') => self.refresh(),
+            KeyCode::Char('g') if self.tab == Tab::Datasets => self.mode = Mode::Form(Form::generate()),
+            KeyCode::Char('t') if self.tab == Tab::Datasets => match self.selected_dataset() {
+                Some(d) => self.mode = Mode::Form(Form::train(&d.dir, None)),
+                None => self.message = "no dataset selected: generate one first (g)".into(),
+            },
+            KeyCode::Char('t') if self.tab == Tab::Checkpoints => match self.checkpoints.get(self.selected[1]) {
+                Some(c) => match &c.manifest {
+                    Ok(m) => self.mode = Mode::Form(Form::train(Path::new(&m.dataset.path), Some((&c.dir, m)))),
+                    Err(e) => self.message = e.clone(),
+                },
+                None => self.message = "no checkpoint selected".into(),
+            },
+            KeyCode::Char('e') if self.tab == Tab::Checkpoints => match self.checkpoints.get(self.selected[1]) {
+                Some(c) => {
+                    let names: Vec<String> = self.datasets.iter().map(|d| d.dir.display().to_string()).collect();
+                    self.mode = Mode::Form(Form::eval(&c.dir, names));
+                }
+                None => self.message = "no checkpoint selected".into(),
+            },
+            KeyCode::Char('s') if self.tab == Tab::Experiments => self.mode = Mode::Form(Form::sweep()),
+            KeyCode::Char('c') if self.tab == Tab::Jobs => match self.jobs.get(self.selected[3]) {
+                Some(j) if j.status == JobStatus::Running => {
+                    j.cancel();
+                    self.message = format!("cancelling job {} (it stops after its current step)", j.id);
+                }
+                Some(_) => self.message = "that job is not running".into(),
+                None => {}
+            },
+            _ => {}
+        }
+    }
+
+    pub fn form_kind(&self) -> Option<&FormKind> {
+        match &self.mode {
+            Mode::Form(f) => Some(&f.kind),
+            _ => None,
+        }
+    }
+}

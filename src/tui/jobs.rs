@@ -1,0 +1,201 @@
+//! Jobs the workbench runs in the background: the same specs the CLI builds, run on worker
+//! threads that report through the progress events; their logs go to `runs/jobs/<id>/`.
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::sync::mpsc::Receiver;
+
+use serde::{Deserialize, Serialize};
+
+use crate::experiment::{ExperimentSpec, RunOptions};
+use crate::progress::{EpochReport, Event, Reporter};
+use crate::sim::generate::GeneratorSpec;
+use crate::train::TrainSpec;
+
+/// What a job does: the CLI's own specs.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "job", rename_all = "kebab-case")]
+pub enum JobSpec {
+    Generate { spec: GeneratorSpec, out: PathBuf },
+    Train { spec: TrainSpec, out: PathBuf },
+    Eval { checkpoint: PathBuf, dataset: PathBuf },
+    Sweep { spec: ExperimentSpec, quick: bool, jobs: usize },
+}
+
+impl JobSpec {
+    pub fn label(&self) -> String {
+        match self {
+            JobSpec::Generate { spec, out } => format!("generate {} -> {}", spec.cable.name, out.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default()),
+            JobSpec::Train { spec, out } => format!("train {} -> {}", spec.model.kind().label(), out.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default()),
+            JobSpec::Eval { checkpoint, .. } => format!("eval {}", checkpoint.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default()),
+            JobSpec::Sweep { spec, quick, .. } => format!("sweep {}{}", spec.name, if *quick { " (quick)" } else { "" }),
+        }
+    }
+
+    /// The recording a job writes, if any.
+    pub fn rrd(&self) -> Option<PathBuf> {
+        match self {
+            JobSpec::Train { out, .. } => Some(out.join("train.rrd")),
+            _ => None,
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum JobStatus {
+    Running,
+    Done,
+    Failed(String),
+    Cancelled,
+}
+
+/// A job and what it has reported so far.
+pub struct Job {
+    pub id: String,
+    pub spec: JobSpec,
+    pub status: JobStatus,
+    pub stage: String,
+    pub done: u64,
+    pub total: u64,
+    pub epochs: Vec<EpochReport>,
+    pub log: Vec<String>,
+    pub dir: PathBuf,
+    pub started: std::time::Instant,
+    reporter: Reporter,
+    rx: Receiver<Event>,
+    result: Receiver<Result<String, String>>,
+}
+
+const LOG_LINES: usize = 200;
+
+impl Job {
+    /// Starts `spec` on a worker thread.
+    pub fn start(id: String, spec: JobSpec, runs: &Path) -> Job {
+        let dir = runs.join("jobs").join(&id);
+        let _ = std::fs::create_dir_all(&dir);
+        let _ = crate::fsutil::write_atomic_bytes(&dir.join("spec.json"), serde_json::to_string_pretty(&spec).unwrap_or_default().as_bytes());
+        let (reporter, rx) = Reporter::channel();
+        let (tx, result) = std::sync::mpsc::channel();
+        let worker_rep = reporter.clone();
+        let worker_spec = spec.clone();
+        let runs = runs.to_path_buf();
+        std::thread::spawn(move || {
+            let r = run_job(&worker_spec, &runs, &worker_rep);
+            let _ = tx.send(r);
+        });
+        Job { id, spec, status: JobStatus::Running, stage: "starting".into(), done: 0, total: 0, epochs: vec![], log: vec![], dir, started: std::time::Instant::now(), reporter, rx, result }
+    }
+
+    /// Takes in what the worker reported; true if anything changed.
+    pub fn poll(&mut self) -> bool {
+        let mut changed = false;
+        let mut file = std::fs::OpenOptions::new().create(true).append(true).open(self.dir.join("log.jsonl")).ok();
+        while let Ok(ev) = self.rx.try_recv() {
+            changed = true;
+            if let Some(f) = file.as_mut() {
+                let _ = writeln!(f, "{}", serde_json::to_string(&ev).unwrap_or_default());
+            }
+            match ev {
+                Event::Stage { label, total } => {
+                    self.stage = label;
+                    self.total = total;
+                    self.done = 0;
+                }
+                Event::Progress { done, total } => {
+                    self.done = done;
+                    self.total = total;
+                }
+                Event::Epoch(r) => {
+                    self.log.push(format!("epoch {} train {:.5} val {:.5} val median rel {:.1} %", r.epoch, r.train_loss, r.val_loss, 100.0 * r.val_median_rel));
+                    self.epochs.push(r);
+                }
+                Event::Log { line } => self.log.push(line),
+                Event::Finished { summary } => self.log.push(summary),
+            }
+        }
+        if self.status == JobStatus::Running {
+            if let Ok(r) = self.result.try_recv() {
+                changed = true;
+                self.status = match r {
+                    Ok(summary) => {
+                        self.log.push(summary);
+                        if self.reporter.is_cancelled() { JobStatus::Cancelled } else { JobStatus::Done }
+                    }
+                    Err(e) => {
+                        self.log.push(format!("error: {e}"));
+                        if self.reporter.is_cancelled() { JobStatus::Cancelled } else { JobStatus::Failed(e) }
+                    }
+                };
+                if let Some(f) = file.as_mut() {
+                    let _ = writeln!(f, "{}", serde_json::json!({ "event": "status", "status": format!("{:?}", self.status) }));
+                }
+            }
+        }
+        if self.log.len() > LOG_LINES {
+            let cut = self.log.len() - LOG_LINES;
+            self.log.drain(..cut);
+        }
+        changed
+    }
+
+    /// Asks the worker to stop at its next check (a training stops after its batch; the
+    /// partial run stays resumable).
+    pub fn cancel(&self) {
+        self.reporter.cancel();
+    }
+
+    /// Share finished, in [0, 1].
+    pub fn ratio(&self) -> f64 {
+        match self.status {
+            JobStatus::Done => 1.0,
+            _ if self.total > 0 => (self.done as f64 / self.total as f64).clamp(0.0, 1.0),
+            _ => 0.0,
+        }
+    }
+
+    /// Estimated seconds left from the progress so far.
+    pub fn eta_s(&self) -> Option<f64> {
+        if let Some(e) = self.epochs.last() {
+            return Some(e.eta_s);
+        }
+        let r = self.ratio();
+        (self.status == JobStatus::Running && r > 0.0).then(|| self.started.elapsed().as_secs_f64() * (1.0 - r) / r)
+    }
+}
+
+/// The work of a job (no printing: everything goes through the reporter).
+pub fn run_job(spec: &JobSpec, runs: &Path, reporter: &Reporter) -> Result<String, String> {
+    match spec {
+        JobSpec::Generate { spec, out } => {
+            let rig = crate::robot::Rig::builtin();
+            let jobs = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(2);
+            let s = crate::sim::generate::generate(spec, &rig, out, jobs, false, reporter).map_err(|e| e.to_string())?;
+            Ok(format!("generated {}: {} / {} / {} samples", out.display(), s.samples[0], s.samples[1], s.samples[2]))
+        }
+        JobSpec::Train { spec, out } => {
+            let o = crate::train::train(spec, out, reporter).map_err(|e| e.to_string())?;
+            // The curves go into the run's recording once training is over.
+            let rec = crate::record::Recorder::create("dlo_train", &out.join("train.rrd"), None).map_err(|e| e.to_string())?;
+            for r in &o.history {
+                crate::record::scene::log_epoch(&rec.rec, r).map_err(|e| e.to_string())?;
+            }
+            rec.finish().map_err(|e| e.to_string())?;
+            Ok(format!("trained {}: {} epochs ({}), val median relative error {:.2} %", out.display(), o.epochs, o.stopped, 100.0 * o.best.median_rel))
+        }
+        JobSpec::Eval { checkpoint, dataset } => {
+            reporter.stage("evaluating", 1);
+            let (model, _) = crate::train::checkpoint::load(checkpoint).map_err(|e| e.to_string())?;
+            let ds = crate::dataset::Dataset::load(dataset).map_err(|e| e.to_string())?;
+            let preds = crate::eval::predict(&model, &ds.test, None).map_err(|e| e.to_string())?;
+            let res = crate::eval::results(&ds.test, &preds);
+            let (rel, l3) = crate::eval::summarize(&res);
+            reporter.progress(1, 1);
+            Ok(format!("{} on {} test: median relative error {:.2} %, mean {:.2} %, median L3 {:.2} cm", model.kind().label(), ds.name(), 100.0 * rel.median, 100.0 * rel.mean, l3.median))
+        }
+        JobSpec::Sweep { spec, quick, jobs } => {
+            let s = crate::experiment::run(spec, runs, &RunOptions { jobs: *jobs, quick: *quick }, reporter).map_err(|e| e.to_string())?;
+            crate::experiment::report::write(runs, &spec.name)?;
+            Ok(format!("sweep {}: {} done now, {} before, {} failed", spec.name, s.done, s.skipped, s.failed))
+        }
+    }
+}

@@ -1,0 +1,51 @@
+//! The terminal workbench (ratatui + crossterm): browse datasets, checkpoints and
+//! experiments; launch and watch jobs. `app.rs` holds the state and keys, `ui.rs` draws it,
+//! `forms.rs` builds job specs, `jobs.rs` runs them on worker threads.
+
+pub mod app;
+pub mod forms;
+pub mod jobs;
+pub mod ui;
+
+use std::path::Path;
+use std::time::{Duration, Instant};
+
+use ratatui::crossterm::event::{self, Event, KeyEventKind};
+
+pub use app::{App, Tab};
+
+/// Runs the workbench until `q` (or Ctrl-C). The terminal is restored on exit and on panic
+/// (ratatui's hook); running jobs are cancelled and left resumable.
+pub fn run(runs: &Path) -> anyhow::Result<()> {
+    let mut terminal = ratatui::init();
+    let mut app = App::new(runs);
+    let result = (|| -> anyhow::Result<()> {
+        let tick = Duration::from_millis(50);
+        let mut last_refresh = Instant::now();
+        loop {
+            terminal.draw(|f| ui::draw(f, &app))?;
+            if event::poll(tick)? {
+                if let Event::Key(k) = event::read()? {
+                    if k.kind == KeyEventKind::Press {
+                        app.on_key(k);
+                    }
+                }
+            }
+            app.tick();
+            if last_refresh.elapsed() > Duration::from_secs(5) {
+                // Other processes (a sweep in another shell) change the runs folder too.
+                app.experiments = app::find_experiments(&app.runs);
+                last_refresh = Instant::now();
+            }
+            if app.quit {
+                break;
+            }
+        }
+        Ok(())
+    })();
+    for j in &app.jobs {
+        j.cancel();
+    }
+    ratatui::restore();
+    result
+}

@@ -1,0 +1,150 @@
+//! The workbench's views rendered into ratatui's TestBackend over a fixture runs folder, key
+//! handling, forms, and a job run end to end through the app.
+
+mod common;
+
+use std::path::Path;
+
+use dlo::tui::app::{App, Mode, Tab};
+use dlo::tui::ui;
+use ratatui::Terminal;
+use ratatui::backend::TestBackend;
+use ratatui::crossterm::event::{KeyCode, KeyEvent, KeyModifiers};
+
+fn key(c: KeyCode) -> KeyEvent {
+    KeyEvent::new(c, KeyModifiers::NONE)
+}
+
+fn screen(app: &App, w: u16, h: u16) -> String {
+    let mut t = Terminal::new(TestBackend::new(w, h)).unwrap();
+    t.draw(|f| ui::draw(f, app)).unwrap();
+    let buf = t.backend().buffer().clone();
+    let mut s = String::new();
+    for y in 0..buf.area.height {
+        for x in 0..buf.area.width {
+            s.push_str(buf[(x, y)].symbol());
+        }
+        s.push('\n');
+    }
+    s
+}
+
+/// A runs folder with one dataset, one checkpoint and one finished sweep.
+fn fixture(runs: &Path) {
+    let ds = common::tiny_dataset();
+    let dst = runs.join("datasets/tiny-set");
+    std::fs::create_dir_all(&dst).unwrap();
+    for f in ["train.tsv", "val.tsv", "test.tsv", "meta.json"] {
+        std::fs::copy(ds.dir.join(f), dst.join(f)).unwrap();
+    }
+    let mut spec = dlo::train::TrainSpec::paper(dst.clone(), dlo::model::ModelSpec::paper(dlo::model::ModelKind::Mlp), dlo::model::ModelKind::Mlp.paper_representation(), dlo::train::Augment::None);
+    spec.epochs = 1;
+    dlo::train::train(&spec, &runs.join("checkpoints/mlp-fixture"), &dlo::progress::Reporter::silent()).unwrap();
+    let sweep = dlo::experiment::ExperimentSpec::parse("name = \"timing-fixture\"\nkind = \"timing\"\nmodels = [\"mlp\"]\n").unwrap();
+    dlo::experiment::run(&sweep, runs, &dlo::experiment::RunOptions { jobs: 1, quick: true }, &dlo::progress::Reporter::silent()).unwrap();
+}
+
+#[test]
+fn views_render_their_rows_and_keys_work() {
+    let dir = tempfile::tempdir().unwrap();
+    let runs = dir.path();
+    fixture(runs);
+    let mut app = App::new(runs);
+    let s = screen(&app, 80, 24);
+    assert!(s.contains("1 Datasets") && s.contains("4 Jobs"), "{s}");
+    assert!(s.contains("tiny-set") && s.contains("256/64/64"), "{s}");
+    assert!(s.contains("g generate") && s.contains("q quit"), "footer: {s}");
+    // The statistics arrive from a background thread.
+    for _ in 0..100 {
+        if screen(&app, 120, 40).contains("real two-wire 50") {
+            break;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    assert!(screen(&app, 120, 40).contains("real two-wire 50"), "dataset statistics shown: {}", screen(&app, 120, 40));
+
+    app.on_key(key(KeyCode::Char('2')));
+    assert_eq!(app.tab, Tab::Checkpoints);
+    let s = screen(&app, 80, 24);
+    assert!(s.contains("mlp-fixture") && s.contains("MLP"), "{s}");
+    app.on_key(key(KeyCode::Tab));
+    assert_eq!(app.tab, Tab::Experiments);
+    let s = screen(&app, 100, 30);
+    assert!(s.contains("timing-fixture  1/1") && s.contains("done"), "{s}");
+    app.on_key(key(KeyCode::Tab));
+    assert!(screen(&app, 80, 24).contains("No jobs yet"));
+
+    // Forms open, edit and cancel.
+    app.on_key(key(KeyCode::Char('1')));
+    app.on_key(key(KeyCode::Char('g')));
+    assert!(matches!(app.mode, Mode::Form(_)));
+    assert!(screen(&app, 80, 24).contains("Generate a dataset"));
+    app.on_key(key(KeyCode::Right));
+    let Mode::Form(f) = &app.mode else { panic!() };
+    assert_eq!(f.fields[0].value, "two-wire-45", "right cycles the preset");
+    app.on_key(key(KeyCode::Esc));
+    assert_eq!(app.mode, Mode::Normal);
+    app.on_key(key(KeyCode::Char('t')));
+    let Mode::Form(f) = &app.mode else { panic!("train form") };
+    assert!(f.title.contains("tiny-set"));
+    app.on_key(key(KeyCode::Esc));
+    app.on_key(key(KeyCode::Char('?')));
+    assert!(screen(&app, 80, 24).contains("any key closes this help"));
+    app.on_key(key(KeyCode::Char('x')));
+    assert_eq!(app.mode, Mode::Normal);
+    // Selection moves and stays in range.
+    app.on_key(key(KeyCode::Down));
+    app.on_key(key(KeyCode::Down));
+    assert_eq!(app.selection(), 0, "one dataset: the selection stays on it");
+    app.on_key(key(KeyCode::Char('q')));
+    assert!(app.quit);
+}
+
+#[test]
+fn tiny_and_odd_terminals_do_not_panic() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut app = App::new(dir.path());
+    for (w, h) in [(80, 24), (40, 12), (20, 5), (9, 3), (1, 1), (200, 60)] {
+        for t in 0..4 {
+            app.tab = Tab::ALL[t];
+            let _ = screen(&app, w, h);
+        }
+        app.on_key(key(KeyCode::Char('?')));
+        let _ = screen(&app, w, h);
+        app.on_key(key(KeyCode::Esc));
+    }
+    app.tab = Tab::Datasets;
+    assert!(screen(&app, 80, 24).contains("Press g to generate"));
+}
+
+#[test]
+fn a_job_started_from_a_form_runs_and_shows_in_the_jobs_view() {
+    let dir = tempfile::tempdir().unwrap();
+    let runs = dir.path();
+    let mut app = App::new(runs);
+    app.on_key(key(KeyCode::Char('g')));
+    // scale: the second field; make it tiny.
+    app.on_key(key(KeyCode::Down));
+    for _ in 0..4 {
+        app.on_key(key(KeyCode::Backspace));
+    }
+    for c in "0.003".chars() {
+        app.on_key(key(KeyCode::Char(c)));
+    }
+    app.on_key(key(KeyCode::Enter));
+    assert_eq!(app.tab, Tab::Jobs, "starting a job shows it");
+    let start = std::time::Instant::now();
+    while app.jobs[0].status == dlo::tui::jobs::JobStatus::Running {
+        app.tick();
+        let _ = screen(&app, 80, 24);
+        assert!(start.elapsed().as_secs() < 120, "generation finishes");
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    app.tick();
+    let s = screen(&app, 100, 30);
+    assert!(s.contains("[done] generate two-wire-50"), "{s}");
+    assert!(runs.join("datasets/two-wire-50-x0.003/test.tsv").exists());
+    assert!(runs.join("jobs").read_dir().unwrap().next().is_some(), "the job's log is in runs/jobs");
+    app.on_key(key(KeyCode::Char('1')));
+    assert!(screen(&app, 80, 24).contains("two-wire-50-x0.003"), "the list was refreshed");
+}
