@@ -205,8 +205,46 @@ enum SweepCmd {
         #[arg(long)]
         quiet: bool,
     },
-    /// Cells and their states: done, running, failed (with the error), interrupted, pending.
+    /// Cells and their states: done, running, failed (with the error), interrupted, pending;
+    /// merged with Slurm's view (squeue / sacct) for submitted cells.
     Status { name: String },
+    /// Run exactly one cell (what each Slurm array task runs).
+    Cell {
+        spec: PathBuf,
+        #[arg(long)]
+        index: usize,
+        #[arg(long)]
+        quick: bool,
+    },
+    /// Submit the cells as Slurm job arrays (one task per cell).
+    Submit {
+        spec: PathBuf,
+        /// Use Slurm (the only scheduler supported).
+        #[arg(long, required = true)]
+        slurm: bool,
+        #[arg(long)]
+        partition: Option<String>,
+        /// Time limit per task, HH:MM:SS.
+        #[arg(long)]
+        time: Option<String>,
+        #[arg(long)]
+        cpus_per_task: Option<usize>,
+        #[arg(long)]
+        mem: Option<String>,
+        #[arg(long)]
+        gres: Option<String>,
+        /// The dlo binary the nodes run (default: this one).
+        #[arg(long)]
+        dlo: Option<PathBuf>,
+        /// Print the scripts instead of submitting.
+        #[arg(long)]
+        dry_run: bool,
+        /// Only cells that are not done, pending or running (after failures or timeouts).
+        #[arg(long)]
+        missing: bool,
+        #[arg(long)]
+        quick: bool,
+    },
     /// Write report.md, results.csv, figures/*.svg and sweep.rrd.
     Report { name: String },
 }
@@ -537,6 +575,12 @@ fn run(args: Args) -> anyhow::Result<()> {
         .map(|_| ()),
         Command::Sweep(SweepCmd::Run { spec, jobs, quick, quiet }) => cli::sweep::run(&g, &spec, jobs, quick, quiet),
         Command::Sweep(SweepCmd::Status { name }) => cli::sweep::status(&g, &name),
+        Command::Sweep(SweepCmd::Cell { spec, index, quick }) => cli::sweep::cell(&g, &spec, index, quick),
+        Command::Sweep(SweepCmd::Submit { spec, slurm: _, partition, time, cpus_per_task, mem, gres, dlo, dry_run, missing, quick }) => cli::sweep::submit(
+            &g,
+            &spec,
+            &cli::sweep::SubmitArgs { quick, slurm: dlo::experiment::slurm::SlurmOptions { partition, time, cpus_per_task, mem, gres, dlo }, dry_run, missing },
+        ),
         Command::Sweep(SweepCmd::Report { name }) => cli::sweep::report(&g, &name),
         Command::Plan(p) => cli::plan::run(&g, &p.args(false)).map(|_| ()),
         Command::Shape(p) => cli::plan::run(&g, &p.args(true)).map(|_| ()),

@@ -28,22 +28,90 @@ pub fn run(g: &Globals, spec_path: &Path, jobs: usize, quick: bool, quiet: bool)
     Ok(())
 }
 
+/// Options of `dlo sweep submit`.
+pub struct SubmitArgs {
+    pub quick: bool,
+    pub slurm: crate::experiment::slurm::SlurmOptions,
+    pub dry_run: bool,
+    pub missing: bool,
+}
+
+pub fn submit(g: &Globals, spec_path: &Path, a: &SubmitArgs) -> Result<()> {
+    let spec = load_spec(spec_path)?;
+    let (reporter, rx) = Reporter::channel();
+    let drawer = progress_bar::spawn(rx, a.dry_run);
+    let res = crate::experiment::slurm::submit(&spec, &g.runs, a.quick, &a.slurm, a.dry_run, a.missing, &reporter);
+    drop(reporter);
+    let _ = drawer.join();
+    let (scripts, subs) = res?;
+    if a.dry_run {
+        for s in scripts {
+            println!("{s}");
+        }
+        return Ok(());
+    }
+    if scripts.is_empty() {
+        println!("nothing to submit: every cell is done, pending or running");
+    }
+    for s in subs.iter().rev().take(scripts.len()).rev() {
+        println!("submitted job {} (wave {}, {} cells): {}", s.job_id, s.wave, s.cells.len(), s.script.display());
+    }
+    Ok(())
+}
+
+pub fn cell(g: &Globals, spec_path: &Path, index: usize, quick: bool) -> Result<()> {
+    let spec = load_spec(spec_path)?;
+    let (reporter, rx) = Reporter::channel();
+    let drawer = progress_bar::spawn(rx, false);
+    let res = crate::experiment::slurm::run_one(&spec, &g.runs, index, quick, &reporter);
+    drop(reporter);
+    let _ = drawer.join();
+    let st = res.map_err(anyhow::Error::msg)?;
+    let id = &spec.cells()[index].id;
+    match st {
+        CellState::Done => {
+            println!("cell {index} ({id}): done");
+            Ok(())
+        }
+        other => {
+            let err = std::fs::read_to_string(runner::cell_dir(&sweep_dir(&g.runs, &spec.name), id).join("failed.json")).unwrap_or_default();
+            anyhow::bail!("cell {index} ({id}): {other:?} {err}")
+        }
+    }
+}
+
 pub fn status(g: &Globals, name: &str) -> Result<()> {
     let dir = sweep_dir(&g.runs, name);
     let spec = runner::stored_spec(&dir)?;
     let cells = spec.cells();
+    let slurm = crate::experiment::slurm::slurm_states(&dir);
     let mut counts = std::collections::BTreeMap::new();
     println!("sweep {name} ({:?}{}), {} cells:", spec.kind, if dir.join("quick").exists() { ", quick" } else { "" }, cells.len());
     for c in &cells {
         let st = runner::cell_state(&dir, &c.id);
-        *counts.entry(format!("{st:?}")).or_insert(0) += 1;
-        let extra = match st {
+        // Merge the scheduler's view: a cell that is not done may be queued or running on
+        // the cluster, or its task may have died (timeout, node failure) without a record.
+        let label = match (&st, slurm.get(&c.id).map(|s| s.as_str())) {
+            (CellState::Done, _) => "done".to_string(),
+            (_, Some("PENDING")) | (_, Some("REQUEUED")) | (_, Some("CONFIGURING")) => "pending".to_string(),
+            (_, Some("RUNNING")) | (_, Some("COMPLETING")) => "running".to_string(),
+            (_, Some(s @ ("FAILED" | "TIMEOUT" | "CANCELLED" | "NODE_FAIL" | "OUT_OF_MEMORY" | "PREEMPTED" | "BOOT_FAIL" | "DEADLINE"))) => format!("failed ({})", s.to_lowercase()),
+            (s, _) => format!("{s:?}").to_lowercase(),
+        };
+        let key = label.split(' ').next().unwrap_or("").to_string();
+        *counts.entry(key).or_insert(0) += 1;
+        let mut extra = match st {
             CellState::Failed => std::fs::read_to_string(runner::cell_dir(&dir, &c.id).join("failed.json")).ok().and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok()).and_then(|v| v["error"].as_str().map(|s| format!(": {s}"))).unwrap_or_default(),
             _ => String::new(),
         };
-        println!("  {:<12} {}{extra}", format!("{st:?}").to_lowercase(), c.id);
+        if label.starts_with("failed") || slurm.contains_key(&c.id) && st != CellState::Done {
+            if let Some(log) = crate::experiment::slurm::task_log(&dir, &c.id) {
+                extra.push_str(&format!(" (log {})", log.display()));
+            }
+        }
+        println!("  {label:<18} {}{extra}", c.id);
     }
-    println!("{}", counts.iter().map(|(k, v)| format!("{v} {}", k.to_lowercase())).collect::<Vec<_>>().join(", "));
+    println!("{}", counts.iter().map(|(k, v)| format!("{v} {k}")).collect::<Vec<_>>().join(", "));
     Ok(())
 }
 

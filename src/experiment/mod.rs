@@ -4,6 +4,7 @@ pub mod figures;
 pub mod paper;
 pub mod report;
 pub mod runner;
+pub mod slurm;
 pub mod spec;
 
 pub use runner::{CellState, RunOptions, cell_state, run, sweep_dir};

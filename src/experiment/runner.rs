@@ -289,9 +289,9 @@ pub struct RunSummary {
     pub failed: usize,
 }
 
-/// Runs the sweep: prepares its datasets, then every cell not done yet (`jobs` at a time,
-/// each after the cells it needs).
-pub fn run(spec: &ExperimentSpec, runs: &Path, opts: &RunOptions, reporter: &Reporter) -> Result<RunSummary, SweepError> {
+/// Sets the sweep's folder up (its stored spec and quick marker, refusing another spec or
+/// another --quick setting under the same name) and resolves its datasets.
+pub fn prepare(spec: &ExperimentSpec, runs: &Path, opts: &RunOptions, reporter: &Reporter) -> Result<BTreeMap<String, PathBuf>, SweepError> {
     let sweep = sweep_dir(runs, &spec.name);
     std::fs::create_dir_all(&sweep).map_err(io(&sweep))?;
     let spec_path = sweep.join("spec.json");
@@ -311,7 +311,60 @@ pub fn run(spec: &ExperimentSpec, runs: &Path, opts: &RunOptions, reporter: &Rep
         (true, false, false) => crate::fsutil::write_atomic_bytes(&quick_marker, b"quick\n").map_err(io(&quick_marker))?,
         _ => {}
     }
-    let data = prepare_datasets(spec, runs, &sweep, opts.quick, reporter)?;
+    prepare_datasets(spec, runs, &sweep, opts.quick, reporter)
+}
+
+/// Runs one cell: marks it running, does its work, writes `result.json` and `done` (or
+/// `failed.json`). A done cell is left alone; a cell whose needs are not done fails.
+pub fn execute(spec: &ExperimentSpec, cell: &Cell, data: &BTreeMap<String, PathBuf>, sweep: &Path, opts: &RunOptions, reporter: &Reporter) -> CellState {
+    if cell_state(sweep, &cell.id) == CellState::Done {
+        return CellState::Done;
+    }
+    let dir = cell_dir(sweep, &cell.id);
+    let _ = std::fs::create_dir_all(&dir);
+    if let Some(n) = cell.needs().iter().find(|n| cell_state(sweep, n) != CellState::Done) {
+        let _ = record_failure(sweep, cell, &format!("needs cell {n}, which is not done"));
+        return CellState::Failed;
+    }
+    let _ = std::fs::remove_file(dir.join("failed.json"));
+    let _ = crate::fsutil::write_atomic_bytes(&dir.join("running"), format!("{}\n", std::process::id()).as_bytes());
+    reporter.log(format!("cell {} started", cell.id));
+    let state = match run_cell(spec, cell, data, sweep, opts, reporter) {
+        Ok(r) => match write_done(&dir, &r) {
+            Ok(()) => {
+                reporter.log(format!("cell {} done in {:.0} s", cell.id, r.seconds));
+                CellState::Done
+            }
+            Err(e) => {
+                let _ = record_failure(sweep, cell, &e);
+                CellState::Failed
+            }
+        },
+        Err(e) if reporter.is_cancelled() => {
+            reporter.log(format!("cell {} interrupted: {e}", cell.id));
+            CellState::Interrupted
+        }
+        Err(e) => {
+            reporter.log(format!("cell {} failed: {e}", cell.id));
+            let _ = record_failure(sweep, cell, &e);
+            CellState::Failed
+        }
+    };
+    let _ = std::fs::remove_file(dir.join("running"));
+    state
+}
+
+/// `dlo sweep cell`: one cell, after resolving (and if needed making) the datasets.
+pub fn run_single(spec: &ExperimentSpec, runs: &Path, cell: &Cell, opts: &RunOptions, reporter: &Reporter) -> Result<CellState, SweepError> {
+    let data = prepare(spec, runs, opts, reporter)?;
+    Ok(execute(spec, cell, &data, &sweep_dir(runs, &spec.name), opts, reporter))
+}
+
+/// Runs the sweep: prepares its datasets, then every cell not done yet (`jobs` at a time,
+/// each after the cells it needs).
+pub fn run(spec: &ExperimentSpec, runs: &Path, opts: &RunOptions, reporter: &Reporter) -> Result<RunSummary, SweepError> {
+    let sweep = sweep_dir(runs, &spec.name);
+    let data = prepare(spec, runs, opts, reporter)?;
     let cells = spec.cells();
     let state: Arc<Mutex<HashMap<String, CellState>>> = Arc::new(Mutex::new(cells.iter().map(|c| (c.id.clone(), cell_state(&sweep, &c.id))).collect()));
     let summary = Arc::new(Mutex::new(RunSummary::default()));
@@ -382,40 +435,14 @@ pub fn run(spec: &ExperimentSpec, runs: &Path, opts: &RunOptions, reporter: &Rep
                 if let Ok(mut st) = state.lock() {
                     st.insert(cell.id.clone(), CellState::Running);
                 }
-                let dir = cell_dir(&sweep, &cell.id);
-                let _ = std::fs::create_dir_all(&dir);
-                let _ = std::fs::remove_file(dir.join("failed.json"));
-                let _ = crate::fsutil::write_atomic_bytes(&dir.join("running"), format!("{}\n", std::process::id()).as_bytes());
-                reporter.log(format!("cell {} started", cell.id));
-                let res = run_cell(spec, &cell, data, &sweep, opts, reporter);
-                let final_state = match res {
-                    Ok(r) => match write_done(&dir, &r) {
-                        Ok(()) => {
-                            reporter.log(format!("cell {} done in {:.0} s", cell.id, r.seconds));
-                            if let Ok(mut sm) = summary.lock() {
-                                sm.done += 1;
-                            }
-                            CellState::Done
-                        }
-                        Err(e) => {
-                            let _ = record_failure(&sweep, &cell, &e);
-                            CellState::Failed
-                        }
-                    },
-                    Err(e) if reporter.is_cancelled() => {
-                        reporter.log(format!("cell {} interrupted: {e}", cell.id));
-                        CellState::Interrupted
+                let final_state = execute(spec, &cell, data, &sweep, opts, reporter);
+                if let Ok(mut sm) = summary.lock() {
+                    match final_state {
+                        CellState::Done => sm.done += 1,
+                        CellState::Failed => sm.failed += 1,
+                        _ => {}
                     }
-                    Err(e) => {
-                        reporter.log(format!("cell {} failed: {e}", cell.id));
-                        let _ = record_failure(&sweep, &cell, &e);
-                        if let Ok(mut sm) = summary.lock() {
-                            sm.failed += 1;
-                        }
-                        CellState::Failed
-                    }
-                };
-                let _ = std::fs::remove_file(dir.join("running"));
+                }
                 if let Ok(mut st) = state.lock() {
                     st.insert(cell.id.clone(), final_state);
                     let done = st.values().filter(|v| **v == CellState::Done).count() as u64;

@@ -41,7 +41,7 @@ impl Tab {
         match self {
             Tab::Datasets => &[("g", "generate"), ("t", "train"), ("r", "refresh")],
             Tab::Checkpoints => &[("e", "evaluate"), ("t", "fine-tune"), ("r", "refresh")],
-            Tab::Experiments => &[("s", "start a sweep"), ("r", "refresh")],
+            Tab::Experiments => &[("s", "start a sweep"), ("S", "submit to Slurm"), ("r", "refresh")],
             Tab::Jobs => &[("c", "cancel")],
         }
     }
@@ -65,6 +65,8 @@ pub struct ExperimentEntry {
     pub dir: PathBuf,
     pub spec: Result<ExperimentSpec, String>,
     pub cells: Vec<(String, CellState, Option<(f64, f64)>)>,
+    /// The scheduler's state of submitted cells (when the sweep went to Slurm).
+    pub slurm: HashMap<String, String>,
 }
 
 #[derive(Debug, Clone, PartialEq)]
@@ -129,7 +131,8 @@ pub fn find_experiments(runs: &Path) -> Vec<ExperimentEntry> {
                 }
                 Err(_) => vec![],
             };
-            ExperimentEntry { name: d.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default(), dir: d, spec, cells }
+            let slurm = if d.join("slurm/jobs.json").exists() { crate::experiment::slurm::slurm_states(&d) } else { HashMap::new() };
+            ExperimentEntry { name: d.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default(), dir: d, spec, cells, slurm }
         })
         .collect()
 }
@@ -295,6 +298,17 @@ impl App {
                 None => self.message = "no checkpoint selected".into(),
             },
             KeyCode::Char('s') if self.tab == Tab::Experiments => self.mode = Mode::Form(Form::sweep()),
+            KeyCode::Char('S') if self.tab == Tab::Experiments => match self.experiments.get(self.selected[2]) {
+                None => self.message = "no sweep selected".into(),
+                Some(_) if !sbatch_available() => self.message = "sbatch is not on PATH: no Slurm here".into(),
+                Some(e) => match &e.spec {
+                    Ok(spec) => {
+                        let quick = e.dir.join("quick").exists();
+                        self.start_job(JobSpec::SlurmSubmit { spec: spec.clone(), quick });
+                    }
+                    Err(err) => self.message = err.clone(),
+                },
+            },
             KeyCode::Char('c') if self.tab == Tab::Jobs => match self.jobs.get(self.selected[3]) {
                 Some(j) if j.status == JobStatus::Running => {
                     j.cancel();
@@ -313,4 +327,9 @@ impl App {
             _ => None,
         }
     }
+}
+
+/// Whether Slurm's `sbatch` is on PATH.
+pub fn sbatch_available() -> bool {
+    std::env::var_os("PATH").map(|p| std::env::split_paths(&p).any(|d| d.join("sbatch").is_file())).unwrap_or(false)
 }

@@ -20,6 +20,8 @@ pub enum JobSpec {
     Train { spec: TrainSpec, out: PathBuf },
     Eval { checkpoint: PathBuf, dataset: PathBuf },
     Sweep { spec: ExperimentSpec, quick: bool, jobs: usize },
+    /// Submit a sweep's missing cells to Slurm.
+    SlurmSubmit { spec: ExperimentSpec, quick: bool },
 }
 
 impl JobSpec {
@@ -29,6 +31,7 @@ impl JobSpec {
             JobSpec::Train { spec, out } => format!("train {} -> {}", spec.model.kind().label(), out.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default()),
             JobSpec::Eval { checkpoint, .. } => format!("eval {}", checkpoint.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default()),
             JobSpec::Sweep { spec, quick, .. } => format!("sweep {}{}", spec.name, if *quick { " (quick)" } else { "" }),
+            JobSpec::SlurmSubmit { spec, .. } => format!("submit {} to Slurm", spec.name),
         }
     }
 
@@ -191,6 +194,11 @@ pub fn run_job(spec: &JobSpec, runs: &Path, reporter: &Reporter) -> Result<Strin
             let (rel, l3) = crate::eval::summarize(&res);
             reporter.progress(1, 1);
             Ok(format!("{} on {} test: median relative error {:.2} %, mean {:.2} %, median L3 {:.2} cm", model.kind().label(), ds.name(), 100.0 * rel.median, 100.0 * rel.mean, l3.median))
+        }
+        JobSpec::SlurmSubmit { spec, quick } => {
+            let (scripts, subs) = crate::experiment::slurm::submit(spec, runs, *quick, &Default::default(), false, true, reporter).map_err(|e| e.to_string())?;
+            let new: Vec<String> = subs.iter().rev().take(scripts.len()).map(|s| format!("{} ({} cells)", s.job_id, s.cells.len())).collect();
+            Ok(if new.is_empty() { "nothing to submit".into() } else { format!("submitted {}", new.join(", ")) })
         }
         JobSpec::Sweep { spec, quick, jobs } => {
             let s = crate::experiment::run(spec, runs, &RunOptions { jobs: *jobs, quick: *quick }, reporter).map_err(|e| e.to_string())?;

@@ -178,10 +178,14 @@ fn experiments(f: &mut Frame, app: &App, area: Rect) {
                 Ok(sp) => format!("{:?} sweep, {} cells{}\n", sp.kind, e.cells.len(), if e.dir.join("quick").exists() { " (quick)" } else { "" }),
                 Err(err) => format!("{err}\n"),
             };
+            if !e.slurm.is_empty() {
+                s.push_str("submitted to Slurm: the scheduler's state in brackets\n");
+            }
             s.push_str(&format!("{:<12} {:>8} {:>8}  cell\n", "state", "median", "mean"));
             for (id, st, m) in &e.cells {
                 let (a, b) = m.map(|(x, y)| (format!("{:.1}%", 100.0 * x), format!("{:.1}%", 100.0 * y))).unwrap_or(("-".into(), "-".into()));
-                s.push_str(&format!("{:<12} {a:>8} {b:>8}  {id}\n", format!("{st:?}").to_lowercase()));
+                let sl = e.slurm.get(id).filter(|_| *st != crate::experiment::CellState::Done).map(|x| format!(" [{}]", x.to_lowercase())).unwrap_or_default();
+                s.push_str(&format!("{:<12} {a:>8} {b:>8}  {id}{sl}\n", format!("{st:?}").to_lowercase()));
             }
             s
         }
