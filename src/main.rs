@@ -26,7 +26,7 @@ struct Args {
 enum Command {
     /// The terminal workbench (also what `dlo` without a command opens).
     Tui,
-    /// Generate a small two-wire 50 cm dataset (once) and print its statistics.
+    /// The main job: simulate a small two-wire 50 cm dataset, train an MLP on it, evaluate it against no motion (each step once).
     Demo,
     /// Dataset files in the paper's format.
     #[command(subcommand)]
@@ -519,7 +519,7 @@ fn run(args: Args) -> anyhow::Result<()> {
     let Some(command) = args.command else { return dlo::tui::run(&g.runs) };
     match command {
         Command::Tui => dlo::tui::run(&g.runs),
-        Command::Demo => cli::sim::demo(&g, &g.rig()?),
+        Command::Demo => cli::demo::demo(&g, &g.rig()?),
         Command::Dataset(DatasetCmd::Check { dir }) => cli::dataset_check(&g, &dir),
         Command::Dataset(DatasetCmd::Info { dir, json }) => cli::dataset_info(&g, &dir, json),
         Command::Dataset(DatasetCmd::List { dirs }) => cli::dataset_list(&g, &dirs),

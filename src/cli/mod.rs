@@ -1,6 +1,7 @@
 //! The command-line front end: each function runs one `dlo` command and prints its result.
 //! Argument parsing lives in `main.rs`; the work lives in the library modules.
 
+pub mod demo;
 pub mod learn;
 pub mod plan;
 pub mod record;

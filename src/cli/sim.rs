@@ -155,28 +155,7 @@ pub fn dataset_generate(g: &Globals, rig: &Rig, a: &GenerateArgs) -> Result<Vec<
 }
 
 /// `dlo demo`: a small two-wire 50 set (generated once) and its statistics.
-pub fn demo(g: &Globals, rig: &Rig) -> Result<()> {
-    let args = GenerateArgs {
-        presets: vec!["two-wire-50".into()],
-        overrides: BTreeMap::new(),
-        scale: 0.02,
-        seed: 0,
-        out: None,
-        jobs: std::thread::available_parallelism().map(|n| n.get()).unwrap_or(2),
-        force: false,
-        quiet: false,
-    };
-    let spec = GeneratorSpec::new(preset("two-wire-50").map_err(anyhow::Error::msg)?, BTreeMap::new(), args.scale, 0).map_err(anyhow::Error::msg)?;
-    let dir = registry::datasets_dir(&g.runs).join(crate::sim::generate::default_name(&spec, "two-wire-50"));
-    if !dir.exists() {
-        dataset_generate(g, rig, &args)?;
-    } else {
-        println!("{} exists; showing it (remove it to generate again)", dir.display());
-    }
-    print_info(&dir)
-}
-
-fn print_info(dir: &Path) -> Result<()> {
+pub(crate) fn print_info(dir: &Path) -> Result<()> {
     let ds = Dataset::load(dir)?;
     print!("{}", DatasetInfo::of(&ds).render(ds.meta.as_ref()));
     Ok(())

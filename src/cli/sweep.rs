@@ -9,8 +9,14 @@ use crate::experiment::runner::{self, CellState, RunOptions};
 use crate::experiment::{ExperimentSpec, report, sweep_dir};
 use crate::progress::Reporter;
 
+/// Reads a spec file; a name of a shipped spec (`length`, ...) that is not a file gives the
+/// compiled-in copy of `experiments/<name>.toml`.
 pub fn load_spec(path: &Path) -> Result<ExperimentSpec> {
-    let text = std::fs::read_to_string(path).with_context(|| format!("{}", path.display()))?;
+    let shipped = crate::experiment::SHIPPED.iter().find(|(n, _)| Path::new(n) == path && !path.exists());
+    let text = match shipped {
+        Some((_, text)) => text.to_string(),
+        None => std::fs::read_to_string(path).with_context(|| format!("{}", path.display()))?,
+    };
     ExperimentSpec::parse(&text).map_err(|m| anyhow::anyhow!("{}: {m}", path.display()))
 }
 
