@@ -9,7 +9,6 @@ use crate::plan::summary::{PlanSummary, summarize};
 use crate::plan::{CemSpec, model_predictor, scenario, shape};
 use crate::record::scene::{self, CableRole};
 use crate::record::Recorder;
-use crate::sim::sensing::SensingParams;
 
 /// Options shared by `plan` and `shape`.
 pub struct PlanArgs {
@@ -37,12 +36,7 @@ pub fn run(g: &Globals, a: &PlanArgs) -> Result<PlanSummary> {
     let ds = Dataset::load(&dir)?;
     let rig = g.rig()?;
     let mut predictor = model_predictor(&a.checkpoint, a.scale_to_length).map_err(anyhow::Error::msg)?;
-    let sensing = ds
-        .meta
-        .as_ref()
-        .and_then(|m| m.generator.as_ref())
-        .and_then(|g| serde_json::from_value::<SensingParams>(g["spec"]["sensing"].clone()).ok())
-        .unwrap_or_default();
+    let sensing = crate::plan::sensing_of(&ds);
     let ck_name = a.checkpoint.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
     let out = a.out.clone().unwrap_or_else(|| g.runs.join("plans").join(format!("{ck_name}-{}-{}", ds.name(), a.split)));
     let recorder = match &a.rrd {

@@ -43,6 +43,16 @@ impl Predictor for ModelPredictor {
     }
 }
 
+/// The sensing model a generated dataset was made with (the default for other datasets):
+/// what planning applies to the executed cable to observe it as the dataset's states were.
+pub fn sensing_of(ds: &Dataset) -> crate::sim::sensing::SensingParams {
+    ds.meta
+        .as_ref()
+        .and_then(|m| m.generator.as_ref())
+        .and_then(|g| serde_json::from_value(g["spec"]["sensing"].clone()).ok())
+        .unwrap_or_default()
+}
+
 /// The simulator as a predictor (each candidate executed from a copy of the start cable):
 /// exact, and far too slow for real planning, but the truth a learned model approximates.
 pub struct SimPredictor {

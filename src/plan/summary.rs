@@ -7,7 +7,6 @@ use serde::{Deserialize, Serialize};
 
 use super::{CemSpec, ShapeOutcome, model_predictor, scenario, shape};
 use crate::dataset::{Dataset, Split};
-use crate::sim::sensing::SensingParams;
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct PlanSummary {
@@ -106,12 +105,7 @@ impl PlanSummary {
 pub fn plan_targets(checkpoint: &Path, ds: &Dataset, split: Split, indices: &[usize], cem: &CemSpec, rounds: usize, threshold: f64) -> Result<PlanSummary, String> {
     let rig = crate::robot::Rig::builtin();
     let mut predictor = model_predictor(checkpoint, None)?;
-    let sensing = ds
-        .meta
-        .as_ref()
-        .and_then(|m| m.generator.as_ref())
-        .and_then(|g| serde_json::from_value::<SensingParams>(g["spec"]["sensing"].clone()).ok())
-        .unwrap_or_default();
+    let sensing = super::sensing_of(&ds);
     let mut outcomes = Vec::new();
     for &i in indices {
         let sc = scenario(&rig, ds, split, i)?;
