@@ -196,7 +196,7 @@ pub fn inference_times(kind: crate::model::ModelKind, batches: &[usize], reps: u
     for &b in batches {
         let x = Inputs::gather(&table, &(0..b).collect::<Vec<_>>());
         let r = if reps > 0 { reps } else { (2000 / b.max(1)).clamp(3, 200) };
-        let t = if b >= 16 { 2 } else { 1 };
+        let t = if b == 1 || b >= 16 { 2 } else { 1 };
         out.push((b, 1e3 * median_time(2, r, || {
             std::hint::black_box(fast.forward_parallel(&x, t));
         })));
@@ -215,7 +215,7 @@ pub fn inference(kinds: &[crate::model::ModelKind], threads: usize) -> anyhow::R
     use std::fmt::Write;
     let samples = synthetic_samples(512, 3);
     let mut out = String::new();
-    let _ = writeln!(out, "inference [ms per call], fast path ({threads} threads for batches >= 16) vs the candle reference");
+    let _ = writeln!(out, "inference [ms per call], fast path ({threads} threads at batch 1 and from 16) vs the candle reference");
     let _ = writeln!(out, "{:<12} {:>6} {:>10} {:>10} {:>8}   {}", "model", "batch", "fast", "candle", "ratio", "target (batch 1 / batch 512)");
     for &kind in kinds {
         let f = Features::fit(kind.paper_representation(), &samples);
@@ -238,7 +238,9 @@ pub fn inference(kinds: &[crate::model::ModelKind], threads: usize) -> anyhow::R
                 (_, b) if b >= 128 => 30,
                 _ => 300,
             };
-            let t = if batch >= 16 { threads } else { 1 };
+            // Batch 1 splits its matrix-vector products by columns; batches from 16 up split the
+            // batch; batches in between run on one thread.
+            let t = if batch == 1 || batch >= 16 { threads } else { 1 };
             let fast_s = median_time(2, reps, || {
                 std::hint::black_box(fast.forward_parallel(&x, t));
             });

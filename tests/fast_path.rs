@@ -51,3 +51,23 @@ fn fast_path_equals_candle_in_outputs_and_gradients() {
         }
     }
 }
+
+#[test]
+fn parallel_inference_gives_the_same_numbers_as_one_thread() {
+    use dlo::model::fast::FastModel;
+    let samples = common::synthetic_samples(40, 9);
+    for kind in ModelKind::LEARNED {
+        let features = Features::fit(kind.paper_representation(), &samples);
+        let model = Model::new(ModelSpec::paper(kind), features.clone(), 3, &Device::Cpu).unwrap();
+        let fast = FastModel::of(&model).unwrap();
+        let table = features.table(&samples);
+        for batch in [1usize, 3, 40] {
+            let x = Inputs::gather(&table, &(0..batch).collect::<Vec<_>>());
+            let one = fast.forward(&x);
+            // Batch 1 splits each matrix-vector product by columns; larger ones split the batch.
+            for _ in 0..3 {
+                assert_eq!(fast.forward_parallel(&x, 2), one, "{kind:?} at batch {batch}");
+            }
+        }
+    }
+}

@@ -319,8 +319,13 @@ impl FastModel {
         self.net.forward(&self.params, x)
     }
 
-    /// [`FastModel::forward`] with the batch split over `threads` threads.
+    /// [`FastModel::forward`] with the batch split over `threads` threads (one sample: its
+    /// matrix-vector products split by columns with a helper thread; the same numbers).
     pub fn forward_parallel(&self, x: &Inputs, threads: usize) -> Vec<f32> {
+        if x.batch == 1 && threads > 1 {
+            // One sample: split the large matrix-vector products by columns instead.
+            return ops::with_column_split(|| self.forward(x));
+        }
         let threads = threads.clamp(1, x.batch.max(1));
         if threads == 1 {
             return self.forward(x);

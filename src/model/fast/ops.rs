@@ -76,6 +76,165 @@ fn parallelism(macs: usize) -> Parallelism {
 /// compiler; with AVX2 + FMA where the CPU has them).
 #[allow(clippy::too_many_arguments)]
 fn small_rows(m: usize, n: usize, k: usize, a: &[f32], lda: usize, b: &[f32], ldb: usize, c: &mut [f32], ldc: usize, acc: bool) {
+    // Batch-1 latency: with column splitting on (see [`with_column_split`]) a large product
+    // gives the right half of its columns to the helper thread, so each core streams half the
+    // weights (from its own L2).
+    // One row only: its two halves are disjoint slices.
+    if m == 1 && n * k >= SPLIT_MIN_MACS && n >= 128 && SPLIT.with(|s| s.get()) {
+        let half = (n / 2).div_ceil(64) * 64;
+        let (left, right) = c[..n].split_at_mut(half);
+        let job = Job { n: n - half, k, a: a.as_ptr(), b: b[half..].as_ptr(), ldb, c: right.as_mut_ptr(), acc, b_len: b.len() - half };
+        if let Some(ticket) = helper().post(job) {
+            small_rows_local(1, half, k, a, lda, b, ldb, left, ldc, acc);
+            helper().wait(ticket);
+            return;
+        }
+    }
+    small_rows_local(m, n, k, a, lda, b, ldb, c, ldc, acc);
+}
+
+/// Products at least this large are split by columns when splitting is on.
+const SPLIT_MIN_MACS: usize = 1 << 15;
+
+thread_local! {
+    static SPLIT: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+}
+
+/// Runs `f` with few-row products on this thread split by columns with a helper thread
+/// (one per process, started on first use). Each output is computed by one thread in the
+/// same order as without splitting, so the results are identical.
+pub fn with_column_split<R>(f: impl FnOnce() -> R) -> R {
+    let before = SPLIT.with(|s| s.replace(true));
+    let r = f();
+    SPLIT.with(|s| s.set(before));
+    r
+}
+
+/// One few-row product handed to the helper: raw parts of slices the poster keeps borrowed
+/// until [`Helper::wait`] returns.
+#[derive(Clone, Copy)]
+struct Job {
+    /// Columns of the product `c (1 x n) = [c +] a (1 x k) b (k x n)`.
+    n: usize,
+    k: usize,
+    a: *const f32,
+    b: *const f32,
+    ldb: usize,
+    c: *mut f32,
+    acc: bool,
+    b_len: usize,
+}
+
+impl Job {
+    /// # Safety
+    /// The slices the pointers came from must still be borrowed by the poster.
+    unsafe fn run(&self) {
+        // SAFETY: the caller guarantees the parts still describe live slices.
+        unsafe {
+            let a = std::slice::from_raw_parts(self.a, self.k);
+            let b = std::slice::from_raw_parts(self.b, self.b_len);
+            let c = std::slice::from_raw_parts_mut(self.c, self.n);
+            small_rows_local(1, self.n, self.k, a, self.k, b, self.ldb, c, self.n, self.acc);
+        }
+    }
+}
+
+// SAFETY: a job's pointers are only used between `post` and the poster's `wait`, while the
+// poster holds the borrows they came from (`c` is the poster's exclusive right half).
+unsafe impl Send for Job {}
+
+struct Helper {
+    /// The job and its ticket (the ticket counts posts).
+    slot: std::sync::Mutex<(u64, Option<Job>)>,
+    wake: std::sync::Condvar,
+    posted: std::sync::atomic::AtomicU64,
+    done: std::sync::atomic::AtomicU64,
+    /// One poster at a time; others compute alone.
+    busy: std::sync::atomic::AtomicBool,
+}
+
+fn helper() -> &'static Helper {
+    static HELPER: std::sync::OnceLock<&'static Helper> = std::sync::OnceLock::new();
+    HELPER.get_or_init(|| {
+        let h: &'static Helper = Box::leak(Box::new(Helper {
+            slot: std::sync::Mutex::new((0, None)),
+            wake: std::sync::Condvar::new(),
+            posted: std::sync::atomic::AtomicU64::new(0),
+            done: std::sync::atomic::AtomicU64::new(0),
+            busy: std::sync::atomic::AtomicBool::new(false),
+        }));
+        std::thread::Builder::new().name("dlo-matmul-helper".into()).spawn(move || h.run()).expect("spawning the matmul helper thread");
+        h
+    })
+}
+
+impl Helper {
+    /// Spin iterations before the helper sleeps (about 100 us): consecutive layers of one
+    /// forward pass find it awake.
+    const SPIN: u32 = 20_000;
+
+    fn post(&self, job: Job) -> Option<u64> {
+        if self.busy.swap(true, Ordering::Acquire) {
+            return None;
+        }
+        let mut slot = self.slot.lock().unwrap_or_else(|e| e.into_inner());
+        let ticket = slot.0 + 1;
+        *slot = (ticket, Some(job));
+        self.posted.store(ticket, Ordering::Release);
+        drop(slot);
+        self.wake.notify_one();
+        Some(ticket)
+    }
+
+    /// Waits until the job of `ticket` is done; one the helper has not taken yet (asleep, or
+    /// not scheduled on a busy machine) is taken back and run here.
+    fn wait(&self, ticket: u64) {
+        let untaken = {
+            let mut slot = self.slot.lock().unwrap_or_else(|e| e.into_inner());
+            if slot.0 == ticket { slot.1.take() } else { None }
+        };
+        if let Some(j) = untaken {
+            // SAFETY: as in `run`: the caller still holds the borrows.
+            unsafe { j.run() };
+            self.busy.store(false, Ordering::Release);
+            return;
+        }
+        let mut spins = 0u32;
+        while self.done.load(Ordering::Acquire) < ticket {
+            spins = spins.saturating_add(1);
+            if spins < Self::SPIN { std::hint::spin_loop() } else { std::thread::yield_now() }
+        }
+        self.busy.store(false, Ordering::Release);
+    }
+
+    fn run(&self) {
+        let mut seen = 0u64;
+        loop {
+            let mut spins = 0u32;
+            while self.posted.load(Ordering::Acquire) == seen && spins < Self::SPIN {
+                std::hint::spin_loop();
+                spins += 1;
+            }
+            let job = {
+                let mut slot = self.slot.lock().unwrap_or_else(|e| e.into_inner());
+                while slot.0 == seen {
+                    slot = self.wake.wait(slot).unwrap_or_else(|e| e.into_inner());
+                }
+                seen = slot.0;
+                slot.1.take()
+            };
+            if let Some(j) = job {
+                // SAFETY: the poster keeps the slices these parts came from borrowed (and
+                // `c`'s exclusively) until it sees `done` reach this ticket.
+                unsafe { j.run() };
+            }
+            self.done.store(seen, Ordering::Release);
+        }
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
+fn small_rows_local(m: usize, n: usize, k: usize, a: &[f32], lda: usize, b: &[f32], ldb: usize, c: &mut [f32], ldc: usize, acc: bool) {
     #[cfg(target_arch = "x86_64")]
     {
         if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
@@ -120,6 +279,35 @@ unsafe fn small_rows_avx2(m: usize, n: usize, k: usize, a: &[f32], lda: usize, b
             let ar = a.as_ptr().add(r * lda);
             let cr = c.as_mut_ptr().add(r * ldc);
             let mut j = 0;
+            // 64 columns: eight independent accumulator chains hide the FMA latency (four
+            // chains leave the FMA units half idle). Each output still sums over `k` in order,
+            // so the result does not depend on the block width.
+            // SAFETY: j + 64 <= n keeps every load and store inside row r of c and rows of b.
+            while j + 64 <= n {
+                let mut acc8 = [_mm256_setzero_ps(); 8];
+                if acc {
+                    for (q, v) in acc8.iter_mut().enumerate() {
+                        *v = _mm256_loadu_ps(cr.add(j + 8 * q));
+                    }
+                }
+                let [mut c0, mut c1, mut c2, mut c3, mut c4, mut c5, mut c6, mut c7] = acc8;
+                for i in 0..k {
+                    let x = _mm256_set1_ps(*ar.add(i));
+                    let br = b.as_ptr().add(i * ldb + j);
+                    c0 = _mm256_fmadd_ps(x, _mm256_loadu_ps(br), c0);
+                    c1 = _mm256_fmadd_ps(x, _mm256_loadu_ps(br.add(8)), c1);
+                    c2 = _mm256_fmadd_ps(x, _mm256_loadu_ps(br.add(16)), c2);
+                    c3 = _mm256_fmadd_ps(x, _mm256_loadu_ps(br.add(24)), c3);
+                    c4 = _mm256_fmadd_ps(x, _mm256_loadu_ps(br.add(32)), c4);
+                    c5 = _mm256_fmadd_ps(x, _mm256_loadu_ps(br.add(40)), c5);
+                    c6 = _mm256_fmadd_ps(x, _mm256_loadu_ps(br.add(48)), c6);
+                    c7 = _mm256_fmadd_ps(x, _mm256_loadu_ps(br.add(56)), c7);
+                }
+                for (q, v) in [c0, c1, c2, c3, c4, c5, c6, c7].into_iter().enumerate() {
+                    _mm256_storeu_ps(cr.add(j + 8 * q), v);
+                }
+                j += 64;
+            }
             // SAFETY: j + 32 <= n keeps every load and store inside row r of c and rows of b.
             while j + 32 <= n {
                 let (mut c0, mut c1, mut c2, mut c3) = if acc {
