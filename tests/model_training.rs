@@ -65,10 +65,18 @@ fn save_load_predict_is_bit_identical_and_mismatches_are_refused() {
     assert!(man.val.is_some() && man.weights.parameters > 100_000);
     let p1 = m1.predict_states(&ds.test, 16).unwrap();
     let (m2, _) = checkpoint::load(&ck).unwrap();
-    let p2 = m2.predict_states(&ds.test, 7).unwrap();
+    let p2 = m2.predict_states(&ds.test, 16).unwrap();
     for (a, b) in p1.iter().zip(&p2) {
         for (x, y) in a.iter().zip(b) {
             assert_eq!(x, y, "predictions after reloading differ");
+        }
+    }
+    // Another batch size changes only the matrix kernels' blocking (AVX-512 kernels sum in
+    // a blocking-dependent order): the same predictions to float rounding.
+    let p3 = m2.predict_states(&ds.test, 7).unwrap();
+    for (a, b) in p1.iter().zip(&p3) {
+        for (x, y) in a.iter().zip(b) {
+            assert!((x - y).norm() < 1e-6, "batch 16 and batch 7 differ by {} m", (x - y).norm());
         }
     }
     // The fast path and the candle model agree on the loaded weights.

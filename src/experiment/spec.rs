@@ -381,4 +381,24 @@ mod tests {
         assert!(ExperimentSpec::parse("name = \"x\"\nkind = \"length\"\n").is_err());
         assert!(ExperimentSpec::parse("name = \"x\"\nkind = \"bogus\"\n").is_err());
     }
+
+    #[test]
+    fn every_spec_file_in_the_repository_parses_and_expands() {
+        let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("experiments");
+        let mut files = Vec::new();
+        for dir in [root.clone(), root.join("measured")] {
+            for e in std::fs::read_dir(&dir).unwrap() {
+                let p = e.unwrap().path();
+                if p.extension().is_some_and(|x| x == "toml") {
+                    files.push(p);
+                }
+            }
+        }
+        assert!(files.len() >= 9, "{files:?}");
+        for p in files {
+            let spec = ExperimentSpec::parse(&std::fs::read_to_string(&p).unwrap()).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+            assert_eq!(Some(spec.name.as_str()), p.file_stem().and_then(|s| s.to_str()), "{}: name and file differ", p.display());
+            assert!(!spec.cells().is_empty(), "{}", p.display());
+        }
+    }
 }

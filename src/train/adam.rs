@@ -94,26 +94,32 @@ impl Adam {
             .zip(second)
             .map(|((((pv, mv), vv), g0), g1)| (pv, mv, vv, g0, g1))
             .collect();
-        let run = |items: Vec<Item>| {
-            for (pv, mv, vv, g0, g1) in items {
-                match g1 {
-                    None => {
-                        for (((pi, mi), vi), gi) in pv.iter_mut().zip(mv.iter_mut()).zip(vv.iter_mut()).zip(g0.iter_mut()) {
-                            step(pi, mi, vi, *gi);
-                            *gi = 0.0;
-                        }
+        let run = |(pv, mv, vv, g0, g1): Item| {
+            match g1 {
+                None => {
+                    for (((pi, mi), vi), gi) in pv.iter_mut().zip(mv.iter_mut()).zip(vv.iter_mut()).zip(g0.iter_mut()) {
+                        step(pi, mi, vi, *gi);
+                        *gi = 0.0;
                     }
-                    Some(g1) => {
-                        for ((((pi, mi), vi), a), b) in pv.iter_mut().zip(mv.iter_mut()).zip(vv.iter_mut()).zip(g0.iter_mut()).zip(g1.iter_mut()) {
-                            step(pi, mi, vi, *a + *b);
-                            *a = 0.0;
-                            *b = 0.0;
-                        }
+                }
+                Some(g1) => {
+                    for ((((pi, mi), vi), a), b) in pv.iter_mut().zip(mv.iter_mut()).zip(vv.iter_mut()).zip(g0.iter_mut()).zip(g1.iter_mut()) {
+                        step(pi, mi, vi, *a + *b);
+                        *a = 0.0;
+                        *b = 0.0;
                     }
                 }
             }
         };
-        run(work);
+        // Tensors are independent: large models update them on rayon's pool (the same
+        // numbers in any order).
+        let total: usize = work.iter().map(|w| w.0.len()).sum();
+        if total >= 1 << 17 {
+            use rayon::prelude::*;
+            work.into_par_iter().for_each(run);
+        } else {
+            work.into_iter().for_each(run);
+        }
     }
 
     /// Moments and step count as tensors (`<name>.m`, `<name>.v`, `step`), for resuming.

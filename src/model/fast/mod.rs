@@ -332,10 +332,10 @@ impl FastModel {
         }
         let per = x.batch.div_ceil(threads);
         let parts: Vec<Inputs> = (0..threads).map(|t| x.slice((t * per).min(x.batch), ((t + 1) * per).min(x.batch))).collect();
-        let outs: Vec<Vec<f32>> = std::thread::scope(|s| {
-            let handles: Vec<_> = parts.iter().map(|part| s.spawn(move || self.forward(part))).collect();
-            handles.into_iter().map(|h| h.join().unwrap_or_default()).collect()
-        });
+        // Rayon's pool: its threads outlive the call (spawning threads per call costs tens of
+        // microseconds, as much as a small batch's forward pass).
+        use rayon::prelude::*;
+        let outs: Vec<Vec<f32>> = parts.par_iter().map(|part| self.forward(part)).collect();
         outs.concat()
     }
 
@@ -353,14 +353,12 @@ impl FastModel {
         }
         let per = x.batch.div_ceil(threads);
         let parts: Vec<Inputs> = (0..threads).map(|t| x.slice((t * per).min(x.batch), ((t + 1) * per).min(x.batch))).collect();
-        let losses: Vec<f32> = std::thread::scope(|s| {
-            let handles: Vec<_> = parts
-                .iter()
-                .zip(grads.iter_mut())
-                .map(|(part, g)| s.spawn(move || if part.batch == 0 { 0.0 } else { self.net.loss_and_grad(&self.params, g, part, x.batch) }))
-                .collect();
-            handles.into_iter().map(|h| h.join().unwrap_or(f32::NAN)).collect()
-        });
+        use rayon::prelude::*;
+        let losses: Vec<f32> = parts
+            .par_iter()
+            .zip(grads.par_iter_mut())
+            .map(|(part, g)| if part.batch == 0 { 0.0 } else { self.net.loss_and_grad(&self.params, g, part, x.batch) })
+            .collect();
         (losses.iter().sum(), threads)
     }
 }

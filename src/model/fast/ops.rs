@@ -169,9 +169,13 @@ fn helper() -> &'static Helper {
 }
 
 impl Helper {
-    /// Spin iterations before the helper sleeps (about 100 us): consecutive layers of one
-    /// forward pass find it awake.
+    /// Spin iterations of a waiting poster before it yields.
     const SPIN: u32 = 20_000;
+    /// How long the idle helper spins before it sleeps: long enough that consecutive layers
+    /// of one forward pass (and back-to-back calls) find it awake, short enough that it does
+    /// not steal a core from batched work that follows (a pause instruction takes up to
+    /// ~150 cycles, so the spin is bounded by time, not by a count).
+    const IDLE_SPIN: std::time::Duration = std::time::Duration::from_micros(50);
 
     fn post(&self, job: Job) -> Option<u64> {
         if self.busy.swap(true, Ordering::Acquire) {
@@ -210,10 +214,14 @@ impl Helper {
     fn run(&self) {
         let mut seen = 0u64;
         loop {
+            let start = std::time::Instant::now();
             let mut spins = 0u32;
-            while self.posted.load(Ordering::Acquire) == seen && spins < Self::SPIN {
+            while self.posted.load(Ordering::Acquire) == seen {
                 std::hint::spin_loop();
-                spins += 1;
+                spins = spins.wrapping_add(1);
+                if spins % 64 == 0 && start.elapsed() > Self::IDLE_SPIN {
+                    break;
+                }
             }
             let job = {
                 let mut slot = self.slot.lock().unwrap_or_else(|e| e.into_inner());
