@@ -11,8 +11,71 @@ use crate::model::InBiLstmSpec;
 
 const T: usize = 64;
 
+#[inline(always)]
 fn sigmoid(x: f32) -> f32 {
     1.0 / (1.0 + exp_f32(-x))
+}
+
+/// One sample's LSTM cell update at one time step: gate pre-activations `z` (i, f, g, o)
+/// in, gates after their activations, cell state, its tanh and the output out.
+struct Cell<'a> {
+    z: &'a [f32],
+    gates: &'a mut [f32],
+    c: &'a mut [f32],
+    tc: &'a mut [f32],
+    h: &'a mut [f32],
+    c_prev: &'a mut [f32],
+    h_prev: &'a mut [f32],
+}
+
+impl Cell<'_> {
+    fn step(self) {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+                // SAFETY: the CPU supports the features the function is compiled for.
+                unsafe { self.step_avx2() };
+                return;
+            }
+        }
+        self.step_scalar();
+    }
+
+    /// The same scalar code compiled with AVX2 so the loop vectorises (no reassociation:
+    /// the numbers are identical).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn step_avx2(self) {
+        self.step_scalar();
+    }
+
+    #[inline(always)]
+    fn step_scalar(self) {
+        let u = self.c.len();
+        let (zi, rest) = self.z.split_at(u);
+        let (zf, rest) = rest.split_at(u);
+        let (zg, zo) = rest.split_at(u);
+        let (gi, rest) = self.gates.split_at_mut(u);
+        let (gf, rest) = rest.split_at_mut(u);
+        let (gg, go) = rest.split_at_mut(u);
+        for j in 0..u {
+            let i = sigmoid(zi[j]);
+            let f = sigmoid(zf[j]);
+            let g = tanh_f32(zg[j]);
+            let o = sigmoid(zo[j]);
+            let c = f * self.c_prev[j] + i * g;
+            let tc = tanh_f32(c);
+            gi[j] = i;
+            gf[j] = f;
+            gg[j] = g;
+            go[j] = o;
+            self.c[j] = c;
+            self.tc[j] = tc;
+            self.h[j] = o * tc;
+            self.c_prev[j] = c;
+            self.h_prev[j] = o * tc;
+        }
+    }
 }
 
 #[derive(Debug, Clone)]
@@ -61,26 +124,18 @@ impl LstmRef {
             }
             matmul(b, g4, u, &h_prev, u, false, &p.values[self.recurrent], g4, false, &mut z, g4, true);
             for s in 0..b {
-                let zr = &z[s * g4..(s + 1) * g4];
                 let base = (s * T + t) * g4;
                 let cb = (s * T + t) * u;
-                for j in 0..u {
-                    let i = sigmoid(zr[j]);
-                    let f = sigmoid(zr[u + j]);
-                    let g = tanh_f32(zr[2 * u + j]);
-                    let o = sigmoid(zr[3 * u + j]);
-                    let c = f * c_prev[s * u + j] + i * g;
-                    let tc = tanh_f32(c);
-                    cache.gates[base + j] = i;
-                    cache.gates[base + u + j] = f;
-                    cache.gates[base + 2 * u + j] = g;
-                    cache.gates[base + 3 * u + j] = o;
-                    cache.c[cb + j] = c;
-                    cache.tc[cb + j] = tc;
-                    cache.h[cb + j] = o * tc;
-                    c_prev[s * u + j] = c;
-                    h_prev[s * u + j] = o * tc;
-                }
+                let cell = Cell {
+                    z: &z[s * g4..(s + 1) * g4],
+                    gates: &mut cache.gates[base..base + g4],
+                    c: &mut cache.c[cb..cb + u],
+                    tc: &mut cache.tc[cb..cb + u],
+                    h: &mut cache.h[cb..cb + u],
+                    c_prev: &mut c_prev[s * u..(s + 1) * u],
+                    h_prev: &mut h_prev[s * u..(s + 1) * u],
+                };
+                cell.step();
             }
         }
         cache

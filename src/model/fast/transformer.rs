@@ -101,13 +101,31 @@ pub fn exp_f32(x: f32) -> f32 {
 
 /// Row-wise softmax of `rows x n`, in place.
 fn softmax_rows(s: &mut [f32], n: usize) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+            // SAFETY: the CPU supports the features the function is compiled for.
+            unsafe { softmax_rows_avx2(s, n) };
+            return;
+        }
+    }
+    softmax_rows_scalar(s, n);
+}
+
+/// The same code compiled with AVX2: the exponentials vectorise; the sum stays sequential
+/// (the numbers are identical).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn softmax_rows_avx2(s: &mut [f32], n: usize) {
+    softmax_rows_scalar(s, n);
+}
+
+#[inline(always)]
+fn softmax_rows_scalar(s: &mut [f32], n: usize) {
     for row in s.chunks_mut(n) {
         let m = row.iter().cloned().fold(f32::NEG_INFINITY, f32::max);
-        let mut sum = 0.0;
-        for v in row.iter_mut() {
-            *v = exp_f32(*v - m);
-            sum += *v;
-        }
+        row.iter_mut().for_each(|v| *v = exp_f32(*v - m));
+        let sum: f32 = row.iter().fold(0.0, |a, v| a + v);
         let inv = 1.0 / sum;
         row.iter_mut().for_each(|v| *v *= inv);
     }
