@@ -3,7 +3,7 @@
 
 use std::collections::HashMap;
 
-use super::ops::matmul;
+use super::ops::{matmul, par2};
 use super::transformer::exp_f32;
 use super::{DenseRef, FlatParams, Inputs, StackCache, StackRef};
 use crate::model::layers::tanh_f32;
@@ -252,8 +252,8 @@ impl FastInBiLstm {
         let right = self.right_move.forward(p, &right_in, 2 * rd, b);
         let ne = T - 1;
         let neg_edges: Vec<f32> = x.edges.iter().map(|v| -v).collect();
-        let e = self.edge_encoder.forward(p, &x.edges, 3, b * ne);
-        let r = self.edge_encoder.forward(p, &neg_edges, 3, b * ne);
+        let (mut e, mut r) = (StackCache::default(), StackCache::default());
+        par2(|| e = self.edge_encoder.forward(p, &x.edges, 3, b * ne), || r = self.edge_encoder.forward(p, &neg_edges, 3, b * ne));
         let (eo, ro) = (e.outs.last().cloned().unwrap_or_default(), r.outs.last().cloned().unwrap_or_default());
         let (lo, rgo) = (left.outs.last().cloned().unwrap_or_default(), right.outs.last().cloned().unwrap_or_default());
         let mut tokens = vec![0.0; b * T * l];
@@ -276,8 +276,9 @@ impl FastInBiLstm {
         let mut lstm = Vec::new();
         let mut hcur = tokens;
         for (fw, bw) in &self.lstm {
-            let cf = fw.forward(p, &hcur, b, false);
-            let cb = bw.forward(p, &hcur, b, true);
+            // The two directions are independent: at batch 1 the helper thread runs one.
+            let (mut cf, mut cb) = (LstmCache::default(), LstmCache::default());
+            par2(|| cf = fw.forward(p, &hcur, b, false), || cb = bw.forward(p, &hcur, b, true));
             let (uf, ub) = (fw.units, bw.units);
             let mut next = vec![0.0; b * T * (uf + ub)];
             for r in 0..b * T {

@@ -35,6 +35,31 @@ pub fn matmul(m: usize, n: usize, k: usize, a: &[f32], lda: usize, ta: bool, b: 
         small_rows(m, n, k, a, lda, b, ldb, c, ldc, acc);
         return;
     }
+    // Batch-1 latency (splitting on): a many-row product (a sequence's tokens, a cable's
+    // points) gives its lower half of rows to the helper thread.
+    if m >= 32 && m * n * k >= SPLIT_MIN_ROW_MACS && SPLIT.with(|s| s.get()) {
+        let top = m / 2;
+        let (c_top, c_bottom) = c.split_at_mut(top * ldc);
+        let a_bottom = if ta { &a[top..] } else { &a[top * lda..] };
+        par2(
+            || matmul_local(top, n, k, a, lda, ta, b, ldb, tb, c_top, ldc, acc),
+            || matmul_local(m - top, n, k, a_bottom, lda, ta, b, ldb, tb, c_bottom, ldc, acc),
+        );
+        return;
+    }
+    matmul_local(m, n, k, a, lda, ta, b, ldb, tb, c, ldc, acc);
+}
+
+/// Many-row products at least this large are split by rows when splitting is on.
+const SPLIT_MIN_ROW_MACS: usize = 1 << 18;
+
+/// [`matmul`] on this thread (gemm, or the few-row kernel).
+#[allow(clippy::too_many_arguments)]
+fn matmul_local(m: usize, n: usize, k: usize, a: &[f32], lda: usize, ta: bool, b: &[f32], ldb: usize, tb: bool, c: &mut [f32], ldc: usize, acc: bool) {
+    if m <= 4 && !ta && !tb {
+        small_rows_local(m, n, k, a, lda, b, ldb, c, ldc, acc);
+        return;
+    }
     let (a_rs, a_cs) = if ta { (1isize, lda as isize) } else { (lda as isize, 1isize) };
     let (b_rs, b_cs) = if tb { (1isize, ldb as isize) } else { (ldb as isize, 1isize) };
     // Bounds the pointers will touch (checked here so the unsafe call cannot read out of range).
@@ -84,7 +109,7 @@ fn small_rows(m: usize, n: usize, k: usize, a: &[f32], lda: usize, b: &[f32], ld
         let half = (n / 2).div_ceil(64) * 64;
         let (left, right) = c[..n].split_at_mut(half);
         let job = Job { n: n - half, k, a: a.as_ptr(), b: b[half..].as_ptr(), ldb, c: right.as_mut_ptr(), acc, b_len: b.len() - half };
-        if let Some(ticket) = helper().post(job) {
+        if let Some(ticket) = helper().post(Work::Rows(job)) {
             small_rows_local(1, half, k, a, lda, b, ldb, left, ldc, acc);
             helper().wait(ticket);
             return;
@@ -108,6 +133,61 @@ pub fn with_column_split<R>(f: impl FnOnce() -> R) -> R {
     let r = f();
     SPLIT.with(|s| s.set(before));
     r
+}
+
+/// Runs `a` here and `b` on the helper thread when splitting is on and the helper is free
+/// (otherwise both here, `a` first); returns when both are done.
+pub fn par2(a: impl FnOnce() + Send, b: impl FnOnce() + Send) {
+    if !SPLIT.with(|s| s.get()) {
+        a();
+        b();
+        return;
+    }
+    let mut b = Some(b);
+    let mut call = || {
+        if let Some(f) = b.take() {
+            f();
+        }
+    };
+    let dynb: &mut (dyn FnMut() + Send) = &mut call;
+    // SAFETY: the closure outlives the job: `wait` returns only once the helper has run it
+    // (or it was taken back and run here), and `call` lives until the end of this function.
+    let ptr: *mut (dyn FnMut() + Send + 'static) = unsafe { std::mem::transmute(dynb as *mut (dyn FnMut() + Send)) };
+    match helper().post(Work::Call(ptr)) {
+        Some(ticket) => {
+            a();
+            helper().wait(ticket);
+        }
+        None => {
+            a();
+            call();
+        }
+    }
+}
+
+/// What the helper runs: a column half of a few-row product, or a closure of [`par2`].
+#[derive(Clone, Copy)]
+enum Work {
+    Rows(Job),
+    Call(*mut (dyn FnMut() + Send + 'static)),
+}
+
+// SAFETY: as for `Job`: the poster keeps what the pointers refer to alive and untouched until
+// `wait` returns; the closure is `Send`.
+unsafe impl Send for Work {}
+
+impl Work {
+    /// # Safety
+    /// What the pointers came from must still be borrowed by the poster.
+    unsafe fn run(&self) {
+        // SAFETY: the caller guarantees the pointers are live.
+        unsafe {
+            match self {
+                Work::Rows(j) => j.run(),
+                Work::Call(f) => (**f)(),
+            }
+        }
+    }
 }
 
 /// One few-row product handed to the helper: raw parts of slices the poster keeps borrowed
@@ -145,12 +225,14 @@ unsafe impl Send for Job {}
 
 struct Helper {
     /// The job and its ticket (the ticket counts posts).
-    slot: std::sync::Mutex<(u64, Option<Job>)>,
+    slot: std::sync::Mutex<(u64, Option<Work>)>,
     wake: std::sync::Condvar,
     posted: std::sync::atomic::AtomicU64,
     done: std::sync::atomic::AtomicU64,
     /// One poster at a time; others compute alone.
     busy: std::sync::atomic::AtomicBool,
+    /// The last job panicked (the poster panics in turn instead of waiting forever).
+    failed: std::sync::atomic::AtomicBool,
 }
 
 fn helper() -> &'static Helper {
@@ -162,6 +244,7 @@ fn helper() -> &'static Helper {
             posted: std::sync::atomic::AtomicU64::new(0),
             done: std::sync::atomic::AtomicU64::new(0),
             busy: std::sync::atomic::AtomicBool::new(false),
+            failed: std::sync::atomic::AtomicBool::new(false),
         }));
         std::thread::Builder::new().name("dlo-matmul-helper".into()).spawn(move || h.run()).expect("spawning the matmul helper thread");
         h
@@ -177,7 +260,7 @@ impl Helper {
     /// ~150 cycles, so the spin is bounded by time, not by a count).
     const IDLE_SPIN: std::time::Duration = std::time::Duration::from_micros(50);
 
-    fn post(&self, job: Job) -> Option<u64> {
+    fn post(&self, job: Work) -> Option<u64> {
         if self.busy.swap(true, Ordering::Acquire) {
             return None;
         }
@@ -208,7 +291,9 @@ impl Helper {
             spins = spins.saturating_add(1);
             if spins < Self::SPIN { std::hint::spin_loop() } else { std::thread::yield_now() }
         }
+        let failed = self.failed.swap(false, Ordering::AcqRel);
         self.busy.store(false, Ordering::Release);
+        assert!(!failed, "work handed to the matmul helper thread panicked");
     }
 
     fn run(&self) {
@@ -234,7 +319,10 @@ impl Helper {
             if let Some(j) = job {
                 // SAFETY: the poster keeps the slices these parts came from borrowed (and
                 // `c`'s exclusively) until it sees `done` reach this ticket.
-                unsafe { j.run() };
+                let run = std::panic::AssertUnwindSafe(|| unsafe { j.run() });
+                if std::panic::catch_unwind(run).is_err() {
+                    self.failed.store(true, Ordering::Release);
+                }
             }
             self.done.store(seen, Ordering::Release);
         }
