@@ -110,8 +110,12 @@ fn small_rows(m: usize, n: usize, k: usize, a: &[f32], lda: usize, b: &[f32], ld
         let (left, right) = c[..n].split_at_mut(half);
         let job = Job { n: n - half, k, a: a.as_ptr(), b: b[half..].as_ptr(), ldb, c: right.as_mut_ptr(), acc, b_len: b.len() - half };
         if let Some(ticket) = helper().post(Work::Rows(job)) {
-            small_rows_local(1, half, k, a, lda, b, ldb, left, ldc, acc);
+            // As in `par2`: the helper's half must be done before this frame unwinds.
+            let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| small_rows_local(1, half, k, a, lda, b, ldb, left, ldc, acc)));
             helper().wait(ticket);
+            if let Err(e) = r {
+                std::panic::resume_unwind(e);
+            }
             return;
         }
     }
@@ -155,8 +159,13 @@ pub fn par2(a: impl FnOnce() + Send, b: impl FnOnce() + Send) {
     let ptr: *mut (dyn FnMut() + Send + 'static) = unsafe { std::mem::transmute(dynb as *mut (dyn FnMut() + Send)) };
     match helper().post(Work::Call(ptr)) {
         Some(ticket) => {
-            a();
+            // The helper may be running `b` on this frame's data: wait for it even if `a`
+            // panics, then go on unwinding.
+            let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(a));
             helper().wait(ticket);
+            if let Err(e) = r {
+                std::panic::resume_unwind(e);
+            }
         }
         None => {
             a();
