@@ -2,7 +2,7 @@
 
 use std::collections::HashMap;
 
-use super::ops::{layer_norm, layer_norm_backward, matmul};
+use super::ops::{layer_norm, layer_norm_backward, matmul, par2};
 use super::{DenseRef, FlatParams, Inputs};
 use crate::model::layers::LAYER_NORM_EPS;
 use crate::model::transformer::positional_encoding;
@@ -201,15 +201,32 @@ impl FastTransformer {
             l.v.forward(p, &xs, d, rows, &mut c.v, inner);
             c.p = vec![0.0; b * h * T * T];
             c.o = vec![0.0; rows * inner];
+            // Per sample, the heads write head-major outputs (`[h, T, dk]`, scattered into
+            // `o` after), so the two halves of the heads are disjoint and can run on two
+            // threads at batch 1.
+            let mut oh = vec![0.0; h * T * dk];
+            let half = h / 2;
             for s in 0..b {
+                let base = s * T * inner;
+                let (q, k, v) = (&c.q[base..base + T * inner], &c.k[base..base + T * inner], &c.v[base..base + T * inner]);
+                let heads = |h0: usize, pm: &mut [f32], o: &mut [f32]| {
+                    for (i, (pm, o)) in pm.chunks_mut(T * T).zip(o.chunks_mut(T * dk)).enumerate() {
+                        let off = (h0 + i) * dk;
+                        // S = Q K^T / sqrt(dk)
+                        matmul(T, T, dk, &q[off..], inner, false, &k[off..], inner, true, pm, T, false);
+                        pm.iter_mut().for_each(|v| *v *= inv_sqrt_dk);
+                        softmax_rows(pm, T);
+                        matmul(T, dk, T, pm, T, false, &v[off..], inner, false, o, dk, false);
+                    }
+                };
+                let (p_a, p_b) = c.p[s * h * T * T..(s + 1) * h * T * T].split_at_mut(half * T * T);
+                let (o_a, o_b) = oh.split_at_mut(half * T * dk);
+                par2(|| heads(0, p_a, o_a), || heads(half, p_b, o_b));
                 for hh in 0..h {
-                    let off = s * T * inner + hh * dk;
-                    let pm = &mut c.p[(s * h + hh) * T * T..(s * h + hh + 1) * T * T];
-                    // S = Q K^T / sqrt(dk)
-                    matmul(T, T, dk, &c.q[off..], inner, false, &c.k[off..], inner, true, pm, T, false);
-                    pm.iter_mut().for_each(|v| *v *= inv_sqrt_dk);
-                    softmax_rows(pm, T);
-                    matmul(T, dk, T, pm, T, false, &c.v[off..], inner, false, &mut c.o[off..], inner, false);
+                    for t in 0..T {
+                        let dst = base + t * inner + hh * dk;
+                        c.o[dst..dst + dk].copy_from_slice(&oh[(hh * T + t) * dk..(hh * T + t + 1) * dk]);
+                    }
                 }
             }
             let mut r1 = vec![0.0; rows * d];
