@@ -156,7 +156,8 @@ impl Features {
     }
 }
 
-fn gather(src: &[f32], width: usize, idx: &[usize]) -> Vec<f32> {
+/// Rows `idx` of a row-major table of `width` columns.
+pub fn gather_rows(src: &[f32], width: usize, idx: &[usize]) -> Vec<f32> {
     let mut out = Vec::with_capacity(idx.len() * width);
     for &i in idx {
         out.extend_from_slice(&src[i * width..(i + 1) * width]);
@@ -169,12 +170,12 @@ impl FeatureTable {
     pub fn batch(&self, idx: &[usize], device: &Device) -> candle_core::Result<Batch> {
         let b = idx.len();
         Ok(Batch {
-            rot: Tensor::from_vec(gather(&self.rot, self.rot_width, idx), (b, self.rot_width), device)?,
-            trans: Tensor::from_vec(gather(&self.trans, 6, idx), (b, 6), device)?,
-            cable: Tensor::from_vec(gather(&self.cable, 192, idx), (b, N_POINTS, 3), device)?,
-            edges: Tensor::from_vec(gather(&self.edges, 189, idx), (b, N_POINTS - 1, 3), device)?,
-            move_vec: Tensor::from_vec(gather(&self.move_vec, self.move_width, idx), (b, self.move_width), device)?,
-            target: Tensor::from_vec(gather(&self.target, 192, idx), (b, N_POINTS, 3), device)?,
+            rot: Tensor::from_vec(gather_rows(&self.rot, self.rot_width, idx), (b, self.rot_width), device)?,
+            trans: Tensor::from_vec(gather_rows(&self.trans, 6, idx), (b, 6), device)?,
+            cable: Tensor::from_vec(gather_rows(&self.cable, 192, idx), (b, N_POINTS, 3), device)?,
+            edges: Tensor::from_vec(gather_rows(&self.edges, 189, idx), (b, N_POINTS - 1, 3), device)?,
+            move_vec: Tensor::from_vec(gather_rows(&self.move_vec, self.move_width, idx), (b, self.move_width), device)?,
+            target: Tensor::from_vec(gather_rows(&self.target, 192, idx), (b, N_POINTS, 3), device)?,
         })
     }
 }

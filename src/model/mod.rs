@@ -174,18 +174,26 @@ impl Model {
         let fast = fast::FastModel::of(self).map_err(candle_core::Error::Msg)?;
         let mut out = Vec::with_capacity(samples.len());
         for chunk in samples.chunks(batch.max(1)) {
-            let t = self.features.table(chunk);
-            let x = fast::Inputs::gather(&t, &(0..chunk.len()).collect::<Vec<_>>());
-            let d = fast.forward(&x);
-            for (k, s) in chunk.iter().enumerate() {
-                out.push(std::array::from_fn(|i| {
-                    let j = k * 192 + 3 * i;
-                    s.state_0[i] + nalgebra::Vector3::new(d[j] as f64, d[j + 1] as f64, d[j + 2] as f64)
-                }));
-            }
+            let d = fast.forward(&fast::Inputs::from_table(self.features.table(chunk)));
+            out.extend(next_states(chunk, &d, 1.0));
         }
         Ok(out)
     }
+}
+
+/// Each sample's `state_0` plus its predicted displacement (rows of `d`, `[B, 192]`) divided
+/// by `unscale` (test-time length scaling; 1 without).
+pub fn next_states(samples: &[Sample], d: &[f32], unscale: f64) -> Vec<State> {
+    samples
+        .iter()
+        .enumerate()
+        .map(|(b, s)| {
+            std::array::from_fn(|i| {
+                let j = b * 192 + 3 * i;
+                s.state_0[i] + nalgebra::Vector3::new(d[j] as f64, d[j + 1] as f64, d[j + 2] as f64) / unscale
+            })
+        })
+        .collect()
 }
 
 /// The paper's loss: mean over the points of the summed absolute x/y/z error.

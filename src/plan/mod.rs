@@ -31,15 +31,12 @@ pub struct ModelPredictor {
 impl Predictor for ModelPredictor {
     fn predict(&mut self, samples: &[Sample]) -> Vec<State> {
         let k = self.scale.unwrap_or(1.0);
-        let scaled: Vec<Sample> = if self.scale.is_some() { samples.iter().map(|s| scale_sample(s, k)).collect() } else { samples.to_vec() };
-        let t = self.features.table(&scaled);
-        let x = Inputs::gather(&t, &(0..samples.len()).collect::<Vec<_>>());
-        let d = self.model.forward_parallel(&x, 2);
-        samples
-            .iter()
-            .enumerate()
-            .map(|(b, s)| std::array::from_fn(|i| s.state_0[i] + Vector3::new(d[b * 192 + 3 * i] as f64, d[b * 192 + 3 * i + 1] as f64, d[b * 192 + 3 * i + 2] as f64) / k))
-            .collect()
+        let table = match self.scale {
+            Some(k) => self.features.table(&samples.iter().map(|s| scale_sample(s, k)).collect::<Vec<_>>()),
+            None => self.features.table(samples),
+        };
+        let d = self.model.forward_parallel(&Inputs::from_table(table), 2);
+        crate::model::next_states(samples, &d, k)
     }
 }
 

@@ -5,7 +5,7 @@ use std::collections::HashMap;
 
 use super::ops::{matmul, par2};
 use super::transformer::exp_f32;
-use super::{DenseRef, FlatParams, Inputs, StackCache, StackRef};
+use super::{DenseRef, FastNetwork, FlatParams, Inputs, StackCache, StackRef};
 use crate::model::layers::tanh_f32;
 use crate::model::InBiLstmSpec;
 
@@ -233,7 +233,12 @@ impl FastInBiLstm {
         })
     }
 
-    pub fn forward(&self, p: &FlatParams, x: &Inputs) -> (Vec<f32>, InBiLstmCache) {
+}
+
+impl FastNetwork for FastInBiLstm {
+    type Cache = InBiLstmCache;
+
+    fn forward(&self, p: &FlatParams, x: &Inputs) -> (Vec<f32>, InBiLstmCache) {
         let b = x.batch;
         let rd = self.rot_dim;
         let l = self.latent;
@@ -303,7 +308,7 @@ impl FastInBiLstm {
         (out, InBiLstmCache { left_in, right_in, neg_edges, left, right, e, r, lstm_in, lstm, pts, head_in, head })
     }
 
-    pub fn backward(&self, p: &FlatParams, g: &mut FlatParams, x: &Inputs, c: &InBiLstmCache, dout: Vec<f32>) {
+    fn backward(&self, p: &FlatParams, g: &mut FlatParams, x: &Inputs, c: &InBiLstmCache, dout: Vec<f32>) {
         let b = x.batch;
         let rd = self.rot_dim;
         let l = self.latent;

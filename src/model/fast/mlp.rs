@@ -3,7 +3,7 @@
 use std::collections::HashMap;
 
 use super::ops::{matmul, tanh_backward, tanh_inplace};
-use super::{DenseRef, FlatParams, Inputs, StackCache, StackRef};
+use super::{DenseRef, FastNetwork, FlatParams, Inputs, StackCache, StackRef};
 
 /// The three tanh embeddings written side by side into one `[B, 3h]` buffer.
 #[derive(Debug, Clone)]
@@ -70,7 +70,12 @@ impl FastMlp {
         Ok(FastMlp { emb: Embeddings::new(idx, p, "mlp")?, trunk: StackRef::new(idx, p, "mlp.trunk", layers, false)?, head: DenseRef::new(idx, p, "mlp.head")? })
     }
 
-    pub fn forward(&self, p: &FlatParams, x: &Inputs) -> (Vec<f32>, MlpCache) {
+}
+
+impl FastNetwork for FastMlp {
+    type Cache = MlpCache;
+
+    fn forward(&self, p: &FlatParams, x: &Inputs) -> (Vec<f32>, MlpCache) {
         let b = x.batch;
         let h = self.emb.forward(p, x);
         let trunk = self.trunk.forward(p, &h, self.emb.width(), b);
@@ -80,7 +85,7 @@ impl FastMlp {
         (out, MlpCache { h, trunk })
     }
 
-    pub fn backward(&self, p: &FlatParams, g: &mut FlatParams, x: &Inputs, c: &MlpCache, dout: Vec<f32>) {
+    fn backward(&self, p: &FlatParams, g: &mut FlatParams, x: &Inputs, c: &MlpCache, dout: Vec<f32>) {
         let b = x.batch;
         let last = c.trunk.outs.last().map(|v| &v[..]).unwrap_or(&c.h);
         let mut dlast = vec![0.0; b * self.head.fan_in];
@@ -115,7 +120,12 @@ impl FastJacMlp {
         })
     }
 
-    pub fn forward(&self, p: &FlatParams, x: &Inputs) -> (Vec<f32>, JacCache) {
+}
+
+impl FastNetwork for FastJacMlp {
+    type Cache = JacCache;
+
+    fn forward(&self, p: &FlatParams, x: &Inputs) -> (Vec<f32>, JacCache) {
         let b = x.batch;
         let m = self.move_dim;
         let h = self.emb.forward(p, x);
@@ -131,7 +141,7 @@ impl FastJacMlp {
         (out, JacCache { h, trunk })
     }
 
-    pub fn backward(&self, p: &FlatParams, g: &mut FlatParams, x: &Inputs, c: &JacCache, dout: Vec<f32>) {
+    fn backward(&self, p: &FlatParams, g: &mut FlatParams, x: &Inputs, c: &JacCache, dout: Vec<f32>) {
         let b = x.batch;
         let m = self.move_dim;
         // dJ[s, i, j] = dout[s, i] a[s, j]

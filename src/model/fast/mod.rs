@@ -13,7 +13,7 @@ use std::collections::HashMap;
 
 use super::layers::ParamStore;
 use super::{Model, ModelSpec};
-use crate::features::batch::FeatureTable;
+use crate::features::batch::{FeatureTable, gather_rows};
 
 /// Parameters (or their gradients) as flat vectors in the order of the names.
 #[derive(Debug, Clone, PartialEq)]
@@ -82,13 +82,7 @@ pub struct Inputs {
 impl Inputs {
     /// Rows `idx` of a feature table.
     pub fn gather(t: &FeatureTable, idx: &[usize]) -> Inputs {
-        let g = |src: &[f32], w: usize| {
-            let mut out = Vec::with_capacity(idx.len() * w);
-            for &i in idx {
-                out.extend_from_slice(&src[i * w..(i + 1) * w]);
-            }
-            out
-        };
+        let g = |src: &[f32], w: usize| gather_rows(src, w, idx);
         Inputs {
             batch: idx.len(),
             rot_width: t.rot_width,
@@ -100,6 +94,11 @@ impl Inputs {
             move_vec: g(&t.move_vec, t.move_width),
             target: g(&t.target, 192),
         }
+    }
+
+    /// A whole feature table, without copying.
+    pub fn from_table(t: FeatureTable) -> Inputs {
+        Inputs { batch: t.len, rot_width: t.rot_width, move_width: t.move_width, rot: t.rot, trans: t.trans, cable: t.cable, edges: t.edges, move_vec: t.move_vec, target: t.target }
     }
 
     /// Rows `lo..hi`.
@@ -253,33 +252,30 @@ impl FastNet {
     /// into `g`.
     pub fn loss_and_grad(&self, p: &FlatParams, g: &mut FlatParams, x: &Inputs, rows: usize) -> f32 {
         match self {
-            FastNet::Mlp(m) => {
-                let (out, cache) = m.forward(p, x);
-                let (loss, dout) = l1_and_grad(&out, &x.target, rows);
-                m.backward(p, g, x, &cache, dout);
-                loss
-            }
-            FastNet::Jacmlp(m) => {
-                let (out, cache) = m.forward(p, x);
-                let (loss, dout) = l1_and_grad(&out, &x.target, rows);
-                m.backward(p, g, x, &cache, dout);
-                loss
-            }
-            FastNet::Transformer(m) => {
-                let (out, cache) = m.forward(p, x);
-                let (loss, dout) = l1_and_grad(&out, &x.target, rows);
-                m.backward(p, g, x, &cache, dout);
-                loss
-            }
-            FastNet::Inbilstm(m) => {
-                let (out, cache) = m.forward(p, x);
-                let (loss, dout) = l1_and_grad(&out, &x.target, rows);
-                m.backward(p, g, x, &cache, dout);
-                loss
-            }
+            FastNet::Mlp(m) => train_step(m, p, g, x, rows),
+            FastNet::Jacmlp(m) => train_step(m, p, g, x, rows),
+            FastNet::Transformer(m) => train_step(m, p, g, x, rows),
+            FastNet::Inbilstm(m) => train_step(m, p, g, x, rows),
             FastNet::NoMotion => l1_and_grad(&vec![0.0; x.batch * 192], &x.target, rows).0,
         }
     }
+}
+
+/// A network of the fast path: a forward pass keeping what its backward pass needs.
+pub trait FastNetwork {
+    type Cache;
+    /// Predicted displacements `[B, 192]` and the activations for [`FastNetwork::backward`].
+    fn forward(&self, p: &FlatParams, x: &Inputs) -> (Vec<f32>, Self::Cache);
+    /// Accumulates the parameter gradients of `dout` (the loss gradient of the outputs).
+    fn backward(&self, p: &FlatParams, g: &mut FlatParams, x: &Inputs, c: &Self::Cache, dout: Vec<f32>);
+}
+
+/// Forward, L1 loss, backward: the loss, with the gradient accumulated into `g`.
+fn train_step<N: FastNetwork>(m: &N, p: &FlatParams, g: &mut FlatParams, x: &Inputs, rows: usize) -> f32 {
+    let (out, cache) = m.forward(p, x);
+    let (loss, dout) = l1_and_grad(&out, &x.target, rows);
+    m.backward(p, g, x, &cache, dout);
+    loss
 }
 
 /// The paper's L1 loss (mean over `rows` samples and their 64 points of the summed absolute

@@ -3,7 +3,7 @@
 use std::collections::HashMap;
 
 use super::ops::{layer_norm, layer_norm_backward, matmul, par2};
-use super::{DenseRef, FlatParams, Inputs};
+use super::{DenseRef, FastNetwork, FlatParams, Inputs};
 use crate::model::layers::LAYER_NORM_EPS;
 use crate::model::transformer::positional_encoding;
 use crate::model::TransformerSpec;
@@ -164,7 +164,12 @@ impl FastTransformer {
         })
     }
 
-    pub fn forward(&self, p: &FlatParams, x: &Inputs) -> (Vec<f32>, TransformerCache) {
+}
+
+impl FastNetwork for FastTransformer {
+    type Cache = TransformerCache;
+
+    fn forward(&self, p: &FlatParams, x: &Inputs) -> (Vec<f32>, TransformerCache) {
         let b = x.batch;
         let (d, h, dk) = (self.d, self.heads, self.dk);
         let inner = h * dk;
@@ -268,7 +273,7 @@ impl FastTransformer {
         (out, TransformerCache { ctx_in, c1, ctx, layers: caches, last: xs })
     }
 
-    pub fn backward(&self, p: &FlatParams, g: &mut FlatParams, x: &Inputs, c: &TransformerCache, dout: Vec<f32>) {
+    fn backward(&self, p: &FlatParams, g: &mut FlatParams, x: &Inputs, c: &TransformerCache, dout: Vec<f32>) {
         let b = x.batch;
         let (d, h, dk) = (self.d, self.heads, self.dk);
         let inner = h * dk;
