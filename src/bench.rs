@@ -285,7 +285,7 @@ pub fn plan_time(plans: usize, checkpoint: Option<&std::path::Path>) -> anyhow::
             let samples = synthetic_samples(256, 5);
             let f = Features::fit(ModelKind::Mlp.paper_representation(), &samples);
             let m = Model::new(ModelSpec::paper(ModelKind::Mlp), f.clone(), 0, &candle_core::Device::Cpu)?;
-            (ModelPredictor { model: FastModel::of(&m).map_err(anyhow::Error::msg)?, features: f, scale: None }, "an untrained MLP".into())
+            (ModelPredictor::new(FastModel::of(&m).map_err(anyhow::Error::msg)?, f, None), "an untrained MLP".into())
         }
     };
     let desired = state.map(|p| p + Vector3::new(0.0, 0.01, 0.02 * (p.y * 8.0).sin()));
@@ -296,7 +296,7 @@ pub fn plan_time(plans: usize, checkpoint: Option<&std::path::Path>) -> anyhow::
         let spec = CemSpec { seed: k as u64, ..CemSpec::default() };
         let t = Instant::now();
         let mut timed = Timed { inner: &mut predictor, seconds: 0.0 };
-        let p = plan(&mut timed, &rig, &problem, &spec, &mut |_| {});
+        let p = plan(&mut timed, &rig, &problem, &spec, None);
         let s = t.elapsed().as_secs_f64();
         if k >= 2 {
             times.push(s);

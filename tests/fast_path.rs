@@ -71,3 +71,38 @@ fn parallel_inference_gives_the_same_numbers_as_one_thread() {
         }
     }
 }
+
+#[test]
+fn shared_start_path_equals_the_full_forward() {
+    use dlo::model::fast::FastModel;
+    // CEM's candidates: one current state (cable and grippers), many moves.
+    let mut samples = common::synthetic_samples(40, 10);
+    let first = samples[0].clone();
+    for s in samples.iter_mut() {
+        (s.state_0, s.r_left_0, s.r_right_0, s.t_left_0) = (first.state_0, first.r_left_0, first.r_right_0, first.t_left_0);
+    }
+    for kind in ModelKind::LEARNED {
+        for rep in [kind.paper_representation(), Representation::all()[5]] {
+            let features = Features::fit(rep, &common::synthetic_samples(40, 11));
+            let table = features.table(&samples);
+            let shared_table = features.table_shared_start(&samples);
+            assert!(table.rot == shared_table.rot && table.trans == shared_table.trans && table.cable == shared_table.cable, "{kind:?} {rep:?}: the table's input groups");
+            assert!(table.edges == shared_table.edges && table.move_vec == shared_table.move_vec && table.target == shared_table.target, "{kind:?} {rep:?}: the table's other groups");
+            let model = Model::new(ModelSpec::paper(kind), features.clone(), 4, &Device::Cpu).unwrap();
+            let fast = FastModel::of(&model).unwrap();
+            for batch in [1usize, 7, 40] {
+                let x = Inputs::gather(&table, &(0..batch).collect::<Vec<_>>());
+                let full = fast.forward(&x);
+                let shared = fast.shared_part(&x);
+                // Only the MLP and the JacMLP have a part that depends on the state alone.
+                assert_eq!(shared.is_some(), matches!(kind, ModelKind::Mlp | ModelKind::Jacmlp), "{kind:?}");
+                if let Some(part) = shared {
+                    for threads in [1, 2] {
+                        let out = fast.forward_shared(&x, &part, threads);
+                        assert!(max_rel(&out, &full) < 1e-5, "{kind:?} {rep:?} batch {batch}: {}", max_rel(&out, &full));
+                    }
+                }
+            }
+        }
+    }
+}

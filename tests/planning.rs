@@ -27,7 +27,7 @@ fn with_the_simulator_as_the_model_cem_finds_a_move_that_works() {
     let spec = CemSpec { samples: 32, elites: 4, iterations: 8, ..Default::default() };
     let mut sim = SimPredictor { cable: cable.clone() };
     let mut iterations = 0;
-    let p = plan(&mut sim, &rig, &problem, &spec, &mut |_| iterations += 1).expect("an executable move");
+    let p = plan(&mut sim, &rig, &problem, &spec, Some(&mut |_| iterations += 1)).expect("an executable move");
     assert_eq!(iterations, 8);
     let (_, executed) = execute(&cable, &p).unwrap();
     let err = dlo::geometry::l3(&problem.desired, &executed);

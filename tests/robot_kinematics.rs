@@ -30,6 +30,38 @@ fn urdf_forward_kinematics_equals_the_dh_table() {
 }
 
 #[test]
+fn flat_forward_kinematics_equals_k_and_its_jacobian_equals_finite_differences() {
+    let arm = arm();
+    let mut rng = Rng::new(12);
+    for _ in 0..200 {
+        let q = random_joints(&mut rng);
+        let (fast, reference) = (arm.fk_flange(&q), arm.fk_flange_k(&q));
+        assert!((fast.translation.vector - reference.translation.vector).norm() < 1e-12, "q = {q:?}");
+        assert!(fast.rotation.angle_to(&reference.rotation) < 1e-12, "q = {q:?}");
+        for (a, b) in arm.skeleton(&q).iter().zip(arm.skeleton_k(&q)) {
+            assert!((a - b).norm() < 1e-12, "skeleton at q = {q:?}");
+        }
+        assert_eq!(arm.skeleton(&q).len(), arm.skeleton_k(&q).len());
+        let (flange, j) = arm.fk_jacobian(&q).expect("the UR3 URDF is a serial chain");
+        assert!((flange.translation.vector - reference.translation.vector).norm() < 1e-12);
+        // Column i: the flange's linear and angular velocity per unit speed of joint i.
+        let h = 1e-6;
+        for i in 0..6 {
+            let (mut qp, mut qm) = (q, q);
+            qp[i] += h;
+            qm[i] -= h;
+            let (p, m) = (arm.fk_flange_k(&qp), arm.fk_flange_k(&qm));
+            let v = (p.translation.vector - m.translation.vector) / (2.0 * h);
+            let w = (p.rotation * m.rotation.inverse()).scaled_axis() / (2.0 * h);
+            for r in 0..3 {
+                assert!((j[(r, i)] - v[r]).abs() < 1e-7, "dp/dq{i} at q = {q:?}: {} vs {}", j[(r, i)], v[r]);
+                assert!((j[(r + 3, i)] - w[r]).abs() < 1e-7, "dw/dq{i} at q = {q:?}");
+            }
+        }
+    }
+}
+
+#[test]
 fn urdf_has_the_ur_names_limits_and_visuals() {
     let arm = arm();
     for name in ["base_link", "shoulder_link", "upper_arm_link", "forearm_link", "wrist_1_link", "wrist_2_link", "wrist_3_link", "tool0"] {
@@ -63,6 +95,33 @@ fn ik_round_trips_fk_and_prefers_the_seed() {
         solved += 1;
     }
     assert_eq!(solved, 200);
+}
+
+#[test]
+fn ik_answers_the_branch_nearest_the_seed() {
+    use dlo::robot::dh::{ik_analytic, wrap_pi};
+    use dlo::robot::ik::solve_flange;
+    // The planner's weights: big joints cost more.
+    const W: [f64; 6] = [3.0, 3.0, 2.0, 1.0, 1.0, 1.0];
+    let arm = arm();
+    let mut rng = Rng::new(6);
+    for _ in 0..300 {
+        let target = arm.fk_flange(&random_joints(&mut rng));
+        let seed = random_joints(&mut rng);
+        let q = solve_flange(&arm, &target, &seed, &dlo::robot::IkOptions::default(), "test").expect("reachable by construction");
+        let dist = |q: &[f64; 6]| -> f64 {
+            (0..6)
+                .map(|i| {
+                    let (lo, hi) = arm.limits()[i];
+                    let base = seed[i] + wrap_pi(q[i] - seed[i]);
+                    let v = (-2..=2).map(|k| base + k as f64 * 2.0 * std::f64::consts::PI).filter(|v| *v >= lo && *v <= hi).min_by(|a, b| (a - seed[i]).abs().total_cmp(&(b - seed[i]).abs())).expect("the UR3 joints turn +-2 pi");
+                    W[i] * (v - seed[i]) * (v - seed[i])
+                })
+                .sum()
+        };
+        let nearest = ik_analytic(&UR3, &target, seed[5]).iter().map(|b| dist(b)).fold(f64::INFINITY, f64::min);
+        assert!(dist(&q) <= nearest + 1e-6, "answer at {} from the seed, a branch at {nearest}", dist(&q));
+    }
 }
 
 #[test]

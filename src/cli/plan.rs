@@ -64,6 +64,7 @@ pub fn run(g: &Globals, a: &PlanArgs) -> Result<PlanSummary> {
                 let _ = scene::log_cem_iteration(rec, round * a.cem.iterations + it.index, &it.predictions, &it.costs, &it.elites, it.mean_prediction.as_ref(), &o);
             }
         };
+        let observe: Option<&mut dyn FnMut(usize, &crate::plan::cem::Iteration, &crate::plan::Problem)> = if rec.is_some() { Some(&mut observe) } else { None };
         let mut executed = |round: usize, p: &crate::plan::Plan, st: Option<&State>| {
             if let Some(rec) = rec {
                 rec.set_time_sequence("iteration", ((round + 1) * a.cem.iterations) as i64);
@@ -75,7 +76,7 @@ pub fn run(g: &Globals, a: &PlanArgs) -> Result<PlanSummary> {
                 }
             }
         };
-        let o = shape(&mut predictor, &rig, &sc, &a.cem, a.rounds, a.threshold, &sensing, &mut observe, &mut executed).map_err(anyhow::Error::msg).with_context(|| format!("target {i}"))?;
+        let o = shape(&mut predictor, &rig, &sc, &a.cem, a.rounds, a.threshold, &sensing, observe, &mut executed).map_err(anyhow::Error::msg).with_context(|| format!("target {i}"))?;
         if let Some(r) = &recorder {
             let _ = r.rec.log("sample/description", &rerun::TextLog::new(format!("target {i}: executed L3 {:?} cm", o.executed_l3.iter().map(|v| format!("{:.2}", 100.0 * v)).collect::<Vec<_>>())));
         }

@@ -33,8 +33,11 @@ impl Whitening {
     }
 
     fn apply(&self, table: &[f64]) -> Vec<f32> {
-        let w = self.mean.len();
-        table.iter().enumerate().map(|(i, x)| ((*x as f32) - self.mean[i % w]) / self.std[i % w]).collect()
+        let mut out = Vec::with_capacity(table.len());
+        for row in table.chunks(self.mean.len().max(1)) {
+            out.extend(row.iter().zip(&self.mean).zip(&self.std).map(|((x, m), s)| ((*x as f32) - m) / s));
+        }
+        out
     }
 }
 
@@ -64,7 +67,8 @@ struct Raw {
     target: Vec<f64>,
 }
 
-fn raw(rep: &Representation, samples: &[Sample]) -> Raw {
+/// The raw columns; without `with_state`, the cable and edge groups stay empty.
+fn raw(rep: &Representation, samples: &[Sample], with_state: bool) -> Raw {
     let n = samples.len();
     let mut r = Raw {
         rot: Vec::with_capacity(n * rep.rot_features()),
@@ -77,9 +81,11 @@ fn raw(rep: &Representation, samples: &[Sample]) -> Raw {
     for s in samples {
         rep.rotations(s, &mut r.rot);
         rep.translations(s, &mut r.trans);
-        rep.cable_of(&s.state_0, &mut r.cable);
-        for w in s.state_0.windows(2) {
-            r.edges.extend_from_slice((w[1] - w[0]).as_slice());
+        if with_state {
+            rep.cable_of(&s.state_0, &mut r.cable);
+            for w in s.state_0.windows(2) {
+                r.edges.extend_from_slice((w[1] - w[0]).as_slice());
+            }
         }
         rep.move_vector(s, &mut r.move_vec);
         for (a, b) in s.state_1.iter().zip(&s.state_0) {
@@ -123,7 +129,7 @@ pub struct Batch {
 impl Features {
     /// Computes the whitening statistics from the training samples.
     pub fn fit(representation: Representation, train: &[Sample]) -> Features {
-        let r = raw(&representation, train);
+        let r = raw(&representation, train, true);
         let stats = FeatureStats {
             rot: Whitening::of(&r.rot, representation.rot_features()),
             trans: Whitening::of(&r.trans, 6),
@@ -135,7 +141,7 @@ impl Features {
 
     /// Whitened feature table of samples.
     pub fn table(&self, samples: &[Sample]) -> FeatureTable {
-        let r = raw(&self.representation, samples);
+        let r = raw(&self.representation, samples, true);
         FeatureTable {
             len: samples.len(),
             rot_width: self.representation.rot_features(),
@@ -147,6 +153,23 @@ impl Features {
             move_vec: r.move_vec.iter().map(|v| *v as f32).collect(),
             target: r.target.iter().map(|v| *v as f32).collect(),
         }
+    }
+
+    /// [`Features::table`] of samples that all have the current cable of the first (CEM's
+    /// candidates): its cable and edge groups are computed once and repeated. The same numbers.
+    pub fn table_shared_start(&self, samples: &[Sample]) -> FeatureTable {
+        let Some(first) = samples.first() else { return self.table(samples) };
+        debug_assert!(samples.iter().all(|s| s.state_0 == first.state_0), "samples with different current cables");
+        let mut t = self.table(std::slice::from_ref(first));
+        let r = raw(&self.representation, samples, false);
+        t.len = samples.len();
+        t.rot = self.stats.rot.apply(&r.rot);
+        t.trans = self.stats.trans.apply(&r.trans);
+        t.cable = t.cable.repeat(samples.len());
+        t.edges = t.edges.repeat(samples.len());
+        t.move_vec = r.move_vec.iter().map(|v| *v as f32).collect();
+        t.target = r.target.iter().map(|v| *v as f32).collect();
+        t
     }
 
     /// A batch of samples, straight from the samples.

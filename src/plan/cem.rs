@@ -172,8 +172,9 @@ pub fn executable(rig: &Rig, p: &Problem, mv: &Move, max_distance: f64) -> Optio
     Some(pose)
 }
 
-/// Runs CEM. `observe` sees every iteration (recordings).
-pub fn plan(predictor: &mut dyn Predictor, rig: &Rig, problem: &Problem, spec: &CemSpec, observe: &mut dyn FnMut(&Iteration)) -> Option<Plan> {
+/// Runs CEM. `observe`, when given, sees every iteration (recordings) with the prediction of
+/// its refitted mean (one more model call per iteration, skipped without an observer).
+pub fn plan(predictor: &mut dyn Predictor, rig: &Rig, problem: &Problem, spec: &CemSpec, mut observe: Option<&mut dyn FnMut(&Iteration)>) -> Option<Plan> {
     let t0 = std::time::Instant::now();
     let mut rng = Rng::new(spec.seed);
     let mut mean = [0.0f64; 9];
@@ -234,9 +235,11 @@ pub fn plan(predictor: &mut dyn Predictor, rig: &Rig, problem: &Problem, spec: &
                 std[d] = (std[d] * 0.5).max(floor(d));
             }
         }
-        let mean_move = Move::from_vec(&mean);
-        let mean_prediction = predictor.predict(&[problem.sample_of(&mean_move)]).pop();
-        observe(&Iteration { index: it, candidates, predictions, costs, elites, mean: mean_move, mean_prediction, rejected });
+        if let Some(observe) = observe.as_mut() {
+            let mean_move = Move::from_vec(&mean);
+            let mean_prediction = predictor.predict(&[problem.sample_of(&mean_move)]).pop();
+            observe(&Iteration { index: it, candidates, predictions, costs, elites, mean: mean_move, mean_prediction, rejected });
+        }
     }
     let (c, mv, pred, q) = best?;
     let (r1, l1) = mv.apply(&problem.right, &problem.left);

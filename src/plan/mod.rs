@@ -12,7 +12,7 @@ use serde::{Deserialize, Serialize};
 use crate::dataset::{Dataset, Sample, Split, State};
 use crate::features::{Features, scale_sample};
 use crate::geometry::l3;
-use crate::model::fast::{FastModel, Inputs};
+use crate::model::fast::{FastModel, Inputs, SharedPart};
 use crate::robot::rig::RigPose;
 use crate::robot::{ArmSide, Rig};
 use crate::sim::Cable;
@@ -21,21 +21,49 @@ use crate::sim::sensing::{SensingParams, exact_state, sensed_state};
 pub use cem::{CemSpec, Move, Plan, Predictor, Problem, plan};
 
 /// A learned model as a predictor: all candidates in one batch on the fast path, with
-/// test-time length scaling when `scale` is set.
+/// test-time length scaling when `scale` is set. Candidates that share their current state
+/// (CEM's always do) reuse what the network computes from that state alone
+/// ([`FastModel::shared_part`]), computed once per state.
 pub struct ModelPredictor {
     pub model: FastModel,
     pub features: Features,
     pub scale: Option<f64>,
+    shared: Option<(Sample, SharedPart)>,
+}
+
+/// Whether two samples have the same current state (cable and both gripper poses).
+fn same_start(a: &Sample, b: &Sample) -> bool {
+    a.state_0 == b.state_0 && a.r_left_0 == b.r_left_0 && a.r_right_0 == b.r_right_0 && a.t_left_0 == b.t_left_0
+}
+
+impl ModelPredictor {
+    pub fn new(model: FastModel, features: Features, scale: Option<f64>) -> ModelPredictor {
+        ModelPredictor { model, features, scale, shared: None }
+    }
 }
 
 impl Predictor for ModelPredictor {
     fn predict(&mut self, samples: &[Sample]) -> Vec<State> {
         let k = self.scale.unwrap_or(1.0);
+        let shared = samples.first().filter(|first| samples.iter().all(|s| same_start(s, first)));
+        let table = |s: &[Sample]| if shared.is_some() { self.features.table_shared_start(s) } else { self.features.table(s) };
         let table = match self.scale {
-            Some(k) => self.features.table(&samples.iter().map(|s| scale_sample(s, k)).collect::<Vec<_>>()),
-            None => self.features.table(samples),
+            Some(k) => table(&samples.iter().map(|s| scale_sample(s, k)).collect::<Vec<_>>()),
+            None => table(samples),
         };
-        let d = self.model.forward_parallel(&Inputs::from_table(table), 2);
+        let x = Inputs::from_table(table);
+        let d = match shared {
+            Some(first) => {
+                if !self.shared.as_ref().is_some_and(|(s, _)| same_start(s, first)) {
+                    self.shared = self.model.shared_part(&x).map(|p| (first.clone(), p));
+                }
+                match &self.shared {
+                    Some((_, part)) => self.model.forward_shared(&x, part, 2),
+                    None => self.model.forward_parallel(&x, 2),
+                }
+            }
+            _ => self.model.forward_parallel(&x, 2),
+        };
         crate::model::next_states(samples, &d, k)
     }
 }
@@ -150,7 +178,7 @@ pub fn shape(
     rounds: usize,
     threshold: f64,
     sensing: &SensingParams,
-    observe: &mut dyn FnMut(usize, &cem::Iteration, &Problem),
+    mut observe: Option<&mut dyn FnMut(usize, &cem::Iteration, &Problem)>,
     executed: &mut dyn FnMut(usize, &Plan, Option<&State>),
 ) -> Result<ShapeOutcome, String> {
     let mut problem = sc.problem.clone();
@@ -159,7 +187,10 @@ pub fn shape(
     let mut noise = crate::rng::Rng::stream(spec.seed ^ 0x0b5e, sc.index as u64);
     for round in 0..rounds.max(1) {
         let round_spec = CemSpec { seed: spec.seed.wrapping_add(round as u64 * 7919), ..*spec };
-        let p = plan(predictor, rig, &problem, &round_spec, &mut |it| observe(round, it, &problem)).ok_or("no executable move was found")?;
+        let now = &problem;
+        let mut seen = observe.as_mut().map(|o| move |it: &cem::Iteration| o(round, it, now));
+        let p = plan(predictor, rig, now, &round_spec, seen.as_mut().map(|o| o as &mut dyn FnMut(&cem::Iteration))).ok_or("no executable move was found")?;
+        drop(seen);
         out.plan_seconds.push(p.seconds);
         out.rejected += p.rejected;
         let predicted: State = std::array::from_fn(|i| Vector3::from(p.predicted[i]));
@@ -194,5 +225,5 @@ pub fn shape(
 pub fn model_predictor(checkpoint: &Path, scale_to_length: Option<f64>) -> Result<ModelPredictor, String> {
     let (model, man) = crate::train::checkpoint::load(checkpoint).map_err(|e| e.to_string())?;
     let fast = FastModel::of(&model)?;
-    Ok(ModelPredictor { model: fast, features: model.features.clone(), scale: scale_to_length.map(|l| man.dataset.length_m / l) })
+    Ok(ModelPredictor::new(fast, model.features.clone(), scale_to_length.map(|l| man.dataset.length_m / l)))
 }

@@ -109,7 +109,7 @@ pub fn plan_targets(checkpoint: &Path, ds: &Dataset, split: Split, indices: &[us
     let mut outcomes = Vec::new();
     for &i in indices {
         let sc = scenario(&rig, ds, split, i)?;
-        outcomes.push(shape(&mut predictor, &rig, &sc, cem, rounds, threshold, &sensing, &mut |_, _, _| {}, &mut |_, _, _| {}).map_err(|e| format!("target {i}: {e}"))?);
+        outcomes.push(shape(&mut predictor, &rig, &sc, cem, rounds, threshold, &sensing, None, &mut |_, _, _| {}).map_err(|e| format!("target {i}: {e}"))?);
     }
     Ok(summarize(&checkpoint.display().to_string(), &ds.name(), split, rounds, *cem, outcomes))
 }

@@ -3,7 +3,7 @@
 use std::path::Path;
 use std::sync::Mutex;
 
-use nalgebra::Isometry3;
+use nalgebra::{Isometry3, Point3, Unit, UnitQuaternion, Vector3};
 
 use super::{Joints, RobotError};
 
@@ -42,10 +42,68 @@ pub struct LinkVisual {
     pub rgba: [f32; 4],
 }
 
+/// The URDF's path from `base_link` to the flange as a flat list of steps: what k computes
+/// for the flange and the joint origins, without its locking and name lookups (the planner's
+/// IK calls forward kinematics thousands of times per plan).
+#[derive(Debug, Clone)]
+struct SerialChain {
+    /// Each joint on the path, base first: its fixed origin in the parent link and, for the six
+    /// arm joints, the index into the joint vector and the rotation axis (fixed joints: `None`).
+    steps: Vec<(Isometry3<f64>, Option<(usize, Unit<Vector3<f64>>)>)>,
+}
+
+impl SerialChain {
+    /// The path from `base_link` to `tool0` if it holds the six arm joints in order and
+    /// otherwise only fixed joints; `None` for any other structure (k then does the work).
+    fn from_urdf(robot: &urdf_rs::Robot) -> Option<SerialChain> {
+        let mut path = Vec::new();
+        let mut link = FLANGE_LINK.to_string();
+        while link != BASE_LINK {
+            let j = robot.joints.iter().find(|j| j.child.link == link)?;
+            path.push(j);
+            link = j.parent.link.clone();
+            if path.len() > robot.joints.len() {
+                return None;
+            }
+        }
+        path.reverse();
+        let mut steps = Vec::new();
+        let mut next = 0;
+        for j in path {
+            let origin = k::urdf::isometry_from(&j.origin);
+            let axis = match j.joint_type {
+                urdf_rs::JointType::Fixed => None,
+                urdf_rs::JointType::Revolute | urdf_rs::JointType::Continuous if next < 6 && j.name == JOINT_NAMES[next] => {
+                    next += 1;
+                    Some((next - 1, Unit::try_new(Vector3::from(j.axis.xyz.0), 1e-12)?))
+                }
+                _ => return None,
+            };
+            steps.push((origin, axis));
+        }
+        (next == 6).then_some(SerialChain { steps })
+    }
+
+    /// The six joint frames and the flange, in the base frame.
+    fn frames(&self, q: &Joints) -> ([Isometry3<f64>; 6], Isometry3<f64>) {
+        let mut t = Isometry3::identity();
+        let mut joints = [Isometry3::identity(); 6];
+        for (origin, axis) in &self.steps {
+            t *= origin;
+            if let Some((i, a)) = axis {
+                t *= UnitQuaternion::from_axis_angle(a, q[*i]);
+                joints[*i] = t;
+            }
+        }
+        (joints, t)
+    }
+}
+
 /// A UR3 arm: the parsed URDF, its k chain, joint limits and visuals.
 pub struct ArmModel {
     robot: urdf_rs::Robot,
     chain: Mutex<k::Chain<f64>>,
+    serial: Option<SerialChain>,
     limits: [(f64, f64); 6],
     visuals: Vec<LinkVisual>,
     links: Vec<String>,
@@ -63,6 +121,7 @@ impl Clone for ArmModel {
         ArmModel {
             chain: Mutex::new(k::Chain::from(&self.robot)),
             robot: self.robot.clone(),
+            serial: self.serial.clone(),
             limits: self.limits,
             visuals: self.visuals.clone(),
             links: self.links.clone(),
@@ -139,7 +198,8 @@ impl ArmModel {
             return Err(field_err(&format!("link {FLANGE_LINK}"), "not connected to the chain".into()));
         }
         let links = robot.links.iter().map(|l| l.name.clone()).collect();
-        Ok(ArmModel { robot: robot.clone(), chain: Mutex::new(chain), limits, visuals, links })
+        let serial = SerialChain::from_urdf(robot);
+        Ok(ArmModel { robot: robot.clone(), chain: Mutex::new(chain), serial, limits, visuals, links })
     }
 
     /// Joint limits `(lower, upper)` [rad].
@@ -184,6 +244,14 @@ impl ArmModel {
 
     /// Flange (`tool0`) pose in the DH base frame.
     pub fn fk_flange(&self, q: &Joints) -> Isometry3<f64> {
+        if let Some(s) = &self.serial {
+            return s.frames(q).1;
+        }
+        self.fk_flange_k(q)
+    }
+
+    /// [`ArmModel::fk_flange`] computed by k (the reference the serial chain is tested against).
+    pub fn fk_flange_k(&self, q: &Joints) -> Isometry3<f64> {
         self.with_chain(q, |c| {
             c.find_link(FLANGE_LINK).and_then(|n| n.world_transform()).unwrap_or_else(Isometry3::identity)
         })
@@ -208,9 +276,18 @@ impl ArmModel {
 
     /// Origins of the joint frames (shoulder ... wrist 3) and the flange in the DH base frame:
     /// the skeleton used for collision checks.
-    pub fn skeleton(&self, q: &Joints) -> Vec<nalgebra::Point3<f64>> {
+    pub fn skeleton(&self, q: &Joints) -> Vec<Point3<f64>> {
+        if let Some(s) = &self.serial {
+            let (joints, flange) = s.frames(q);
+            return joints.iter().chain([&flange]).map(|t| t.translation.vector.into()).collect();
+        }
+        self.skeleton_k(q)
+    }
+
+    /// [`ArmModel::skeleton`] computed by k.
+    pub fn skeleton_k(&self, q: &Joints) -> Vec<Point3<f64>> {
         self.with_chain(q, |c| {
-            let mut pts: Vec<nalgebra::Point3<f64>> = JOINT_NAMES
+            let mut pts: Vec<Point3<f64>> = JOINT_NAMES
                 .iter()
                 .filter_map(|n| c.find(n).and_then(|n| n.world_transform()))
                 .map(|t| t.translation.vector.into())
@@ -220,6 +297,30 @@ impl ArmModel {
             }
             pts
         })
+    }
+}
+
+impl ArmModel {
+    /// The flange pose and the geometric Jacobian of the flange (rows: linear velocity, then
+    /// angular velocity, both in the base frame; columns: joints), or `None` when the URDF's
+    /// chain is not a plain serial one.
+    pub fn fk_jacobian(&self, q: &Joints) -> Option<(Isometry3<f64>, nalgebra::Matrix6<f64>)> {
+        let s = self.serial.as_ref()?;
+        let (joints, flange) = s.frames(q);
+        let mut j = nalgebra::Matrix6::zeros();
+        let pe = flange.translation.vector;
+        for (i, (_, axis)) in s.steps.iter().filter(|(_, a)| a.is_some()).enumerate() {
+            let (idx, a) = axis.expect("filtered");
+            debug_assert_eq!(idx, i);
+            let t = &joints[idx];
+            let z = t.rotation * a.into_inner();
+            let v = z.cross(&(pe - t.translation.vector));
+            for r in 0..3 {
+                j[(r, idx)] = v[r];
+                j[(r + 3, idx)] = z[r];
+            }
+        }
+        Some((flange, j))
     }
 }
 

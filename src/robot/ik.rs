@@ -38,8 +38,12 @@ fn error_norms(e: &Vector6<f64>) -> (f64, f64) {
     (Vector3::new(e[0], e[1], e[2]).norm(), Vector3::new(e[3], e[4], e[5]).norm())
 }
 
-/// Geometric Jacobian by central differences of the URDF forward kinematics.
+/// Geometric Jacobian of the URDF forward kinematics: in closed form from the joint frames,
+/// or by central differences when the URDF is not a plain serial chain.
 fn jacobian(arm: &ArmModel, q: &Joints) -> Matrix6<f64> {
+    if let Some((_, j)) = arm.fk_jacobian(q) {
+        return j;
+    }
     let h = 1e-7;
     let mut j = Matrix6::zeros();
     let base = arm.fk_flange(q);
@@ -139,8 +143,19 @@ pub fn solve_flange(
         }
     };
     let branches = dh::ik_analytic(&dh::UR3, target, seed[5]);
-    for q in &branches {
-        let (q, e) = refine(arm, target, *q, 4, 0.0);
+    // Nearest branch first. `sqrt(joint_distance)` is a weighted Euclidean norm, so a branch
+    // whose closed-form joints lie farther from the seed than the best polished solution by
+    // more than polishing moves joints (twice the largest correction seen) cannot win and is
+    // not polished: with the UR3 URDF, which matches the DH table, one branch is polished.
+    let mut order: Vec<(f64, Joints)> = branches.iter().map(|q| (closest_within_limits(arm, q, seed).map_or(f64::INFINITY, |ql| joint_distance(&ql, seed)), *q)).collect();
+    order.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let mut moved = 0.0f64;
+    for (d, q0) in &order {
+        if best.as_ref().is_some_and(|(bd, _)| d.sqrt() > bd.sqrt() + 2.0 * moved + 1e-6) {
+            break;
+        }
+        let (q, e) = refine(arm, target, *q0, 4, 0.0);
+        moved = moved.max(joint_distance(&q, q0).sqrt());
         consider(q, &e, &mut best);
     }
     if best.is_none() {

@@ -2,7 +2,7 @@
 
 use std::collections::HashMap;
 
-use super::ops::{matmul, tanh_backward, tanh_inplace};
+use super::ops::{add_bias, matmul, tanh_backward, tanh_inplace};
 use super::{DenseRef, FastNetwork, FlatParams, Inputs, StackCache, StackRef};
 
 /// The three tanh embeddings written side by side into one `[B, 3h]` buffer.
@@ -72,6 +72,48 @@ impl FastMlp {
 
 }
 
+impl FastMlp {
+    /// What a batch whose samples share one cable needs only once: the first trunk layer's
+    /// pre-activation share from the cable embedding of row 0, plus the layer's bias. `None`
+    /// without trunk layers.
+    pub fn shared_part(&self, p: &FlatParams, x: &Inputs) -> Option<Vec<f32>> {
+        let l1 = self.trunk.layers.first()?;
+        let (wrt, wc, n) = (self.emb.rot.fan_out + self.emb.trans.fan_out, self.emb.cable.fan_out, l1.fan_out);
+        let mut e = vec![0.0; wc];
+        self.emb.cable.forward(p, &x.cable[..192], 192, 1, &mut e, wc);
+        tanh_inplace(&mut e);
+        let mut share = vec![0.0; n];
+        matmul(1, n, wc, &e, wc, false, &p.values[l1.w][wrt * n..], n, false, &mut share, n, false);
+        add_bias(&mut share, 1, n, n, &p.values[l1.b]);
+        Some(share)
+    }
+
+    /// The forward pass of a batch whose samples all have the cable `share` was computed from
+    /// (the same function as [`FastNetwork::forward`], summed in another order).
+    pub fn forward_shared(&self, p: &FlatParams, x: &Inputs, share: &[f32]) -> Vec<f32> {
+        let b = x.batch;
+        let (wr, w) = (self.emb.rot.fan_out, self.emb.rot.fan_out + self.emb.trans.fan_out);
+        let mut h = vec![0.0; b * w];
+        self.emb.rot.forward(p, &x.rot, x.rot_width, b, &mut h, w);
+        self.emb.trans.forward(p, &x.trans, 6, b, &mut h[wr..], w);
+        tanh_inplace(&mut h);
+        let l1 = &self.trunk.layers[0];
+        let n = l1.fan_out;
+        let mut y = share.repeat(b);
+        matmul(b, n, w, &h, w, false, &p.values[l1.w][..w * n], n, false, &mut y, n, true);
+        tanh_inplace(&mut y);
+        for l in &self.trunk.layers[1..] {
+            let mut next = vec![0.0; b * l.fan_out];
+            l.forward(p, &y, l.fan_in, b, &mut next, l.fan_out);
+            tanh_inplace(&mut next);
+            y = next;
+        }
+        let mut out = vec![0.0; b * 192];
+        self.head.forward(p, &y, self.head.fan_in, b, &mut out, 192);
+        out
+    }
+}
+
 impl FastNetwork for FastMlp {
     type Cache = MlpCache;
 
@@ -120,6 +162,28 @@ impl FastJacMlp {
         })
     }
 
+}
+
+impl FastJacMlp {
+    /// The Jacobian `[192, m]` of row 0: it depends only on the current state, so a batch
+    /// whose samples share it needs it once.
+    pub fn shared_part(&self, p: &FlatParams, x: &Inputs) -> Vec<f32> {
+        let x0 = x.slice(0, 1);
+        let h = self.emb.forward(p, &x0);
+        let trunk = self.trunk.forward(p, &h, self.emb.width(), 1);
+        let last = trunk.outs.last().map(|v| &v[..]).unwrap_or(&h);
+        let mut jac = vec![0.0; 192 * self.move_dim];
+        self.head.forward(p, last, self.head.fan_in, 1, &mut jac, 192 * self.move_dim);
+        jac
+    }
+
+    /// Displacements `J a` of every sample's move with the shared Jacobian.
+    pub fn forward_shared(&self, x: &Inputs, jac: &[f32]) -> Vec<f32> {
+        let m = self.move_dim;
+        let mut out = vec![0.0; x.batch * 192];
+        matmul(x.batch, 192, m, &x.move_vec, m, false, jac, m, true, &mut out, 192, false);
+        out
+    }
 }
 
 impl FastNetwork for FastJacMlp {

@@ -295,6 +295,15 @@ pub fn l1_and_grad(pred: &[f32], target: &[f32], rows: usize) -> (f32, Vec<f32>)
     ((loss * scale as f64) as f32, grad)
 }
 
+/// See [`FastModel::shared_part`].
+#[derive(Debug, Clone)]
+pub enum SharedPart {
+    /// The MLP's first-trunk-layer share of the cable embedding, with the bias.
+    Mlp(Vec<f32>),
+    /// The JacMLP's Jacobian `[192, move_dim]`.
+    Jacmlp(Vec<f32>),
+}
+
 /// A model's network with a snapshot of its parameters: the fast inference and training
 /// path.
 #[derive(Debug, Clone)]
@@ -322,16 +331,54 @@ impl FastModel {
             // One sample: split the large matrix-vector products by columns instead.
             return ops::with_column_split(|| self.forward(x));
         }
+        // Rayon's pool: its threads outlive the call (spawning threads per call costs tens of
+        // microseconds, as much as a small batch's forward pass).
+        self.split_rows(x, threads, |part| self.forward(part))
+    }
+
+    /// What a network computes only once for a batch whose samples all share their current
+    /// state (cable and gripper poses), as CEM's candidates do: computed from row 0. `None`
+    /// for the networks that have nothing to share (their forward pass mixes the state with
+    /// the move from the first layer on).
+    pub fn shared_part(&self, x: &Inputs) -> Option<SharedPart> {
+        match &self.net {
+            FastNet::Mlp(m) if x.batch > 0 => m.shared_part(&self.params, x).map(SharedPart::Mlp),
+            FastNet::Jacmlp(m) if x.batch > 0 => Some(SharedPart::Jacmlp(ops::with_column_split(|| m.shared_part(&self.params, x)))),
+            _ => None,
+        }
+    }
+
+    /// [`FastModel::forward_parallel`] for a batch that shares the current state `shared` was
+    /// computed from: the same function, summed in another order (equal to rounding).
+    pub fn forward_shared(&self, x: &Inputs, shared: &SharedPart, threads: usize) -> Vec<f32> {
+        match (&self.net, shared) {
+            (FastNet::Mlp(m), SharedPart::Mlp(share)) if x.batch == 1 => ops::with_column_split(|| m.forward_shared(&self.params, x, share)),
+            (FastNet::Mlp(m), SharedPart::Mlp(share)) if threads >= 2 => {
+                // Two halves, the second on the helper thread (it spins between CEM's calls,
+                // which rayon's pool does not).
+                let half = x.batch / 2;
+                let (top, bottom) = (x.slice(0, half), x.slice(half, x.batch));
+                let (mut a, mut b) = (Vec::new(), Vec::new());
+                ops::with_column_split(|| ops::par2(|| a = m.forward_shared(&self.params, &top, share), || b = m.forward_shared(&self.params, &bottom, share)));
+                a.extend(b);
+                a
+            }
+            (FastNet::Mlp(m), SharedPart::Mlp(share)) => m.forward_shared(&self.params, x, share),
+            (FastNet::Jacmlp(m), SharedPart::Jacmlp(jac)) => m.forward_shared(x, jac),
+            _ => self.forward_parallel(x, threads),
+        }
+    }
+
+    /// `f` over the batch split into `threads` row blocks (rayon), outputs concatenated.
+    fn split_rows(&self, x: &Inputs, threads: usize, f: impl Fn(&Inputs) -> Vec<f32> + Sync + Send) -> Vec<f32> {
         let threads = threads.clamp(1, x.batch.max(1));
         if threads == 1 {
-            return self.forward(x);
+            return f(x);
         }
         let per = x.batch.div_ceil(threads);
         let parts: Vec<Inputs> = (0..threads).map(|t| x.slice((t * per).min(x.batch), ((t + 1) * per).min(x.batch))).collect();
-        // Rayon's pool: its threads outlive the call (spawning threads per call costs tens of
-        // microseconds, as much as a small batch's forward pass).
         use rayon::prelude::*;
-        let outs: Vec<Vec<f32>> = parts.par_iter().map(|part| self.forward(part)).collect();
+        let outs: Vec<Vec<f32>> = parts.par_iter().map(f).collect();
         outs.concat()
     }
 

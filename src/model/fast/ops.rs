@@ -474,6 +474,11 @@ pub fn bias_grad(dy: &[f32], rows: usize, n: usize, ld: usize, db: &mut [f32]) {
 pub fn tanh_inplace(v: &mut [f32]) {
     #[cfg(target_arch = "x86_64")]
     {
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            // SAFETY: the CPU supports the features the function is compiled for.
+            unsafe { tanh_avx512(v) };
+            return;
+        }
         if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
             // SAFETY: the CPU supports the features the function is compiled for.
             unsafe { tanh_avx2(v) };
@@ -481,6 +486,15 @@ pub fn tanh_inplace(v: &mut [f32]) {
         }
     }
     crate::model::layers::tanh_slice(v);
+}
+
+/// The same scalar code 16 lanes wide (no fused operations: the same numbers).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn tanh_avx512(v: &mut [f32]) {
+    for x in v.iter_mut() {
+        *x = crate::model::layers::tanh_f32(*x);
+    }
 }
 
 #[cfg(target_arch = "x86_64")]
