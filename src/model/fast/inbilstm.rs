@@ -32,12 +32,24 @@ impl Cell<'_> {
     fn step(self) {
         #[cfg(target_arch = "x86_64")]
         {
+            if std::arch::is_x86_feature_detected!("avx512f") {
+                // SAFETY: the CPU supports the features the function is compiled for.
+                unsafe { self.step_avx512() };
+                return;
+            }
             if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
                 // SAFETY: the CPU supports the features the function is compiled for.
                 unsafe { self.step_avx2() };
                 return;
             }
         }
+        self.step_scalar();
+    }
+
+    /// The same scalar code 16 lanes wide.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f")]
+    unsafe fn step_avx512(self) {
         self.step_scalar();
     }
 
@@ -52,28 +64,33 @@ impl Cell<'_> {
     #[inline(always)]
     fn step_scalar(self) {
         let u = self.c.len();
+        // Every slice cut to `u` up front, so the loop carries no bounds checks and vectorises.
         let (zi, rest) = self.z.split_at(u);
         let (zf, rest) = rest.split_at(u);
         let (zg, zo) = rest.split_at(u);
+        let zo = &zo[..u];
         let (gi, rest) = self.gates.split_at_mut(u);
         let (gf, rest) = rest.split_at_mut(u);
         let (gg, go) = rest.split_at_mut(u);
+        let go = &mut go[..u];
+        let (tcs, hs, c_prev, h_prev) = (&mut self.tc[..u], &mut self.h[..u], &mut self.c_prev[..u], &mut self.h_prev[..u]);
+        let cs = &mut self.c[..u];
         for j in 0..u {
             let i = sigmoid(zi[j]);
             let f = sigmoid(zf[j]);
             let g = tanh_f32(zg[j]);
             let o = sigmoid(zo[j]);
-            let c = f * self.c_prev[j] + i * g;
+            let c = f * c_prev[j] + i * g;
             let tc = tanh_f32(c);
             gi[j] = i;
             gf[j] = f;
             gg[j] = g;
             go[j] = o;
-            self.c[j] = c;
-            self.tc[j] = tc;
-            self.h[j] = o * tc;
-            self.c_prev[j] = c;
-            self.h_prev[j] = o * tc;
+            cs[j] = c;
+            tcs[j] = tc;
+            hs[j] = o * tc;
+            c_prev[j] = c;
+            h_prev[j] = o * tc;
         }
     }
 }

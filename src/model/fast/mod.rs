@@ -328,7 +328,11 @@ impl FastModel {
     /// matrix-vector products split by columns with a helper thread; the same numbers).
     pub fn forward_parallel(&self, x: &Inputs, threads: usize) -> Vec<f32> {
         if x.batch == 1 && threads > 1 {
-            // One sample: split the large matrix-vector products by columns instead.
+            // One sample: the Transformer's tokens in two halves; the others split their large
+            // matrix-vector products by columns instead.
+            if let FastNet::Transformer(t) = &self.net {
+                return ops::with_column_split(|| t.forward_one(&self.params, x));
+            }
             return ops::with_column_split(|| self.forward(x));
         }
         // Rayon's pool: its threads outlive the call (spawning threads per call costs tens of

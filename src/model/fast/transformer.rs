@@ -96,13 +96,22 @@ pub fn exp_f32(x: f32) -> f32 {
     let p = p * r + 1.666_666_5e-1;
     let p = p * r + 5.000_000_1e-1;
     let y = p * r * r + r + 1.0;
-    y * f32::from_bits((((n as i32) + 127) as u32) << 23)
+    // 2^n from the bits: n + 127 lies in [1, 254] (x is clamped), so adding 2^23 puts it
+    // exactly in the low mantissa bits. The same number as `((n as i32 + 127) as u32) << 23`,
+    // without the saturating float-to-int cast that keeps the loop from vectorising.
+    let biased = (n + (127.0 + 8_388_608.0)).to_bits() & 0x7f_ffff;
+    y * f32::from_bits(biased << 23)
 }
 
 /// Row-wise softmax of `rows x n`, in place.
 fn softmax_rows(s: &mut [f32], n: usize) {
     #[cfg(target_arch = "x86_64")]
     {
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            // SAFETY: the CPU supports the features the function is compiled for.
+            unsafe { softmax_rows_avx512(s, n) };
+            return;
+        }
         if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
             // SAFETY: the CPU supports the features the function is compiled for.
             unsafe { softmax_rows_avx2(s, n) };
@@ -112,20 +121,56 @@ fn softmax_rows(s: &mut [f32], n: usize) {
     softmax_rows_scalar(s, n);
 }
 
-/// The same code compiled with AVX2: the exponentials vectorise; the sum stays sequential
-/// (the numbers are identical).
+/// The same code compiled for AVX-512 and for AVX2 (the numbers are identical to the
+/// portable build's).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn softmax_rows_avx512(s: &mut [f32], n: usize) {
+    softmax_rows_scalar(s, n);
+}
+
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 unsafe fn softmax_rows_avx2(s: &mut [f32], n: usize) {
     softmax_rows_scalar(s, n);
 }
 
+/// Lanes of the row reductions: the maximum and the sum run over 16 interleaved partial
+/// results (so they vectorise instead of waiting on one accumulator), then fold pairwise.
+const LANES: usize = 16;
+
+#[inline(always)]
+fn fold_lanes(mut acc: [f32; LANES], f: impl Fn(f32, f32) -> f32) -> f32 {
+    let mut w = LANES;
+    while w > 1 {
+        w /= 2;
+        for i in 0..w {
+            acc[i] = f(acc[i], acc[i + w]);
+        }
+    }
+    acc[0]
+}
+
 #[inline(always)]
 fn softmax_rows_scalar(s: &mut [f32], n: usize) {
     for row in s.chunks_mut(n) {
-        let m = row.iter().cloned().fold(f32::NEG_INFINITY, f32::max);
+        let (body, tail) = row.split_at_mut(n - n % LANES);
+        let mut mx = [f32::NEG_INFINITY; LANES];
+        for c in body.chunks_exact(LANES) {
+            for i in 0..LANES {
+                mx[i] = mx[i].max(c[i]);
+            }
+        }
+        let m = tail.iter().fold(fold_lanes(mx, f32::max), |a, v| a.max(*v));
         row.iter_mut().for_each(|v| *v = exp_f32(*v - m));
-        let sum: f32 = row.iter().fold(0.0, |a, v| a + v);
+        let (body, tail) = row.split_at(n - n % LANES);
+        let mut acc = [0.0f32; LANES];
+        for c in body.chunks_exact(LANES) {
+            for i in 0..LANES {
+                acc[i] += c[i];
+            }
+        }
+        let sum = tail.iter().fold(fold_lanes(acc, |a, b| a + b), |a, v| a + v);
         let inv = 1.0 / sum;
         row.iter_mut().for_each(|v| *v *= inv);
     }
@@ -164,16 +209,10 @@ impl FastTransformer {
         })
     }
 
-}
-
-impl FastNetwork for FastTransformer {
-    type Cache = TransformerCache;
-
-    fn forward(&self, p: &FlatParams, x: &Inputs) -> (Vec<f32>, TransformerCache) {
+    /// The context token `[B, d]` and the embedded cable tokens `[B T, d]`.
+    fn embed(&self, p: &FlatParams, x: &Inputs) -> (Vec<f32>, Vec<f32>, Vec<f32>, Vec<f32>) {
         let b = x.batch;
-        let (d, h, dk) = (self.d, self.heads, self.dk);
-        let inner = h * dk;
-        let rows = b * T;
+        let d = self.d;
         let cw = x.rot_width + 6;
         let mut ctx_in = vec![0.0; b * cw];
         for s in 0..b {
@@ -184,8 +223,8 @@ impl FastNetwork for FastTransformer {
         self.c1.forward(p, &ctx_in, cw, b, &mut c1, d);
         let mut ctx = vec![0.0; b * d];
         self.c2.forward(p, &c1, d, b, &mut ctx, d);
-        let mut xs = vec![0.0; rows * d];
-        self.embed.forward(p, &x.cable, 3, rows, &mut xs, d);
+        let mut xs = vec![0.0; b * T * d];
+        self.embed.forward(p, &x.cable, 3, b * T, &mut xs, d);
         let scale = (d as f32).sqrt();
         for (r, row) in xs.chunks_mut(d).enumerate() {
             let pe = &self.pe[(r % T) * d..(r % T + 1) * d];
@@ -193,6 +232,106 @@ impl FastNetwork for FastTransformer {
                 *v = *v * scale + e;
             }
         }
+        (ctx_in, c1, ctx, xs)
+    }
+
+    /// One sample for inference (no activations kept), its 64 tokens in two halves on two
+    /// threads ([`par2`]): per decoder layer the halves first project their own tokens to
+    /// queries, keys and values, then each runs everything after (attention of its queries
+    /// over all keys, the residuals, norms and feed-forward) on its own tokens. Two
+    /// hand-offs per layer instead of one per product, and the row-wise work (norms,
+    /// residuals) is split too. Every token's numbers are computed by the same operations in
+    /// the same order as in [`FastNetwork::forward`].
+    pub fn forward_one(&self, p: &FlatParams, x: &Inputs) -> Vec<f32> {
+        assert_eq!(x.batch, 1, "forward_one takes one sample");
+        let (d, inner) = (self.d, self.heads * self.dk);
+        let (_, _, ctx, mut xs) = self.embed(p, x);
+        let half = T / 2;
+        for l in &self.layers {
+            let (mut q, mut k, mut v) = (vec![0.0; T * inner], vec![0.0; T * inner], vec![0.0; T * inner]);
+            {
+                let (q_a, q_b) = q.split_at_mut(half * inner);
+                let (k_a, k_b) = k.split_at_mut(half * inner);
+                let (v_a, v_b) = v.split_at_mut(half * inner);
+                let (x_a, x_b) = xs.split_at(half * d);
+                let project = |xr: &[f32], rows: usize, q: &mut [f32], k: &mut [f32], v: &mut [f32]| {
+                    l.q.forward(p, xr, d, rows, q, inner);
+                    matmul(rows, inner, d, xr, d, false, &p.values[l.k], inner, false, k, inner, false);
+                    l.v.forward(p, xr, d, rows, v, inner);
+                };
+                par2(|| project(x_a, half, q_a, k_a, v_a), || project(x_b, T - half, q_b, k_b, v_b));
+            }
+            // Cross-attention to the one context token: the same row for every token.
+            let mut cv = vec![0.0; inner];
+            l.cv.forward(p, &ctx, d, 1, &mut cv, inner);
+            let mut co = vec![0.0; d];
+            l.co.forward(p, &cv, inner, 1, &mut co, d);
+            let mut next = vec![0.0; T * d];
+            {
+                let (n_a, n_b) = next.split_at_mut(half * d);
+                let (xs, q, k, v, co) = (&xs[..], &q[..], &k[..], &v[..], &co[..]);
+                par2(|| self.layer_rows(l, p, 0, half, xs, q, k, v, co, n_a), || self.layer_rows(l, p, half, T, xs, q, k, v, co, n_b));
+            }
+            xs = next;
+        }
+        let mut out = vec![0.0; T * 3];
+        self.head.forward(p, &xs, d, T, &mut out, 3);
+        out
+    }
+
+    /// Tokens `r0..r1` of one sample through a decoder layer after the projections (see
+    /// [`FastTransformer::forward_one`]); writes their outputs to `out`.
+    #[allow(clippy::too_many_arguments)]
+    fn layer_rows(&self, l: &LayerRef, p: &FlatParams, r0: usize, r1: usize, xs: &[f32], q: &[f32], k: &[f32], v: &[f32], co: &[f32], out: &mut [f32]) {
+        let (d, h, dk) = (self.d, self.heads, self.dk);
+        let inner = h * dk;
+        let m = r1 - r0;
+        let inv_sqrt_dk = 1.0 / (dk as f32).sqrt();
+        let eps = LAYER_NORM_EPS as f32;
+        let mut o = vec![0.0; m * inner];
+        let mut pm = vec![0.0; m * T];
+        let mut oh = vec![0.0; m * dk];
+        for hh in 0..h {
+            let off = hh * dk;
+            matmul(m, T, dk, &q[r0 * inner + off..], inner, false, &k[off..], inner, true, &mut pm, T, false);
+            pm.iter_mut().for_each(|v| *v *= inv_sqrt_dk);
+            softmax_rows(&mut pm, T);
+            matmul(m, dk, T, &pm, T, false, &v[off..], inner, false, &mut oh, dk, false);
+            for t in 0..m {
+                o[t * inner + off..t * inner + off + dk].copy_from_slice(&oh[t * dk..(t + 1) * dk]);
+            }
+        }
+        let xr = &xs[r0 * d..r1 * d];
+        let mut r = vec![0.0; m * d];
+        l.o.forward(p, &o, inner, m, &mut r, d);
+        r.iter_mut().zip(xr).for_each(|(a, x)| *a += x);
+        let (mut hn, mut inv) = (vec![0.0; m * d], vec![0.0; m]);
+        let mut x1 = vec![0.0; m * d];
+        layer_norm(&r, d, &p.values[l.norm1.gamma], &p.values[l.norm1.beta], eps, &mut x1, &mut hn, &mut inv);
+        for row in x1.chunks_mut(d) {
+            row.iter_mut().zip(co).for_each(|(a, v)| *a += v);
+        }
+        let mut x2 = vec![0.0; m * d];
+        layer_norm(&x1, d, &p.values[l.norm2.gamma], &p.values[l.norm2.beta], eps, &mut x2, &mut hn, &mut inv);
+        let ff = l.ff1.fan_out;
+        let mut f1 = vec![0.0; m * ff];
+        l.ff1.forward(p, &x2, d, m, &mut f1, ff);
+        f1.iter_mut().for_each(|v| *v = v.max(0.0));
+        l.ff2.forward(p, &f1, ff, m, &mut r, d);
+        r.iter_mut().zip(&x2).for_each(|(a, x)| *a += x);
+        layer_norm(&r, d, &p.values[l.norm3.gamma], &p.values[l.norm3.beta], eps, out, &mut hn, &mut inv);
+    }
+}
+
+impl FastNetwork for FastTransformer {
+    type Cache = TransformerCache;
+
+    fn forward(&self, p: &FlatParams, x: &Inputs) -> (Vec<f32>, TransformerCache) {
+        let b = x.batch;
+        let (d, h, dk) = (self.d, self.heads, self.dk);
+        let inner = h * dk;
+        let rows = b * T;
+        let (ctx_in, c1, ctx, mut xs) = self.embed(p, x);
         let inv_sqrt_dk = 1.0 / (dk as f32).sqrt();
         let eps = LAYER_NORM_EPS as f32;
         let mut caches = Vec::with_capacity(self.layers.len());
