@@ -106,3 +106,24 @@ fn shared_start_path_equals_the_full_forward() {
         }
     }
 }
+
+#[test]
+fn inference_without_kept_activations_equals_the_training_forward() {
+    use dlo::model::fast::FastNetwork;
+    let samples = common::synthetic_samples(9, 12);
+    for kind in ModelKind::LEARNED {
+        let features = Features::fit(kind.paper_representation(), &samples);
+        let model = Model::new(ModelSpec::paper(kind), features.clone(), 5, &Device::Cpu).unwrap();
+        let p = FlatParams::from_store(&model.params).unwrap();
+        let net = FastNet::of(&model, &p).unwrap();
+        let x = Inputs::gather(&features.table(&samples), &(0..samples.len()).collect::<Vec<_>>());
+        let training = match &net {
+            FastNet::Mlp(m) => m.forward(&p, &x).0,
+            FastNet::Jacmlp(m) => m.forward(&p, &x).0,
+            FastNet::Transformer(m) => m.forward(&p, &x).0,
+            FastNet::Inbilstm(m) => m.forward(&p, &x).0,
+            FastNet::NoMotion => unreachable!("not a learned model"),
+        };
+        assert_eq!(net.forward(&p, &x), training, "{kind:?}");
+    }
+}

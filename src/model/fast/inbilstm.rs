@@ -75,6 +75,19 @@ impl Cell<'_> {
         let go = &mut go[..u];
         let (tcs, hs, c_prev, h_prev) = (&mut self.tc[..u], &mut self.h[..u], &mut self.c_prev[..u], &mut self.h_prev[..u]);
         let cs = &mut self.c[..u];
+        cell_loop([zi, zf, zg, zo], [gi, gf, gg, go], [cs, tcs, hs, c_prev, h_prev]);
+    }
+}
+
+/// The cell update over equal-length slices. The slices are arguments (not fields of a
+/// struct) so the compiler knows they do not overlap and vectorises without run-time checks.
+#[inline(always)]
+fn cell_loop([zi, zf, zg, zo]: [&[f32]; 4], [gi, gf, gg, go]: [&mut [f32]; 4], [cs, tcs, hs, c_prev, h_prev]: [&mut [f32]; 5]) {
+    let u = cs.len();
+    let (zi, zf, zg, zo) = (&zi[..u], &zf[..u], &zg[..u], &zo[..u]);
+    let (gi, gf, gg, go) = (&mut gi[..u], &mut gf[..u], &mut gg[..u], &mut go[..u]);
+    let (tcs, hs, c_prev, h_prev) = (&mut tcs[..u], &mut hs[..u], &mut c_prev[..u], &mut h_prev[..u]);
+    {
         for j in 0..u {
             let i = sigmoid(zi[j]);
             let f = sigmoid(zf[j]);
@@ -122,14 +135,17 @@ impl LstmRef {
         Ok(LstmRef { kernel, recurrent: get("recurrent_kernel")?, bias: get("bias")?, input: p.shapes[kernel][0], units: p.shapes[kernel][1] / 4 })
     }
 
-    /// `x [B, T, input]` -> cache with outputs `[B, T, u]`.
-    fn forward(&self, p: &FlatParams, x: &[f32], b: usize, reverse: bool) -> LstmCache {
+    /// `x [B, T, input]` -> cache with outputs `[B, T, u]`. Without `keep` (inference) only
+    /// the outputs are kept: the gates and cell states of a step go to scratch rows that the
+    /// next step overwrites (the same numbers, a fraction of the memory traffic).
+    fn forward(&self, p: &FlatParams, x: &[f32], b: usize, reverse: bool, keep: bool) -> LstmCache {
         let u = self.units;
         let g4 = 4 * u;
         let mut zx = vec![0.0; b * T * g4];
         let dense = DenseRef { w: self.kernel, b: self.bias, fan_in: self.input, fan_out: g4 };
         dense.forward(p, x, self.input, b * T, &mut zx, g4);
-        let mut cache = LstmCache { gates: vec![0.0; b * T * g4], c: vec![0.0; b * T * u], tc: vec![0.0; b * T * u], h: vec![0.0; b * T * u] };
+        let kept = if keep { T } else { 1 };
+        let mut cache = LstmCache { gates: vec![0.0; b * kept * g4], c: vec![0.0; b * kept * u], tc: vec![0.0; b * kept * u], h: vec![0.0; b * T * u] };
         let mut h_prev = vec![0.0; b * u];
         let mut c_prev = vec![0.0; b * u];
         let mut z = vec![0.0; b * g4];
@@ -141,14 +157,14 @@ impl LstmRef {
             }
             matmul(b, g4, u, &h_prev, u, false, &p.values[self.recurrent], g4, false, &mut z, g4, true);
             for s in 0..b {
-                let base = (s * T + t) * g4;
-                let cb = (s * T + t) * u;
+                let kt = if keep { s * T + t } else { s };
+                let (base, cb, hb) = (kt * g4, kt * u, (s * T + t) * u);
                 let cell = Cell {
                     z: &z[s * g4..(s + 1) * g4],
                     gates: &mut cache.gates[base..base + g4],
                     c: &mut cache.c[cb..cb + u],
                     tc: &mut cache.tc[cb..cb + u],
-                    h: &mut cache.h[cb..cb + u],
+                    h: &mut cache.h[hb..hb + u],
                     c_prev: &mut c_prev[s * u..(s + 1) * u],
                     h_prev: &mut h_prev[s * u..(s + 1) * u],
                 };
@@ -256,6 +272,21 @@ impl FastNetwork for FastInBiLstm {
     type Cache = InBiLstmCache;
 
     fn forward(&self, p: &FlatParams, x: &Inputs) -> (Vec<f32>, InBiLstmCache) {
+        self.run(p, x, true)
+    }
+
+    fn infer(&self, p: &FlatParams, x: &Inputs) -> Vec<f32> {
+        self.run(p, x, false).0
+    }
+
+    fn backward(&self, p: &FlatParams, g: &mut FlatParams, x: &Inputs, c: &InBiLstmCache, dout: Vec<f32>) {
+        self.back(p, g, x, c, dout)
+    }
+}
+
+impl FastInBiLstm {
+    /// The forward pass; without `keep` the LSTMs keep only their outputs (inference).
+    fn run(&self, p: &FlatParams, x: &Inputs, keep: bool) -> (Vec<f32>, InBiLstmCache) {
         let b = x.batch;
         let rd = self.rot_dim;
         let l = self.latent;
@@ -300,7 +331,7 @@ impl FastNetwork for FastInBiLstm {
         for (fw, bw) in &self.lstm {
             // The two directions are independent: at batch 1 the helper thread runs one.
             let (mut cf, mut cb) = (LstmCache::default(), LstmCache::default());
-            par2(|| cf = fw.forward(p, &hcur, b, false), || cb = bw.forward(p, &hcur, b, true));
+            par2(|| cf = fw.forward(p, &hcur, b, false, keep), || cb = bw.forward(p, &hcur, b, true, keep));
             let (uf, ub) = (fw.units, bw.units);
             let mut next = vec![0.0; b * T * (uf + ub)];
             for r in 0..b * T {
@@ -325,7 +356,7 @@ impl FastNetwork for FastInBiLstm {
         (out, InBiLstmCache { left_in, right_in, neg_edges, left, right, e, r, lstm_in, lstm, pts, head_in, head })
     }
 
-    fn backward(&self, p: &FlatParams, g: &mut FlatParams, x: &Inputs, c: &InBiLstmCache, dout: Vec<f32>) {
+    fn back(&self, p: &FlatParams, g: &mut FlatParams, x: &Inputs, c: &InBiLstmCache, dout: Vec<f32>) {
         let b = x.batch;
         let rd = self.rot_dim;
         let l = self.latent;

@@ -239,10 +239,10 @@ impl FastNet {
     /// Predicted displacements `[B, 192]`.
     pub fn forward(&self, p: &FlatParams, x: &Inputs) -> Vec<f32> {
         match self {
-            FastNet::Mlp(m) => m.forward(p, x).0,
-            FastNet::Jacmlp(m) => m.forward(p, x).0,
-            FastNet::Transformer(m) => m.forward(p, x).0,
-            FastNet::Inbilstm(m) => m.forward(p, x).0,
+            FastNet::Mlp(m) => m.infer(p, x),
+            FastNet::Jacmlp(m) => m.infer(p, x),
+            FastNet::Transformer(m) => m.infer(p, x),
+            FastNet::Inbilstm(m) => m.infer(p, x),
             FastNet::NoMotion => vec![0.0; x.batch * 192],
         }
     }
@@ -266,6 +266,11 @@ pub trait FastNetwork {
     type Cache;
     /// Predicted displacements `[B, 192]` and the activations for [`FastNetwork::backward`].
     fn forward(&self, p: &FlatParams, x: &Inputs) -> (Vec<f32>, Self::Cache);
+    /// The forward pass for inference: the outputs only (networks that can skip keeping
+    /// activations override it; the numbers are those of [`FastNetwork::forward`]).
+    fn infer(&self, p: &FlatParams, x: &Inputs) -> Vec<f32> {
+        self.forward(p, x).0
+    }
     /// Accumulates the parameter gradients of `dout` (the loss gradient of the outputs).
     fn backward(&self, p: &FlatParams, g: &mut FlatParams, x: &Inputs, c: &Self::Cache, dout: Vec<f32>);
 }
