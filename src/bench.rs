@@ -279,37 +279,64 @@ pub fn plan_time(plans: usize, checkpoint: Option<&std::path::Path>) -> anyhow::
     let joints = RigPose { right: rig.ik_tcp(ArmSide::Right, &right, &seed)?, left: rig.ik_tcp(ArmSide::Left, &left, &seed)? };
     let cable = crate::sim::Cable::settle(&crate::sim::preset("two-wire-50").map_err(anyhow::Error::msg)?, crate::sim::Grip::along(rig.cable_direction), right, left)?;
     let state = crate::plan::relative_exact(&cable);
-    let (mut predictor, what) = match checkpoint {
-        Some(c) => (crate::plan::model_predictor(c, None).map_err(anyhow::Error::msg)?, c.display().to_string()),
+    let (model, what) = match checkpoint {
+        Some(c) => (crate::train::checkpoint::load(c)?.0, c.display().to_string()),
         None => {
             let samples = synthetic_samples(256, 5);
             let f = Features::fit(ModelKind::Mlp.paper_representation(), &samples);
-            let m = Model::new(ModelSpec::paper(ModelKind::Mlp), f.clone(), 0, &candle_core::Device::Cpu)?;
-            (ModelPredictor::new(FastModel::of(&m).map_err(anyhow::Error::msg)?, f, None), "an untrained MLP".into())
+            (Model::new(ModelSpec::paper(ModelKind::Mlp), f, 0, &candle_core::Device::Cpu)?, "an untrained MLP".to_string())
         }
     };
+    let mut predictor = ModelPredictor::new(FastModel::of(&model).map_err(anyhow::Error::msg)?, model.features.clone(), None);
     let desired = state.map(|p| p + Vector3::new(0.0, 0.01, 0.02 * (p.y * 8.0).sin()));
     let problem = Problem { right, left, joints, state, desired, cable_length: 0.5 };
-    let mut times = Vec::new();
-    let mut predict_s = 0.0;
-    for k in 0..plans + 2 {
-        let spec = CemSpec { seed: k as u64, ..CemSpec::default() };
-        let t = Instant::now();
-        let mut timed = Timed { inner: &mut predictor, seconds: 0.0 };
-        let p = plan(&mut timed, &rig, &problem, &spec, None);
-        let s = t.elapsed().as_secs_f64();
-        if k >= 2 {
-            times.push(s);
-            predict_s += timed.seconds;
+    // Median plan time and mean prediction time over `n` plans (after two warm-up plans).
+    let time_plans = |predictor: &mut dyn crate::plan::Predictor, n: usize| -> anyhow::Result<(f64, f64)> {
+        let mut times = Vec::new();
+        let mut predict_s = 0.0;
+        for k in 0..n + 2 {
+            let spec = CemSpec { seed: k as u64, ..CemSpec::default() };
+            let t = Instant::now();
+            let mut timed = Timed { inner: predictor, seconds: 0.0 };
+            let p = plan(&mut timed, &rig, &problem, &spec, None);
+            let s = t.elapsed().as_secs_f64();
+            if k >= 2 {
+                times.push(s);
+                predict_s += timed.seconds;
+            }
+            anyhow::ensure!(p.is_some(), "no executable plan");
         }
-        anyhow::ensure!(p.is_some(), "no executable plan");
-    }
-    times.sort_by(|a, b| a.total_cmp(b));
+        times.sort_by(|a, b| a.total_cmp(b));
+        Ok((times[times.len() / 2], predict_s / n as f64))
+    };
+    let (fast, fast_predict) = time_plans(&mut predictor, plans)?;
+    // The baseline in the same process: the same loop with the candle reference network.
+    let (reference, _) = time_plans(&mut CandlePredictor { model: &model }, (plans / 5).max(3))?;
     Ok(format!(
-        "plan: CEM 64 samples / 8 elites / 10 iterations with {what}: median {:.2} ms per plan over {plans} plans (of which model predictions {:.2} ms; target <= 3 ms; the paper: < 100 ms)\n",
-        1e3 * times[times.len() / 2],
-        1e3 * predict_s / plans as f64
+        "plan: CEM 64 samples / 8 elites / 10 iterations with {what}: median {:.2} ms per plan over {plans} plans (of which model predictions {:.2} ms; target <= 3 ms; the paper: < 100 ms); with the candle reference network {:.2} ms ({:.1}x)\n",
+        1e3 * fast,
+        1e3 * fast_predict,
+        1e3 * reference,
+        reference / fast
     ))
+}
+
+/// The candle reference network as a predictor (the plan benchmark's baseline).
+struct CandlePredictor<'a> {
+    model: &'a crate::model::Model,
+}
+
+impl crate::plan::Predictor for CandlePredictor<'_> {
+    fn predict(&mut self, samples: &[Sample]) -> Vec<crate::dataset::State> {
+        let d = self
+            .model
+            .features
+            .batch(samples, &candle_core::Device::Cpu)
+            .and_then(|b| self.model.forward(&b))
+            .and_then(|t| t.flatten_all()?.to_vec1::<f32>())
+            .expect("the candle reference forward pass");
+        crate::model::next_states(samples, &d, 1.0)
+    }
 }
 
 /// A predictor that times the one it wraps.

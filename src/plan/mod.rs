@@ -44,6 +44,9 @@ impl ModelPredictor {
 
 impl Predictor for ModelPredictor {
     fn predict(&mut self, samples: &[Sample]) -> Vec<State> {
+        // The forward pass splits the batch with the helper thread: wake it while the inputs
+        // are prepared (between CEM's iterations it has gone to sleep).
+        crate::model::fast::ops::nudge_helper();
         let k = self.scale.unwrap_or(1.0);
         let shared = samples.first().filter(|first| samples.iter().all(|s| same_start(s, first)));
         let table = |s: &[Sample]| if shared.is_some() { self.features.table_shared_start(s) } else { self.features.table(s) };

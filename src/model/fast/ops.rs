@@ -174,6 +174,12 @@ pub fn par2(a: impl FnOnce() + Send, b: impl FnOnce() + Send) {
     }
 }
 
+/// Wakes the helper thread if it sleeps, without giving it work: it spins again for a while,
+/// so a split that follows shortly (say after preparing the inputs) finds it awake.
+pub fn nudge_helper() {
+    helper().wake.notify_one();
+}
+
 /// What the helper runs: a column half of a few-row product, or a closure of [`par2`].
 #[derive(Clone, Copy)]
 enum Work {
@@ -319,8 +325,12 @@ impl Helper {
             }
             let job = {
                 let mut slot = self.slot.lock().unwrap_or_else(|e| e.into_inner());
-                while slot.0 == seen {
+                if slot.0 == seen {
                     slot = self.wake.wait(slot).unwrap_or_else(|e| e.into_inner());
+                }
+                if slot.0 == seen {
+                    // Woken without a job (a nudge, or spuriously): spin again.
+                    continue;
                 }
                 seen = slot.0;
                 slot.1.take()
