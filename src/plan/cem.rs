@@ -172,6 +172,19 @@ pub fn executable(rig: &Rig, p: &Problem, mv: &Move, max_distance: f64) -> Optio
     Some(pose)
 }
 
+/// [`executable`] for the candidates `which`, in order, the second half on the helper thread.
+fn executable_all(rig: &Rig, p: &Problem, candidates: &[Move], which: &[usize], max_distance: f64) -> Vec<Option<RigPose>> {
+    let check = |idx: &[usize]| -> Vec<Option<RigPose>> { idx.iter().map(|&i| executable(rig, p, &candidates[i], max_distance)).collect() };
+    if which.len() < 2 {
+        return check(which);
+    }
+    let (first, second) = which.split_at(which.len().div_ceil(2));
+    let (mut a, mut b) = (Vec::new(), Vec::new());
+    crate::model::fast::ops::with_column_split(|| crate::model::fast::ops::par2(|| a = check(first), || b = check(second)));
+    a.extend(b);
+    a
+}
+
 /// Runs CEM. `observe`, when given, sees every iteration (recordings) with the prediction of
 /// its refitted mean (one more model call per iteration, skipped without an observer).
 pub fn plan(predictor: &mut dyn Predictor, rig: &Rig, problem: &Problem, spec: &CemSpec, mut observe: Option<&mut dyn FnMut(&Iteration)>) -> Option<Plan> {
@@ -201,22 +214,25 @@ pub fn plan(predictor: &mut dyn Predictor, rig: &Rig, problem: &Problem, spec: &
         let costs: Vec<f64> = predictions.iter().map(|p| cost(p, &problem.desired)).collect();
         let mut order: Vec<usize> = (0..candidates.len()).collect();
         order.sort_by(|a, b| costs[*a].total_cmp(&costs[*b]));
-        // Elites: the cheapest executable candidates (feasibility is checked lazily, in cost
-        // order, so only the few that matter pay for IK).
+        // Elites: the cheapest executable candidates. Feasibility is checked lazily, in cost
+        // order, so only the few that matter pay for IK: as many as elites are still missing
+        // at a time, on both cores.
         let mut elites = Vec::with_capacity(spec.elites);
         let mut rejected = 0;
-        for &i in &order {
-            if elites.len() == spec.elites {
-                break;
-            }
-            match executable(rig, problem, &candidates[i], spec.max_distance) {
-                Some(q) => {
-                    if best.as_ref().is_none_or(|(c, _, _, _)| costs[i] < *c) {
-                        best = Some((costs[i], candidates[i], predictions[i], q));
+        let mut next = 0;
+        while elites.len() < spec.elites && next < order.len() {
+            let chunk = &order[next..(next + spec.elites - elites.len()).min(order.len())];
+            next += chunk.len();
+            for (&i, q) in chunk.iter().zip(executable_all(rig, problem, &candidates, chunk, spec.max_distance)) {
+                match q {
+                    Some(q) => {
+                        if best.as_ref().is_none_or(|(c, _, _, _)| costs[i] < *c) {
+                            best = Some((costs[i], candidates[i], predictions[i], q));
+                        }
+                        elites.push(i);
                     }
-                    elites.push(i);
+                    None => rejected += 1,
                 }
-                None => rejected += 1,
             }
         }
         rejected_total += rejected;

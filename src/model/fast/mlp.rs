@@ -88,14 +88,14 @@ impl FastMlp {
         Some(share)
     }
 
-    /// The forward pass of a batch whose samples all have the cable `share` was computed from
-    /// (the same function as [`FastNetwork::forward`], summed in another order).
-    pub fn forward_shared(&self, p: &FlatParams, x: &Inputs, share: &[f32]) -> Vec<f32> {
-        let b = x.batch;
+    /// The forward pass of rows `rows` of a batch whose samples all have the cable `share` was
+    /// computed from (the same function as [`FastNetwork::forward`], summed in another order).
+    pub fn forward_shared(&self, p: &FlatParams, x: &Inputs, rows: std::ops::Range<usize>, share: &[f32]) -> Vec<f32> {
+        let b = rows.len();
         let (wr, w) = (self.emb.rot.fan_out, self.emb.rot.fan_out + self.emb.trans.fan_out);
         let mut h = vec![0.0; b * w];
-        self.emb.rot.forward(p, &x.rot, x.rot_width, b, &mut h, w);
-        self.emb.trans.forward(p, &x.trans, 6, b, &mut h[wr..], w);
+        self.emb.rot.forward(p, &x.rot[rows.start * x.rot_width..], x.rot_width, b, &mut h, w);
+        self.emb.trans.forward(p, &x.trans[rows.start * 6..], 6, b, &mut h[wr..], w);
         tanh_inplace(&mut h);
         let l1 = &self.trunk.layers[0];
         let n = l1.fan_out;

@@ -361,18 +361,17 @@ impl FastModel {
     /// computed from: the same function, summed in another order (equal to rounding).
     pub fn forward_shared(&self, x: &Inputs, shared: &SharedPart, threads: usize) -> Vec<f32> {
         match (&self.net, shared) {
-            (FastNet::Mlp(m), SharedPart::Mlp(share)) if x.batch == 1 => ops::with_column_split(|| m.forward_shared(&self.params, x, share)),
+            (FastNet::Mlp(m), SharedPart::Mlp(share)) if x.batch == 1 => ops::with_column_split(|| m.forward_shared(&self.params, x, 0..1, share)),
             (FastNet::Mlp(m), SharedPart::Mlp(share)) if threads >= 2 => {
                 // Two halves, the second on the helper thread (it spins between CEM's calls,
                 // which rayon's pool does not).
                 let half = x.batch / 2;
-                let (top, bottom) = (x.slice(0, half), x.slice(half, x.batch));
                 let (mut a, mut b) = (Vec::new(), Vec::new());
-                ops::with_column_split(|| ops::par2(|| a = m.forward_shared(&self.params, &top, share), || b = m.forward_shared(&self.params, &bottom, share)));
+                ops::with_column_split(|| ops::par2(|| a = m.forward_shared(&self.params, x, 0..half, share), || b = m.forward_shared(&self.params, x, half..x.batch, share)));
                 a.extend(b);
                 a
             }
-            (FastNet::Mlp(m), SharedPart::Mlp(share)) => m.forward_shared(&self.params, x, share),
+            (FastNet::Mlp(m), SharedPart::Mlp(share)) => m.forward_shared(&self.params, x, 0..x.batch, share),
             (FastNet::Jacmlp(m), SharedPart::Jacmlp(jac)) => m.forward_shared(x, jac),
             _ => self.forward_parallel(x, threads),
         }
