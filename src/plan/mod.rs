@@ -25,9 +25,11 @@ pub use cem::{CemSpec, Move, Plan, Predictor, Problem, plan};
 /// (CEM's always do) reuse what the network computes from that state alone
 /// ([`FastModel::shared_part`]), computed once per state.
 pub struct ModelPredictor {
-    pub model: FastModel,
-    pub features: Features,
-    pub scale: Option<f64>,
+    model: FastModel,
+    features: Features,
+    scale: Option<f64>,
+    /// The shared part and the sample whose current state it was computed from (valid while
+    /// the model, features and scale stay as they are: they are private for that reason).
     shared: Option<(Sample, SharedPart)>,
 }
 

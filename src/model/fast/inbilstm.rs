@@ -301,12 +301,13 @@ impl FastInBiLstm {
             right_in.extend_from_slice(&r[rd..2 * rd]);
             right_in.extend_from_slice(&r[3 * rd..4 * rd]);
         }
-        let left = self.left_move.forward(p, &left_in, 2 * rd + 6, b);
-        let right = self.right_move.forward(p, &right_in, 2 * rd, b);
+        let stack = |s: &StackRef, x: &[f32], ldx: usize, rows: usize| if keep { s.forward(p, x, ldx, rows) } else { s.forward_last(p, x, ldx, rows) };
+        let left = stack(&self.left_move, &left_in, 2 * rd + 6, b);
+        let right = stack(&self.right_move, &right_in, 2 * rd, b);
         let ne = T - 1;
         let neg_edges: Vec<f32> = x.edges.iter().map(|v| -v).collect();
         let (mut e, mut r) = (StackCache::default(), StackCache::default());
-        par2(|| e = self.edge_encoder.forward(p, &x.edges, 3, b * ne), || r = self.edge_encoder.forward(p, &neg_edges, 3, b * ne));
+        par2(|| e = stack(&self.edge_encoder, &x.edges, 3, b * ne), || r = stack(&self.edge_encoder, &neg_edges, 3, b * ne));
         let (eo, ro) = (e.outs.last().cloned().unwrap_or_default(), r.outs.last().cloned().unwrap_or_default());
         let (lo, rgo) = (left.outs.last().cloned().unwrap_or_default(), right.outs.last().cloned().unwrap_or_default());
         let mut tokens = vec![0.0; b * T * l];
@@ -342,7 +343,7 @@ impl FastInBiLstm {
             lstm.push((cf, cb));
             hcur = next;
         }
-        let pts = self.point_encoder.forward(p, &x.cable, 3, b * T);
+        let pts = stack(&self.point_encoder, &x.cable, 3, b * T);
         let lw = hcur.len() / (b * T);
         let hw = lw + l;
         let po = pts.outs.last().cloned().unwrap_or_default();
@@ -351,7 +352,7 @@ impl FastInBiLstm {
             head_in[r * hw..r * hw + lw].copy_from_slice(&hcur[r * lw..(r + 1) * lw]);
             head_in[r * hw + lw..(r + 1) * hw].copy_from_slice(&po[r * l..(r + 1) * l]);
         }
-        let head = self.head.forward(p, &head_in, hw, b * T);
+        let head = stack(&self.head, &head_in, hw, b * T);
         let out = head.outs.last().cloned().unwrap_or_default();
         (out, InBiLstmCache { left_in, right_in, neg_edges, left, right, e, r, lstm_in, lstm, pts, head_in, head })
     }

@@ -190,6 +190,24 @@ impl StackRef {
         StackCache { outs }
     }
 
+    /// [`StackRef::forward`] keeping only the last output (inference): each layer's buffer is
+    /// freed as soon as the next is computed.
+    pub fn forward_last(&self, p: &FlatParams, x: &[f32], ldx: usize, rows: usize) -> StackCache {
+        let mut last: Option<Vec<f32>> = None;
+        for (i, l) in self.layers.iter().enumerate() {
+            let mut y = vec![0.0; rows * l.fan_out];
+            match &last {
+                None => l.forward(p, x, ldx, rows, &mut y, l.fan_out),
+                Some(prev) => l.forward(p, prev, l.fan_in, rows, &mut y, l.fan_out),
+            }
+            if !(self.linear_last && i + 1 == self.layers.len()) {
+                ops::tanh_inplace(&mut y);
+            }
+            last = Some(y);
+        }
+        StackCache { outs: last.into_iter().collect() }
+    }
+
     /// Backward from `dy` (gradient of the last output); returns `dx` if `want_dx`.
     #[allow(clippy::too_many_arguments)]
     pub fn backward(&self, p: &FlatParams, g: &mut FlatParams, cache: &StackCache, x: &[f32], ldx: usize, rows: usize, mut dy: Vec<f32>, want_dx: bool) -> Option<Vec<f32>> {
