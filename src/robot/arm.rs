@@ -309,9 +309,7 @@ impl ArmModel {
         let (joints, flange) = s.frames(q);
         let mut j = nalgebra::Matrix6::zeros();
         let pe = flange.translation.vector;
-        for (i, (_, axis)) in s.steps.iter().filter(|(_, a)| a.is_some()).enumerate() {
-            let (idx, a) = axis.expect("filtered");
-            debug_assert_eq!(idx, i);
+        for (idx, a) in s.steps.iter().filter_map(|(_, axis)| *axis) {
             let t = &joints[idx];
             let z = t.rotation * a.into_inner();
             let v = z.cross(&(pe - t.translation.vector));
