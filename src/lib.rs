@@ -23,3 +23,20 @@ pub mod sim;
 pub mod stats;
 pub mod train;
 pub mod tui;
+
+/// Keeps freed memory in the process instead of handing it back to the kernel after every
+/// large buffer (glibc's defaults: blocks over 128 KiB come from fresh zeroed pages). Training
+/// and batched inference allocate tens of MB of activations per step, so without this a
+/// large share of their time goes to page faults: +25 % Transformer training throughput here
+/// (interleaved runs, 390 against 310 samples/s). Linux with glibc only; a no-op elsewhere.
+pub fn tune_allocator() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: mallopt only sets allocator parameters; called before any threads start.
+    unsafe {
+        // glibc's largest mmap threshold (32 MiB on 64-bit), a 1 GiB trim threshold and
+        // 64 MiB of padding per heap extension.
+        libc::mallopt(libc::M_MMAP_THRESHOLD, 32 << 20);
+        libc::mallopt(libc::M_TRIM_THRESHOLD, 1 << 30);
+        libc::mallopt(libc::M_TOP_PAD, 64 << 20);
+    }
+}
