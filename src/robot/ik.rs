@@ -145,7 +145,7 @@ pub fn solve_flange(
     let branches = dh::ik_analytic(&dh::UR3, target, seed[5]);
     // Nearest branch first. `sqrt(joint_distance)` is a weighted Euclidean norm, so a branch
     // whose closed-form joints lie farther from the seed than the best polished solution by
-    // more than polishing moves joints (twice the largest correction seen) cannot win and is
+    // more than polishing moves joints (estimated as twice the largest correction seen so far) cannot win and is
     // not polished: with the UR3 URDF, which matches the DH table, one branch is polished.
     let mut order: Vec<(f64, Joints)> = branches.iter().map(|q| (closest_within_limits(arm, q, seed).map_or(f64::INFINITY, |ql| joint_distance(&ql, seed)), *q)).collect();
     order.sort_by(|a, b| a.0.total_cmp(&b.0));
