@@ -27,9 +27,13 @@ pub mod tui;
 /// Keeps freed memory in the process instead of handing it back to the kernel after every
 /// large buffer (glibc's defaults: blocks over 128 KiB come from fresh zeroed pages). Training
 /// and batched inference allocate tens of MB of activations per step, so without this a
-/// large share of their time goes to page faults: +25 % Transformer training throughput here
-/// (interleaved runs, 390 against 310 samples/s). Linux with glibc only; a no-op elsewhere.
+/// large share of their time goes to page faults. `DLO_MALLOC_DEFAULTS=1` keeps glibc's
+/// defaults, for comparing: `dlo bench train --model transformer` with and without it.
+/// Linux with glibc only; a no-op elsewhere.
 pub fn tune_allocator() {
+    if std::env::var_os("DLO_MALLOC_DEFAULTS").is_some_and(|v| v == "1") {
+        return;
+    }
     #[cfg(all(target_os = "linux", target_env = "gnu"))]
     // SAFETY: mallopt only sets allocator parameters; called before any threads start.
     unsafe {

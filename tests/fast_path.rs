@@ -116,14 +116,17 @@ fn inference_without_kept_activations_equals_the_training_forward() {
         let model = Model::new(ModelSpec::paper(kind), features.clone(), 5, &Device::Cpu).unwrap();
         let p = FlatParams::from_store(&model.params).unwrap();
         let net = FastNet::of(&model, &p).unwrap();
-        let x = Inputs::gather(&features.table(&samples), &(0..samples.len()).collect::<Vec<_>>());
-        let training = match &net {
-            FastNet::Mlp(m) => m.forward(&p, &x).0,
-            FastNet::Jacmlp(m) => m.forward(&p, &x).0,
-            FastNet::Transformer(m) => m.forward(&p, &x).0,
-            FastNet::Inbilstm(m) => m.forward(&p, &x).0,
-            FastNet::NoMotion => unreachable!("not a learned model"),
-        };
-        assert_eq!(net.forward(&p, &x), training, "{kind:?}");
+        // Batch 1 too: the Transformer infers one sample on its own path.
+        for batch in [samples.len(), 1] {
+            let x = Inputs::gather(&features.table(&samples), &(0..batch).collect::<Vec<_>>());
+            let training = match &net {
+                FastNet::Mlp(m) => m.forward(&p, &x).0,
+                FastNet::Jacmlp(m) => m.forward(&p, &x).0,
+                FastNet::Transformer(m) => m.forward(&p, &x).0,
+                FastNet::Inbilstm(m) => m.forward(&p, &x).0,
+                FastNet::NoMotion => unreachable!("not a learned model"),
+            };
+            assert_eq!(net.forward(&p, &x), training, "{kind:?} at batch {batch}");
+        }
     }
 }

@@ -308,8 +308,7 @@ impl FastInBiLstm {
         let neg_edges: Vec<f32> = x.edges.iter().map(|v| -v).collect();
         let (mut e, mut r) = (StackCache::default(), StackCache::default());
         par2(|| e = stack(&self.edge_encoder, &x.edges, 3, b * ne), || r = stack(&self.edge_encoder, &neg_edges, 3, b * ne));
-        let (eo, ro) = (e.outs.last().cloned().unwrap_or_default(), r.outs.last().cloned().unwrap_or_default());
-        let (lo, rgo) = (left.outs.last().cloned().unwrap_or_default(), right.outs.last().cloned().unwrap_or_default());
+        let (eo, ro, lo, rgo) = (e.last(), r.last(), left.last(), right.last());
         let mut tokens = vec![0.0; b * T * l];
         for s in 0..b {
             for k in 0..T {
@@ -346,7 +345,7 @@ impl FastInBiLstm {
         let pts = stack(&self.point_encoder, &x.cable, 3, b * T);
         let lw = hcur.len() / (b * T);
         let hw = lw + l;
-        let po = pts.outs.last().cloned().unwrap_or_default();
+        let po = pts.last();
         let mut head_in = vec![0.0; b * T * hw];
         for r in 0..b * T {
             head_in[r * hw..r * hw + lw].copy_from_slice(&hcur[r * lw..(r + 1) * lw]);

@@ -70,9 +70,6 @@ impl FastMlp {
         Ok(FastMlp { emb: Embeddings::new(idx, p, "mlp")?, trunk: StackRef::new(idx, p, "mlp.trunk", layers, false)?, head: DenseRef::new(idx, p, "mlp.head")? })
     }
 
-}
-
-impl FastMlp {
     /// What a batch whose samples share one cable needs only once: the first trunk layer's
     /// pre-activation share from the cable embedding of row 0, plus the layer's bias. `None`
     /// without trunk layers.
@@ -162,9 +159,6 @@ impl FastJacMlp {
         })
     }
 
-}
-
-impl FastJacMlp {
     /// The Jacobian `[192, m]` of row 0: it depends only on the current state, so a batch
     /// whose samples share it needs it once.
     pub fn shared_part(&self, p: &FlatParams, x: &Inputs) -> Vec<f32> {

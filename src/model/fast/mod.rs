@@ -164,6 +164,13 @@ pub struct StackCache {
     pub outs: Vec<Vec<f32>>,
 }
 
+impl StackCache {
+    /// The last layer's output (empty for a stack without layers).
+    pub fn last(&self) -> &[f32] {
+        self.outs.last().map(|v| &v[..]).unwrap_or(&[])
+    }
+}
+
 impl StackRef {
     pub fn new(idx: &HashMap<String, usize>, p: &FlatParams, name: &str, n: usize, linear_last: bool) -> Result<StackRef, String> {
         let layers = (0..n).map(|i| DenseRef::new(idx, p, &format!("{name}.{i}"))).collect::<Result<_, _>>()?;
@@ -351,11 +358,8 @@ impl FastModel {
     /// matrix-vector products split by columns with a helper thread; the same numbers).
     pub fn forward_parallel(&self, x: &Inputs, threads: usize) -> Vec<f32> {
         if x.batch == 1 && threads > 1 {
-            // One sample: the Transformer's tokens in two halves; the others split their large
-            // matrix-vector products by columns instead.
-            if let FastNet::Transformer(t) = &self.net {
-                return ops::with_column_split(|| t.forward_one(&self.params, x));
-            }
+            // One sample: its work split with the helper thread (large matrix-vector products
+            // by columns, many-row ones by rows, the Transformer's tokens in two halves).
             return ops::with_column_split(|| self.forward(x));
         }
         // Rayon's pool: its threads outlive the call (spawning threads per call costs tens of

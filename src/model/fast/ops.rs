@@ -108,16 +108,8 @@ fn small_rows(m: usize, n: usize, k: usize, a: &[f32], lda: usize, b: &[f32], ld
     if m == 1 && n * k >= SPLIT_MIN_MACS && n >= 128 && SPLIT.with(|s| s.get()) {
         let half = (n / 2).div_ceil(64) * 64;
         let (left, right) = c[..n].split_at_mut(half);
-        let job = Job { n: n - half, k, a: a.as_ptr(), b: b[half..].as_ptr(), ldb, c: right.as_mut_ptr(), acc, b_len: b.len() - half };
-        if let Some(ticket) = helper().post(Work::Rows(job)) {
-            // As in `par2`: the helper's half must be done before this frame unwinds.
-            let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| small_rows_local(1, half, k, a, lda, b, ldb, left, ldc, acc)));
-            helper().wait(ticket);
-            if let Err(e) = r {
-                std::panic::resume_unwind(e);
-            }
-            return;
-        }
+        par2(|| small_rows_local(1, half, k, a, lda, b, ldb, left, ldc, acc), || small_rows_local(1, n - half, k, a, lda, &b[half..], ldb, right, ldc, acc));
+        return;
     }
     small_rows_local(m, n, k, a, lda, b, ldb, c, ldc, acc);
 }
@@ -157,7 +149,7 @@ pub fn par2(a: impl FnOnce() + Send, b: impl FnOnce() + Send) {
     // SAFETY: the closure outlives the job: `wait` returns only once the helper has run it
     // (or it was taken back and run here), and `call` lives until the end of this function.
     let ptr: *mut (dyn FnMut() + Send + 'static) = unsafe { std::mem::transmute(dynb as *mut (dyn FnMut() + Send)) };
-    match helper().post(Work::Call(ptr)) {
+    match helper().post(Work(ptr)) {
         Some(ticket) => {
             // The helper may be running `b` on this frame's data: wait for it even if `a`
             // panics, then go on unwinding.
@@ -180,63 +172,22 @@ pub fn nudge_helper() {
     helper().wake.notify_one();
 }
 
-/// What the helper runs: a column half of a few-row product, or a closure of [`par2`].
+/// What the helper runs: a closure of [`par2`].
 #[derive(Clone, Copy)]
-enum Work {
-    Rows(Job),
-    Call(*mut (dyn FnMut() + Send + 'static)),
-}
+struct Work(*mut (dyn FnMut() + Send + 'static));
 
-// SAFETY: as for `Job`: the poster keeps what the pointers refer to alive and untouched until
-// `wait` returns; the closure is `Send`.
+// SAFETY: the poster keeps the closure alive and untouched until `wait` returns; the closure
+// is `Send`.
 unsafe impl Send for Work {}
 
 impl Work {
     /// # Safety
-    /// What the pointers came from must still be borrowed by the poster.
+    /// The closure must still be borrowed by the poster.
     unsafe fn run(&self) {
-        // SAFETY: the caller guarantees the pointers are live.
-        unsafe {
-            match self {
-                Work::Rows(j) => j.run(),
-                Work::Call(f) => (**f)(),
-            }
-        }
+        // SAFETY: the caller guarantees the closure is live.
+        unsafe { (*self.0)() }
     }
 }
-
-/// One few-row product handed to the helper: raw parts of slices the poster keeps borrowed
-/// until [`Helper::wait`] returns.
-#[derive(Clone, Copy)]
-struct Job {
-    /// Columns of the product `c (1 x n) = [c +] a (1 x k) b (k x n)`.
-    n: usize,
-    k: usize,
-    a: *const f32,
-    b: *const f32,
-    ldb: usize,
-    c: *mut f32,
-    acc: bool,
-    b_len: usize,
-}
-
-impl Job {
-    /// # Safety
-    /// The slices the pointers came from must still be borrowed by the poster.
-    unsafe fn run(&self) {
-        // SAFETY: the caller guarantees the parts still describe live slices.
-        unsafe {
-            let a = std::slice::from_raw_parts(self.a, self.k);
-            let b = std::slice::from_raw_parts(self.b, self.b_len);
-            let c = std::slice::from_raw_parts_mut(self.c, self.n);
-            small_rows_local(1, self.n, self.k, a, self.k, b, self.ldb, c, self.n, self.acc);
-        }
-    }
-}
-
-// SAFETY: a job's pointers are only used between `post` and the poster's `wait`, while the
-// poster holds the borrows they came from (`c` is the poster's exclusive right half).
-unsafe impl Send for Job {}
 
 struct Helper {
     /// The job and its ticket (the ticket counts posts).
@@ -336,8 +287,8 @@ impl Helper {
                 slot.1.take()
             };
             if let Some(j) = job {
-                // SAFETY: the poster keeps the slices these parts came from borrowed (and
-                // `c`'s exclusively) until it sees `done` reach this ticket.
+                // SAFETY: the poster keeps the closure and what it borrows alive until it
+                // sees `done` reach this ticket.
                 let run = std::panic::AssertUnwindSafe(|| unsafe { j.run() });
                 if std::panic::catch_unwind(run).is_err() {
                     self.failed.store(true, Ordering::Release);

@@ -103,6 +103,18 @@ pub fn exp_f32(x: f32) -> f32 {
     y * f32::from_bits(biased << 23)
 }
 
+/// One attention head for `m` queries: `pm = softmax(q k^T / sqrt(dk))` (`m x T`) and
+/// `o = pm v` (`m x dk`, row stride `ldo`); `q`, `k`, `v` start at the head's columns, with
+/// row stride `ld`.
+#[allow(clippy::too_many_arguments)]
+fn attend(m: usize, dk: usize, q: &[f32], k: &[f32], v: &[f32], ld: usize, pm: &mut [f32], o: &mut [f32], ldo: usize) {
+    let inv_sqrt_dk = 1.0 / (dk as f32).sqrt();
+    matmul(m, T, dk, q, ld, false, k, ld, true, pm, T, false);
+    pm.iter_mut().for_each(|v| *v *= inv_sqrt_dk);
+    softmax_rows(pm, T);
+    matmul(m, dk, T, pm, T, false, v, ld, false, o, ldo, false);
+}
+
 /// Row-wise softmax of `rows x n`, in place.
 fn softmax_rows(s: &mut [f32], n: usize) {
     #[cfg(target_arch = "x86_64")]
@@ -286,20 +298,12 @@ impl FastTransformer {
         let (d, h, dk) = (self.d, self.heads, self.dk);
         let inner = h * dk;
         let m = r1 - r0;
-        let inv_sqrt_dk = 1.0 / (dk as f32).sqrt();
         let eps = LAYER_NORM_EPS as f32;
         let mut o = vec![0.0; m * inner];
         let mut pm = vec![0.0; m * T];
-        let mut oh = vec![0.0; m * dk];
         for hh in 0..h {
             let off = hh * dk;
-            matmul(m, T, dk, &q[r0 * inner + off..], inner, false, &k[off..], inner, true, &mut pm, T, false);
-            pm.iter_mut().for_each(|v| *v *= inv_sqrt_dk);
-            softmax_rows(&mut pm, T);
-            matmul(m, dk, T, &pm, T, false, &v[off..], inner, false, &mut oh, dk, false);
-            for t in 0..m {
-                o[t * inner + off..t * inner + off + dk].copy_from_slice(&oh[t * dk..(t + 1) * dk]);
-            }
+            attend(m, dk, &q[r0 * inner + off..], &k[off..], &v[off..], inner, &mut pm, &mut o[off..], inner);
         }
         let xr = &xs[r0 * d..r1 * d];
         let mut r = vec![0.0; m * d];
@@ -326,13 +330,18 @@ impl FastTransformer {
 impl FastNetwork for FastTransformer {
     type Cache = TransformerCache;
 
+    /// One sample: [`FastTransformer::forward_one`] (its two halves run on two threads when
+    /// splitting is on); a batch: the training forward.
+    fn infer(&self, p: &FlatParams, x: &Inputs) -> Vec<f32> {
+        if x.batch == 1 { self.forward_one(p, x) } else { self.forward(p, x).0 }
+    }
+
     fn forward(&self, p: &FlatParams, x: &Inputs) -> (Vec<f32>, TransformerCache) {
         let b = x.batch;
         let (d, h, dk) = (self.d, self.heads, self.dk);
         let inner = h * dk;
         let rows = b * T;
         let (ctx_in, c1, ctx, mut xs) = self.embed(p, x);
-        let inv_sqrt_dk = 1.0 / (dk as f32).sqrt();
         let eps = LAYER_NORM_EPS as f32;
         let mut caches = Vec::with_capacity(self.layers.len());
         for l in &self.layers {
@@ -345,32 +354,11 @@ impl FastNetwork for FastTransformer {
             l.v.forward(p, &xs, d, rows, &mut c.v, inner);
             c.p = vec![0.0; b * h * T * T];
             c.o = vec![0.0; rows * inner];
-            // Per sample, the heads write head-major outputs (`[h, T, dk]`, scattered into
-            // `o` after), so the two halves of the heads are disjoint and can run on two
-            // threads at batch 1.
-            let mut oh = vec![0.0; h * T * dk];
-            let half = h / 2;
             for s in 0..b {
-                let base = s * T * inner;
-                let (q, k, v) = (&c.q[base..base + T * inner], &c.k[base..base + T * inner], &c.v[base..base + T * inner]);
-                let heads = |h0: usize, pm: &mut [f32], o: &mut [f32]| {
-                    for (i, (pm, o)) in pm.chunks_mut(T * T).zip(o.chunks_mut(T * dk)).enumerate() {
-                        let off = (h0 + i) * dk;
-                        // S = Q K^T / sqrt(dk)
-                        matmul(T, T, dk, &q[off..], inner, false, &k[off..], inner, true, pm, T, false);
-                        pm.iter_mut().for_each(|v| *v *= inv_sqrt_dk);
-                        softmax_rows(pm, T);
-                        matmul(T, dk, T, pm, T, false, &v[off..], inner, false, o, dk, false);
-                    }
-                };
-                let (p_a, p_b) = c.p[s * h * T * T..(s + 1) * h * T * T].split_at_mut(half * T * T);
-                let (o_a, o_b) = oh.split_at_mut(half * T * dk);
-                par2(|| heads(0, p_a, o_a), || heads(half, p_b, o_b));
                 for hh in 0..h {
-                    for t in 0..T {
-                        let dst = base + t * inner + hh * dk;
-                        c.o[dst..dst + dk].copy_from_slice(&oh[(hh * T + t) * dk..(hh * T + t + 1) * dk]);
-                    }
+                    let off = s * T * inner + hh * dk;
+                    let pm = &mut c.p[(s * h + hh) * T * T..(s * h + hh + 1) * T * T];
+                    attend(T, dk, &c.q[off..], &c.k[off..], &c.v[off..], inner, pm, &mut c.o[off..], inner);
                 }
             }
             let mut r1 = vec![0.0; rows * d];
