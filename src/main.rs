@@ -318,7 +318,7 @@ struct TrainCli {
     /// Train on this fraction of the training split (a seeded subset).
     #[arg(long, default_value_t = 1.0)]
     train_fraction: f64,
-    /// Stop after this many seconds (the current epoch finishes).
+    /// Stop after this many seconds (the batch under way finishes; the epoch is cut there and validated).
     #[arg(long)]
     time_limit: Option<f64>,
     /// Start from a pretrained checkpoint (same model and representation).

@@ -22,6 +22,10 @@ pub struct EpochReport {
     pub val_loss: f64,
     /// Median relative L3 error on the validation split (fraction, not %).
     pub val_median_rel: f64,
+    /// Training samples this epoch went through (the whole set unless the time limit cut
+    /// it; 0 in states written before this was recorded).
+    #[serde(default)]
+    pub samples: usize,
     pub samples_per_s: f64,
     /// Estimated seconds left.
     pub eta_s: f64,

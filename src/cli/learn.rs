@@ -97,7 +97,7 @@ pub fn train_cmd(g: &Globals, a: &TrainArgs) -> Result<()> {
         "{}: {} epochs ({}), best epoch {} with val loss {:.5} and val median relative error {:.2} % (mean {:.2} %), {:.0} samples/s",
         o.dir.display(),
         o.epochs,
-        o.stopped,
+        o.stopped_detail(),
         o.best_epoch,
         o.best.loss,
         100.0 * o.best.median_rel,

@@ -252,7 +252,7 @@ fn run_cell(spec: &ExperimentSpec, cell: &Cell, data: &BTreeMap<String, PathBuf>
             result.train = Some(TrainInfo {
                 epochs: o.epochs,
                 best_epoch: o.best_epoch,
-                stopped: o.stopped.into(),
+                stopped: o.stopped_detail(),
                 val_median_rel: o.best.median_rel,
                 train_samples,
                 seconds: t0.elapsed().as_secs_f64(),

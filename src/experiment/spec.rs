@@ -38,7 +38,7 @@ pub struct Budget {
     pub epochs: usize,
     #[serde(default = "patience")]
     pub patience: usize,
-    /// Seconds of training per cell (the current epoch finishes).
+    /// Seconds of training per cell (the batch under way finishes; the epoch is cut there).
     #[serde(default)]
     pub time_limit_s: Option<f64>,
     #[serde(default = "batch")]

@@ -67,7 +67,8 @@ pub struct TrainSpec {
     /// Use this fraction of the training split (a subset drawn by `subset_seed`).
     pub train_fraction: f64,
     pub subset_seed: u64,
-    /// Stop after this many seconds of training (the current epoch finishes).
+    /// Stop after this many seconds of training: the batch under way finishes, the epoch is
+    /// cut there and validated (at least one batch is trained).
     pub time_limit_s: Option<f64>,
     /// Start from this checkpoint's weights (and its whitening) instead of at random.
     pub init_from: Option<PathBuf>,
@@ -137,6 +138,23 @@ pub struct TrainOutcome {
     pub history: Vec<EpochReport>,
     pub stopped: &'static str,
     pub samples_per_s: f64,
+    /// Training samples the last epoch went through (fewer than the set when the time limit
+    /// cut it).
+    pub last_epoch_samples: usize,
+    /// Training samples per epoch.
+    pub epoch_samples: usize,
+}
+
+impl TrainOutcome {
+    /// Why training stopped, with the share of the last epoch when the time limit cut it.
+    pub fn stopped_detail(&self) -> String {
+        if self.last_epoch_samples < self.epoch_samples {
+            let pct = 100.0 * self.last_epoch_samples as f64 / self.epoch_samples.max(1) as f64;
+            format!("{} (epoch {} cut at {pct:.0} %)", self.stopped, self.epochs)
+        } else {
+            self.stopped.to_string()
+        }
+    }
 }
 
 const RESUME: &str = "resume";
@@ -246,17 +264,18 @@ pub fn train(spec: &TrainSpec, out: &Path, reporter: &Reporter) -> Result<TrainO
     let t_offset = state.trained_s;
     let mut stopped = "epochs";
     let mut samples_seen = 0usize;
+    let over_time = |limit: f64| t_offset + started.elapsed().as_secs_f64() >= limit;
+    // A resumed run knows how far its last epoch went only from its history.
+    let mut last_epoch_samples = state.history.last().map_or(n, |r| if r.samples > 0 { r.samples } else { n });
     reporter.stage(format!("training {} on {}", spec.model.kind().label(), ds.name()), spec.epochs as u64);
     while state.epoch < spec.epochs {
         if reporter.is_cancelled() {
             stopped = "cancelled";
             break;
         }
-        if let Some(limit) = spec.time_limit_s {
-            if t_offset + started.elapsed().as_secs_f64() >= limit {
-                stopped = "time limit";
-                break;
-            }
+        if spec.time_limit_s.is_some_and(over_time) && state.best.is_some() {
+            stopped = "time limit";
+            break;
         }
         if state.since_best >= spec.patience && state.best.is_some() {
             stopped = "early stopping";
@@ -267,21 +286,28 @@ pub fn train(spec: &TrainSpec, out: &Path, reporter: &Reporter) -> Result<TrainO
         let mut idx: Vec<usize> = (0..n).collect();
         Rng::stream(spec.seed, epoch as u64).shuffle(&mut idx);
         let mut loss_sum = 0.0;
+        let mut trained = 0usize;
         for chunk in idx.chunks(spec.batch_size) {
             if reporter.is_cancelled() {
+                break;
+            }
+            if trained > 0 && spec.time_limit_s.is_some_and(over_time) {
+                stopped = "time limit";
                 break;
             }
             let x = Inputs::gather(&table, chunk);
             let (loss, parts) = fast.loss_and_grad(&x, spec.threads, &mut grads);
             opt.step_sum(&mut fast.params, &mut grads[..parts]);
             loss_sum += loss as f64 * chunk.len() as f64;
+            trained += chunk.len();
         }
         if reporter.is_cancelled() {
             stopped = "cancelled";
             break;
         }
         let train_s = t_epoch.elapsed().as_secs_f64();
-        samples_seen += n;
+        samples_seen += trained;
+        last_epoch_samples = trained;
         let val = validate(&fast, &model.features, &ds.val, 512)?;
         fast.params.write_to(&model.params)?;
         state.epoch = epoch;
@@ -314,10 +340,11 @@ pub fn train(spec: &TrainSpec, out: &Path, reporter: &Reporter) -> Result<TrainO
             epoch,
             epochs: spec.epochs,
             step: opt.steps(),
-            train_loss: loss_sum / n as f64,
+            train_loss: loss_sum / trained.max(1) as f64,
             val_loss: val.loss,
             val_median_rel: val.median_rel,
-            samples_per_s: n as f64 / train_s,
+            samples: trained,
+            samples_per_s: trained as f64 / train_s,
             eta_s: per_epoch * (spec.epochs - epoch) as f64,
         };
         state.history.push(report.clone());
@@ -330,6 +357,9 @@ pub fn train(spec: &TrainSpec, out: &Path, reporter: &Reporter) -> Result<TrainO
             .map_err(|source| TrainError::Io { path: sp.clone(), source })?;
         reporter.emit(Event::Epoch(report));
         reporter.progress(epoch as u64, spec.epochs as u64);
+        if stopped == "time limit" {
+            break;
+        }
     }
     if state.since_best >= spec.patience && stopped == "epochs" && state.epoch < spec.epochs {
         stopped = "early stopping";
@@ -353,6 +383,8 @@ pub fn train(spec: &TrainSpec, out: &Path, reporter: &Reporter) -> Result<TrainO
         history: state.history,
         stopped,
         samples_per_s: if secs > 0.0 { samples_seen as f64 / secs } else { 0.0 },
+        last_epoch_samples,
+        epoch_samples: n,
     })
 }
 

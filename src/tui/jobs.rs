@@ -183,7 +183,7 @@ pub fn run_job(spec: &JobSpec, runs: &Path, reporter: &Reporter) -> Result<Strin
                 crate::record::scene::log_epoch(&rec.rec, r).map_err(|e| e.to_string())?;
             }
             rec.finish().map_err(|e| e.to_string())?;
-            Ok(format!("trained {}: {} epochs ({}), val median relative error {:.2} %", out.display(), o.epochs, o.stopped, 100.0 * o.best.median_rel))
+            Ok(format!("trained {}: {} epochs ({}), val median relative error {:.2} %", out.display(), o.epochs, o.stopped_detail(), 100.0 * o.best.median_rel))
         }
         JobSpec::Eval { checkpoint, dataset } => {
             reporter.stage("evaluating", 1);
