@@ -352,4 +352,8 @@ impl crate::plan::Predictor for Timed<'_> {
         self.seconds += t.elapsed().as_secs_f64();
         r
     }
+
+    fn uses_helper_only(&self) -> bool {
+        self.inner.uses_helper_only()
+    }
 }

@@ -125,6 +125,35 @@ fn ik_answers_the_branch_nearest_the_seed() {
 }
 
 #[test]
+fn only_an_arm_that_is_the_dh_table_skips_the_numerical_ik_search() {
+    use dlo::robot::ik::solve_flange;
+    let arm = arm();
+    assert!(arm.matches_dh(), "the UR3 URDF is the DH table (deviation {:e})", arm.deviation_from_dh());
+    // The same arm with a forearm 1 mm longer: the closed form is now only a start.
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("robots/ur3.urdf");
+    let text = std::fs::read_to_string(&path).unwrap();
+    let longer = text.replacen(r#"<origin xyz="-0.21325 0 0.11235""#, r#"<origin xyz="-0.21425 0 0.11235""#, 1);
+    assert_ne!(longer, text, "the wrist_1 joint origin is where this test expects it");
+    let other = ArmModel::from_urdf(&urdf_rs::read_from_string(&longer).unwrap(), &path).unwrap();
+    assert!(!other.matches_dh());
+    assert!(other.deviation_from_dh() > 5e-4, "{:e}", other.deviation_from_dh());
+    let mut rng = Rng::new(3);
+    for _ in 0..50 {
+        let q = random_joints(&mut rng);
+        let target = other.fk_flange(&q);
+        let seed: [f64; 6] = std::array::from_fn(|i| q[i] + 0.05);
+        let sol = solve_flange(&other, &target, &seed, &dlo::robot::IkOptions::default(), "test").expect("reachable by construction");
+        let reached = other.fk_flange(&sol);
+        assert!((reached.translation.vector - target.translation.vector).norm() < 1e-8);
+    }
+    // Out of reach for both: an error either way (the exact arm without searching).
+    let far = Isometry3::from_parts(Translation3::new(1.5, 0.0, 0.2), UnitQuaternion::identity());
+    for a in [&arm, &other] {
+        assert!(solve_flange(a, &far, &[0.0; 6], &dlo::robot::IkOptions::default(), "test").is_err());
+    }
+}
+
+#[test]
 fn unreachable_poses_are_reported_not_guessed() {
     let rig = Rig::builtin();
     let far = Isometry3::from_parts(Translation3::new(1.5, 0.0, 0.2), UnitQuaternion::identity());
@@ -180,3 +209,4 @@ fn cli_fk_and_ik_agree() {
     assert_eq!(out.status.code(), Some(1));
     assert!(String::from_utf8_lossy(&out.stderr).contains("no inverse kinematics solution"));
 }
+

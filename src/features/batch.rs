@@ -83,16 +83,24 @@ fn raw(rep: &Representation, samples: &[Sample], with_state: bool) -> Raw {
         rep.translations(s, &mut r.trans);
         if with_state {
             rep.cable_of(&s.state_0, &mut r.cable);
-            for w in s.state_0.windows(2) {
-                r.edges.extend_from_slice((w[1] - w[0]).as_slice());
-            }
+            push_differences(&mut r.edges, &s.state_0[1..], &s.state_0[..N_POINTS - 1]);
         }
         rep.move_vector(s, &mut r.move_vec);
-        for (a, b) in s.state_1.iter().zip(&s.state_0) {
-            r.target.extend_from_slice((a - b).as_slice());
-        }
+        push_differences(&mut r.target, &s.state_1, &s.state_0);
     }
     r
+}
+
+/// Appends `a[i] - b[i]` for every point, x y z (a sized write: pushing each point through a
+/// temporary had made this most of the cost of building a planning batch).
+fn push_differences(out: &mut Vec<f64>, a: &[nalgebra::Vector3<f64>], b: &[nalgebra::Vector3<f64>]) {
+    let start = out.len();
+    out.resize(start + 3 * a.len(), 0.0);
+    for ((o, p), q) in out[start..].chunks_exact_mut(3).zip(a).zip(b) {
+        o[0] = p.x - q.x;
+        o[1] = p.y - q.y;
+        o[2] = p.z - q.z;
+    }
 }
 
 /// A split as whitened `f32` columns, ready to be cut into batches.

@@ -83,6 +83,13 @@ impl Move {
 pub trait Predictor {
     /// For each sample (`state_1` is ignored), the predicted state after its move.
     fn predict(&mut self, samples: &[Sample]) -> Vec<State>;
+
+    /// Whether `predict` runs on this thread and the matmul helper alone. A plan then keeps
+    /// the helper awake from one call (or feasibility check) to the next; a predictor with
+    /// threads of its own (rayon, candle) leaves it free to sleep and give them the core.
+    fn uses_helper_only(&self) -> bool {
+        false
+    }
 }
 
 /// A planning problem: where the grippers and the cable are, and the desired cable.
@@ -189,6 +196,9 @@ fn executable_all(rig: &Rig, p: &Problem, candidates: &[Move], which: &[usize], 
 /// its refitted mean (one more model call per iteration, skipped without an observer).
 pub fn plan(predictor: &mut dyn Predictor, rig: &Rig, problem: &Problem, spec: &CemSpec, mut observe: Option<&mut dyn FnMut(&Iteration)>) -> Option<Plan> {
     let t0 = std::time::Instant::now();
+    // The feasibility checks, and the model calls of a predictor that says so, split their
+    // work with the helper thread: then keep it awake between them.
+    let _awake = predictor.uses_helper_only().then(crate::model::fast::ops::HelperAwake::hold);
     let mut rng = Rng::new(spec.seed);
     let mut mean = [0.0f64; 9];
     let mut std = [spec.init_translation, spec.init_translation, spec.init_translation, spec.init_rotation, spec.init_rotation, spec.init_rotation, spec.init_rotation, spec.init_rotation, spec.init_rotation];

@@ -12,7 +12,7 @@ use serde::{Deserialize, Serialize};
 use crate::dataset::{Dataset, Sample, Split, State};
 use crate::features::{Features, scale_sample};
 use crate::geometry::l3;
-use crate::model::fast::{FastModel, Inputs, SharedPart};
+use crate::model::fast::{FastModel, FastNet, Inputs, SharedPart};
 use crate::robot::rig::RigPose;
 use crate::robot::{ArmSide, Rig};
 use crate::sim::Cable;
@@ -70,6 +70,12 @@ impl Predictor for ModelPredictor {
             _ => self.model.forward_parallel(&x, 2),
         };
         crate::model::next_states(samples, &d, k)
+    }
+
+    /// The MLP's shared-start forward splits its batch with the helper thread, and the
+    /// JacMLP's runs on this thread; the others use rayon's pool for a batch.
+    fn uses_helper_only(&self) -> bool {
+        matches!(self.model.net, FastNet::Mlp(_) | FastNet::Jacmlp(_))
     }
 }
 

@@ -107,7 +107,13 @@ pub struct ArmModel {
     limits: [(f64, f64); 6],
     visuals: Vec<LinkVisual>,
     links: Vec<String>,
+    /// The URDF's flange pose equals the UR3 DH table's (see [`ArmModel::matches_dh`]).
+    dh_exact: bool,
 }
+
+/// Agreement with the DH table below which [`ArmModel::matches_dh`] holds (the UR3 URDF
+/// agrees to about 1e-15).
+pub const DH_EXACT: f64 = 1e-12;
 
 impl std::fmt::Debug for ArmModel {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
@@ -125,6 +131,7 @@ impl Clone for ArmModel {
             limits: self.limits,
             visuals: self.visuals.clone(),
             links: self.links.clone(),
+            dh_exact: self.dh_exact,
         }
     }
 }
@@ -199,7 +206,32 @@ impl ArmModel {
         }
         let links = robot.links.iter().map(|l| l.name.clone()).collect();
         let serial = SerialChain::from_urdf(robot);
-        Ok(ArmModel { robot: robot.clone(), chain: Mutex::new(chain), serial, limits, visuals, links })
+        let mut arm = ArmModel { robot: robot.clone(), chain: Mutex::new(chain), serial, limits, visuals, links, dh_exact: false };
+        arm.dh_exact = arm.deviation_from_dh() < DH_EXACT;
+        Ok(arm)
+    }
+
+    /// Whether this arm's forward kinematics equal the UR3 DH table's (to [`DH_EXACT`], over a
+    /// fixed spread of joint configurations): then the closed-form IK is exact for it, and a
+    /// pose it finds no branch for is out of reach, with no need for a numerical search.
+    pub fn matches_dh(&self) -> bool {
+        self.dh_exact
+    }
+
+    /// Largest flange difference (position [m] or rotation-matrix entry) between the URDF and
+    /// the DH table over 64 joint configurations spread over `[-pi, pi)^6`.
+    pub fn deviation_from_dh(&self) -> f64 {
+        (0..64)
+            .map(|r| {
+                let q: Joints = std::array::from_fn(|i| {
+                    let u = ((r as f64 + 0.5) * (0.618_033_988_75 + 0.137 * i as f64)).fract();
+                    -std::f64::consts::PI + 2.0 * std::f64::consts::PI * u
+                });
+                let urdf = self.fk_flange(&q).to_homogeneous();
+                let dh = super::dh::fk_matrix(&super::dh::UR3, &q);
+                (urdf - dh).abs().max()
+            })
+            .fold(0.0, f64::max)
     }
 
     /// Joint limits `(lower, upper)` [rad].

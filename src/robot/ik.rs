@@ -158,7 +158,10 @@ pub fn solve_flange(
         moved = moved.max(joint_distance(&q, q0).sqrt());
         consider(q, &e, &mut best);
     }
-    if best.is_none() {
+    // An arm that is exactly the DH table is out of reach where the closed form finds no
+    // branch; a search would only spend time (most rejected CEM candidates end here).
+    let out_of_reach = branches.is_empty() && arm.matches_dh();
+    if best.is_none() && !out_of_reach {
         // Numerical fallback: from the seed and from deterministic restarts spread over the
         // joint ranges (a fixed low-discrepancy pattern keeps results reproducible).
         for r in 0..=opts.restarts {

@@ -172,6 +172,28 @@ pub fn nudge_helper() {
     helper().wake.notify_one();
 }
 
+/// Keeps the helper thread spinning (not asleep) while it lives, for work that posts to it
+/// at short but irregular intervals, such as a CEM plan: the gaps between its model calls
+/// and feasibility checks are longer than the helper's idle spin, and waking a sleeping
+/// thread can take longer than the split work itself. Guards nest.
+pub struct HelperAwake(());
+
+static HELD: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+
+impl HelperAwake {
+    pub fn hold() -> HelperAwake {
+        HELD.fetch_add(1, Ordering::AcqRel);
+        nudge_helper();
+        HelperAwake(())
+    }
+}
+
+impl Drop for HelperAwake {
+    fn drop(&mut self) {
+        HELD.fetch_sub(1, Ordering::AcqRel);
+    }
+}
+
 /// What the helper runs: a closure of [`par2`].
 #[derive(Clone, Copy)]
 struct Work(*mut (dyn FnMut() + Send + 'static));
@@ -271,7 +293,11 @@ impl Helper {
                 std::hint::spin_loop();
                 spins = spins.wrapping_add(1);
                 if spins % 64 == 0 && start.elapsed() > Self::IDLE_SPIN {
-                    break;
+                    if HELD.load(Ordering::Acquire) == 0 {
+                        break;
+                    }
+                    // Held awake: spin on, but let any other thread that wants this core have it.
+                    std::thread::yield_now();
                 }
             }
             let job = {
