@@ -329,6 +329,11 @@ impl Helper {
 fn small_rows_local(m: usize, n: usize, k: usize, a: &[f32], lda: usize, b: &[f32], ldb: usize, c: &mut [f32], ldc: usize, acc: bool) {
     #[cfg(target_arch = "x86_64")]
     {
+        if m == 1 && n * k >= ONE_ROW_WIDE_MIN && std::arch::is_x86_feature_detected!("avx512f") {
+            // SAFETY: the CPU supports the features the function is compiled for.
+            unsafe { one_row_avx512(n, k, a, b, ldb, c, acc) };
+            return;
+        }
         if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
             // SAFETY: the CPU supports the features the function is compiled for.
             unsafe { small_rows_avx2(m, n, k, a, lda, b, ldb, c, ldc, acc) };
@@ -352,6 +357,68 @@ fn small_rows_generic(m: usize, n: usize, k: usize, a: &[f32], lda: usize, b: &[
             for (y, w) in row.iter_mut().zip(br) {
                 *y = x.mul_add(*w, *y);
             }
+        }
+    }
+}
+
+/// One-row products with at least this many weights (1 MiB of `f32`, more than a core's L2
+/// holds beside the rest of a network: the JacMLP's 4 MB Jacobian head at batch 1) take
+/// [`one_row_avx512`]: its 512-byte reads of each row of `b` are twice the AVX2 kernel's, which
+/// made the head's product 87 -> 65-69 us on two cores (reading the head alone takes 57 us).
+const ONE_ROW_WIDE_MIN: usize = 1 << 18;
+
+/// `c (+)= a b` for one row `a`: 128 output columns at a time in eight AVX-512 registers
+/// while the whole `k` loop runs (each row of `b` is read 512 contiguous bytes at a time).
+/// Each output still sums over `k` in order with fused multiply-adds, so the numbers are those
+/// of [`small_rows_avx2`].
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn one_row_avx512(n: usize, k: usize, a: &[f32], b: &[f32], ldb: usize, c: &mut [f32], acc: bool) {
+    use std::arch::x86_64::*;
+    assert!(a.len() >= k && b.len() >= (k - 1) * ldb + n && c.len() >= n);
+    let (ap, bp, cp) = (a.as_ptr(), b.as_ptr(), c.as_mut_ptr());
+    let mut j = 0;
+    // SAFETY: j + 128 <= n (then j + 16 <= n) keeps every load and store inside c and the rows of b.
+    unsafe {
+        while j + 128 <= n {
+            let mut v = [_mm512_setzero_ps(); 8];
+            if acc {
+                for (q, x) in v.iter_mut().enumerate() {
+                    *x = _mm512_loadu_ps(cp.add(j + 16 * q));
+                }
+            }
+            let [mut c0, mut c1, mut c2, mut c3, mut c4, mut c5, mut c6, mut c7] = v;
+            for i in 0..k {
+                let x = _mm512_set1_ps(*ap.add(i));
+                let br = bp.add(i * ldb + j);
+                c0 = _mm512_fmadd_ps(x, _mm512_loadu_ps(br), c0);
+                c1 = _mm512_fmadd_ps(x, _mm512_loadu_ps(br.add(16)), c1);
+                c2 = _mm512_fmadd_ps(x, _mm512_loadu_ps(br.add(32)), c2);
+                c3 = _mm512_fmadd_ps(x, _mm512_loadu_ps(br.add(48)), c3);
+                c4 = _mm512_fmadd_ps(x, _mm512_loadu_ps(br.add(64)), c4);
+                c5 = _mm512_fmadd_ps(x, _mm512_loadu_ps(br.add(80)), c5);
+                c6 = _mm512_fmadd_ps(x, _mm512_loadu_ps(br.add(96)), c6);
+                c7 = _mm512_fmadd_ps(x, _mm512_loadu_ps(br.add(112)), c7);
+            }
+            for (q, x) in [c0, c1, c2, c3, c4, c5, c6, c7].into_iter().enumerate() {
+                _mm512_storeu_ps(cp.add(j + 16 * q), x);
+            }
+            j += 128;
+        }
+        while j + 16 <= n {
+            let mut c0 = if acc { _mm512_loadu_ps(cp.add(j)) } else { _mm512_setzero_ps() };
+            for i in 0..k {
+                c0 = _mm512_fmadd_ps(_mm512_set1_ps(*ap.add(i)), _mm512_loadu_ps(bp.add(i * ldb + j)), c0);
+            }
+            _mm512_storeu_ps(cp.add(j), c0);
+            j += 16;
+        }
+        for jj in j..n {
+            let mut s = if acc { *cp.add(jj) } else { 0.0 };
+            for i in 0..k {
+                s = (*ap.add(i)).mul_add(*bp.add(i * ldb + jj), s);
+            }
+            *cp.add(jj) = s;
         }
     }
 }
@@ -568,6 +635,31 @@ mod tests {
             let mut c2 = vec![1.0; m * n];
             matmul(m, n, k, &at, m, true, &bt, k, true, &mut c2, n, true);
             assert!(c2.iter().zip(&want).all(|(x, y)| (x - 1.0 - y).abs() < 1e-4));
+        }
+    }
+
+    #[test]
+    fn the_wide_one_row_kernel_gives_the_numbers_of_the_few_row_kernel() {
+        if !(std::arch::is_x86_feature_detected!("avx512f") && std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")) {
+            eprintln!("skipped: needs AVX-512 and AVX2 + FMA");
+            return;
+        }
+        // Tails of every width (128, 16, scalar) and a row stride wider than the product.
+        let (n, k, ldb) = (4032 + 16 + 7, 70, 4100);
+        let a: Vec<f32> = (0..k).map(|i| (i as f32 * 0.37).sin()).collect();
+        let b: Vec<f32> = (0..k * ldb).map(|i| (i as f32 * 0.011).cos()).collect();
+        for acc in [false, true] {
+            let start: Vec<f32> = (0..n).map(|i| (i as f32 * 0.5).sin()).collect();
+            let (mut wide, mut few) = (start.clone(), start.clone());
+            // SAFETY: the features were checked above.
+            unsafe {
+                one_row_avx512(n, k, &a, &b, ldb, &mut wide, acc);
+                small_rows_avx2(1, n, k, &a, k, &b, ldb, &mut few, n, acc);
+            }
+            assert!(wide.iter().zip(&few).all(|(x, y)| x.to_bits() == y.to_bits()), "acc = {acc}");
+            let want = naive(1, n, k, &a, &b.chunks(ldb).flat_map(|r| r[..n].to_vec()).collect::<Vec<_>>());
+            let base = if acc { start.clone() } else { vec![0.0; n] };
+            assert!(wide.iter().zip(&want).zip(&base).all(|((x, y), s)| (x - s - y).abs() < 1e-3));
         }
     }
 
