@@ -260,8 +260,66 @@ pub fn inference(kinds: &[crate::model::ModelKind], threads: usize) -> anyhow::R
                 if batch == 1 || batch == 512 { target } else { "" }
             );
         }
+        if kind == ModelKind::Jacmlp && threads >= 2 {
+            // What batch 1 cannot beat: each call reads every weight once, and here the weights
+            // do not fit the cores' L2 caches.
+            let all: Vec<&[f32]> = fast.params.values.iter().map(|v| &v[..]).collect();
+            let head: Vec<&[f32]> = all.iter().copied().max_by_key(|v| v.len()).into_iter().collect();
+            let mb = |t: &[&[f32]]| t.iter().map(|v| v.len()).sum::<usize>() as f64 * 4.0 / 1e6;
+            let _ = writeln!(
+                out,
+                "{:<12} memory floor at batch 1: reading the weights once, half on each core, takes {:.4} ms for all {:.1} MB and {:.4} ms for the Jacobian head's {:.1} MB",
+                "",
+                1e3 * read_time(&all),
+                mb(&all),
+                1e3 * read_time(&head),
+                mb(&head)
+            );
+        }
     }
     Ok(out)
+}
+
+/// Median time to read `tensors` once, the first half of each on this thread and the second
+/// on the matmul helper (as the batch-1 path splits its products).
+fn read_time(tensors: &[&[f32]]) -> f64 {
+    // Enough independent sums that the adds keep up with memory.
+    #[inline(always)]
+    fn sum_generic(v: &[f32]) -> f32 {
+        let mut acc = [0.0f32; 64];
+        let chunks = v.chunks_exact(64);
+        let rest: f32 = chunks.remainder().iter().sum();
+        for c in chunks {
+            for (a, x) in acc.iter_mut().zip(c) {
+                *a += *x;
+            }
+        }
+        acc.iter().sum::<f32>() + rest
+    }
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f")]
+    unsafe fn sum_avx512(v: &[f32]) -> f32 {
+        sum_generic(v)
+    }
+    fn sum(v: &[f32]) -> f32 {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            // SAFETY: the CPU supports the feature the function is compiled for.
+            return unsafe { sum_avx512(v) };
+        }
+        sum_generic(v)
+    }
+    use crate::model::fast::ops::{par2, with_column_split};
+    median_time(20, 300, || {
+        let (mut first, mut second) = (0.0f32, 0.0f32);
+        with_column_split(|| {
+            par2(
+                || first = tensors.iter().map(|t| sum(&t[..t.len() / 2])).sum(),
+                || second = tensors.iter().map(|t| sum(&t[t.len() / 2..])).sum(),
+            )
+        });
+        std::hint::black_box((first, second));
+    })
 }
 
 /// Plan time of CEM with an MLP at the paper's settings (64 samples, 8 elites, 10
