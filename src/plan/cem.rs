@@ -215,10 +215,12 @@ pub fn plan(predictor: &mut dyn Predictor, rig: &Rig, problem: &Problem, spec: &
                 Move::from_vec(&v)
             })
             .collect();
-        // Keep the incumbent in the population so the best never gets lost.
-        if let Some((_, mv, _, _)) = &best {
+        // Keep the incumbent in the population so the best never gets lost (its joints are
+        // known: it is not checked again).
+        let incumbent = best.as_ref().map(|(_, mv, _, q)| {
             candidates[0] = *mv;
-        }
+            *q
+        });
         let samples: Vec<Sample> = candidates.iter().map(|m| problem.sample_of(m)).collect();
         let predictions = predictor.predict(&samples);
         let costs: Vec<f64> = predictions.iter().map(|p| cost(p, &problem.desired)).collect();
@@ -233,7 +235,10 @@ pub fn plan(predictor: &mut dyn Predictor, rig: &Rig, problem: &Problem, spec: &
         while elites.len() < spec.elites && next < order.len() {
             let chunk = &order[next..(next + spec.elites - elites.len()).min(order.len())];
             next += chunk.len();
-            for (&i, q) in chunk.iter().zip(executable_all(rig, problem, &candidates, chunk, spec.max_distance)) {
+            let unknown: Vec<usize> = chunk.iter().copied().filter(|&i| !(i == 0 && incumbent.is_some())).collect();
+            let mut checked = executable_all(rig, problem, &candidates, &unknown, spec.max_distance).into_iter();
+            let poses: Vec<Option<RigPose>> = chunk.iter().map(|&i| if i == 0 && incumbent.is_some() { incumbent } else { checked.next().flatten() }).collect();
+            for (&i, q) in chunk.iter().zip(poses) {
                 match q {
                     Some(q) => {
                         if best.as_ref().is_none_or(|(c, _, _, _)| costs[i] < *c) {
