@@ -106,7 +106,9 @@ pub fn ik_analytic(p: &DhParams, target: &Isometry3<f64>, theta6_hint: f64) -> V
 /// Angle wrapped to `(-pi, pi]`.
 pub fn wrap_pi(a: f64) -> f64 {
     let two_pi = 2.0 * std::f64::consts::PI;
-    let mut x = a % two_pi;
+    // `a % two_pi` is `a` itself inside (-2 pi, 2 pi), where nearly every angle is: skip the
+    // division (the result is the same, bit for bit).
+    let mut x = if a.abs() < two_pi { a } else { a % two_pi };
     if x <= -std::f64::consts::PI {
         x += two_pi;
     } else if x > std::f64::consts::PI {

@@ -92,8 +92,9 @@ fn refine(arm: &ArmModel, target: &Isometry3<f64>, q0: Joints, iters: usize, dam
 fn closest_within_limits(arm: &ArmModel, q: &Joints, seed: &Joints) -> Option<Joints> {
     let two_pi = 2.0 * std::f64::consts::PI;
     let mut out = [0.0; 6];
+    let limits = arm.limits();
     for i in 0..6 {
-        let (lo, hi) = arm.limits()[i];
+        let (lo, hi) = limits[i];
         let base = seed[i] + wrap_pi(q[i] - seed[i]);
         let mut best: Option<f64> = None;
         for k in -2..=2 {
