@@ -264,16 +264,26 @@ pub fn inference(kinds: &[crate::model::ModelKind], threads: usize) -> anyhow::R
             // What batch 1 cannot beat: each call reads every weight once, and here the weights
             // do not fit the cores' L2 caches.
             let all: Vec<&[f32]> = fast.params.values.iter().map(|v| &v[..]).collect();
-            let head: Vec<&[f32]> = all.iter().copied().max_by_key(|v| v.len()).into_iter().collect();
+            let hi = (0..all.len()).max_by_key(|&i| all[i].len()).unwrap_or(0);
+            let head = [all[hi]];
             let mb = |t: &[&[f32]]| t.iter().map(|v| v.len()).sum::<usize>() as f64 * 4.0 / 1e6;
+            // The head's product alone, as the batch-1 path computes it.
+            let (k, n) = (fast.params.shapes[hi][0], fast.params.shapes[hi][1]);
+            let hx: Vec<f32> = (0..k).map(|i| (i as f32 * 0.37).sin()).collect();
+            let mut hy = vec![0.0f32; n];
+            let product = median_time(20, 300, || {
+                crate::model::fast::ops::with_column_split(|| crate::model::fast::ops::matmul(1, n, k, &hx, k, false, head[0], n, false, &mut hy, n, false));
+                std::hint::black_box(&hy);
+            });
             let _ = writeln!(
                 out,
-                "{:<12} memory floor at batch 1: reading the weights once, half on each core, takes {:.4} ms for all {:.1} MB and {:.4} ms for the Jacobian head's {:.1} MB",
+                "{:<12} memory floor at batch 1: reading the weights once, half on each core, takes {:.4} ms for all {:.1} MB and {:.4} ms for the Jacobian head's {:.1} MB (the head's product: {:.4} ms)",
                 "",
                 1e3 * read_time(&all),
                 mb(&all),
                 1e3 * read_time(&head),
-                mb(&head)
+                mb(&head),
+                1e3 * product
             );
         }
     }
@@ -370,13 +380,50 @@ pub fn plan_time(plans: usize, checkpoint: Option<&std::path::Path>) -> anyhow::
     let (fast, fast_predict) = time_plans(&mut predictor, plans)?;
     // The baseline in the same process: the same loop with the candle reference network.
     let (reference, _) = time_plans(&mut CandlePredictor { model: &model }, (plans / 5).max(3))?;
+    let forward = forward_of_a_population(&model, &problem)?;
     Ok(format!(
-        "plan: CEM 64 samples / 8 elites / 10 iterations with {what}: median {:.2} ms per plan over {plans} plans (of which model predictions {:.2} ms; target <= 3 ms; the paper: < 100 ms); with the candle reference network {:.2} ms ({:.1}x)\n",
+        "plan: CEM 64 samples / 8 elites / 10 iterations with {what}: median {:.2} ms per plan over {plans} plans (of which model predictions {:.2} ms; target <= 3 ms; the paper: < 100 ms); with the candle reference network {:.2} ms ({:.1}x)\n{forward}",
         1e3 * fast,
         1e3 * fast_predict,
         1e3 * reference,
         reference / fast
     ))
+}
+
+/// The network's forward pass alone on one CEM population (64 candidates sharing the start,
+/// as a plan calls it ten times), with its arithmetic rate for an MLP: the floor under the
+/// plan time that no planner change can lower.
+fn forward_of_a_population(model: &crate::model::Model, problem: &crate::plan::Problem) -> anyhow::Result<String> {
+    use crate::model::fast::{FastModel, Inputs};
+    let fast = FastModel::of(model).map_err(anyhow::Error::msg)?;
+    let mut rng = crate::rng::Rng::new(1);
+    let candidates: Vec<Sample> = (0..64)
+        .map(|_| problem.sample_of(&crate::plan::Move::from_vec(&std::array::from_fn(|i| if i < 3 { 0.02 } else { 0.1 } * rng.normal()))))
+        .collect();
+    let x = Inputs::from_table(model.features.table_shared_start(&candidates));
+    let shared = fast.shared_part(&x);
+    let seconds = {
+        let _awake = crate::model::fast::ops::HelperAwake::hold();
+        median_time(20, 300, || {
+            std::hint::black_box(match &shared {
+                Some(s) => fast.forward_shared(&x, s, 2),
+                None => fast.forward_parallel(&x, 2),
+            });
+        })
+    };
+    // Multiply-adds per candidate of the MLP's shared-start forward: every layer but the
+    // cable embedding and the cable's share of the first trunk layer.
+    let p = &fast.params;
+    let dims = |name: &str| p.names.iter().position(|n| n == name).map(|i| (p.shapes[i][0], p.shapes[i][1]));
+    let rate = match (dims("mlp.cable_embed.kernel"), dims("mlp.trunk.0.kernel")) {
+        (Some((ci, co)), Some((_, t0))) => {
+            let all: usize = p.names.iter().zip(&p.shapes).filter(|(n, s)| n.ends_with(".kernel") && s.len() == 2).map(|(_, s)| s[0] * s[1]).sum();
+            let macs = all - ci * co - co * t0;
+            format!(" ({:.0} GFLOP/s on two cores; {:.2} MFLOP per candidate)", 2.0 * (64 * macs) as f64 / seconds / 1e9, 2.0 * macs as f64 / 1e6)
+        }
+        _ => String::new(),
+    };
+    Ok(format!("      one model call on a population of 64: {:.3} ms{rate}; ten of them, as in a plan: {:.2} ms\n", 1e3 * seconds, 1e4 * seconds))
 }
 
 /// The candle reference network as a predictor (the plan benchmark's baseline).

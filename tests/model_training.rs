@@ -163,13 +163,13 @@ fn the_time_limit_cuts_an_epoch_after_the_batch_under_way() {
     assert_eq!((o.epochs, o.best_epoch, o.stopped), (1, 1, "time limit"));
     assert_eq!(o.history.len(), 1);
     assert_eq!((o.history[0].step, o.history[0].samples), (1, s.batch_size), "one batch, then the cut");
-    assert_eq!((o.last_epoch_samples, o.epoch_samples), (s.batch_size, n));
+    assert_eq!((o.last_epoch_samples(), o.epoch_samples), (s.batch_size, n));
     assert!(o.stopped_detail().starts_with("time limit (epoch 1 cut at "), "{}", o.stopped_detail());
     assert!(checkpoint::load(&dir).is_ok(), "the cut epoch was validated and saved");
     // Run again: the limit is spent, nothing more is trained and the cut is still reported.
     let again = train(&s, &dir, &Reporter::silent()).unwrap();
     assert_eq!((again.epochs, again.history.len(), again.stopped), (1, 1, "time limit"));
-    assert_eq!(again.last_epoch_samples, s.batch_size);
+    assert_eq!(again.last_epoch_samples(), s.batch_size);
 }
 
 #[test]

@@ -92,7 +92,7 @@ fn raw(rep: &Representation, samples: &[Sample], with_state: bool) -> Raw {
 }
 
 /// Appends `a[i] - b[i]` for every point, x y z (a sized write: pushing each point through a
-/// temporary had made this most of the cost of building a planning batch).
+/// temporary had made this about a third of the cost of building a planning batch).
 fn push_differences(out: &mut Vec<f64>, a: &[nalgebra::Vector3<f64>], b: &[nalgebra::Vector3<f64>]) {
     let start = out.len();
     out.resize(start + 3 * a.len(), 0.0);

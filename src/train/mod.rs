@@ -138,18 +138,22 @@ pub struct TrainOutcome {
     pub history: Vec<EpochReport>,
     pub stopped: &'static str,
     pub samples_per_s: f64,
-    /// Training samples the last epoch went through (fewer than the set when the time limit
-    /// cut it).
-    pub last_epoch_samples: usize,
     /// Training samples per epoch.
     pub epoch_samples: usize,
 }
 
 impl TrainOutcome {
+    /// Training samples the last epoch went through (fewer than the set when the time limit
+    /// cut it; the whole set for epochs recorded before this was).
+    pub fn last_epoch_samples(&self) -> usize {
+        self.history.last().map_or(self.epoch_samples, |r| if r.samples > 0 { r.samples } else { self.epoch_samples })
+    }
+
     /// Why training stopped, with the share of the last epoch when the time limit cut it.
     pub fn stopped_detail(&self) -> String {
-        if self.last_epoch_samples < self.epoch_samples {
-            let pct = 100.0 * self.last_epoch_samples as f64 / self.epoch_samples.max(1) as f64;
+        let last = self.last_epoch_samples();
+        if last < self.epoch_samples {
+            let pct = 100.0 * last as f64 / self.epoch_samples.max(1) as f64;
             format!("{} (epoch {} cut at {pct:.0} %)", self.stopped, self.epochs)
         } else {
             self.stopped.to_string()
@@ -265,8 +269,6 @@ pub fn train(spec: &TrainSpec, out: &Path, reporter: &Reporter) -> Result<TrainO
     let mut stopped = "epochs";
     let mut samples_seen = 0usize;
     let over_time = |limit: f64| t_offset + started.elapsed().as_secs_f64() >= limit;
-    // A resumed run knows how far its last epoch went only from its history.
-    let mut last_epoch_samples = state.history.last().map_or(n, |r| if r.samples > 0 { r.samples } else { n });
     reporter.stage(format!("training {} on {}", spec.model.kind().label(), ds.name()), spec.epochs as u64);
     while state.epoch < spec.epochs {
         if reporter.is_cancelled() {
@@ -307,7 +309,6 @@ pub fn train(spec: &TrainSpec, out: &Path, reporter: &Reporter) -> Result<TrainO
         }
         let train_s = t_epoch.elapsed().as_secs_f64();
         samples_seen += trained;
-        last_epoch_samples = trained;
         let val = validate(&fast, &model.features, &ds.val, 512)?;
         fast.params.write_to(&model.params)?;
         state.epoch = epoch;
@@ -383,7 +384,6 @@ pub fn train(spec: &TrainSpec, out: &Path, reporter: &Reporter) -> Result<TrainO
         history: state.history,
         stopped,
         samples_per_s: if secs > 0.0 { samples_seen as f64 / secs } else { 0.0 },
-        last_epoch_samples,
         epoch_samples: n,
     })
 }

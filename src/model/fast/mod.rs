@@ -182,7 +182,17 @@ impl StackRef {
     }
 
     pub fn forward(&self, p: &FlatParams, x: &[f32], ldx: usize, rows: usize) -> StackCache {
-        let mut outs: Vec<Vec<f32>> = Vec::with_capacity(self.layers.len());
+        self.run(p, x, ldx, rows, true)
+    }
+
+    /// [`StackRef::forward`] keeping only the last output (inference): each layer's buffer is
+    /// freed as soon as the next is computed.
+    pub fn forward_last(&self, p: &FlatParams, x: &[f32], ldx: usize, rows: usize) -> StackCache {
+        self.run(p, x, ldx, rows, false)
+    }
+
+    fn run(&self, p: &FlatParams, x: &[f32], ldx: usize, rows: usize, keep: bool) -> StackCache {
+        let mut outs: Vec<Vec<f32>> = Vec::with_capacity(if keep { self.layers.len() } else { 1 });
         for (i, l) in self.layers.iter().enumerate() {
             let mut y = vec![0.0; rows * l.fan_out];
             match outs.last() {
@@ -192,27 +202,12 @@ impl StackRef {
             if !(self.linear_last && i + 1 == self.layers.len()) {
                 ops::tanh_inplace(&mut y);
             }
+            if !keep {
+                outs.clear();
+            }
             outs.push(y);
         }
         StackCache { outs }
-    }
-
-    /// [`StackRef::forward`] keeping only the last output (inference): each layer's buffer is
-    /// freed as soon as the next is computed.
-    pub fn forward_last(&self, p: &FlatParams, x: &[f32], ldx: usize, rows: usize) -> StackCache {
-        let mut last: Option<Vec<f32>> = None;
-        for (i, l) in self.layers.iter().enumerate() {
-            let mut y = vec![0.0; rows * l.fan_out];
-            match &last {
-                None => l.forward(p, x, ldx, rows, &mut y, l.fan_out),
-                Some(prev) => l.forward(p, prev, l.fan_in, rows, &mut y, l.fan_out),
-            }
-            if !(self.linear_last && i + 1 == self.layers.len()) {
-                ops::tanh_inplace(&mut y);
-            }
-            last = Some(y);
-        }
-        StackCache { outs: last.into_iter().collect() }
     }
 
     /// Backward from `dy` (gradient of the last output); returns `dx` if `want_dx`.

@@ -363,8 +363,8 @@ fn small_rows_generic(m: usize, n: usize, k: usize, a: &[f32], lda: usize, b: &[
 
 /// One-row products with at least this many weights (1 MiB of `f32`, more than a core's L2
 /// holds beside the rest of a network: the JacMLP's 4 MB Jacobian head at batch 1) take
-/// [`one_row_avx512`]: its 512-byte reads of each row of `b` are twice the AVX2 kernel's, which
-/// made the head's product 87 -> 65-69 us on two cores (reading the head alone takes 57 us).
+/// [`one_row_avx512`]: its 512-byte reads of each row of `b` are twice the AVX2 kernel's
+/// (`dlo bench infer --model jacmlp` prints the head's product next to the time to read it).
 const ONE_ROW_WIDE_MIN: usize = 1 << 18;
 
 /// `c (+)= a b` for one row `a`: 128 output columns at a time in eight AVX-512 registers
