@@ -400,7 +400,7 @@ fn forward_of_a_population(model: &crate::model::Model, problem: &crate::plan::P
     let candidates: Vec<Sample> = (0..64)
         .map(|_| problem.sample_of(&crate::plan::Move::from_vec(&std::array::from_fn(|i| if i < 3 { 0.02 } else { 0.1 } * rng.normal()))))
         .collect();
-    let x = Inputs::from_table(model.features.table_shared_start(&candidates));
+    let x = Inputs::from_table(model.features.move_table(&candidates));
     let shared = fast.shared_part(&x);
     let seconds = {
         let _awake = crate::model::fast::ops::HelperAwake::hold();

@@ -88,6 +88,9 @@ fn shared_start_path_equals_the_full_forward() {
             let shared_table = features.table_shared_start(&samples);
             assert!(table.rot == shared_table.rot && table.trans == shared_table.trans && table.cable == shared_table.cable, "{kind:?} {rep:?}: the table's input groups");
             assert!(table.edges == shared_table.edges && table.move_vec == shared_table.move_vec && table.target == shared_table.target, "{kind:?} {rep:?}: the table's other groups");
+            let lean = features.move_table(&samples);
+            assert!(lean.len == table.len && lean.rot == table.rot && lean.trans == table.trans && lean.move_vec == table.move_vec, "{kind:?} {rep:?}: the lean table's move groups");
+            assert!(lean.cable == table.cable[..192] && lean.edges == table.edges[..189] && lean.target == table.target[..192], "{kind:?} {rep:?}: the lean table's state groups");
             let model = Model::new(ModelSpec::paper(kind), features.clone(), 4, &Device::Cpu).unwrap();
             let fast = FastModel::of(&model).unwrap();
             for batch in [1usize, 7, 40] {
@@ -96,10 +99,15 @@ fn shared_start_path_equals_the_full_forward() {
                 let shared = fast.shared_part(&x);
                 // Only the MLP and the JacMLP have a part that depends on the state alone.
                 assert_eq!(shared.is_some(), matches!(kind, ModelKind::Mlp | ModelKind::Jacmlp), "{kind:?}");
+                assert_eq!(shared.is_some(), fast.shares_state(), "{kind:?}");
                 if let Some(part) = shared {
+                    // The lean table of the planner: the state groups of row 0 only.
+                    let lean = Inputs::from_table(features.move_table(&samples[..batch]));
+                    assert!(fast.shared_part(&lean).is_some(), "{kind:?}");
                     for threads in [1, 2] {
                         let out = fast.forward_shared(&x, &part, threads);
                         assert!(max_rel(&out, &full) < 1e-5, "{kind:?} {rep:?} batch {batch}: {}", max_rel(&out, &full));
+                        assert_eq!(fast.forward_shared(&lean, &part, threads), out, "{kind:?} {rep:?} batch {batch}: from the lean table");
                     }
                 }
             }

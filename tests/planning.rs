@@ -72,3 +72,20 @@ fn plan_and_shape_with_a_trained_model_execute_and_record() {
     let verbose = String::from_utf8_lossy(&Command::new("rerun").args(["rrd", "print", "-vv", rrd.to_str().unwrap()]).output().unwrap().stdout).into_owned();
     assert!(verbose.contains("index_name: iteration") && verbose.contains("index_name: sample"));
 }
+
+#[test]
+fn a_candidate_sample_reused_for_another_move_is_that_moves_sample() {
+    // CEM writes each iteration's moves into the samples of the previous one.
+    let rig = Rig::builtin();
+    let (right, left) = dlo::bench::standard_poses(&rig, 0.4);
+    let seed = [0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0];
+    let joints = RigPose { right: rig.ik_tcp(ArmSide::Right, &right, &seed).unwrap(), left: rig.ik_tcp(ArmSide::Left, &left, &seed).unwrap() };
+    let state = common::synthetic_samples(1, 3)[0].state_0;
+    let problem = Problem { right, left, joints, state, desired: state, cable_length: 0.5 };
+    let a = Move { left_translation: [0.02, -0.03, 0.015], left_rotation: [0.15, 0.0, 0.1], right_rotation: [0.0, 0.1, -0.1] };
+    let b = Move { left_translation: [-0.01, 0.0, 0.03], left_rotation: [0.0, -0.2, 0.05], right_rotation: [0.3, 0.0, 0.0] };
+    let mut s = problem.sample_of(&a);
+    assert_ne!(s, problem.sample_of(&b));
+    problem.set_move(&mut s, &b);
+    assert_eq!(s, problem.sample_of(&b));
+}

@@ -67,8 +67,18 @@ struct Raw {
     target: Vec<f64>,
 }
 
-/// The raw columns; without `with_state`, the cable and edge groups stay empty.
-fn raw(rep: &Representation, samples: &[Sample], with_state: bool) -> Raw {
+/// Which groups [`raw`] fills (the others stay empty).
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Groups {
+    All,
+    /// All but the cable and edges.
+    NoState,
+    /// Rotations, translations and the move vector.
+    Moves,
+}
+
+/// The raw columns of `groups`.
+fn raw(rep: &Representation, samples: &[Sample], groups: Groups) -> Raw {
     let n = samples.len();
     let mut r = Raw {
         rot: Vec::with_capacity(n * rep.rot_features()),
@@ -81,12 +91,14 @@ fn raw(rep: &Representation, samples: &[Sample], with_state: bool) -> Raw {
     for s in samples {
         rep.rotations(s, &mut r.rot);
         rep.translations(s, &mut r.trans);
-        if with_state {
+        if groups == Groups::All {
             rep.cable_of(&s.state_0, &mut r.cable);
             push_differences(&mut r.edges, &s.state_0[1..], &s.state_0[..N_POINTS - 1]);
         }
         rep.move_vector(s, &mut r.move_vec);
-        push_differences(&mut r.target, &s.state_1, &s.state_0);
+        if groups != Groups::Moves {
+            push_differences(&mut r.target, &s.state_1, &s.state_0);
+        }
     }
     r
 }
@@ -137,7 +149,7 @@ pub struct Batch {
 impl Features {
     /// Computes the whitening statistics from the training samples.
     pub fn fit(representation: Representation, train: &[Sample]) -> Features {
-        let r = raw(&representation, train, true);
+        let r = raw(&representation, train, Groups::All);
         let stats = FeatureStats {
             rot: Whitening::of(&r.rot, representation.rot_features()),
             trans: Whitening::of(&r.trans, 6),
@@ -149,7 +161,7 @@ impl Features {
 
     /// Whitened feature table of samples.
     pub fn table(&self, samples: &[Sample]) -> FeatureTable {
-        let r = raw(&self.representation, samples, true);
+        let r = raw(&self.representation, samples, Groups::All);
         FeatureTable {
             len: samples.len(),
             rot_width: self.representation.rot_features(),
@@ -169,7 +181,7 @@ impl Features {
         let Some(first) = samples.first() else { return self.table(samples) };
         debug_assert!(samples.iter().all(|s| s.state_0 == first.state_0), "samples with different current cables");
         let mut t = self.table(std::slice::from_ref(first));
-        let r = raw(&self.representation, samples, false);
+        let r = raw(&self.representation, samples, Groups::NoState);
         t.len = samples.len();
         t.rot = self.stats.rot.apply(&r.rot);
         t.trans = self.stats.trans.apply(&r.trans);
@@ -177,6 +189,23 @@ impl Features {
         t.edges = t.edges.repeat(samples.len());
         t.move_vec = r.move_vec.iter().map(|v| *v as f32).collect();
         t.target = r.target.iter().map(|v| *v as f32).collect();
+        t
+    }
+
+    /// What the shared-start forward passes read ([`crate::model::fast::FastModel::forward_shared`])
+    /// of samples that all have the current state of the first: the move groups (rotations,
+    /// translations, move vector) of every sample, the state groups (cable, edges, target) of
+    /// the first only. The rows it has are those of [`Features::table`]; a network that read
+    /// another state row would panic on the short group instead of reading a wrong one.
+    pub fn move_table(&self, samples: &[Sample]) -> FeatureTable {
+        let Some(first) = samples.first() else { return self.table(samples) };
+        debug_assert!(samples.iter().all(|s| s.state_0 == first.state_0), "samples with different current cables");
+        let mut t = self.table(std::slice::from_ref(first));
+        let r = raw(&self.representation, samples, Groups::Moves);
+        t.len = samples.len();
+        t.rot = self.stats.rot.apply(&r.rot);
+        t.trans = self.stats.trans.apply(&r.trans);
+        t.move_vec = r.move_vec.iter().map(|v| *v as f32).collect();
         t
     }
 

@@ -172,8 +172,10 @@ impl Representation {
     /// minus that of no change, for each arm, then the left translation change.
     pub fn move_vector(&self, s: &Sample, out: &mut Vec<f64>) {
         let id = Matrix3::identity();
+        let (mut a, mut b) = (Vec::with_capacity(9), Vec::with_capacity(9));
         for (r0, r1) in [(&s.r_left_0, &s.r_left_1), (&s.r_right_0, &s.r_right_1)] {
-            let (mut a, mut b) = (Vec::new(), Vec::new());
+            a.clear();
+            b.clear();
             match self.move_ {
                 Move::EndPose => {
                     self.encode_rotation(r1, &mut a);

@@ -184,14 +184,18 @@ impl Model {
 /// Each sample's `state_0` plus its predicted displacement (rows of `d`, `[B, 192]`) divided
 /// by `unscale` (test-time length scaling; 1 without).
 pub fn next_states(samples: &[Sample], d: &[f32], unscale: f64) -> Vec<State> {
+    assert!(d.len() >= 192 * samples.len(), "{} displacements for {} samples", d.len() / 192, samples.len());
     samples
         .iter()
-        .enumerate()
-        .map(|(b, s)| {
-            std::array::from_fn(|i| {
-                let j = b * 192 + 3 * i;
-                s.state_0[i] + nalgebra::Vector3::new(d[j] as f64, d[j + 1] as f64, d[j + 2] as f64) / unscale
-            })
+        .zip(d.chunks_exact(192))
+        .map(|(s, d)| {
+            let mut state = s.state_0;
+            for (p, d) in state.iter_mut().zip(d.chunks_exact(3)) {
+                let step = nalgebra::Vector3::new(d[0] as f64, d[1] as f64, d[2] as f64);
+                // Dividing by 1 is the identity: skip its division (12 k per CEM population).
+                *p += if unscale == 1.0 { step } else { step / unscale };
+            }
+            state
         })
         .collect()
 }

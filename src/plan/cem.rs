@@ -109,19 +109,31 @@ impl Problem {
     /// The sample of a move from this problem's current pose (its `state_1` is the current
     /// state: a placeholder the predictor ignores).
     pub fn sample_of(&self, mv: &Move) -> Sample {
-        let (r1, l1) = mv.apply(&self.right, &self.left);
-        let m = |p: &Isometry3<f64>| -> Matrix3<f64> { p.rotation.to_rotation_matrix().into_inner() };
-        Sample {
-            r_left_0: m(&self.left),
-            r_right_0: m(&self.right),
+        let mut s = Sample {
+            r_left_0: rotation_matrix(&self.left),
+            r_right_0: rotation_matrix(&self.right),
             t_left_0: self.left.translation.vector - self.right.translation.vector,
             state_0: self.state,
-            r_left_1: m(&l1),
-            r_right_1: m(&r1),
-            t_left_1: l1.translation.vector - r1.translation.vector,
+            r_left_1: Matrix3::identity(),
+            r_right_1: Matrix3::identity(),
+            t_left_1: Vector3::zeros(),
             state_1: self.state,
-        }
+        };
+        self.set_move(&mut s, mv);
+        s
     }
+
+    /// Makes `s`, a sample of this problem, the sample of `mv`: only its end poses change.
+    pub fn set_move(&self, s: &mut Sample, mv: &Move) {
+        let (r1, l1) = mv.apply(&self.right, &self.left);
+        s.r_left_1 = rotation_matrix(&l1);
+        s.r_right_1 = rotation_matrix(&r1);
+        s.t_left_1 = l1.translation.vector - r1.translation.vector;
+    }
+}
+
+fn rotation_matrix(p: &Isometry3<f64>) -> Matrix3<f64> {
+    p.rotation.to_rotation_matrix().into_inner()
 }
 
 /// The paper's cost: mean absolute difference between predicted and desired points (over
@@ -205,6 +217,7 @@ pub fn plan(predictor: &mut dyn Predictor, rig: &Rig, problem: &Problem, spec: &
     let floor = |i: usize| if i < 3 { spec.min_translation } else { spec.min_rotation };
     let mut best: Option<(f64, Move, State, RigPose)> = None;
     let mut rejected_total = 0;
+    let mut samples: Vec<Sample> = Vec::new();
     for it in 0..spec.iterations {
         let mut candidates: Vec<Move> = (0..spec.samples)
             .map(|_| {
@@ -221,7 +234,12 @@ pub fn plan(predictor: &mut dyn Predictor, rig: &Rig, problem: &Problem, spec: &
             candidates[0] = *mv;
             *q
         });
-        let samples: Vec<Sample> = candidates.iter().map(|m| problem.sample_of(m)).collect();
+        // The samples of the candidates: the start's parts (3 KB of states each) are written
+        // once per plan, the moves' end poses per iteration.
+        samples.resize_with(candidates.len(), || problem.sample_of(&Move::default()));
+        for (s, m) in samples.iter_mut().zip(&candidates) {
+            problem.set_move(s, m);
+        }
         let predictions = predictor.predict(&samples);
         let costs: Vec<f64> = predictions.iter().map(|p| cost(p, &problem.desired)).collect();
         let mut order: Vec<usize> = (0..candidates.len()).collect();

@@ -50,26 +50,21 @@ impl Predictor for ModelPredictor {
         // are prepared (between CEM's iterations it has gone to sleep).
         crate::model::fast::ops::nudge_helper();
         let k = self.scale.unwrap_or(1.0);
+        let scaled: Option<Vec<Sample>> = self.scale.map(|k| samples.iter().map(|s| scale_sample(s, k)).collect());
+        let inputs = scaled.as_deref().unwrap_or(samples);
         let shared = samples.first().filter(|first| samples.iter().all(|s| same_start(s, first)));
-        let table = |s: &[Sample]| if shared.is_some() { self.features.table_shared_start(s) } else { self.features.table(s) };
-        let table = match self.scale {
-            Some(k) => table(&samples.iter().map(|s| scale_sample(s, k)).collect::<Vec<_>>()),
-            None => table(samples),
-        };
-        let x = Inputs::from_table(table);
-        let d = match shared {
-            Some(first) => {
-                if !self.shared.as_ref().is_some_and(|(s, _)| same_start(s, first)) {
-                    self.shared = self.model.shared_part(&x).map(|p| (first.clone(), p));
-                }
-                match &self.shared {
-                    Some((_, part)) => self.model.forward_shared(&x, part, 2),
-                    None => self.model.forward_parallel(&x, 2),
-                }
+        if let Some(first) = shared.filter(|_| self.model.shares_state()) {
+            // Only the moves differ: their groups, and the state's once.
+            let x = Inputs::from_table(self.features.move_table(inputs));
+            if !self.shared.as_ref().is_some_and(|(s, _)| same_start(s, first)) {
+                self.shared = self.model.shared_part(&x).map(|p| (first.clone(), p));
             }
-            _ => self.model.forward_parallel(&x, 2),
-        };
-        crate::model::next_states(samples, &d, k)
+            if let Some((_, part)) = &self.shared {
+                return crate::model::next_states(samples, &self.model.forward_shared(&x, part, 2), k);
+            }
+        }
+        let table = if shared.is_some() { self.features.table_shared_start(inputs) } else { self.features.table(inputs) };
+        crate::model::next_states(samples, &self.model.forward_parallel(&Inputs::from_table(table), 2), k)
     }
 
     /// The MLP's shared-start forward splits its batch with the helper thread, and the

@@ -70,6 +70,11 @@ impl FastMlp {
         Ok(FastMlp { emb: Embeddings::new(idx, p, "mlp")?, trunk: StackRef::new(idx, p, "mlp.trunk", layers, false)?, head: DenseRef::new(idx, p, "mlp.head")? })
     }
 
+    /// Whether [`FastMlp::shared_part`] gives a part: there is a trunk layer to share.
+    pub fn shares_state(&self) -> bool {
+        !self.trunk.layers.is_empty()
+    }
+
     /// What a batch whose samples share one cable needs only once: the first trunk layer's
     /// pre-activation share from the cable embedding of row 0, plus the layer's bias. `None`
     /// without trunk layers.

@@ -362,6 +362,16 @@ impl FastModel {
         self.split_rows(x, threads, |part| self.forward(part))
     }
 
+    /// Whether [`FastModel::shared_part`] gives a part (for a non-empty batch): the MLP with
+    /// trunk layers and the JacMLP.
+    pub fn shares_state(&self) -> bool {
+        match &self.net {
+            FastNet::Mlp(m) => m.shares_state(),
+            FastNet::Jacmlp(_) => true,
+            _ => false,
+        }
+    }
+
     /// What a network computes only once for a batch whose samples all share their current
     /// state (cable and gripper poses), as CEM's candidates do: computed from row 0. `None`
     /// for the networks that have nothing to share (their forward pass mixes the state with
