@@ -27,8 +27,17 @@ fn with_the_simulator_as_the_model_cem_finds_a_move_that_works() {
     let spec = CemSpec { samples: 32, elites: 4, iterations: 8, ..Default::default() };
     let mut sim = SimPredictor { cable: cable.clone() };
     let mut iterations = 0;
-    let p = plan(&mut sim, &rig, &problem, &spec, Some(&mut |_| iterations += 1)).expect("an executable move");
+    // A slow observer (a recording, say) is not part of the plan's time.
+    let observer_sleep = std::time::Duration::from_millis(20);
+    let wall = std::time::Instant::now();
+    let p = plan(&mut sim, &rig, &problem, &spec, Some(&mut |_| {
+        iterations += 1;
+        std::thread::sleep(observer_sleep);
+    }))
+    .expect("an executable move");
+    let wall = wall.elapsed().as_secs_f64();
     assert_eq!(iterations, 8);
+    assert!(p.seconds > 0.0 && p.seconds <= wall - 8.0 * observer_sleep.as_secs_f64(), "plan {:.3} s of {wall:.3} s", p.seconds);
     let (_, executed) = execute(&cable, &p).unwrap();
     let err = dlo::geometry::l3(&problem.desired, &executed);
     assert!(err < 0.004, "executed L3 {:.2} mm (the move itself is {:.1} mm)", 1e3 * err, 1e3 * no_motion);

@@ -171,6 +171,7 @@ pub struct Plan {
     pub joints_left: [f64; 6],
     /// Candidates rejected as not executable.
     pub rejected: usize,
+    /// Planning time, without the observer's (see [`plan`]).
     pub seconds: f64,
 }
 
@@ -205,7 +206,8 @@ fn executable_all(rig: &Rig, p: &Problem, candidates: &[Move], which: &[usize], 
 }
 
 /// Runs CEM. `observe`, when given, sees every iteration (recordings) with the prediction of
-/// its refitted mean (one more model call per iteration, skipped without an observer).
+/// its refitted mean (one more model call per iteration, skipped without an observer); the
+/// plan's `seconds` leave out that call and the observer's own time.
 pub fn plan(predictor: &mut dyn Predictor, rig: &Rig, problem: &Problem, spec: &CemSpec, mut observe: Option<&mut dyn FnMut(&Iteration)>) -> Option<Plan> {
     let t0 = std::time::Instant::now();
     // The feasibility checks, and the model calls of a predictor that says so, split their
@@ -218,6 +220,8 @@ pub fn plan(predictor: &mut dyn Predictor, rig: &Rig, problem: &Problem, spec: &
     let mut best: Option<(f64, Move, State, RigPose)> = None;
     let mut rejected_total = 0;
     let mut samples: Vec<Sample> = Vec::new();
+    // What the observer costs (its extra model call and, say, a recording) is not planning.
+    let mut observing = std::time::Duration::ZERO;
     for it in 0..spec.iterations {
         let mut candidates: Vec<Move> = (0..spec.samples)
             .map(|_| {
@@ -285,9 +289,11 @@ pub fn plan(predictor: &mut dyn Predictor, rig: &Rig, problem: &Problem, spec: &
             }
         }
         if let Some(observe) = observe.as_mut() {
+            let t = std::time::Instant::now();
             let mean_move = Move::from_vec(&mean);
             let mean_prediction = predictor.predict(&[problem.sample_of(&mean_move)]).pop();
             observe(&Iteration { index: it, candidates, predictions, costs, elites, mean: mean_move, mean_prediction, rejected });
+            observing += t.elapsed();
         }
     }
     let (c, mv, pred, q) = best?;
@@ -301,6 +307,6 @@ pub fn plan(predictor: &mut dyn Predictor, rig: &Rig, problem: &Problem, spec: &
         joints_right: q.right,
         joints_left: q.left,
         rejected: rejected_total,
-        seconds: t0.elapsed().as_secs_f64(),
+        seconds: t0.elapsed().saturating_sub(observing).as_secs_f64(),
     })
 }

@@ -54,13 +54,27 @@ impl Predictor for ModelPredictor {
         let inputs = scaled.as_deref().unwrap_or(samples);
         let shared = samples.first().filter(|first| samples.iter().all(|s| same_start(s, first)));
         if let Some(first) = shared.filter(|_| self.model.shares_state()) {
-            // Only the moves differ: their groups, and the state's once.
-            let x = Inputs::from_table(self.features.move_table(inputs));
+            // Only the moves differ: their groups per sample, the state's once.
             if !self.shared.as_ref().is_some_and(|(s, _)| same_start(s, first)) {
-                self.shared = self.model.shared_part(&x).map(|p| (first.clone(), p));
+                let x0 = Inputs::from_table(self.features.move_table(&inputs[..1]));
+                self.shared = self.model.shared_part(&x0).map(|p| (first.clone(), p));
             }
             if let Some((_, part)) = &self.shared {
-                return crate::model::next_states(samples, &self.model.forward_shared(&x, part, 2), k);
+                let run = |rows: std::ops::Range<usize>| {
+                    let x = Inputs::from_table(self.features.move_table(&inputs[rows.clone()]));
+                    crate::model::next_states(&samples[rows], &self.model.forward_shared(&x, part, 1), k)
+                };
+                let n = samples.len();
+                if n < 2 || !matches!(self.model.net, FastNet::Mlp(_)) {
+                    return run(0..n);
+                }
+                // The MLP's population in two halves, the second on the helper thread, each
+                // from its features to its next states (the same numbers as one batch split
+                // by rows inside the forward pass, with less left to this thread alone).
+                let (mut a, mut b) = (Vec::new(), Vec::new());
+                crate::model::fast::ops::with_column_split(|| crate::model::fast::ops::par2(|| a = run(0..n / 2), || b = run(n / 2..n)));
+                a.extend(b);
+                return a;
             }
         }
         let table = if shared.is_some() { self.features.table_shared_start(inputs) } else { self.features.table(inputs) };
