@@ -10,12 +10,17 @@ use dlo::robot::rig::RigPose;
 use dlo::robot::{ArmSide, Rig};
 use dlo::sim::{Cable, Grip, preset};
 
+/// The benchmarks' start: TCPs 40 cm apart, and the joints that reach them.
+fn start_pose(rig: &Rig) -> (nalgebra::Isometry3<f64>, nalgebra::Isometry3<f64>, RigPose) {
+    let (right, left) = dlo::bench::standard_poses(rig, 0.4);
+    let seed = [0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0];
+    (right, left, RigPose { right: rig.ik_tcp(ArmSide::Right, &right, &seed).unwrap(), left: rig.ik_tcp(ArmSide::Left, &left, &seed).unwrap() })
+}
+
 #[test]
 fn with_the_simulator_as_the_model_cem_finds_a_move_that_works() {
     let rig = Rig::builtin();
-    let (right, left) = dlo::bench::standard_poses(&rig, 0.4);
-    let seed = [0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0];
-    let joints = RigPose { right: rig.ik_tcp(ArmSide::Right, &right, &seed).unwrap(), left: rig.ik_tcp(ArmSide::Left, &left, &seed).unwrap() };
+    let (right, left, joints) = start_pose(&rig);
     let cable = Cable::settle(&preset("two-wire-50").unwrap(), Grip::along(rig.cable_direction), right, left).unwrap();
     // The target: what a known move does to the cable.
     let truth = Move { left_translation: [0.02, -0.03, 0.015], left_rotation: [0.15, 0.0, 0.1], right_rotation: [0.0, 0.1, -0.1] };
@@ -86,9 +91,7 @@ fn plan_and_shape_with_a_trained_model_execute_and_record() {
 fn a_candidate_sample_reused_for_another_move_is_that_moves_sample() {
     // CEM writes each iteration's moves into the samples of the previous one.
     let rig = Rig::builtin();
-    let (right, left) = dlo::bench::standard_poses(&rig, 0.4);
-    let seed = [0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0];
-    let joints = RigPose { right: rig.ik_tcp(ArmSide::Right, &right, &seed).unwrap(), left: rig.ik_tcp(ArmSide::Left, &left, &seed).unwrap() };
+    let (right, left, joints) = start_pose(&rig);
     let state = common::synthetic_samples(1, 3)[0].state_0;
     let problem = Problem { right, left, joints, state, desired: state, cable_length: 0.5 };
     let a = Move { left_translation: [0.02, -0.03, 0.015], left_rotation: [0.15, 0.0, 0.1], right_rotation: [0.0, 0.1, -0.1] };

@@ -71,8 +71,6 @@ struct Raw {
 #[derive(Debug, Clone, Copy, PartialEq)]
 enum Groups {
     All,
-    /// All but the cable and edges.
-    NoState,
     /// Rotations, translations and the move vector.
     Moves,
 }
@@ -91,12 +89,10 @@ fn raw(rep: &Representation, samples: &[Sample], groups: Groups) -> Raw {
     for s in samples {
         rep.rotations(s, &mut r.rot);
         rep.translations(s, &mut r.trans);
+        rep.move_vector(s, &mut r.move_vec);
         if groups == Groups::All {
             rep.cable_of(&s.state_0, &mut r.cable);
             push_differences(&mut r.edges, &s.state_0[1..], &s.state_0[..N_POINTS - 1]);
-        }
-        rep.move_vector(s, &mut r.move_vec);
-        if groups != Groups::Moves {
             push_differences(&mut r.target, &s.state_1, &s.state_0);
         }
     }
@@ -178,17 +174,14 @@ impl Features {
     /// [`Features::table`] of samples that all have the current cable of the first (CEM's
     /// candidates): its cable and edge groups are computed once and repeated. The same numbers.
     pub fn table_shared_start(&self, samples: &[Sample]) -> FeatureTable {
-        let Some(first) = samples.first() else { return self.table(samples) };
-        debug_assert!(samples.iter().all(|s| s.state_0 == first.state_0), "samples with different current cables");
-        let mut t = self.table(std::slice::from_ref(first));
-        let r = raw(&self.representation, samples, Groups::NoState);
-        t.len = samples.len();
-        t.rot = self.stats.rot.apply(&r.rot);
-        t.trans = self.stats.trans.apply(&r.trans);
+        let mut t = self.move_table(samples);
         t.cable = t.cable.repeat(samples.len());
         t.edges = t.edges.repeat(samples.len());
-        t.move_vec = r.move_vec.iter().map(|v| *v as f32).collect();
-        t.target = r.target.iter().map(|v| *v as f32).collect();
+        let mut target = Vec::with_capacity(192 * samples.len());
+        for s in samples {
+            push_differences(&mut target, &s.state_1, &s.state_0);
+        }
+        t.target = target.iter().map(|v| *v as f32).collect();
         t
     }
 
