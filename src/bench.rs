@@ -415,15 +415,25 @@ fn forward_of_a_population(model: &crate::model::Model, problem: &crate::plan::P
     // cable embedding and the cable's share of the first trunk layer.
     let p = &fast.params;
     let dims = |name: &str| p.names.iter().position(|n| n == name).map(|i| (p.shapes[i][0], p.shapes[i][1]));
-    let rate = match (dims("mlp.cable_embed.kernel"), dims("mlp.trunk.0.kernel")) {
-        (Some((ci, co)), Some((_, t0))) => {
+    let (rate, largest) = match (dims("mlp.cable_embed.kernel"), dims("mlp.trunk.0.kernel")) {
+        (Some((ci, co)), Some((k0, t0))) => {
             let all: usize = p.names.iter().zip(&p.shapes).filter(|(n, s)| n.ends_with(".kernel") && s.len() == 2).map(|(_, s)| s[0] * s[1]).sum();
             let macs = all - ci * co - co * t0;
-            format!(" ({:.0} GFLOP/s on two cores; {:.2} MFLOP per candidate)", 2.0 * (64 * macs) as f64 / seconds / 1e9, 2.0 * macs as f64 / 1e6)
+            // The largest product of a half population (each core's share), alone on one
+            // core: what the matrix-product kernel itself does on these shapes.
+            let (m, k) = (32, k0 - co);
+            let w = &p.values[p.names.iter().position(|n| n == "mlp.trunk.0.kernel").expect("the first trunk layer")];
+            let a: Vec<f32> = (0..m * k).map(|_| rng.normal() as f32).collect();
+            let mut c = vec![0.0f32; m * t0];
+            let t = median_time(20, 300, || crate::model::fast::ops::matmul(m, t0, k, &a, k, false, w, t0, false, &mut c, t0, false));
+            (
+                format!(" ({:.0} GFLOP/s on two cores; {:.2} MFLOP per candidate)", 2.0 * (64 * macs) as f64 / seconds / 1e9, 2.0 * macs as f64 / 1e6),
+                format!("      its largest product alone on one core ({m} x {k} x {t0}, half a population's first trunk layer): {:.1} us, {:.0} GFLOP/s\n", 1e6 * t, 2.0 * (m * k * t0) as f64 / t / 1e9),
+            )
         }
-        _ => String::new(),
+        _ => (String::new(), String::new()),
     };
-    Ok(format!("      one model call on a population of 64: {:.3} ms{rate}; ten of them, as in a plan: {:.2} ms\n", 1e3 * seconds, 1e4 * seconds))
+    Ok(format!("      one model call on a population of 64: {:.3} ms{rate}; ten of them, as in a plan: {:.2} ms\n{largest}", 1e3 * seconds, 1e4 * seconds))
 }
 
 /// The candle reference network as a predictor (the plan benchmark's baseline).
