@@ -110,3 +110,34 @@ fn the_plan_benchmark_runs_and_prints_its_floor() {
         assert!(out.contains(line), "no '{line}' in:\n{out}");
     }
 }
+
+#[test]
+fn the_planners_two_half_populations_give_the_numbers_of_one_batch() {
+    use dlo::features::Features;
+    use dlo::model::fast::{FastModel, Inputs};
+    use dlo::model::{Model, ModelKind, ModelSpec};
+    use dlo::plan::{ModelPredictor, Predictor};
+    // CEM's candidates: one current state (cable and grippers), many moves.
+    let mut samples = common::synthetic_samples(41, 21);
+    let first = samples[0].clone();
+    for s in samples.iter_mut() {
+        (s.state_0, s.r_left_0, s.r_right_0, s.t_left_0) = (first.state_0, first.r_left_0, first.r_right_0, first.t_left_0);
+    }
+    for kind in [ModelKind::Mlp, ModelKind::Jacmlp] {
+        let features = Features::fit(kind.paper_representation(), &common::synthetic_samples(40, 11));
+        let model = Model::new(ModelSpec::paper(kind), features.clone(), 5, &candle_core::Device::Cpu).unwrap();
+        let fast = FastModel::of(&model).unwrap();
+        for scale in [None, Some(0.9)] {
+            let mut predictor = ModelPredictor::new(FastModel::of(&model).unwrap(), features.clone(), scale);
+            for n in [1, 2, 41] {
+                let s = &samples[..n];
+                // One batch, split by rows inside the forward pass.
+                let scaled: Vec<_> = s.iter().map(|x| scale.map_or(x.clone(), |k| dlo::features::scale_sample(x, k))).collect();
+                let x = Inputs::from_table(features.table_shared_start(&scaled));
+                let part = fast.shared_part(&x).unwrap();
+                let one_batch = dlo::model::next_states(s, &fast.forward_shared(&x, &part, 2), scale.unwrap_or(1.0));
+                assert_eq!(predictor.predict(s), one_batch, "{kind:?}, scale {scale:?}, {n} candidates");
+            }
+        }
+    }
+}
