@@ -414,15 +414,16 @@ fn forward_of_a_population(model: &crate::model::Model, problem: &crate::plan::P
     // Multiply-adds per candidate of the MLP's shared-start forward: every layer but the
     // cable embedding and the cable's share of the first trunk layer.
     let p = &fast.params;
-    let dims = |name: &str| p.names.iter().position(|n| n == name).map(|i| (p.shapes[i][0], p.shapes[i][1]));
-    let (rate, largest) = match (dims("mlp.cable_embed.kernel"), dims("mlp.trunk.0.kernel")) {
-        (Some((ci, co)), Some((k0, t0))) => {
+    let index = |name: &str| p.names.iter().position(|n| n == name);
+    let (rate, largest) = match (index("mlp.cable_embed.kernel"), index("mlp.trunk.0.kernel")) {
+        (Some(cable), Some(first)) => {
+            let ((ci, co), (k0, t0)) = ((p.shapes[cable][0], p.shapes[cable][1]), (p.shapes[first][0], p.shapes[first][1]));
             let all: usize = p.names.iter().zip(&p.shapes).filter(|(n, s)| n.ends_with(".kernel") && s.len() == 2).map(|(_, s)| s[0] * s[1]).sum();
             let macs = all - ci * co - co * t0;
             // The largest product of a half population (each core's share), alone on one
             // core: what the matrix-product kernel itself does on these shapes.
             let (m, k) = (32, k0 - co);
-            let w = &p.values[p.names.iter().position(|n| n == "mlp.trunk.0.kernel").expect("the first trunk layer")];
+            let w = &p.values[first];
             let a: Vec<f32> = (0..m * k).map(|_| rng.normal() as f32).collect();
             let mut c = vec![0.0f32; m * t0];
             let t = median_time(20, 300, || crate::model::fast::ops::matmul(m, t0, k, &a, k, false, w, t0, false, &mut c, t0, false));

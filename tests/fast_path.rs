@@ -76,11 +76,7 @@ fn parallel_inference_gives_the_same_numbers_as_one_thread() {
 fn shared_start_path_equals_the_full_forward() {
     use dlo::model::fast::FastModel;
     // CEM's candidates: one current state (cable and grippers), many moves.
-    let mut samples = common::synthetic_samples(40, 10);
-    let first = samples[0].clone();
-    for s in samples.iter_mut() {
-        (s.state_0, s.r_left_0, s.r_right_0, s.t_left_0) = (first.state_0, first.r_left_0, first.r_right_0, first.t_left_0);
-    }
+    let samples = common::shared_start_samples(40, 10);
     for kind in ModelKind::LEARNED {
         for rep in [kind.paper_representation(), Representation::all()[5]] {
             let features = Features::fit(rep, &common::synthetic_samples(40, 11));

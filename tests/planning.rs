@@ -118,11 +118,7 @@ fn the_planners_two_half_populations_give_the_numbers_of_one_batch() {
     use dlo::model::{Model, ModelKind, ModelSpec};
     use dlo::plan::{ModelPredictor, Predictor};
     // CEM's candidates: one current state (cable and grippers), many moves.
-    let mut samples = common::synthetic_samples(41, 21);
-    let first = samples[0].clone();
-    for s in samples.iter_mut() {
-        (s.state_0, s.r_left_0, s.r_right_0, s.t_left_0) = (first.state_0, first.r_left_0, first.r_right_0, first.t_left_0);
-    }
+    let samples = common::shared_start_samples(41, 21);
     for kind in [ModelKind::Mlp, ModelKind::Jacmlp] {
         let features = Features::fit(kind.paper_representation(), &common::synthetic_samples(40, 11));
         let model = Model::new(ModelSpec::paper(kind), features.clone(), 5, &candle_core::Device::Cpu).unwrap();

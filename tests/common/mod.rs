@@ -28,6 +28,17 @@ pub fn synthetic_samples(n: usize, seed: u64) -> Vec<Sample> {
     (0..n).map(|_| synthetic_sample(&mut rng)).collect()
 }
 
+/// CEM's candidates: `n` synthetic samples that all share the first one's current state
+/// (cable and both grippers) and differ in their moves.
+pub fn shared_start_samples(n: usize, seed: u64) -> Vec<Sample> {
+    let mut samples = synthetic_samples(n, seed);
+    let first = samples[0].clone();
+    for s in samples.iter_mut() {
+        (s.state_0, s.r_left_0, s.r_right_0, s.t_left_0) = (first.state_0, first.r_left_0, first.r_right_0, first.t_left_0);
+    }
+    samples
+}
+
 /// A tiny simulated two-wire 50 dataset (generated once per test binary).
 pub fn tiny_dataset() -> &'static Dataset {
     static DS: OnceLock<Dataset> = OnceLock::new();

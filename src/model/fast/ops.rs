@@ -329,7 +329,7 @@ impl Helper {
 fn small_rows_local(m: usize, n: usize, k: usize, a: &[f32], lda: usize, b: &[f32], ldb: usize, c: &mut [f32], ldc: usize, acc: bool) {
     #[cfg(target_arch = "x86_64")]
     {
-        if m == 1 && n * k >= ONE_ROW_WIDE_MIN && std::arch::is_x86_feature_detected!("avx512f") {
+        if m == 1 && n * k >= ONE_ROW_WIDE_MIN && std::arch::is_x86_feature_detected!("avx512f") && std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
             // SAFETY: the CPU supports the features the function is compiled for.
             unsafe { one_row_avx512(n, k, a, b, ldb, c, acc) };
             return;
@@ -368,17 +368,17 @@ fn small_rows_generic(m: usize, n: usize, k: usize, a: &[f32], lda: usize, b: &[
 const ONE_ROW_WIDE_MIN: usize = 1 << 18;
 
 /// `c (+)= a b` for one row `a`: 128 output columns at a time in eight AVX-512 registers
-/// while the whole `k` loop runs (each row of `b` is read 512 contiguous bytes at a time).
-/// Each output still sums over `k` in order with fused multiply-adds, so the numbers are those
-/// of [`small_rows_avx2`].
+/// while the whole `k` loop runs (each row of `b` is read 512 contiguous bytes at a time);
+/// the last fewer than 128 columns go to [`small_rows_avx2`]. Each output still sums over `k`
+/// in order with fused multiply-adds, so the numbers are those of [`small_rows_avx2`].
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
+#[target_feature(enable = "avx512f,avx2,fma")]
 unsafe fn one_row_avx512(n: usize, k: usize, a: &[f32], b: &[f32], ldb: usize, c: &mut [f32], acc: bool) {
     use std::arch::x86_64::*;
     assert!(a.len() >= k && b.len() >= (k - 1) * ldb + n && c.len() >= n);
     let (ap, bp, cp) = (a.as_ptr(), b.as_ptr(), c.as_mut_ptr());
     let mut j = 0;
-    // SAFETY: j + 128 <= n (then j + 16 <= n) keeps every load and store inside c and the rows of b.
+    // SAFETY: j + 128 <= n keeps every load and store inside c and the rows of b.
     unsafe {
         while j + 128 <= n {
             let mut v = [_mm512_setzero_ps(); 8];
@@ -405,20 +405,9 @@ unsafe fn one_row_avx512(n: usize, k: usize, a: &[f32], b: &[f32], ldb: usize, c
             }
             j += 128;
         }
-        while j + 16 <= n {
-            let mut c0 = if acc { _mm512_loadu_ps(cp.add(j)) } else { _mm512_setzero_ps() };
-            for i in 0..k {
-                c0 = _mm512_fmadd_ps(_mm512_set1_ps(*ap.add(i)), _mm512_loadu_ps(bp.add(i * ldb + j)), c0);
-            }
-            _mm512_storeu_ps(cp.add(j), c0);
-            j += 16;
-        }
-        for jj in j..n {
-            let mut s = if acc { *cp.add(jj) } else { 0.0 };
-            for i in 0..k {
-                s = (*ap.add(i)).mul_add(*bp.add(i * ldb + jj), s);
-            }
-            *cp.add(jj) = s;
+        if j < n {
+            // SAFETY: the features are enabled here; the columns j..n of b and c are in range.
+            small_rows_avx2(1, n - j, k, a, k, &b[j..], ldb, &mut c[j..], n - j, acc);
         }
     }
 }
@@ -644,7 +633,8 @@ mod tests {
             eprintln!("skipped: needs AVX-512 and AVX2 + FMA");
             return;
         }
-        // Tails of every width (128, 16, scalar) and a row stride wider than the product.
+        // A tail below 128 columns (the AVX2 kernel's 64, 8 and scalar widths) and a row stride
+        // wider than the product.
         let (n, k, ldb) = (4032 + 16 + 7, 70, 4100);
         let a: Vec<f32> = (0..k).map(|i| (i as f32 * 0.37).sin()).collect();
         let b: Vec<f32> = (0..k * ldb).map(|i| (i as f32 * 0.011).cos()).collect();
