@@ -24,13 +24,13 @@ fn bend_and_release(name: &str, plastic: bool) -> (f64, f64) {
     let (right, left0) = dlo::bench::standard_poses(&rig, 0.4);
     let left = Isometry3::from_parts((left0.translation.vector + Vector3::new(0.0, 0.05, 0.0)).into(), left0.rotation);
     let mut c = Cable::settle(&p, Grip::along(rig.cable_direction), right, left).unwrap();
-    let before = exact_state(c.nodes(), 16).unwrap();
+    let before = exact_state(&c.nodes(), 16).unwrap();
     let turn = UnitQuaternion::from_scaled_axis(Vector3::x() * 1.2);
     let r2 = Isometry3::from_parts(right.translation, turn * right.rotation);
     let l2 = Isometry3::from_parts((left.translation.vector - Vector3::new(0.0, 0.15, 0.0)).into(), turn * left.rotation);
     c.move_to(&r2, &l2).unwrap();
     c.move_to(&right, &left).unwrap();
-    let after = exact_state(c.nodes(), 16).unwrap();
+    let after = exact_state(&c.nodes(), 16).unwrap();
     let kept: f64 = c.rod().rest_curvature().iter().map(|k| (k[0] * k[0] + k[1] * k[1]).sqrt()).sum();
     (kept.to_degrees(), l3(&before, &after))
 }
@@ -81,6 +81,31 @@ fn cli_sim_solve_reports_equilibrium_and_parameters() {
     let out = dlo(&["sim", "solve", "--right-tcp", "0 0 0 0 0 0 2", "--left-tcp", "0 0.4 0 0 0 0 1"]);
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("--right-tcp: quaternion"));
+}
+
+#[test]
+fn grippers_too_far_apart_or_pulling_the_cable_taut_are_errors_naming_distance_and_length() {
+    // 0.9 m apart on a 0.5 m cable: refused before any solve.
+    let out = dlo(&["sim", "solve", "--right-tcp", "0.3 0.0 0.25 -0.7071068 0 0 0.7071068", "--left-tcp", "0.3 0.9 0.25 0.7071068 0 0 0.7071068"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "exit status {:?}", out.status);
+    assert!(err.contains("0.900 m apart") && err.contains("0.500 m long"), "{err}");
+    assert!(!String::from_utf8_lossy(&out.stdout).contains("in equilibrium"));
+
+    // Closer than the cable's length (0.495 m), but offset sideways so that the cable leaving
+    // both grippers along their axes must stretch: the equilibrium is refused, and the cable
+    // stays at the last sub-step it reached, slack.
+    let rig = Rig::builtin();
+    let p = preset("two-wire-50").unwrap();
+    let (right, left) = dlo::bench::standard_poses(&rig, 0.35);
+    let mut c = Cable::settle(&p, Grip::along(rig.cable_direction), right, left).unwrap();
+    let offset = Isometry3::from_parts((right.translation.vector + Vector3::new(0.35, 0.35, 0.0)).into(), left.rotation);
+    let msg = c.move_to(&right, &offset).unwrap_err().to_string();
+    assert!(msg.contains("pulled taut") && msg.contains("m apart on a 0.500 m cable"), "{msg}");
+    assert!(c.rod().max_strain() < dlo::sim::cable::TAUT_STRAIN);
+    // Moving to 0.9 m from a held cable is refused the same way as settling there.
+    let very_far = Isometry3::from_parts((right.translation.vector + Vector3::new(0.0, 0.9, 0.0)).into(), left.rotation);
+    assert!(matches!(c.move_to(&right, &very_far), Err(dlo::sim::cable::MoveError::TooFarApart { .. })));
 }
 
 fn tiny_spec(seed: u64) -> GeneratorSpec {

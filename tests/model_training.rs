@@ -191,3 +191,47 @@ fn zero_motion_adds_one_no_move_sample_per_sample() {
     s.subset_seed = 1;
     assert_ne!(training_samples(&s, &ds.train), sub, "another subset seed, another subset");
 }
+
+#[test]
+fn a_constant_input_feature_is_centred_not_amplified() {
+    // In generated data the first cable point is exactly the right TCP: a constant feature.
+    let ds = common::tiny_dataset();
+    let rep = ModelKind::Mlp.paper_representation();
+    let f = Features::fit(rep, &ds.train);
+    assert!(ds.train.iter().all(|s| s.state_0[0].norm() < 1e-12), "the first point is the right TCP");
+    let cable = &f.stats.cable;
+    assert_eq!(&cable.constant[..3], &[0, 1, 2], "the first point's coordinates are recorded as constant");
+    assert!(cable.constant.iter().all(|&i| cable.std[i] == 1.0));
+    assert!(cable.std[3..].iter().all(|s| *s > 1e-5 && *s < 1.0), "the other points are scaled by their spread");
+    // The manifest of a trained model records it.
+    let out = tempfile::tempdir().unwrap();
+    let ck = out.path().join("mlp");
+    train(&spec(tiny_dir(), ModelKind::Mlp, 3), &ck, &Reporter::silent()).unwrap();
+    let manifest: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(ck.join("manifest.json")).unwrap()).unwrap();
+    let text = manifest.to_string();
+    assert!(text.contains("\"constant\":[0,1,2"), "the manifest names the constant features");
+    // Moving that point by 1 um (as a real tracker's noise would) moves the trained model's
+    // predictions by about as much, not by centimetres.
+    let (model, _) = checkpoint::load(&ck).unwrap();
+    let samples: Vec<_> = ds.test[..16].to_vec();
+    let shifted: Vec<_> = samples
+        .iter()
+        .map(|s| {
+            let mut s = s.clone();
+            s.state_0[0].x += 1e-6;
+            s
+        })
+        .collect();
+    let a = model.predict_states(&samples, 16).unwrap();
+    let b = model.predict_states(&shifted, 16).unwrap();
+    let mut worst = 0.0f64;
+    for (pa, pb) in a.iter().zip(&b) {
+        for (k, (x, y)) in pa.iter().zip(pb).enumerate() {
+            // The shifted point itself moves by its 1 um (the state is the input plus the
+            // predicted displacement); every prediction's change is what the network adds.
+            let own = if k == 0 { 1e-6 } else { 0.0 };
+            worst = worst.max(((y - x).norm() - own).abs());
+        }
+    }
+    assert!(worst < 10.0 * 1e-6, "a 1 um shift of a constant feature changed a prediction by {worst:.3e} m");
+}

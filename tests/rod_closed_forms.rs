@@ -1,5 +1,6 @@
 //! The elastic rod against closed-form mechanics: a cantilever's sag, pure bending into an
-//! arc, the catenary, uniform twist; exact derivatives; monotone line search.
+//! arc, the catenary, uniform twist and its end torque, axial stretching; exact derivatives;
+//! monotone line search.
 
 use dlo::sim::rod::{End, EndMoment, Rod, RodParams, SolveOptions};
 use nalgebra::{Unit, Vector3};
@@ -29,25 +30,32 @@ fn clamp(position: Vector3<f64>, direction: Vector3<f64>, material: Vector3<f64>
 
 #[test]
 fn cantilever_tip_sag_is_w_l4_over_8_ei() {
-    // L = 1 m, EI = 1 N m^2, w = 8e-3 N/m: sag 1e-3 m (small-deflection regime).
-    let (l, ei, w) = (1.0, 1.0, 8e-3);
+    // L = 1 m from the clamp to the tip, EI = 1 N m^2, w = 8e-3 N/m: sag 1e-3 m (small
+    // deflection: the large-deflection correction is of order (sag / L)^2 = 1e-6).
+    let (l, ei, w, n) = (1.0, 1.0, 8e-3, 200);
     let g = 9.81;
-    let p = params(l, 200, ei, ei, 1e4, w / g, g);
-    let mut rod = Rod::straight(p, Vector3::zeros(), Vector3::x_axis(), Vector3::y());
+    let p = params(RodParams::length_for_held(l, n, 1), n, ei, ei, 1e4, w / g, g);
+    let mut rod = Rod::straight(p, Vector3::new(-0.5 * l / (n as f64 - 0.5), 0.0, 0.0), Vector3::x_axis(), Vector3::y());
     rod.set_ends(clamp(Vector3::zeros(), Vector3::x(), Vector3::y()), End::Free);
     let rep = rod.solve(&tight()).expect("equilibrium");
     let tip = rod.nodes().last().unwrap();
     let want = w * l.powi(4) / (8.0 * ei);
     let sag = -tip.z;
-    assert!((sag - want).abs() < 0.02 * want, "tip sag {sag:.6e} m, closed form {want:.6e} m");
+    println!("cantilever: sag {sag:.9e} m, closed form {want:.9e} m, relative {:.2e}", (sag - want) / want);
+    // Discretisation error O((h / L)^2) = 2.5e-5 at 200 edges.
+    assert!((sag - want).abs() < 5e-5 * want, "tip sag {sag:.6e} m, closed form {want:.6e} m ({:.2e} relative)", (sag - want) / want);
     assert!(rep.max_force <= 1e-9);
+    // The clamp carries the whole weight.
+    let (f, _) = rod.end_forces();
+    let weight = rod.params.linear_density * g * rod.params.length;
+    assert!((f.z - weight).abs() < 1e-9 && f.x.abs() < 1e-9, "clamp force {f:?} against the weight {weight}");
 }
 
 #[test]
 fn end_moment_bends_into_an_arc_of_curvature_m_over_ei() {
     let (l, ei, m) = (1.0, 0.5, 0.6); // curvature 1.2 /m, total turn 1.2 rad
     let p = params(l, 100, ei, ei, 1e4, 0.0, 0.0);
-    let mut rod = Rod::straight(p, Vector3::zeros(), Vector3::x_axis(), Vector3::y());
+    let mut rod = Rod::straight(p, Vector3::new(-0.005, 0.0, 0.0), Vector3::x_axis(), Vector3::y());
     rod.set_ends(clamp(Vector3::zeros(), Vector3::x(), Vector3::y()), End::Free);
     // Load continuation: the elastic equilibrium does not depend on the path.
     for k in 1..=12 {
@@ -57,14 +65,19 @@ fn end_moment_bends_into_an_arc_of_curvature_m_over_ei() {
     }
     let want = m / ei;
     let x = rod.nodes();
+    let mut worst = 0.0f64;
     for k in 1..x.len() - 1 {
         // Circumscribed circle of three consecutive nodes: curvature 2 sin(angle) / chord.
         let (a, b, c) = (x[k - 1], x[k], x[k + 1]);
         let cross = (b - a).cross(&(c - b)).norm();
         let curvature = 2.0 * cross / ((b - a).norm() * (c - b).norm() * (c - a).norm());
-        assert!((curvature - want).abs() < 0.01 * want, "node {k}: curvature {curvature} vs {want}");
+        worst = worst.max((curvature - want).abs() / want);
         assert!(x[k].z.abs() < 1e-9, "stays in the plane");
     }
+    println!("arc: largest relative curvature error {worst:.2e}");
+    // The discrete curvature 2 tan(phi / 2) / l against the circle's 2 sin(phi) / chord, phi =
+    // kappa l: equal to O((kappa l)^2) = 1.4e-4, and the edges' strain (1e-4 at most).
+    assert!(worst < 2e-4, "largest relative curvature error {worst:.2e}");
 }
 
 /// `a` with `2 a sinh(D / 2a) = L` (bisection; the left side decreases in `a`).
@@ -77,10 +90,10 @@ fn catenary_parameter(span: f64, length: f64) -> f64 {
     0.5 * (lo + hi)
 }
 
-#[test]
-fn slack_inextensible_rod_hangs_as_a_catenary() {
-    let (l, span, n): (f64, f64, usize) = (1.0, 0.8, 100);
-    let p = params(l, n, 1e-7, 1e-7, 1e4, 0.1, 9.81);
+/// Largest deviation [m] of a pinned, nearly inextensible rod of `n` edges from the catenary.
+fn catenary_deviation(n: usize) -> (f64, f64) {
+    let (l, span) = (1.0, 0.8);
+    let p = params(l, n, 1e-7, 1e-7, 1e5, 0.1, 9.81);
     // Start from the circular arc of length L through both ends (sagging down).
     let (mut lo, mut hi) = (1e-6, std::f64::consts::PI);
     for _ in 0..200 {
@@ -99,6 +112,7 @@ fn slack_inextensible_rod_hangs_as_a_catenary() {
     let mut rod = Rod::from_polyline(p, pts, Vector3::y());
     rod.set_ends(End::Pinned { position: Vector3::zeros() }, End::Pinned { position: Vector3::new(span, 0.0, 0.0) });
     rod.solve(&SolveOptions { force_tolerance: 1e-9, torque_tolerance: 1e-9, max_iterations: 400 }).expect("equilibrium");
+    assert!(rod.max_strain() < 1e-4, "nearly inextensible");
     let a = catenary_parameter(span, l);
     let worst = rod
         .nodes()
@@ -109,19 +123,31 @@ fn slack_inextensible_rod_hangs_as_a_catenary() {
             (p.z - z).abs()
         })
         .fold(0.0, f64::max);
-    assert!(worst < 0.01 * span, "largest deviation from the catenary {worst:.3e} m");
-    assert!(rod.max_strain() < 1e-4, "nearly inextensible");
+    let sag = a * (span / (2.0 * a)).cosh() - a;
+    (worst, sag)
 }
 
 #[test]
-fn twisting_one_end_gives_a_uniform_twist_rate() {
-    let (l, n) = (1.0, 50);
-    let p = params(l, n, 1.0, 0.8, 1e4, 0.0, 0.0);
-    let mut rod = Rod::straight(p, Vector3::zeros(), Vector3::x_axis(), Vector3::y());
+fn slack_inextensible_rod_hangs_as_a_catenary() {
+    // A chain of straight links whose nodes lie on the catenary up to O(h^2) (and the tiny
+    // bending stiffness and strain): 100 edges on a 1 m rod, 1.7e-5 m measured on a 27 cm sag.
+    let (worst, sag) = catenary_deviation(100);
+    assert!(worst < 5e-5, "largest deviation from the catenary {worst:.3e} m on a {sag:.3} m sag");
+    // Halving the edges multiplies the deviation by about four (second order).
+    let (coarse, _) = catenary_deviation(50);
+    println!("catenary: largest deviation {worst:.3e} m at 100 edges, {coarse:.3e} m at 50, sag {sag:.4} m");
+    assert!(coarse > 2.5 * worst && coarse < 6.0 * worst, "deviation {coarse:.3e} m at 50 edges, {worst:.3e} m at 100");
+}
+
+#[test]
+fn twisting_one_end_gives_a_uniform_twist_rate_and_an_end_torque_of_gj_phi_over_l() {
+    let (l, n, gj) = (1.0, 50, 0.8);
+    // L between the clamp points, each clamp holding the midpoint of its end edge.
+    let p = params(RodParams::length_for_held(l, n, 2), n, 1.0, gj, 1e4, 0.0, 0.0);
+    let h = p.length / n as f64;
+    let mut rod = Rod::straight(p, Vector3::new(-0.5 * h, 0.0, 0.0), Vector3::x_axis(), Vector3::y());
     let start = clamp(Vector3::zeros(), Vector3::x(), Vector3::y());
     let end_at = |phi: f64| clamp(Vector3::new(l, 0.0, 0.0), -Vector3::x(), Vector3::new(0.0, phi.cos(), phi.sin()));
-    // The clamped edges' frames sit at their midpoints: the twisted length is L - l_e.
-    let twisted_length = l - l / n as f64;
     // 6 rad (almost a full turn) in three steps, so the angle is followed past pi.
     let mut phi = 0.0;
     for _ in 0..3 {
@@ -129,13 +155,40 @@ fn twisting_one_end_gives_a_uniform_twist_rate() {
         rod.set_ends(start, end_at(phi));
         rod.solve(&tight()).expect("equilibrium");
         let rates = rod.twist_rates();
-        let want = phi / twisted_length;
+        let want = phi / l;
         for r in &rates {
             assert!((r - want).abs() < 1e-6 * want, "twist rate {r} vs {want}");
         }
+        // The clamp that turned holds GJ phi / L; the other one the opposite.
+        let (t0, t1) = rod.end_twist_torques();
+        let torque = gj * phi / l;
+        assert!((t1 - torque).abs() < 1e-6 * torque && (t0 + torque).abs() < 1e-6 * torque, "end torques {t0}, {t1} against {torque}");
     }
     // Still straight.
     assert!(rod.nodes().iter().all(|p| p.y.abs() < 1e-9 && p.z.abs() < 1e-9));
+}
+
+#[test]
+fn stretching_a_straight_rod_by_dl_takes_an_axial_force_of_ea_dl_over_l() {
+    let (l, n, ea, dl) = (0.5, 40, 5e3, 1e-4);
+    let p = params(l, n, 3e-3, 2.4e-3, ea, 0.0, 0.0);
+    let mut rod = Rod::straight(p.clone(), Vector3::zeros(), Vector3::x_axis(), Vector3::y());
+    rod.set_ends(End::Pinned { position: Vector3::zeros() }, End::Pinned { position: Vector3::new(l + dl, 0.0, 0.0) });
+    rod.solve(&tight()).expect("equilibrium");
+    let (f0, f1) = rod.end_forces();
+    let want = ea * dl / l;
+    assert!((f1.x - want).abs() < 1e-9 * want.max(1.0) && (f0.x + want).abs() < 1e-9 * want.max(1.0), "end forces {f0:?}, {f1:?} against {want} N");
+    assert!(f1.y.abs() < 1e-12 && f1.z.abs() < 1e-12);
+    // Clamped, the half edges between each clamp point and its neighbouring node are held
+    // rigidly with the clamp: the stretched length is L - h.
+    let pc = params(RodParams::length_for_held(l, n, 2), n, 3e-3, 2.4e-3, ea, 0.0, 0.0);
+    let h = pc.length / n as f64;
+    let mut rod = Rod::straight(pc, Vector3::new(-0.5 * h, 0.0, 0.0), Vector3::x_axis(), Vector3::y());
+    rod.set_ends(clamp(Vector3::zeros(), Vector3::x(), Vector3::y()), clamp(Vector3::new(l + dl, 0.0, 0.0), -Vector3::x(), Vector3::y()));
+    rod.solve(&tight()).expect("equilibrium");
+    let (_, f1) = rod.end_forces();
+    let want = ea * dl / (l - h);
+    assert!((f1.x - want).abs() < 1e-9 * want.max(1.0), "clamped: end force {f1:?} against {want} N");
 }
 
 /// A bent, twisted rod with rest curvature and gravity: a configuration with every term active.

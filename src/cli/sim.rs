@@ -17,7 +17,8 @@ use crate::sim::{Cable, CablePreset, Grip, preset, presets};
 pub fn standard_sag(rig: &Rig, p: &CablePreset) -> Result<f64> {
     let (right, left) = crate::bench::standard_poses(rig, 0.8 * p.length);
     let c = Cable::settle(p, Grip::along(rig.cable_direction), right, left)?;
-    Ok(right.translation.z - c.nodes()[c.nodes().len() / 2].z)
+    let nodes = c.nodes();
+    Ok(right.translation.z - nodes[nodes.len() / 2].z)
 }
 
 /// `dlo sim presets`.

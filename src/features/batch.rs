@@ -6,15 +6,29 @@ use serde::{Deserialize, Serialize};
 use super::Representation;
 use crate::dataset::{N_POINTS, Sample};
 
+/// Smallest spread [m, rad or unitless rotation entries] a feature needs to be scaled by its
+/// standard deviation. A feature that is (nearly) constant in the training set, like the
+/// first cable point of generated data, which is exactly the right TCP, gets scale 1 instead:
+/// dividing by its `1e-8` standard deviation would multiply the input by 1e8, so that a
+/// micrometre of sensing error elsewhere moved predictions by centimetres.
+pub const MIN_STD: f64 = 1e-5;
+
 /// Per-feature mean and standard deviation of one input group.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Whitening {
     pub mean: Vec<f32>,
+    /// The divisor of each feature: its standard deviation + 1e-8, or 1 where the standard
+    /// deviation is below [`MIN_STD`].
     pub std: Vec<f32>,
+    /// The features whose spread was below [`MIN_STD`] (scale 1); checkpoints written before
+    /// this was recorded have none.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub constant: Vec<usize>,
 }
 
 impl Whitening {
-    /// Statistics of the columns of a row-major table of `width` columns (std + 1e-8).
+    /// Statistics of the columns of a row-major table of `width` columns (std + 1e-8, or 1
+    /// for a feature whose standard deviation is below [`MIN_STD`]).
     fn of(table: &[f64], width: usize) -> Whitening {
         let n = (table.len() / width).max(1) as f64;
         let mut mean = vec![0.0f64; width];
@@ -26,9 +40,11 @@ impl Whitening {
         for row in table.chunks(width) {
             row.iter().zip(&mean).zip(var.iter_mut()).for_each(|((x, m), v)| *v += (x - m) * (x - m));
         }
+        let sd: Vec<f64> = var.iter().map(|v| (v / n).sqrt()).collect();
         Whitening {
             mean: mean.iter().map(|m| *m as f32).collect(),
-            std: var.iter().map(|v| ((v / n).sqrt() + 1e-8) as f32).collect(),
+            std: sd.iter().map(|s| if *s < MIN_STD { 1.0 } else { (s + 1e-8) as f32 }).collect(),
+            constant: sd.iter().enumerate().filter(|(_, s)| **s < MIN_STD).map(|(i, _)| i).collect(),
         }
     }
 

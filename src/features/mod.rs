@@ -6,8 +6,8 @@
 //! - cable: the 64 points, or "edges": the first point followed by the 63 differences.
 //!
 //! Everything is already in the right gripper's frame (the dataset's frame). Inputs are
-//! whitened per feature with the training split's mean and standard deviation (+ 1e-8);
-//! targets (the displacement `s_1 - s_0` [m]) are not.
+//! whitened per feature with the training split's mean and standard deviation (+ 1e-8; a
+//! feature with a standard deviation under [`batch::MIN_STD`] is only centred); targets (the displacement `s_1 - s_0` [m]) are not.
 
 pub mod batch;
 

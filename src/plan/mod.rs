@@ -130,7 +130,7 @@ fn world_poses(s: &Sample, right_tcp: &Vector3<f64>) -> (Isometry3<f64>, Isometr
 /// The cable's noise-free state relative to its right TCP.
 pub fn relative_exact(c: &Cable) -> State {
     let o = c.right_tcp().translation.vector;
-    exact_state(c.nodes(), 16).map(|s| s.map(|p| p - o)).unwrap_or([Vector3::zeros(); 64])
+    exact_state(&c.nodes(), 16).map(|s| s.map(|p| p - o)).unwrap_or([Vector3::zeros(); 64])
 }
 
 /// A planning scenario from a dataset sample: start at its `s_0`, aim at its `s_1`. For a
@@ -150,6 +150,14 @@ pub fn scenario(rig: &Rig, ds: &Dataset, split: Split, index: usize) -> Result<S
     let spec: Option<GeneratorSpec> = ds.meta.as_ref().and_then(|m| m.generator.as_ref()).and_then(|g| serde_json::from_value(g["spec"].clone()).ok());
     let prov = crate::dataset::folder::read_provenance(&ds.dir, split);
     if let (Some(spec), Some(prov)) = (spec, prov) {
+        if spec.physics_revision != crate::sim::PHYSICS_REVISION {
+            return Err(format!(
+                "{}: simulated with physics revision {}, this workbench has revision {}: its physical start states cannot be replayed (generate the dataset again)",
+                ds.dir.display(),
+                spec.physics_revision,
+                crate::sim::PHYSICS_REVISION
+            ));
+        }
         let (seq, i, _) = *prov.get(index).ok_or_else(|| format!("provenance of sample {index} is missing"))?;
         let (cable, joints) = replay_state(&spec, rig, seq, i).map_err(|e| e.to_string())?;
         let problem = Problem { right: *cable.right_tcp(), left: *cable.left_tcp(), joints, state: s.state_0, desired: s.state_1, cable_length: length };
@@ -230,7 +238,7 @@ pub fn shape(
         }
         // Observe: the tracker's view of the new state, then plan again from there.
         let o = c2.right_tcp().translation.vector;
-        let exact = exact_state(c2.nodes(), 16).map_err(|e| e.to_string())?;
+        let exact = exact_state(&c2.nodes(), 16).map_err(|e| e.to_string())?;
         let seen = sensed_state(&exact, &rig.camera, sensing, &mut noise).map_err(|e| e.to_string())?;
         problem.state = seen.map(|pt| pt - o);
         problem.right = *c2.right_tcp();

@@ -60,11 +60,26 @@ pub struct MoveStats {
     pub bisections: usize,
 }
 
+/// Largest edge strain an equilibrium may have before the cable counts as pulled taut: the
+/// presets' stretching stiffness keeps the strain of a hanging cable under 1e-4, so 1e-3 is
+/// a cable that the grippers stretch.
+pub const TAUT_STRAIN: f64 = 1e-3;
+
 /// Why a move failed.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum MoveError {
     #[error("sub-step {substep} of the move failed after {bisections} bisections: {source}")]
     Substep { substep: usize, bisections: usize, source: SolveError },
+    #[error(
+        "the grippers are {distance:.3} m apart but the cable is {length:.3} m long: it cannot be held \
+         without stretching it (keep the TCPs closer than the cable length)"
+    )]
+    TooFarApart { distance: f64, length: f64 },
+    #[error(
+        "the cable is pulled taut: with the grippers {distance:.3} m apart on a {length:.3} m cable its \
+         largest strain is {strain:.2e} (more than {TAUT_STRAIN:.0e}); move the grippers closer"
+    )]
+    Taut { distance: f64, length: f64, strain: f64 },
 }
 
 /// A cable between two grippers at equilibrium.
@@ -100,7 +115,10 @@ impl Cable {
         let params = preset.rod_params();
         let dir = Unit::new_normalize(right.rotation * grip.direction.into_inner());
         let mat = right.rotation * grip.material.into_inner();
-        let rod = Rod::straight(params, right.translation.vector, dir, mat);
+        // The clamp holds the middle of the first edge at the TCP: the rod starts half an
+        // edge inside the gripper.
+        let behind = right.translation.vector - dir.into_inner() * (0.5 * params.length / params.edges as f64);
+        let rod = Rod::straight(params, behind, dir, mat);
         // The left gripper facing the right one along the straight cable with the same
         // material frame: its grip direction is -dir and its material axis is mat.
         let flip = UnitQuaternion::from_axis_angle(&grip.material, std::f64::consts::PI);
@@ -117,6 +135,7 @@ impl Cable {
             energy: Energy::default(),
             max_force: 0.0,
         };
+        cable.check_reach(&right, &left)?;
         cable.rod.set_ends(grip.end(&right), grip.end(&left_rest));
         let rep = cable.rod.solve(&cable.solve).map_err(|source| MoveError::Substep { substep: 0, bisections: 0, source })?;
         cable.energy = rep.energy;
@@ -141,8 +160,35 @@ impl Cable {
         &mut self.rod
     }
 
-    pub fn nodes(&self) -> &[Vector3<f64>] {
-        self.rod.nodes()
+    /// The cable from the right TCP to the left TCP: the rod's nodes between its clamps, the
+    /// first and last being the two TCPs ([`Rod::held_polyline`]).
+    pub fn nodes(&self) -> Vec<Vector3<f64>> {
+        self.rod.held_polyline()
+    }
+
+    /// Distance between the two TCPs [m].
+    pub fn tcp_distance(&self) -> f64 {
+        (self.left.translation.vector - self.right.translation.vector).norm()
+    }
+
+    /// An error when grippers at `(right, left)` are at least the cable's length apart.
+    fn check_reach(&self, right: &Isometry3<f64>, left: &Isometry3<f64>) -> Result<(), MoveError> {
+        let distance = (left.translation.vector - right.translation.vector).norm();
+        if !(distance < self.preset.length) {
+            return Err(MoveError::TooFarApart { distance, length: self.preset.length });
+        }
+        Ok(())
+    }
+
+    /// An error when the current equilibrium, with the grippers at `(right, left)`, stretches
+    /// the cable.
+    fn check_slack(&self, right: &Isometry3<f64>, left: &Isometry3<f64>) -> Result<(), MoveError> {
+        let strain = self.rod.max_strain();
+        if strain > TAUT_STRAIN {
+            let distance = (left.translation.vector - right.translation.vector).norm();
+            return Err(MoveError::Taut { distance, length: self.preset.length, strain });
+        }
+        Ok(())
     }
 
     pub fn energy(&self) -> Energy {
@@ -166,7 +212,12 @@ impl Cable {
 
     /// Moves both grippers to new TCP poses, solving every sub-step to equilibrium (with a
     /// plastic update after each), and returns what it cost.
+    ///
+    /// Grippers at least the cable's length apart, or an equilibrium that stretches the cable
+    /// beyond [`TAUT_STRAIN`], are errors ([`MoveError::TooFarApart`], [`MoveError::Taut`]);
+    /// the cable then stays at the last sub-step it reached.
     pub fn move_to(&mut self, right: &Isometry3<f64>, left: &Isometry3<f64>) -> Result<MoveStats, MoveError> {
+        self.check_reach(right, left)?;
         let steps = self.substeps_for(right, left);
         let (r0, l0) = (self.right, self.left);
         let mut stats = MoveStats::default();
@@ -224,6 +275,10 @@ impl Cable {
         self.rod.set_ends(self.grip.end(right), self.grip.end(left));
         match self.rod.solve(&self.solve) {
             Ok(rep) => {
+                if let Err(e) = self.check_slack(right, left) {
+                    self.rod = saved;
+                    return Err(e);
+                }
                 stats.substeps += 1;
                 stats.newton_iterations += rep.iterations;
                 self.energy = rep.energy;

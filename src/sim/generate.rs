@@ -80,6 +80,14 @@ pub struct GeneratorSpec {
     pub seed: u64,
     /// The workbench version that generated the set.
     pub generator_version: String,
+    /// The revision of the cable physics ([`super::PHYSICS_REVISION`]); sets written before it
+    /// was recorded are revision 1.
+    #[serde(default = "first_physics_revision")]
+    pub physics_revision: u32,
+}
+
+fn first_physics_revision() -> u32 {
+    1
 }
 
 impl GeneratorSpec {
@@ -114,6 +122,7 @@ impl GeneratorSpec {
             split_sizes,
             seed,
             generator_version: env!("CARGO_PKG_VERSION").to_string(),
+            physics_revision: super::PHYSICS_REVISION,
         })
     }
 }
@@ -268,7 +277,7 @@ impl SequenceRun<'_> {
     }
 
     fn record(&self, cable: &Cable, q: &RigPose, rng: &mut Rng) -> Result<RecordedState, String> {
-        let exact = exact_state(cable.nodes(), self.spec.sensing.control_points).map_err(|e| e.to_string())?;
+        let exact = exact_state(&cable.nodes(), self.spec.sensing.control_points).map_err(|e| e.to_string())?;
         let sensed = sensed_state(&exact, &self.rig.camera, &self.spec.sensing, rng).map_err(|e| e.to_string())?;
         Ok(RecordedState {
             q_right: q.right,
@@ -578,8 +587,8 @@ pub fn generate(spec: &GeneratorSpec, rig: &Rig, out: &Path, jobs: usize, force:
         generator: Some(generator.clone()),
         seed: Some(spec.seed),
         notes: Some(format!(
-            "{} simulated by dlo {}; states as sensed by the tracker model; noise-free states in exact/, joint values in joints/, the sequence and states of each sample in provenance/",
-            spec.cable.name, spec.generator_version
+            "{} simulated by dlo {} (physics revision {}); states as sensed by the tracker model; noise-free states in exact/, joint values in joints/, the sequence and states of each sample in provenance/",
+            spec.cable.name, spec.generator_version, spec.physics_revision
         )),
     };
     exact_ds.meta = Some(Meta {

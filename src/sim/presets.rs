@@ -67,9 +67,11 @@ impl CablePreset {
         (self.bending_stiffness / (self.linear_density * 9.81)).cbrt()
     }
 
+    /// The rod of this cable held by two clamps: its material runs half an edge into each
+    /// gripper, so that `length` is the cable between the TCPs ([`RodParams::length_for_held`]).
     pub fn rod_params(&self) -> RodParams {
         RodParams {
-            length: self.length,
+            length: RodParams::length_for_held(self.length, self.edges(), 2),
             edges: self.edges(),
             bending_stiffness: self.bending_stiffness,
             twisting_stiffness: self.twisting_stiffness,

@@ -50,9 +50,18 @@ pub struct RodParams {
 /// How one end of the rod is held.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum End {
-    /// Position and orientation fixed (a gripper): the end node, its neighbour at one edge
-    /// length along `direction` (into the rod), and the end edge's material frame, whose `m1`
-    /// is `material` projected perpendicular to `direction`.
+    /// Position and orientation fixed (a gripper). The end edge is centred on `position` and
+    /// lies along `direction` (into the rod): its outer node half an edge behind the clamp
+    /// point (inside the gripper), its inner node half an edge in front; its material frame's
+    /// `m1` is `material` projected perpendicular to `direction`.
+    ///
+    /// Centring the edge is the standard "ghost edge" clamp: the discrete tangent of the end
+    /// edge is the central difference of the curve at the clamp point, so position and
+    /// tangent are held to second order in the edge length. (Putting the end node itself at
+    /// the clamp point holds the tangent half an edge away from it, a first-order error: the
+    /// sag of a 50 cm cable at 40 edges was 1.6-2 % off.) The rod's material therefore runs
+    /// half an edge beyond each clamp; [`RodParams::length_for_held`] sizes a rod for a given
+    /// length between its holds, and [`Rod::held_polyline`] is the cable from clamp to clamp.
     Clamped { position: Vector3<f64>, direction: Unit<Vector3<f64>>, material: Vector3<f64> },
     /// Only the end node's position is fixed.
     Pinned { position: Vector3<f64> },
@@ -96,6 +105,15 @@ pub struct SolveOptions {
     /// Largest residual torque on a free twist angle at convergence [N m].
     pub torque_tolerance: f64,
     pub max_iterations: usize,
+}
+
+impl RodParams {
+    /// The rod length that leaves `held` metres of cable between the holds when the rod has
+    /// `edges` edges and `clamped_ends` (0, 1 or 2) of its ends are clamped: a clamp holds the
+    /// midpoint of the end edge, so half of that edge lies inside the gripper.
+    pub fn length_for_held(held: f64, edges: usize, clamped_ends: usize) -> f64 {
+        held * edges as f64 / (edges as f64 - 0.5 * clamped_ends as f64)
+    }
 }
 
 impl Default for SolveOptions {
@@ -337,6 +355,46 @@ impl Rod {
         &self.x
     }
 
+    /// The cable between its holds: the nodes, with the outer node of each clamped end
+    /// replaced by the clamp point (the midpoint of the end edge). From a clamped start to a
+    /// clamped end this is the polyline from one gripper's TCP to the other's.
+    pub fn held_polyline(&self) -> Vec<Vector3<f64>> {
+        let mut pts = self.x.clone();
+        let n = self.n();
+        if let End::Clamped { position, .. } = self.start {
+            pts[0] = position;
+        }
+        if let End::Clamped { position, .. } = self.end {
+            pts[n] = position;
+        }
+        pts
+    }
+
+    /// Force [N] that each hold exerts on the rod, `(start, end)`: the energy gradient summed
+    /// over the hold's fixed nodes (what balances the internal and gravity forces
+    /// `-dE/dx` there; zero for a free end). At an equilibrium the two balance the weight.
+    pub fn end_forces(&self) -> (Vector3<f64>, Vector3<f64>) {
+        let g = self.gradient();
+        let n = self.n();
+        let node = |k: usize| Vector3::new(g[4 * k], g[4 * k + 1], g[4 * k + 2]);
+        let at = |end: &End, outer: usize, inner: usize| match end {
+            End::Clamped { .. } => node(outer) + node(inner),
+            End::Pinned { .. } => node(outer),
+            End::Free => Vector3::zeros(),
+        };
+        (at(&self.start, 0, 1), at(&self.end, n, n - 1))
+    }
+
+    /// Torque [N m] about the end edge's axis that each clamp exerts on the rod, `(start,
+    /// end)`: the energy gradient in the clamped edge's twist angle (zero where the end is not
+    /// clamped).
+    pub fn end_twist_torques(&self) -> (f64, f64) {
+        let g = self.gradient();
+        let n = self.n();
+        let at = |end: &End, j: usize| if matches!(end, End::Clamped { .. }) { g[4 * j + 3] } else { 0.0 };
+        (at(&self.start, 0), at(&self.end, n - 1))
+    }
+
     pub fn twist_angles(&self) -> &[f64] {
         &self.theta
     }
@@ -386,8 +444,8 @@ impl Rod {
         let l = self.rest_edge;
         match self.start {
             End::Clamped { position, direction, material } => {
-                self.x[0] = position;
-                self.x[1] = position + direction.into_inner() * l;
+                self.x[0] = position - direction.into_inner() * (0.5 * l);
+                self.x[1] = position + direction.into_inner() * (0.5 * l);
                 self.clamp_edge_frame(0, direction.into_inner(), material);
             }
             End::Pinned { position } => self.x[0] = position,
@@ -395,8 +453,8 @@ impl Rod {
         }
         match self.end {
             End::Clamped { position, direction, material } => {
-                self.x[n] = position;
-                self.x[n - 1] = position + direction.into_inner() * l;
+                self.x[n] = position - direction.into_inner() * (0.5 * l);
+                self.x[n - 1] = position + direction.into_inner() * (0.5 * l);
                 self.clamp_edge_frame(n - 1, -direction.into_inner(), material);
             }
             End::Pinned { position } => self.x[n] = position,
