@@ -7,54 +7,143 @@ mod common;
 use candle_core::Device;
 use dlo::features::{Features, Representation};
 use dlo::model::fast::{FastNet, FlatParams, Inputs};
+use dlo::model::fast::FastModel;
 use dlo::model::{Model, ModelKind, ModelSpec, l1_loss};
+use dlo::rng::Rng;
 
 fn max_rel(a: &[f32], b: &[f32]) -> f32 {
     let scale = b.iter().map(|v| v.abs()).fold(0.0f32, f32::max).max(1e-6);
     a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0f32, f32::max) / scale
 }
 
-#[test]
-fn fast_path_equals_candle_in_outputs_and_gradients() {
-    let samples = common::synthetic_samples(6, 4);
-    let reps = Representation::all();
-    for kind in ModelKind::LEARNED {
-        for (i, rep) in reps.iter().enumerate() {
-            // Every model on 4 of the 12 representations, covering each option.
-            if i % 3 != ModelKind::LEARNED.iter().position(|k| *k == kind).unwrap() % 3 {
-                continue;
-            }
-            let features = Features::fit(*rep, &samples);
-            let model = Model::new(ModelSpec::paper(kind), features.clone(), 7, &Device::Cpu).unwrap();
-            let table = features.table(&samples);
-            let idx: Vec<usize> = (0..samples.len()).collect();
-            let batch = table.batch(&idx, &Device::Cpu).unwrap();
-            let pred = model.forward(&batch).unwrap();
-            let loss = l1_loss(&pred, &batch.target).unwrap();
-            let grads = loss.backward().unwrap();
-            let want_out = pred.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+/// Elementwise closeness: the first index where `|a - b| > atol + rtol |b|`, with the values.
+fn first_far(a: &[f32], b: &[f32], atol: f32, rtol: f32) -> Option<(usize, f32, f32)> {
+    assert_eq!(a.len(), b.len());
+    a.iter().zip(b).enumerate().find(|(_, (x, y))| !((*x - *y).abs() <= atol + rtol * y.abs())).map(|(i, (x, y))| (i, *x, *y))
+}
 
-            let p = FlatParams::from_store(&model.params).unwrap();
-            let net = FastNet::of(&model, &p).unwrap();
-            let x = Inputs::gather(&table, &idx);
-            let out = net.forward(&p, &x);
-            assert!(max_rel(&out, &want_out) < 1e-4, "{kind} {rep}: outputs differ by {}", max_rel(&out, &want_out));
-            let mut g = p.zeros_like();
-            let fast_loss = net.loss_and_grad(&p, &mut g, &x, samples.len());
-            let cl = loss.to_scalar::<f32>().unwrap();
-            assert!((fast_loss - cl).abs() < 1e-4 * cl.abs(), "{kind} {rep}: loss {fast_loss} vs {cl}");
+/// The largest `|a - b| / (atol + rtol |b|)` (at most 1 where [`first_far`] finds nothing).
+fn worst_ratio(a: &[f32], b: &[f32], atol: f32, rtol: f32) -> f32 {
+    a.iter().zip(b).map(|(x, y)| (x - y).abs() / (atol + rtol * y.abs())).fold(0.0, f32::max)
+}
+
+/// A model whose every parameter is moved off its initial value: kernels by 30 % of their
+/// spread, and biases, layer-norm scales and shifts and LSTM biases (which start at 0 or 1)
+/// by about 0.1, so that a fast path that ignored or mis-indexed any of them would differ.
+fn perturbed_model(kind: ModelKind, features: &Features, seed: u64) -> Model {
+    let model = Model::new(ModelSpec::paper(kind), features.clone(), seed, &Device::Cpu).unwrap();
+    let mut p = FlatParams::from_store(&model.params).unwrap();
+    let mut rng = Rng::new(seed ^ 0x5eed);
+    for v in p.values.iter_mut() {
+        let rms = (v.iter().map(|x| (x * x) as f64).sum::<f64>() / v.len() as f64).sqrt();
+        let is_unit_scale = v.iter().all(|x| *x == 1.0);
+        let spread = if is_unit_scale || rms == 0.0 { 0.1 } else { 0.3 * rms };
+        v.iter_mut().for_each(|x| *x += (spread * rng.normal()) as f32);
+    }
+    p.write_to(&model.params).unwrap();
+    model
+}
+
+/// The representations the comparison covers: every model's paper representation, and all
+/// twelve for the MLP (whose inputs take every representation's groups unchanged).
+fn covered() -> Vec<(ModelKind, Representation)> {
+    let mut v: Vec<(ModelKind, Representation)> = Representation::all().into_iter().map(|r| (ModelKind::Mlp, r)).collect();
+    for kind in [ModelKind::Transformer, ModelKind::Jacmlp, ModelKind::Inbilstm] {
+        v.push((kind, kind.paper_representation()));
+    }
+    // The paper's representation of the others with the MLP is among the twelve; one more
+    // non-paper representation per other model exercises their other input widths.
+    v.push((ModelKind::Transformer, Representation::all()[2]));
+    v.push((ModelKind::Jacmlp, Representation::all()[9]));
+    v.push((ModelKind::Inbilstm, Representation::all()[1]));
+    v
+}
+
+/// Output tolerance: f32 sums of a few hundred terms in another order (the largest error
+/// seen was 6 % of it).
+const OUT_ATOL: f32 = 1e-7;
+const OUT_RTOL: f32 = 1e-5;
+/// Gradient tolerance, elementwise: `GRAD_RTOL` of the value, plus `GRAD_ATOL` of the
+/// tensor's largest entry for the entries that are sums of many cancelling terms (the largest
+/// error seen was 41 % of it).
+const GRAD_RTOL: f32 = 2e-4;
+const GRAD_ATOL: f32 = 2e-6;
+
+#[test]
+fn fast_path_equals_candle_in_outputs_and_gradients_on_one_and_two_threads() {
+    let samples = common::synthetic_samples(6, 4);
+    for (kind, rep) in covered() {
+        let features = Features::fit(rep, &samples);
+        let model = perturbed_model(kind, &features, 7);
+        let table = features.table(&samples);
+        let idx: Vec<usize> = (0..samples.len()).collect();
+        let batch = table.batch(&idx, &Device::Cpu).unwrap();
+        let pred = model.forward(&batch).unwrap();
+        let loss = l1_loss(&pred, &batch.target).unwrap();
+        let grads = loss.backward().unwrap();
+        let want_out = pred.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+
+        let fast = FastModel::of(&model).unwrap();
+        let x = Inputs::gather(&table, &idx);
+        let out = fast.forward(&x);
+        if let Some((i, a, b)) = first_far(&out, &want_out, OUT_ATOL, OUT_RTOL) {
+            panic!("{kind} {rep}: output {i} is {a}, the reference {b}");
+        }
+        let cl = loss.to_scalar::<f32>().unwrap();
+        // One thread, and the batch split over two as training does (the parts' gradients
+        // summed by the optimiser).
+        for threads in [1, 2] {
+            let mut parts = Vec::new();
+            let (fast_loss, used) = fast.loss_and_grad(&x, threads, &mut parts);
+            assert_eq!(used, threads);
+            assert!((fast_loss - cl).abs() <= 1e-5 * cl.abs(), "{kind} {rep}, {threads} threads: loss {fast_loss} vs {cl}");
+            let mut g = parts[0].clone();
+            for part in &parts[1..] {
+                g.add(part);
+            }
+            let mut worst = 0.0f32;
             for (name, gv) in g.names.iter().zip(&g.values) {
                 let want = grads.get(&model.params.vars[name]).unwrap().flatten_all().unwrap().to_vec1::<f32>().unwrap();
-                let e = max_rel(gv, &want);
-                assert!(e < 2e-3, "{kind} {rep}: gradient of {name} differs by {e}");
+                let largest = want.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+                assert!(largest > 0.0, "{kind} {rep}: {name} has a zero gradient");
+                worst = worst.max(worst_ratio(gv, &want, GRAD_ATOL * largest, GRAD_RTOL));
+                if let Some((i, a, b)) = first_far(gv, &want, GRAD_ATOL * largest, GRAD_RTOL) {
+                    panic!("{kind} {rep}, {threads} threads: gradient {i} of {name} is {a}, the reference {b} (largest {largest})");
+                }
             }
+            println!("{kind} {rep}, {threads} threads: outputs at {:.2}, gradients at {worst:.2} of their tolerance", worst_ratio(&out, &want_out, OUT_ATOL, OUT_RTOL));
         }
+    }
+}
+
+/// The comparison above fails on a fast path that ignores one bias or scale: its tolerance is
+/// tight enough to see a single parameter left at its initial value.
+#[test]
+fn the_comparison_sees_a_single_parameter_left_at_its_initial_value() {
+    let samples = common::synthetic_samples(6, 4);
+    let cases: [(ModelKind, fn(&str) -> bool, f32); 4] = [
+        (ModelKind::Transformer, |n| n.contains("norm2") && n.ends_with("beta"), 0.0),
+        (ModelKind::Transformer, |n| n.contains("norm1") && n.ends_with("gamma"), 1.0),
+        (ModelKind::Inbilstm, |n| n.contains("lstm") && n.ends_with(".bias"), 0.0),
+        (ModelKind::Mlp, |n| n.ends_with(".bias"), 0.0),
+    ];
+    for (kind, pick, initial) in cases {
+        let features = Features::fit(kind.paper_representation(), &samples);
+        let model = perturbed_model(kind, &features, 7);
+        let table = features.table(&samples);
+        let idx: Vec<usize> = (0..samples.len()).collect();
+        let want = model.forward(&table.batch(&idx, &Device::Cpu).unwrap()).unwrap().flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        let x = Inputs::gather(&table, &idx);
+        let mut fast = FastModel::of(&model).unwrap();
+        assert!(first_far(&fast.forward(&x), &want, OUT_ATOL, OUT_RTOL).is_none());
+        let i = fast.params.names.iter().position(|n| pick(n)).unwrap_or_else(|| panic!("{kind}: no such parameter in {:?}", fast.params.names));
+        fast.params.values[i].iter_mut().for_each(|v| *v = initial);
+        assert!(first_far(&fast.forward(&x), &want, OUT_ATOL, OUT_RTOL).is_some(), "{kind}: {} reset, and the outputs still agree", fast.params.names[i]);
     }
 }
 
 #[test]
 fn parallel_inference_gives_the_same_numbers_as_one_thread() {
-    use dlo::model::fast::FastModel;
     let samples = common::synthetic_samples(40, 9);
     for kind in ModelKind::LEARNED {
         let features = Features::fit(kind.paper_representation(), &samples);
@@ -74,7 +163,6 @@ fn parallel_inference_gives_the_same_numbers_as_one_thread() {
 
 #[test]
 fn shared_start_path_equals_the_full_forward() {
-    use dlo::model::fast::FastModel;
     // CEM's candidates: one current state (cable and grippers), many moves.
     let samples = common::shared_start_samples(40, 10);
     for kind in ModelKind::LEARNED {
