@@ -76,31 +76,31 @@ enum Command {
 #[derive(ClapArgs, Clone, Default)]
 struct CableOverrides {
     /// Cable length [m].
-    #[arg(long)]
+    #[arg(long, value_parser = dlo::cli::values::positive)]
     length: Option<f64>,
     /// Cable diameter [m].
-    #[arg(long)]
+    #[arg(long, value_parser = dlo::cli::values::positive)]
     diameter: Option<f64>,
     /// Mass per length [kg/m].
-    #[arg(long)]
+    #[arg(long, value_parser = dlo::cli::values::positive)]
     linear_density: Option<f64>,
     /// Bending stiffness EI [N m^2].
-    #[arg(long)]
+    #[arg(long, value_parser = dlo::cli::values::positive)]
     bending_stiffness: Option<f64>,
     /// Twisting stiffness GJ [N m^2].
-    #[arg(long)]
+    #[arg(long, value_parser = dlo::cli::values::positive)]
     twisting_stiffness: Option<f64>,
     /// Stretching stiffness EA [N].
-    #[arg(long)]
+    #[arg(long, value_parser = dlo::cli::values::positive)]
     stretching_stiffness: Option<f64>,
     /// Largest elastic curvature [1/m] (0: no plasticity).
-    #[arg(long)]
+    #[arg(long, value_parser = dlo::cli::values::non_negative)]
     yield_curvature: Option<f64>,
     /// Share of curvature beyond yield that stays elastic, [0, 1].
-    #[arg(long)]
+    #[arg(long, value_parser = dlo::cli::values::unit_interval)]
     hardening: Option<f64>,
     /// Edges per metre of cable.
-    #[arg(long)]
+    #[arg(long, value_parser = dlo::cli::values::positive)]
     edges_per_metre: Option<f64>,
 }
 
@@ -143,25 +143,27 @@ struct PlanCli {
     dataset: String,
     #[arg(long, default_value = "test")]
     split: dlo::dataset::Split,
-    /// Targets: the s_1 of these samples (start: their s_0).
-    #[arg(long, num_args = 1.., required = true)]
-    indices: Vec<usize>,
-    #[arg(long, default_value_t = 64)]
+    /// Targets: the s_1 of these samples (start: their s_0); indices or ranges that include
+    /// their end, as bash's {0..99} does (`0..99` is 100 targets; `0..<99` leaves 99 out).
+    #[arg(long, num_args = 1.., required = true, value_parser = dlo::cli::values::indices)]
+    indices: Vec<Vec<usize>>,
+    /// CEM population.
+    #[arg(long, default_value_t = 64, value_parser = dlo::cli::values::at_least_one)]
     samples: usize,
-    #[arg(long, default_value_t = 8)]
+    #[arg(long, default_value_t = 8, value_parser = dlo::cli::values::at_least_one)]
     elites: usize,
-    #[arg(long, default_value_t = 10)]
+    #[arg(long, default_value_t = 10, value_parser = dlo::cli::values::at_least_one)]
     iterations: usize,
     #[arg(long, default_value_t = 0)]
     seed: u64,
     /// Closed loop (`shape`): most plans per target.
-    #[arg(long, default_value_t = 5)]
+    #[arg(long, default_value_t = 5, value_parser = dlo::cli::values::at_least_one)]
     rounds: usize,
     /// Closed loop: stop when the executed L3 is below this [m].
-    #[arg(long, default_value_t = 0.01)]
+    #[arg(long, default_value_t = 0.01, value_parser = dlo::cli::values::positive)]
     threshold: f64,
     /// Test-time length scaling to a cable of this length [m].
-    #[arg(long)]
+    #[arg(long, value_parser = dlo::cli::values::positive)]
     scale_to_length: Option<f64>,
     /// Output folder (default runs/plans/<checkpoint>-<dataset>-<split>).
     #[arg(long)]
@@ -178,7 +180,7 @@ impl PlanCli {
             checkpoint: self.checkpoint,
             dataset: self.dataset,
             split: self.split,
-            indices: self.indices,
+            indices: self.indices.concat(),
             cem: dlo::plan::CemSpec { samples: self.samples, elites: self.elites, iterations: self.iterations, seed: self.seed, ..Default::default() },
             rounds: if closed_loop { self.rounds } else { 1 },
             threshold: self.threshold,
@@ -197,7 +199,7 @@ enum SweepCmd {
         /// Experiment spec (TOML; examples in experiments/).
         spec: PathBuf,
         /// Cells at once (each gets cores / jobs threads).
-        #[arg(long, default_value_t = 1)]
+        #[arg(long, default_value_t = 1, value_parser = dlo::cli::values::at_least_one)]
         jobs: usize,
         /// Tiny datasets and 2 epochs per cell: the whole sweep in minutes.
         #[arg(long)]
@@ -227,7 +229,7 @@ enum SweepCmd {
         /// Time limit per task, HH:MM:SS.
         #[arg(long)]
         time: Option<String>,
-        #[arg(long)]
+        #[arg(long, value_parser = dlo::cli::values::at_least_one)]
         cpus_per_task: Option<usize>,
         #[arg(long)]
         mem: Option<String>,
@@ -257,11 +259,11 @@ enum RecordCmd {
         #[arg(long, default_value = "test")]
         split: dlo::dataset::Split,
         /// The first N samples (default 20).
-        #[arg(long, conflicts_with = "indices")]
+        #[arg(long, conflicts_with = "indices", value_parser = dlo::cli::values::at_least_one)]
         samples: Option<usize>,
-        /// These samples.
-        #[arg(long, num_args = 1..)]
-        indices: Vec<usize>,
+        /// These samples (indices or ranges that include their end, e.g. 0..9).
+        #[arg(long, num_args = 1.., value_parser = dlo::cli::values::indices)]
+        indices: Vec<Vec<usize>>,
         #[arg(long)]
         rrd: Option<PathBuf>,
         #[arg(long, num_args = 0..=1)]
@@ -275,9 +277,9 @@ enum RecordCmd {
         dataset: String,
         #[arg(long, default_value = "test")]
         split: dlo::dataset::Split,
-        /// Further samples to include.
-        #[arg(long, num_args = 1..)]
-        indices: Vec<usize>,
+        /// Further samples to include (indices or ranges that include their end).
+        #[arg(long, num_args = 1.., value_parser = dlo::cli::values::indices)]
+        indices: Vec<Vec<usize>>,
         #[arg(long)]
         rrd: Option<PathBuf>,
         #[arg(long, num_args = 0..=1)]
@@ -304,22 +306,23 @@ struct TrainCli {
     /// Data augmentation: none or zero-motion.
     #[arg(long, default_value = "none")]
     augment: dlo::train::Augment,
-    #[arg(long, default_value_t = 100)]
+    #[arg(long, default_value_t = 100, value_parser = dlo::cli::values::at_least_one)]
     epochs: usize,
     /// Epochs without validation improvement before stopping.
-    #[arg(long, default_value_t = 10)]
+    #[arg(long, default_value_t = 10, value_parser = dlo::cli::values::at_least_one)]
     patience: usize,
-    #[arg(long, default_value_t = 128)]
+    #[arg(long, default_value_t = 128, value_parser = dlo::cli::values::at_least_one)]
     batch_size: usize,
-    #[arg(long, default_value_t = 5e-4)]
+    /// Adam's learning rate.
+    #[arg(long, default_value_t = 5e-4, value_parser = dlo::cli::values::positive)]
     learning_rate: f64,
     #[arg(long, default_value_t = 0)]
     seed: u64,
     /// Train on this fraction of the training split (a seeded subset).
-    #[arg(long, default_value_t = 1.0)]
+    #[arg(long, default_value_t = 1.0, value_parser = dlo::cli::values::fraction)]
     train_fraction: f64,
     /// Stop after this many seconds (the batch under way finishes; the epoch is cut there and validated).
-    #[arg(long)]
+    #[arg(long, value_parser = dlo::cli::values::non_negative)]
     time_limit: Option<f64>,
     /// Start from a pretrained checkpoint (same model and representation).
     #[arg(long)]
@@ -330,7 +333,7 @@ struct TrainCli {
     #[arg(long)]
     quiet: bool,
     /// Validation samples (with predictions) drawn into the recording after training.
-    #[arg(long, default_value_t = 8)]
+    #[arg(long, default_value_t = 8, value_parser = dlo::cli::values::count)]
     record_samples: usize,
     #[command(flatten)]
     rrd: RrdArgs,
@@ -348,7 +351,7 @@ struct EvalCli {
     #[arg(long, default_value = "test")]
     split: dlo::dataset::Split,
     /// Test-time length scaling to a cable of this length [m] (from the checkpoint's).
-    #[arg(long)]
+    #[arg(long, value_parser = dlo::cli::values::positive)]
     scale_to_length: Option<f64>,
     /// Output folder (default <checkpoint>/eval/<dataset>-<split>).
     #[arg(long)]
@@ -384,7 +387,7 @@ enum DatasetCmd {
         #[arg(long)]
         all: bool,
         /// Size factor on the paper's split sizes (1 = the paper's).
-        #[arg(long, default_value_t = 1.0)]
+        #[arg(long, default_value_t = 1.0, value_parser = dlo::cli::values::positive)]
         scale: f64,
         #[arg(long, default_value_t = 0)]
         seed: u64,
@@ -392,7 +395,7 @@ enum DatasetCmd {
         #[arg(long)]
         out: Option<PathBuf>,
         /// Parallel sequences (default: all cores).
-        #[arg(long)]
+        #[arg(long, value_parser = dlo::cli::values::at_least_one)]
         jobs: Option<usize>,
         /// Replace an existing dataset or a partial run with other parameters.
         #[arg(long)]
@@ -475,16 +478,16 @@ enum MetricCmd {
 enum BenchCmd {
     /// Write and read a synthetic split of the given size.
     Io {
-        #[arg(long, default_value_t = 30.0)]
+        #[arg(long, default_value_t = 30.0, value_parser = dlo::cli::values::positive)]
         megabytes: f64,
     },
     /// Training throughput (samples/s) of a model at batch 128.
     Train {
         #[arg(long, default_value = "mlp")]
         model: dlo::model::ModelKind,
-        #[arg(long, default_value_t = 100)]
+        #[arg(long, default_value_t = 100, value_parser = dlo::cli::values::at_least_one)]
         steps: usize,
-        #[arg(long, default_value_t = 2)]
+        #[arg(long, default_value_t = 2, value_parser = dlo::cli::values::at_least_one)]
         threads: usize,
     },
     /// Inference time per call of each model at batch 1, 16, 128, 512.
@@ -492,12 +495,12 @@ enum BenchCmd {
         /// One model (default: all four).
         #[arg(long)]
         model: Option<dlo::model::ModelKind>,
-        #[arg(long, default_value_t = 2)]
+        #[arg(long, default_value_t = 2, value_parser = dlo::cli::values::at_least_one)]
         threads: usize,
     },
     /// CEM plan time with an MLP at the paper's settings.
     Plan {
-        #[arg(long, default_value_t = 50)]
+        #[arg(long, default_value_t = 50, value_parser = dlo::cli::values::at_least_one)]
         plans: usize,
         /// A trained MLP checkpoint (default: an untrained one of the same size).
         #[arg(long)]
@@ -505,7 +508,7 @@ enum BenchCmd {
     },
     /// Equilibrium solves of the two-wire 50 cable from a warm start.
     Sim {
-        #[arg(long, default_value_t = 200)]
+        #[arg(long, default_value_t = 200, value_parser = dlo::cli::values::at_least_one)]
         solves: usize,
     },
 }
@@ -585,10 +588,10 @@ fn run(args: Args) -> anyhow::Result<()> {
         Command::Plan(p) => cli::plan::run(&g, &p.args(false)).map(|_| ()),
         Command::Shape(p) => cli::plan::run(&g, &p.args(true)).map(|_| ()),
         Command::Record(RecordCmd::Dataset { dir, split, samples, indices, rrd, connect }) => {
-            cli::record::record_dataset_cmd(&g, &dir, split, samples, &indices, rrd, cli::record::connect_url(&connect))
+            cli::record::record_dataset_cmd(&g, &dir, split, samples, &indices.concat(), rrd, cli::record::connect_url(&connect))
         }
         Command::Record(RecordCmd::Eval { checkpoint, dataset, split, indices, rrd, connect }) => {
-            cli::record::record_eval_cmd(&g, &checkpoint, &dataset, split, &indices, rrd, cli::record::connect_url(&connect), false).map(|_| ())
+            cli::record::record_eval_cmd(&g, &checkpoint, &dataset, split, &indices.concat(), rrd, cli::record::connect_url(&connect), false).map(|_| ())
         }
         Command::Predict { checkpoint, dataset, split, index, json } => cli::learn::predict_cmd(&g, &checkpoint, &dataset, split, index, json),
         Command::Metric(MetricCmd::L3 { a, b }) => cli::metric_l3(&a, &b),
@@ -618,7 +621,10 @@ fn run(args: Args) -> anyhow::Result<()> {
 
 fn main() -> ExitCode {
     dlo::tune_allocator();
-    match run(Args::parse()) {
+    use clap::{CommandFactory, FromArgMatches};
+    let matches = cli::values::allow_negative_numbers(Args::command()).get_matches();
+    let args = Args::from_arg_matches(&matches).unwrap_or_else(|e| e.exit());
+    match run(args) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("error: {e:#}");

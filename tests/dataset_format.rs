@@ -152,6 +152,27 @@ fn wrong_column_count_names_file_and_line() {
 }
 
 #[test]
+fn comma_or_space_separated_rows_are_named_as_such() {
+    let dir = tempfile::tempdir().unwrap();
+    write_valid_dataset(dir.path());
+    let p = dir.path().join("train.tsv");
+    let content = std::fs::read_to_string(&p).unwrap();
+    let mut lines: Vec<String> = content.lines().map(String::from).collect();
+    lines[1] = lines[1].replace('\t', ",");
+    std::fs::write(&p, lines.join("\n")).unwrap();
+    let (e, msg) = error_of(&p);
+    assert!(matches!(e, DatasetError::ColumnCount { line: 2, found: 1, expected: 426, .. }), "{msg}");
+    assert!(msg.contains("train.tsv:2: expected 426 columns, found 1 (the row holds commas: the format separates its numbers by tabs"), "{msg}");
+    // Spaces with a field missing: the count is wrong and the message says what separates them.
+    let mut lines: Vec<String> = content.lines().map(String::from).collect();
+    let short = lines[3].rsplitn(2, '\t').nth(1).unwrap().replace('\t', " ");
+    lines[3] = short;
+    std::fs::write(&p, lines.join("\n")).unwrap();
+    let (_, msg) = error_of(&p);
+    assert!(msg.contains("train.tsv:4: expected 426 columns, found 425 (the row is separated by spaces, not tabs)"), "{msg}");
+}
+
+#[test]
 fn non_number_names_line_column_and_field() {
     let dir = tempfile::tempdir().unwrap();
     write_valid_dataset(dir.path());

@@ -235,3 +235,35 @@ fn a_constant_input_feature_is_centred_not_amplified() {
     }
     assert!(worst < 10.0 * 1e-6, "a 1 um shift of a constant feature changed a prediction by {worst:.3e} m");
 }
+
+#[test]
+fn unusable_optimiser_settings_are_refused_and_a_diverging_run_stops_naming_epoch_and_batch() {
+    let out = tempfile::tempdir().unwrap();
+    for (lr, name) in [(f64::NAN, "NaN"), (0.0, "0"), (-1e-3, "-0.001"), (f64::INFINITY, "inf")] {
+        let mut s = spec(tiny_dir(), ModelKind::Mlp, 1);
+        s.optimizer.learning_rate = lr;
+        let e = train(&s, &out.path().join("refused"), &Reporter::silent()).unwrap_err().to_string();
+        assert!(e.contains(&format!("learning rate {name}")) && e.contains("positive, finite"), "{e}");
+        assert!(!out.path().join("refused").exists(), "nothing is written for a refused spec");
+    }
+    let mut s = spec(tiny_dir(), ModelKind::Mlp, 1);
+    s.optimizer.beta2 = 1.0;
+    assert!(train(&s, &out.path().join("refused"), &Reporter::silent()).unwrap_err().to_string().contains("beta2 1: must be in [0, 1)"));
+
+    // A finite but absurd learning rate: the first step throws the weights to 1e37, and the
+    // second batch's loss overflows. Training stops there with an error, and writes nothing
+    // but its spec; the pretrained checkpoint it started from is untouched.
+    let source = out.path().join("source");
+    train(&spec(tiny_dir(), ModelKind::Mlp, 1), &source, &Reporter::silent()).unwrap();
+    let before = std::fs::read(source.join("model.safetensors")).unwrap();
+    let mut s = spec(tiny_dir(), ModelKind::Mlp, 3);
+    s.optimizer.learning_rate = 1e37;
+    s.init_from = Some(source.clone());
+    let dir = out.path().join("diverged");
+    let e = train(&s, &dir, &Reporter::silent()).unwrap_err();
+    let msg = e.to_string();
+    assert!(matches!(e, dlo::train::TrainError::Diverged { epoch: 1, .. }), "{msg}");
+    assert!(msg.contains("epoch 1, batch 2 of ") && msg.contains("no checkpoint was written"), "{msg}");
+    assert!(!dir.join("manifest.json").exists() && !dir.join("model.safetensors").exists() && !dir.join("resume").exists());
+    assert_eq!(std::fs::read(source.join("model.safetensors")).unwrap(), before);
+}

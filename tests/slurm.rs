@@ -1,4 +1,4 @@
-//! Sweeps on a real single-node Slurm (`.ci/slurm-up` starts one and sets DLO_SLURM=1): an
+//! Sweeps on a real single-node Slurm (`scripts/test` starts one with `.ci/slurm-up`): an
 //! array of `--quick` cells gives the same numbers as a local run, and a cell killed on the
 //! cluster is picked up by `--missing`.
 
@@ -45,12 +45,15 @@ fn job_ids(runs: &Path, name: &str) -> Vec<String> {
     v.as_array().unwrap().iter().map(|s| s["job_id"].as_str().unwrap().to_string()).collect()
 }
 
+/// Needs a running Slurm, so it is ignored by a plain `cargo test`: `scripts/test` (the
+/// README's test command, which CI runs) starts one and then runs it with `--ignored`. Run
+/// explicitly without a Slurm, it fails rather than passing without having run.
 #[test]
+#[ignore = "needs a local Slurm: scripts/test starts one and runs this test"]
 fn slurm_arrays_match_a_local_run_and_missing_cells_are_resubmitted() {
-    if std::env::var("DLO_SLURM").as_deref() != Ok("1") {
-        eprintln!("skipped: no test Slurm (run .ci/slurm-up and set DLO_SLURM=1; .ci/run does)");
-        return;
-    }
+    assert_eq!(std::env::var("DLO_SLURM").as_deref(), Ok("1"), "no test Slurm: run .ci/slurm-up and set DLO_SLURM=1 (scripts/test does)");
+    let sinfo = Command::new("sinfo").args(["-h", "-o", "%T"]).output().expect("sinfo: Slurm's client tools are not on PATH");
+    assert!(sinfo.status.success() && !sinfo.stdout.is_empty(), "sinfo finds no Slurm node: {}", String::from_utf8_lossy(&sinfo.stderr));
     let dir = tempfile::tempdir_in(std::env::temp_dir()).unwrap();
     let spec = dir.path().join("sl.toml");
     std::fs::write(&spec, "name = \"sl\"\nkind = \"baseline\"\nmodels = [\"mlp\", \"jacmlp\"]\n").unwrap();

@@ -137,7 +137,7 @@ pub fn eval_cmd(g: &Globals, a: &EvalArgs) -> Result<EvalSummary> {
         }
         _ => bail!("give either --checkpoint C or --no-motion"),
     };
-    let scale = a.scale_to_length.map(|l| train_length / l);
+    let scale = a.scale_to_length.map(|l| crate::features::length_scale(train_length, l)).transpose().map_err(|e| anyhow::anyhow!("--scale-to-length: {e}"))?;
     let preds = predict(&model, samples, scale)?;
     let res = results(samples, &preds);
     let (rel, l3_cm) = summarize(&res);

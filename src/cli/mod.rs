@@ -9,6 +9,7 @@ pub mod progress_bar;
 pub mod robot;
 pub mod sim;
 pub mod sweep;
+pub mod values;
 
 use std::path::{Path, PathBuf};
 

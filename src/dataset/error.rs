@@ -16,8 +16,8 @@ pub enum DatasetError {
     EmptySplit { path: PathBuf },
     #[error("{}: no points", path.display())]
     NoPoints { path: PathBuf },
-    #[error("{}:{line}: expected {expected} columns, found {found}", path.display())]
-    ColumnCount { path: PathBuf, line: usize, found: usize, expected: usize },
+    #[error("{}:{line}: expected {expected} columns, found {found}{hint}", path.display())]
+    ColumnCount { path: PathBuf, line: usize, found: usize, expected: usize, hint: String },
     #[error("{}:{line}: column {column} ({field}): {text:?} is not a number", path.display())]
     NotANumber { path: PathBuf, line: usize, column: usize, field: String, text: String },
     #[error("{}:{line}: column {column} ({field}): {value} is not finite", path.display())]

@@ -17,7 +17,7 @@ pub fn read_points(path: &Path) -> Result<Vec<Vector3<f64>>, DatasetError> {
         }
         let fields: Vec<&str> = t.split(|c: char| c.is_ascii_whitespace() || c == ',').filter(|f| !f.is_empty()).collect();
         if fields.len() != 3 {
-            return Err(DatasetError::ColumnCount { path: path.into(), line: i + 1, found: fields.len(), expected: 3 });
+            return Err(DatasetError::ColumnCount { path: path.into(), line: i + 1, found: fields.len(), expected: 3, hint: String::new() });
         }
         let mut v = [0.0; 3];
         for (c, f) in fields.iter().enumerate() {

@@ -53,6 +53,7 @@ fn parse_row(line: &str, row: &mut [f64], path: &Path, line_no: usize) -> Result
             line: line_no,
             found,
             expected: COLUMNS,
+            hint: separator_hint(line),
         });
     }
     for (col, field) in fields(line).enumerate() {
@@ -85,6 +86,21 @@ fn fields(line: &str) -> Box<dyn Iterator<Item = &str> + '_> {
     } else {
         Box::new(line.split_ascii_whitespace())
     }
+}
+
+/// What a row with the wrong number of fields is separated by, when that may be why: commas
+/// or semicolons (a CSV export), or spaces where the format has tabs.
+pub(crate) fn separator_hint(line: &str) -> String {
+    let has_tab = line.contains('\t');
+    for (sep, name) in [(',', "commas"), (';', "semicolons")] {
+        if line.contains(sep) {
+            return format!(" (the row holds {name}: the format separates its numbers by tabs, as numpy.savetxt(..., delimiter=\"\\t\") writes them)");
+        }
+    }
+    if !has_tab && line.trim().contains(' ') {
+        return " (the row is separated by spaces, not tabs)".to_string();
+    }
+    String::new()
 }
 
 fn count_fields(line: &str) -> usize {

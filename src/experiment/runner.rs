@@ -216,7 +216,7 @@ pub fn train_spec(spec: &ExperimentSpec, cell: &Cell, data: &BTreeMap<String, Pa
 fn evaluate(ck: &Path, e: &EvalSpec, data: &BTreeMap<String, PathBuf>, out: &Path) -> Result<EvalResult, String> {
     let (model, man) = checkpoint::load(ck).map_err(|e| e.to_string())?;
     let ds = Dataset::load(&data[&e.dataset]).map_err(|e| e.to_string())?;
-    let scale = e.scaled.then(|| man.dataset.length_m / ds.cable_length());
+    let scale = e.scaled.then(|| crate::features::length_scale(man.dataset.length_m, ds.cable_length())).transpose()?;
     let preds = crate::eval::predict(&model, &ds.test, scale).map_err(|e| e.to_string())?;
     let res = crate::eval::results(&ds.test, &preds);
     let (rel, l3cm) = crate::eval::summarize(&res);

@@ -204,8 +204,21 @@ pub fn zero_motion(s: &Sample) -> Sample {
     }
 }
 
+/// The test-time length scaling factor `training length / test length` for a model trained
+/// on a cable of `train_length` used on one of `test_length` [m]; an error naming the length
+/// unless both are positive and finite.
+pub fn length_scale(train_length: f64, test_length: f64) -> Result<f64, String> {
+    if !(test_length.is_finite() && test_length > 0.0) {
+        return Err(format!("length to scale to {test_length} m: must be a positive, finite length in metres"));
+    }
+    if !(train_length.is_finite() && train_length > 0.0) {
+        return Err(format!("training cable length {train_length} m: must be a positive, finite length in metres"));
+    }
+    Ok(train_length / test_length)
+}
+
 /// Test-time length scaling (the paper's section IV-C): cable points and left TCP positions
-/// multiplied by `k` (= training length / test length).
+/// multiplied by `k` (= training length / test length, [`length_scale`]).
 pub fn scale_sample(s: &Sample, k: f64) -> Sample {
     Sample {
         t_left_0: s.t_left_0 * k,

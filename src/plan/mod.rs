@@ -253,5 +253,6 @@ pub fn shape(
 pub fn model_predictor(checkpoint: &Path, scale_to_length: Option<f64>) -> Result<ModelPredictor, String> {
     let (model, man) = crate::train::checkpoint::load(checkpoint).map_err(|e| e.to_string())?;
     let fast = FastModel::of(&model)?;
-    Ok(ModelPredictor::new(fast, model.features.clone(), scale_to_length.map(|l| man.dataset.length_m / l)))
+    let scale = scale_to_length.map(|l| crate::features::length_scale(man.dataset.length_m, l)).transpose()?;
+    Ok(ModelPredictor::new(fast, model.features.clone(), scale))
 }

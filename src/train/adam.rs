@@ -25,6 +25,28 @@ impl Default for AdamParams {
     }
 }
 
+impl AdamParams {
+    /// An error naming the first setting that is not a usable number.
+    pub fn validate(&self) -> Result<(), String> {
+        let a = self;
+        if !(a.learning_rate.is_finite() && a.learning_rate > 0.0) {
+            return Err(format!("learning rate {}: must be a positive, finite number", a.learning_rate));
+        }
+        for (name, b) in [("beta1", a.beta1), ("beta2", a.beta2)] {
+            if !(0.0..1.0).contains(&b) {
+                return Err(format!("Adam's {name} {b}: must be in [0, 1)"));
+            }
+        }
+        if !(a.eps.is_finite() && a.eps > 0.0) {
+            return Err(format!("Adam's epsilon {}: must be a positive, finite number", a.eps));
+        }
+        if !(a.weight_decay.is_finite() && a.weight_decay >= 0.0) {
+            return Err(format!("weight decay {}: must be a finite number of at least 0", a.weight_decay));
+        }
+        Ok(())
+    }
+}
+
 #[derive(Debug, Clone)]
 pub struct Adam {
     pub params: AdamParams,

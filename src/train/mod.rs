@@ -113,8 +113,38 @@ pub enum TrainError {
     Io { path: PathBuf, source: std::io::Error },
     #[error("{}: a run with other settings is there ({message}); use another --out or remove it", path.display())]
     OtherRun { path: PathBuf, message: String },
+    #[error(
+        "training diverged: the loss of epoch {epoch}, {where_} is {loss}; {}",
+        match kept { Some(e) => format!("the checkpoint of epoch {e} (the best before it) is kept"), None => "no checkpoint was written".to_string() }
+    )]
+    Diverged { epoch: usize, where_: String, loss: f64, kept: Option<usize> },
     #[error("{0}")]
     Invalid(String),
+}
+
+impl TrainSpec {
+    /// An error naming the first setting that cannot be trained with.
+    pub fn validate(&self) -> Result<(), TrainError> {
+        let bad = |m: String| Err(TrainError::Invalid(m));
+        if !(self.train_fraction > 0.0 && self.train_fraction <= 1.0) {
+            return bad(format!("train fraction {} must be in (0, 1]", self.train_fraction));
+        }
+        if self.batch_size == 0 {
+            return bad("batch size must be positive".into());
+        }
+        if self.epochs == 0 {
+            return bad("epochs must be at least 1".into());
+        }
+        if self.threads == 0 {
+            return bad("threads must be at least 1".into());
+        }
+        if let Some(t) = self.time_limit_s {
+            if !(t.is_finite() && t >= 0.0) {
+                return bad(format!("time limit {t} s: must be a finite number of seconds, at least 0"));
+            }
+        }
+        self.optimizer.validate().map_err(TrainError::Invalid)
+    }
 }
 
 /// The state saved after every epoch so that a killed run continues.
@@ -222,12 +252,7 @@ fn read_resume(dir: &Path) -> Option<ResumeState> {
 /// Trains a model into the checkpoint folder `out`; a run already there with the same spec
 /// is resumed from its last finished epoch.
 pub fn train(spec: &TrainSpec, out: &Path, reporter: &Reporter) -> Result<TrainOutcome, TrainError> {
-    if !(spec.train_fraction > 0.0 && spec.train_fraction <= 1.0) {
-        return Err(TrainError::Invalid(format!("train fraction {} must be in (0, 1]", spec.train_fraction)));
-    }
-    if spec.batch_size == 0 {
-        return Err(TrainError::Invalid("batch size must be positive".into()));
-    }
+    spec.validate()?;
     let ds = Dataset::load(&spec.dataset)?;
     let train_samples = training_samples(spec, &ds.train);
     // A pretrained start keeps the pretrained model's whitening: its weights expect it.
@@ -289,7 +314,9 @@ pub fn train(spec: &TrainSpec, out: &Path, reporter: &Reporter) -> Result<TrainO
         Rng::stream(spec.seed, epoch as u64).shuffle(&mut idx);
         let mut loss_sum = 0.0;
         let mut trained = 0usize;
-        for chunk in idx.chunks(spec.batch_size) {
+        let batches = n.div_ceil(spec.batch_size);
+        let kept = state.best.map(|(e, _)| e);
+        for (b, chunk) in idx.chunks(spec.batch_size).enumerate() {
             if reporter.is_cancelled() {
                 break;
             }
@@ -299,6 +326,11 @@ pub fn train(spec: &TrainSpec, out: &Path, reporter: &Reporter) -> Result<TrainO
             }
             let x = Inputs::gather(&table, chunk);
             let (loss, parts) = fast.loss_and_grad(&x, spec.threads, &mut grads);
+            if !loss.is_finite() {
+                // Nothing of this epoch is written: the resume state and the best checkpoint
+                // stay those of the last epoch with finite losses.
+                return Err(TrainError::Diverged { epoch, where_: format!("batch {} of {batches}", b + 1), loss: loss as f64, kept });
+            }
             opt.step_sum(&mut fast.params, &mut grads[..parts]);
             loss_sum += loss as f64 * chunk.len() as f64;
             trained += chunk.len();
@@ -310,6 +342,9 @@ pub fn train(spec: &TrainSpec, out: &Path, reporter: &Reporter) -> Result<TrainO
         let train_s = t_epoch.elapsed().as_secs_f64();
         samples_seen += trained;
         let val = validate(&fast, &model.features, &ds.val, 512)?;
+        if !val.loss.is_finite() {
+            return Err(TrainError::Diverged { epoch, where_: "on the validation split".into(), loss: val.loss, kept });
+        }
         fast.params.write_to(&model.params)?;
         state.epoch = epoch;
         let improved = state.best.is_none_or(|(_, b)| val.loss < b.loss);
