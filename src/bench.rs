@@ -27,7 +27,15 @@ pub fn median_time<F: FnMut()>(warmup: usize, reps: usize, mut f: F) -> f64 {
 
 fn synthetic_sample(k: usize) -> Sample {
     let f = |i: usize| (((i * 2654435761 + k * 40503) % 100_000) as f64) / 100_000.0 - 0.5;
-    let state = |o: usize| std::array::from_fn(|i| Vector3::new(f(o + 3 * i) * 0.5, f(o + 3 * i + 1) * 0.2, f(o + 3 * i + 2) * 0.2));
+    let state = |o: usize| {
+        std::array::from_fn(|i| {
+            Vector3::new(
+                f(o + 3 * i) * 0.5,
+                f(o + 3 * i + 1) * 0.2,
+                f(o + 3 * i + 2) * 0.2,
+            )
+        })
+    };
     Sample {
         r_left_0: EulerXyz::new(f(1), f(2), f(3)).to_matrix(),
         r_right_0: EulerXyz::new(f(4), f(5), f(6)).to_matrix(),
@@ -81,8 +89,12 @@ pub fn sim_solve(rig: &crate::robot::Rig, solves: usize) -> anyhow::Result<Strin
     for _ in 0..solves {
         // A move within one sub-step, around the standard pose.
         let dl = rng.unit_vector() * rng.range(0.0, 0.01);
-        let rot = UnitQuaternion::from_scaled_axis(rng.unit_vector() * rng.range(0.0, 6f64.to_radians()));
-        let l = Isometry3::from_parts((cable.left_tcp().translation.vector + dl).into(), rot * cable.left_tcp().rotation);
+        let rot =
+            UnitQuaternion::from_scaled_axis(rng.unit_vector() * rng.range(0.0, 6f64.to_radians()));
+        let l = Isometry3::from_parts(
+            (cable.left_tcp().translation.vector + dl).into(),
+            rot * cable.left_tcp().rotation,
+        );
         let back = (l.translation.vector - left.translation.vector).norm() > 0.05;
         let l = if back { left } else { l };
         let r = *cable.right_tcp();
@@ -105,19 +117,33 @@ pub fn sim_solve(rig: &crate::robot::Rig, solves: usize) -> anyhow::Result<Strin
 
 /// The standard pose of the rig: grippers `distance` apart (centred at y = 35 cm), 30 cm in
 /// front of the right base, 25 cm high, facing each other.
-pub fn standard_poses(rig: &crate::robot::Rig, distance: f64) -> (nalgebra::Isometry3<f64>, nalgebra::Isometry3<f64>) {
+pub fn standard_poses(
+    rig: &crate::robot::Rig,
+    distance: f64,
+) -> (nalgebra::Isometry3<f64>, nalgebra::Isometry3<f64>) {
     use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
     let dir = Vector3::y();
     let face = |d: Vector3<f64>| {
         let z = d;
         let x = Vector3::x();
         let y = z.cross(&x);
-        let frame = UnitQuaternion::from_rotation_matrix(&nalgebra::Rotation3::from_matrix_unchecked(nalgebra::Matrix3::from_columns(&[x, y, z])));
-        frame * UnitQuaternion::rotation_between(&rig.cable_direction.into_inner(), &Vector3::z()).unwrap_or_else(UnitQuaternion::identity)
+        let frame =
+            UnitQuaternion::from_rotation_matrix(&nalgebra::Rotation3::from_matrix_unchecked(
+                nalgebra::Matrix3::from_columns(&[x, y, z]),
+            ));
+        frame
+            * UnitQuaternion::rotation_between(&rig.cable_direction.into_inner(), &Vector3::z())
+                .unwrap_or_else(UnitQuaternion::identity)
     };
     (
-        Isometry3::from_parts(Translation3::new(0.3, 0.35 - distance / 2.0, 0.25), face(dir)),
-        Isometry3::from_parts(Translation3::new(0.3, 0.35 + distance / 2.0, 0.25), face(-dir)),
+        Isometry3::from_parts(
+            Translation3::new(0.3, 0.35 - distance / 2.0, 0.25),
+            face(dir),
+        ),
+        Isometry3::from_parts(
+            Translation3::new(0.3, 0.35 + distance / 2.0, 0.25),
+            face(-dir),
+        ),
     )
 }
 
@@ -126,8 +152,15 @@ pub fn synthetic_samples(n: usize, seed: u64) -> Vec<Sample> {
     let mut rng = crate::rng::Rng::new(seed);
     (0..n)
         .map(|_| {
-            let rot = |rng: &mut crate::rng::Rng| EulerXyz::new(rng.normal() * 0.3, rng.normal() * 0.3, rng.normal() * 0.3).to_matrix();
-            let t0 = Vector3::new(rng.normal() * 0.02, 0.4 + rng.normal() * 0.02, rng.normal() * 0.02);
+            let rot = |rng: &mut crate::rng::Rng| {
+                EulerXyz::new(rng.normal() * 0.3, rng.normal() * 0.3, rng.normal() * 0.3)
+                    .to_matrix()
+            };
+            let t0 = Vector3::new(
+                rng.normal() * 0.02,
+                0.4 + rng.normal() * 0.02,
+                rng.normal() * 0.02,
+            );
             let t1 = t0 + Vector3::new(rng.normal(), rng.normal(), rng.normal()) * 0.02;
             let sag0 = 0.1 + rng.normal() * 0.01;
             let sag1 = sag0 + rng.normal() * 0.02;
@@ -137,14 +170,27 @@ pub fn synthetic_samples(n: usize, seed: u64) -> Vec<Sample> {
                     t * s + Vector3::new(0.0, 0.0, -sag * (std::f64::consts::PI * s).sin())
                 })
             };
-            Sample { r_left_0: rot(&mut rng), r_right_0: rot(&mut rng), t_left_0: t0, state_0: state(t0, sag0), r_left_1: rot(&mut rng), r_right_1: rot(&mut rng), t_left_1: t1, state_1: state(t1, sag1) }
+            Sample {
+                r_left_0: rot(&mut rng),
+                r_right_0: rot(&mut rng),
+                t_left_0: t0,
+                state_0: state(t0, sag0),
+                r_left_1: rot(&mut rng),
+                r_right_1: rot(&mut rng),
+                t_left_1: t1,
+                state_1: state(t1, sag1),
+            }
         })
         .collect()
 }
 
 /// Training throughput of a model (batch 128, Adam, L1, the batch split over `threads`) on
 /// synthetic data, with the time split into gradient and optimiser.
-pub fn train_throughput(kind: crate::model::ModelKind, steps: usize, threads: usize) -> anyhow::Result<String> {
+pub fn train_throughput(
+    kind: crate::model::ModelKind,
+    steps: usize,
+    threads: usize,
+) -> anyhow::Result<String> {
     use crate::features::Features;
     use crate::model::fast::{FastModel, Inputs};
     use crate::model::{Model, ModelSpec};
@@ -182,24 +228,40 @@ pub fn train_throughput(kind: crate::model::ModelKind, steps: usize, threads: us
 
 /// Median time per call [ms] of a model (the paper's size, untrained) on the fast path at
 /// each batch size; `reps` calls per size after warm-up (0: chosen by size).
-pub fn inference_times(kind: crate::model::ModelKind, batches: &[usize], reps: usize) -> anyhow::Result<Vec<(usize, f64)>> {
+pub fn inference_times(
+    kind: crate::model::ModelKind,
+    batches: &[usize],
+    reps: usize,
+) -> anyhow::Result<Vec<(usize, f64)>> {
     use crate::features::Features;
     use crate::model::fast::{FastModel, Inputs};
     use crate::model::{Model, ModelSpec};
     let n = batches.iter().copied().max().unwrap_or(1);
     let samples = synthetic_samples(n, 3);
     let f = Features::fit(kind.paper_representation(), &samples);
-    let model = Model::new(ModelSpec::paper(kind), f.clone(), 0, &candle_core::Device::Cpu)?;
+    let model = Model::new(
+        ModelSpec::paper(kind),
+        f.clone(),
+        0,
+        &candle_core::Device::Cpu,
+    )?;
     let fast = FastModel::of(&model).map_err(anyhow::Error::msg)?;
     let table = f.table(&samples);
     let mut out = Vec::new();
     for &b in batches {
         let x = Inputs::gather(&table, &(0..b).collect::<Vec<_>>());
-        let r = if reps > 0 { reps } else { (2000 / b.max(1)).clamp(3, 200) };
+        let r = if reps > 0 {
+            reps
+        } else {
+            (2000 / b.max(1)).clamp(3, 200)
+        };
         let t = if b == 1 || b >= 16 { 2 } else { 1 };
-        out.push((b, 1e3 * median_time(2, r, || {
-            std::hint::black_box(fast.forward_parallel(&x, t));
-        })));
+        out.push((
+            b,
+            1e3 * median_time(2, r, || {
+                std::hint::black_box(fast.forward_parallel(&x, t));
+            }),
+        ));
     }
     Ok(out)
 }
@@ -215,8 +277,15 @@ pub fn inference(kinds: &[crate::model::ModelKind], threads: usize) -> anyhow::R
     use std::fmt::Write;
     let samples = synthetic_samples(512, 3);
     let mut out = String::new();
-    let _ = writeln!(out, "inference [ms per call], fast path ({threads} threads at batch 1 and from 16) vs the candle reference");
-    let _ = writeln!(out, "{:<12} {:>6} {:>10} {:>10} {:>8}   {}", "model", "batch", "fast", "candle", "ratio", "target (batch 1 / batch 512)");
+    let _ = writeln!(
+        out,
+        "inference [ms per call], fast path ({threads} threads at batch 1 and from 16) vs the candle reference"
+    );
+    let _ = writeln!(
+        out,
+        "{:<12} {:>6} {:>10} {:>10} {:>8}   {}",
+        "model", "batch", "fast", "candle", "ratio", "target (batch 1 / batch 512)"
+    );
     for &kind in kinds {
         let f = Features::fit(kind.paper_representation(), &samples);
         let model = Model::new(ModelSpec::paper(kind), f.clone(), 0, &Device::Cpu)?;
@@ -240,7 +309,11 @@ pub fn inference(kinds: &[crate::model::ModelKind], threads: usize) -> anyhow::R
             };
             // Batch 1 splits its matrix-vector products by columns; batches from 16 up split the
             // batch; batches in between run on one thread.
-            let t = if batch == 1 || batch >= 16 { threads } else { 1 };
+            let t = if batch == 1 || batch >= 16 {
+                threads
+            } else {
+                1
+            };
             let fast_s = median_time(2, reps, || {
                 std::hint::black_box(fast.forward_parallel(&x, t));
             });
@@ -257,7 +330,11 @@ pub fn inference(kinds: &[crate::model::ModelKind], threads: usize) -> anyhow::R
                 fast_s * 1e3,
                 candle_s * 1e3,
                 candle_s / fast_s,
-                if batch == 1 || batch == 512 { target } else { "" }
+                if batch == 1 || batch == 512 {
+                    target
+                } else {
+                    ""
+                }
             );
         }
         if kind == ModelKind::Jacmlp && threads >= 2 {
@@ -272,7 +349,11 @@ pub fn inference(kinds: &[crate::model::ModelKind], threads: usize) -> anyhow::R
             let hx: Vec<f32> = (0..k).map(|i| (i as f32 * 0.37).sin()).collect();
             let mut hy = vec![0.0f32; n];
             let product = median_time(20, 300, || {
-                crate::model::fast::ops::with_column_split(|| crate::model::fast::ops::matmul(1, n, k, &hx, k, false, head[0], n, false, &mut hy, n, false));
+                crate::model::fast::ops::with_column_split(|| {
+                    crate::model::fast::ops::matmul(
+                        1, n, k, &hx, k, false, head[0], n, false, &mut hy, n, false,
+                    )
+                });
                 std::hint::black_box(&hy);
             });
             let _ = writeln!(
@@ -344,39 +425,76 @@ pub fn plan_time(plans: usize, checkpoint: Option<&std::path::Path>) -> anyhow::
     let rig = Rig::builtin();
     let (right, left) = standard_poses(&rig, 0.4);
     let seed = [0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0];
-    let joints = RigPose { right: rig.ik_tcp(ArmSide::Right, &right, &seed)?, left: rig.ik_tcp(ArmSide::Left, &left, &seed)? };
-    let cable = crate::sim::Cable::settle(&crate::sim::preset("two-wire-50").map_err(anyhow::Error::msg)?, crate::sim::Grip::along(rig.cable_direction), right, left)?;
+    let joints = RigPose {
+        right: rig.ik_tcp(ArmSide::Right, &right, &seed)?,
+        left: rig.ik_tcp(ArmSide::Left, &left, &seed)?,
+    };
+    let cable = crate::sim::Cable::settle(
+        &crate::sim::preset("two-wire-50").map_err(anyhow::Error::msg)?,
+        crate::sim::Grip::along(rig.cable_direction),
+        right,
+        left,
+    )?;
     let state = crate::plan::relative_exact(&cable);
     let (model, what) = match checkpoint {
-        Some(c) => (crate::train::checkpoint::load(c)?.0, c.display().to_string()),
+        Some(c) => (
+            crate::train::checkpoint::load(c)?.0,
+            c.display().to_string(),
+        ),
         None => {
             let samples = synthetic_samples(256, 5);
             let f = Features::fit(ModelKind::Mlp.paper_representation(), &samples);
-            (Model::new(ModelSpec::paper(ModelKind::Mlp), f, 0, &candle_core::Device::Cpu)?, "an untrained MLP".to_string())
+            (
+                Model::new(
+                    ModelSpec::paper(ModelKind::Mlp),
+                    f,
+                    0,
+                    &candle_core::Device::Cpu,
+                )?,
+                "an untrained MLP".to_string(),
+            )
         }
     };
-    let mut predictor = ModelPredictor::new(FastModel::of(&model).map_err(anyhow::Error::msg)?, model.features.clone(), None);
+    let mut predictor = ModelPredictor::new(
+        FastModel::of(&model).map_err(anyhow::Error::msg)?,
+        model.features.clone(),
+        None,
+    );
     let desired = state.map(|p| p + Vector3::new(0.0, 0.01, 0.02 * (p.y * 8.0).sin()));
-    let problem = Problem { right, left, joints, state, desired, cable_length: 0.5 };
-    // Median plan time and mean prediction time over `n` plans (after two warm-up plans).
-    let time_plans = |predictor: &mut dyn crate::plan::Predictor, n: usize| -> anyhow::Result<(f64, f64)> {
-        let mut times = Vec::new();
-        let mut predict_s = 0.0;
-        for k in 0..n + 2 {
-            let spec = CemSpec { seed: k as u64, ..CemSpec::default() };
-            let t = Instant::now();
-            let mut timed = Timed { inner: predictor, seconds: 0.0 };
-            let p = plan(&mut timed, &rig, &problem, &spec, None);
-            let s = t.elapsed().as_secs_f64();
-            if k >= 2 {
-                times.push(s);
-                predict_s += timed.seconds;
-            }
-            anyhow::ensure!(p.is_some(), "no executable plan");
-        }
-        times.sort_by(|a, b| a.total_cmp(b));
-        Ok((times[times.len() / 2], predict_s / n as f64))
+    let problem = Problem {
+        right,
+        left,
+        joints,
+        state,
+        desired,
+        cable_length: 0.5,
     };
+    // Median plan time and mean prediction time over `n` plans (after two warm-up plans).
+    let time_plans =
+        |predictor: &mut dyn crate::plan::Predictor, n: usize| -> anyhow::Result<(f64, f64)> {
+            let mut times = Vec::new();
+            let mut predict_s = 0.0;
+            for k in 0..n + 2 {
+                let spec = CemSpec {
+                    seed: k as u64,
+                    ..CemSpec::default()
+                };
+                let t = Instant::now();
+                let mut timed = Timed {
+                    inner: predictor,
+                    seconds: 0.0,
+                };
+                let p = plan(&mut timed, &rig, &problem, &spec, None);
+                let s = t.elapsed().as_secs_f64();
+                if k >= 2 {
+                    times.push(s);
+                    predict_s += timed.seconds;
+                }
+                anyhow::ensure!(p.is_some(), "no executable plan");
+            }
+            times.sort_by(|a, b| a.total_cmp(b));
+            Ok((times[times.len() / 2], predict_s / n as f64))
+        };
     let (fast, fast_predict) = time_plans(&mut predictor, plans)?;
     // The baseline in the same process: the same loop with the candle reference network.
     let (reference, _) = time_plans(&mut CandlePredictor { model: &model }, (plans / 5).max(3))?;
@@ -393,12 +511,19 @@ pub fn plan_time(plans: usize, checkpoint: Option<&std::path::Path>) -> anyhow::
 /// The network's forward pass alone on one CEM population (64 candidates sharing the start,
 /// as a plan calls it ten times), with its arithmetic rate for an MLP: the floor under the
 /// plan time that no planner change can lower.
-fn forward_of_a_population(model: &crate::model::Model, problem: &crate::plan::Problem) -> anyhow::Result<String> {
+fn forward_of_a_population(
+    model: &crate::model::Model,
+    problem: &crate::plan::Problem,
+) -> anyhow::Result<String> {
     use crate::model::fast::{FastModel, Inputs};
     let fast = FastModel::of(model).map_err(anyhow::Error::msg)?;
     let mut rng = crate::rng::Rng::new(1);
     let candidates: Vec<Sample> = (0..64)
-        .map(|_| problem.sample_of(&crate::plan::Move::from_vec(&std::array::from_fn(|i| if i < 3 { 0.02 } else { 0.1 } * rng.normal()))))
+        .map(|_| {
+            problem.sample_of(&crate::plan::Move::from_vec(&std::array::from_fn(
+                |i| if i < 3 { 0.02 } else { 0.1 } * rng.normal(),
+            )))
+        })
         .collect();
     let x = Inputs::from_table(model.features.move_table(&candidates));
     let shared = fast.shared_part(&x);
@@ -417,8 +542,17 @@ fn forward_of_a_population(model: &crate::model::Model, problem: &crate::plan::P
     let index = |name: &str| p.names.iter().position(|n| n == name);
     let (rate, largest) = match (index("mlp.cable_embed.kernel"), index("mlp.trunk.0.kernel")) {
         (Some(cable), Some(first)) => {
-            let ((ci, co), (k0, t0)) = ((p.shapes[cable][0], p.shapes[cable][1]), (p.shapes[first][0], p.shapes[first][1]));
-            let all: usize = p.names.iter().zip(&p.shapes).filter(|(n, s)| n.ends_with(".kernel") && s.len() == 2).map(|(_, s)| s[0] * s[1]).sum();
+            let ((ci, co), (k0, t0)) = (
+                (p.shapes[cable][0], p.shapes[cable][1]),
+                (p.shapes[first][0], p.shapes[first][1]),
+            );
+            let all: usize = p
+                .names
+                .iter()
+                .zip(&p.shapes)
+                .filter(|(n, s)| n.ends_with(".kernel") && s.len() == 2)
+                .map(|(_, s)| s[0] * s[1])
+                .sum();
             let macs = all - ci * co - co * t0;
             // The largest product of a half population (each core's share), alone on one
             // core: what the matrix-product kernel itself does on these shapes.
@@ -426,15 +560,31 @@ fn forward_of_a_population(model: &crate::model::Model, problem: &crate::plan::P
             let w = &p.values[first];
             let a: Vec<f32> = (0..m * k).map(|_| rng.normal() as f32).collect();
             let mut c = vec![0.0f32; m * t0];
-            let t = median_time(20, 300, || crate::model::fast::ops::matmul(m, t0, k, &a, k, false, w, t0, false, &mut c, t0, false));
+            let t = median_time(20, 300, || {
+                crate::model::fast::ops::matmul(
+                    m, t0, k, &a, k, false, w, t0, false, &mut c, t0, false,
+                )
+            });
             (
-                format!(" ({:.0} GFLOP/s on two cores; {:.2} MFLOP per candidate)", 2.0 * (64 * macs) as f64 / seconds / 1e9, 2.0 * macs as f64 / 1e6),
-                format!("      its largest product alone on one core ({m} x {k} x {t0}, half a population's first trunk layer): {:.1} us, {:.0} GFLOP/s\n", 1e6 * t, 2.0 * (m * k * t0) as f64 / t / 1e9),
+                format!(
+                    " ({:.0} GFLOP/s on two cores; {:.2} MFLOP per candidate)",
+                    2.0 * (64 * macs) as f64 / seconds / 1e9,
+                    2.0 * macs as f64 / 1e6
+                ),
+                format!(
+                    "      its largest product alone on one core ({m} x {k} x {t0}, half a population's first trunk layer): {:.1} us, {:.0} GFLOP/s\n",
+                    1e6 * t,
+                    2.0 * (m * k * t0) as f64 / t / 1e9
+                ),
             )
         }
         _ => (String::new(), String::new()),
     };
-    Ok(format!("      one model call on a population of 64: {:.3} ms{rate}; ten of them, as in a plan: {:.2} ms\n{largest}", 1e3 * seconds, 1e4 * seconds))
+    Ok(format!(
+        "      one model call on a population of 64: {:.3} ms{rate}; ten of them, as in a plan: {:.2} ms\n{largest}",
+        1e3 * seconds,
+        1e4 * seconds
+    ))
 }
 
 /// The candle reference network as a predictor (the plan benchmark's baseline).

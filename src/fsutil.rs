@@ -8,7 +8,10 @@ use std::path::{Path, PathBuf};
 
 /// Temporary sibling of `path` (same folder, so the rename is atomic).
 pub fn temp_sibling(path: &Path) -> PathBuf {
-    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
     let tmp = format!(".{name}.tmp-{}", std::process::id());
     path.with_file_name(tmp)
 }
@@ -56,6 +59,10 @@ mod tests {
         });
         assert!(r.is_err());
         assert_eq!(fs::read(&p).expect("read"), b"old");
-        assert_eq!(fs::read_dir(dir.path()).expect("ls").count(), 1, "temporary file removed");
+        assert_eq!(
+            fs::read_dir(dir.path()).expect("ls").count(),
+            1,
+            "temporary file removed"
+        );
     }
 }

@@ -9,7 +9,11 @@ use dlo::cli::{self, Globals};
 use dlo::robot::ArmSide;
 
 #[derive(Parser)]
-#[command(name = "dlo", version, about = "Workbench for learned quasi-static 3D cable models held by two robot arms")]
+#[command(
+    name = "dlo",
+    version,
+    about = "Workbench for learned quasi-static 3D cable models held by two robot arms"
+)]
 struct Args {
     /// Folder for everything the workbench writes (datasets, checkpoints, experiments, .rrd).
     #[arg(long, global = true, env = "DLO_RUNS", default_value = "runs")]
@@ -117,7 +121,10 @@ impl CableOverrides {
             ("hardening", self.hardening),
             ("edges_per_metre", self.edges_per_metre),
         ];
-        pairs.into_iter().filter_map(|(k, v)| v.map(|v| (k.to_string(), v))).collect()
+        pairs
+            .into_iter()
+            .filter_map(|(k, v)| v.map(|v| (k.to_string(), v)))
+            .collect()
     }
 }
 
@@ -181,12 +188,23 @@ impl PlanCli {
             dataset: self.dataset,
             split: self.split,
             indices: self.indices.concat(),
-            cem: dlo::plan::CemSpec { samples: self.samples, elites: self.elites, iterations: self.iterations, seed: self.seed, ..Default::default() },
+            cem: dlo::plan::CemSpec {
+                samples: self.samples,
+                elites: self.elites,
+                iterations: self.iterations,
+                seed: self.seed,
+                ..Default::default()
+            },
             rounds: if closed_loop { self.rounds } else { 1 },
             threshold: self.threshold,
             scale_to_length: self.scale_to_length,
             out: self.out,
-            rrd: (!self.rrd.no_rrd).then(|| (self.rrd.rrd.clone(), cli::record::connect_url(&self.rrd.connect))),
+            rrd: (!self.rrd.no_rrd).then(|| {
+                (
+                    self.rrd.rrd.clone(),
+                    cli::record::connect_url(&self.rrd.connect),
+                )
+            }),
             json: self.json,
         }
     }
@@ -514,31 +532,87 @@ enum BenchCmd {
 }
 
 fn cores() -> usize {
-    std::thread::available_parallelism().map(|n| n.get()).unwrap_or(2)
+    std::thread::available_parallelism()
+        .map(|n| n.get())
+        .unwrap_or(2)
 }
 
 fn run(args: Args) -> anyhow::Result<()> {
-    let g = Globals { runs: args.runs, rig: args.rig };
-    let Some(command) = args.command else { return dlo::tui::run(&g.runs) };
+    let g = Globals {
+        runs: args.runs,
+        rig: args.rig,
+    };
+    let Some(command) = args.command else {
+        return dlo::tui::run(&g.runs);
+    };
     match command {
         Command::Tui => dlo::tui::run(&g.runs),
         Command::Demo => cli::demo::demo(&g, &g.rig()?),
         Command::Dataset(DatasetCmd::Check { dir }) => cli::dataset_check(&g, &dir),
         Command::Dataset(DatasetCmd::Info { dir, json }) => cli::dataset_info(&g, &dir, json),
         Command::Dataset(DatasetCmd::List { dirs }) => cli::dataset_list(&g, &dirs),
-        Command::Dataset(DatasetCmd::Generate { preset, all, scale, seed, out, jobs, force, quiet, cable }) => {
-            let presets = if all { dlo::sim::presets().into_iter().map(|p| p.name).collect() } else { vec![preset] };
-            let a = cli::sim::GenerateArgs { presets, overrides: cable.map(), scale, seed, out, jobs: jobs.unwrap_or_else(cores), force, quiet };
+        Command::Dataset(DatasetCmd::Generate {
+            preset,
+            all,
+            scale,
+            seed,
+            out,
+            jobs,
+            force,
+            quiet,
+            cable,
+        }) => {
+            let presets = if all {
+                dlo::sim::presets().into_iter().map(|p| p.name).collect()
+            } else {
+                vec![preset]
+            };
+            let a = cli::sim::GenerateArgs {
+                presets,
+                overrides: cable.map(),
+                scale,
+                seed,
+                out,
+                jobs: jobs.unwrap_or_else(cores),
+                force,
+                quiet,
+            };
             cli::sim::dataset_generate(&g, &g.rig()?, &a).map(|_| ())
         }
         Command::Sim(SimCmd::Presets { json, sag }) => cli::sim::list_presets(&g.rig()?, json, sag),
-        Command::Sim(SimCmd::Solve { preset, right_tcp, left_tcp, json, cable }) => {
-            cli::sim::solve(&g.rig()?, &preset, &cable.map(), &right_tcp, &left_tcp, json)
+        Command::Sim(SimCmd::Solve {
+            preset,
+            right_tcp,
+            left_tcp,
+            json,
+            cable,
+        }) => cli::sim::solve(
+            &g.rig()?,
+            &preset,
+            &cable.map(),
+            &right_tcp,
+            &left_tcp,
+            json,
+        ),
+        Command::Robot(RobotCmd::Fk { arm, joints, json }) => {
+            cli::robot::fk(&g.rig()?, arm, &joints, json)
         }
-        Command::Robot(RobotCmd::Fk { arm, joints, json }) => cli::robot::fk(&g.rig()?, arm, &joints, json),
-        Command::Robot(RobotCmd::Ik { arm, pose, dataset_frame, flange, seed, json }) => {
-            cli::robot::ik(&g.rig()?, arm, &pose, dataset_frame, flange, seed.as_deref(), json)
-        }
+        Command::Robot(RobotCmd::Ik {
+            arm,
+            pose,
+            dataset_frame,
+            flange,
+            seed,
+            json,
+        }) => cli::robot::ik(
+            &g.rig()?,
+            arm,
+            &pose,
+            dataset_frame,
+            flange,
+            seed.as_deref(),
+            json,
+        ),
         Command::Train(t) => cli::learn::train_cmd(
             &g,
             &cli::learn::TrainArgs {
@@ -559,7 +633,8 @@ fn run(args: Args) -> anyhow::Result<()> {
                 out: t.out,
                 quiet: t.quiet,
                 record_samples: t.record_samples,
-                rrd: (!t.rrd.no_rrd).then(|| (t.rrd.rrd.clone(), cli::record::connect_url(&t.rrd.connect))),
+                rrd: (!t.rrd.no_rrd)
+                    .then(|| (t.rrd.rrd.clone(), cli::record::connect_url(&t.rrd.connect))),
             },
         ),
         Command::Eval(e) => cli::learn::eval_cmd(
@@ -572,39 +647,111 @@ fn run(args: Args) -> anyhow::Result<()> {
                 scale_to_length: e.scale_to_length,
                 out: e.out,
                 json: e.json,
-                rrd: (!e.rrd.no_rrd).then(|| (e.rrd.rrd.clone(), cli::record::connect_url(&e.rrd.connect))),
+                rrd: (!e.rrd.no_rrd)
+                    .then(|| (e.rrd.rrd.clone(), cli::record::connect_url(&e.rrd.connect))),
             },
         )
         .map(|_| ()),
-        Command::Sweep(SweepCmd::Run { spec, jobs, quick, quiet }) => cli::sweep::run(&g, &spec, jobs, quick, quiet),
+        Command::Sweep(SweepCmd::Run {
+            spec,
+            jobs,
+            quick,
+            quiet,
+        }) => cli::sweep::run(&g, &spec, jobs, quick, quiet),
         Command::Sweep(SweepCmd::Status { name }) => cli::sweep::status(&g, &name),
-        Command::Sweep(SweepCmd::Cell { spec, index, quick }) => cli::sweep::cell(&g, &spec, index, quick),
-        Command::Sweep(SweepCmd::Submit { spec, slurm: _, partition, time, cpus_per_task, mem, gres, dlo, dry_run, missing, quick }) => cli::sweep::submit(
+        Command::Sweep(SweepCmd::Cell { spec, index, quick }) => {
+            cli::sweep::cell(&g, &spec, index, quick)
+        }
+        Command::Sweep(SweepCmd::Submit {
+            spec,
+            slurm: _,
+            partition,
+            time,
+            cpus_per_task,
+            mem,
+            gres,
+            dlo,
+            dry_run,
+            missing,
+            quick,
+        }) => cli::sweep::submit(
             &g,
             &spec,
-            &cli::sweep::SubmitArgs { quick, slurm: dlo::experiment::slurm::SlurmOptions { partition, time, cpus_per_task, mem, gres, dlo }, dry_run, missing },
+            &cli::sweep::SubmitArgs {
+                quick,
+                slurm: dlo::experiment::slurm::SlurmOptions {
+                    partition,
+                    time,
+                    cpus_per_task,
+                    mem,
+                    gres,
+                    dlo,
+                },
+                dry_run,
+                missing,
+            },
         ),
         Command::Sweep(SweepCmd::Report { name }) => cli::sweep::report(&g, &name),
         Command::Plan(p) => cli::plan::run(&g, &p.args(false)).map(|_| ()),
         Command::Shape(p) => cli::plan::run(&g, &p.args(true)).map(|_| ()),
-        Command::Record(RecordCmd::Dataset { dir, split, samples, indices, rrd, connect }) => {
-            cli::record::record_dataset_cmd(&g, &dir, split, samples, &indices.concat(), rrd, cli::record::connect_url(&connect))
-        }
-        Command::Record(RecordCmd::Eval { checkpoint, dataset, split, indices, rrd, connect }) => {
-            cli::record::record_eval_cmd(&g, &checkpoint, &dataset, split, &indices.concat(), rrd, cli::record::connect_url(&connect), false).map(|_| ())
-        }
-        Command::Predict { checkpoint, dataset, split, index, json } => cli::learn::predict_cmd(&g, &checkpoint, &dataset, split, index, json),
+        Command::Record(RecordCmd::Dataset {
+            dir,
+            split,
+            samples,
+            indices,
+            rrd,
+            connect,
+        }) => cli::record::record_dataset_cmd(
+            &g,
+            &dir,
+            split,
+            samples,
+            &indices.concat(),
+            rrd,
+            cli::record::connect_url(&connect),
+        ),
+        Command::Record(RecordCmd::Eval {
+            checkpoint,
+            dataset,
+            split,
+            indices,
+            rrd,
+            connect,
+        }) => cli::record::record_eval_cmd(
+            &g,
+            &checkpoint,
+            &dataset,
+            split,
+            &indices.concat(),
+            rrd,
+            cli::record::connect_url(&connect),
+            false,
+        )
+        .map(|_| ()),
+        Command::Predict {
+            checkpoint,
+            dataset,
+            split,
+            index,
+            json,
+        } => cli::learn::predict_cmd(&g, &checkpoint, &dataset, split, index, json),
         Command::Metric(MetricCmd::L3 { a, b }) => cli::metric_l3(&a, &b),
         Command::Bench(BenchCmd::Io { megabytes }) => {
             print!("{}", dlo::bench::dataset_io(megabytes)?);
             Ok(())
         }
-        Command::Bench(BenchCmd::Train { model, steps, threads }) => {
+        Command::Bench(BenchCmd::Train {
+            model,
+            steps,
+            threads,
+        }) => {
             print!("{}", dlo::bench::train_throughput(model, steps, threads)?);
             Ok(())
         }
         Command::Bench(BenchCmd::Infer { model, threads }) => {
-            let kinds = model.map(|m| vec![m]).unwrap_or_else(|| dlo::model::ModelKind::LEARNED.to_vec());
+            let kinds = model
+                .map(|m| vec![m])
+                .unwrap_or_else(|| dlo::model::ModelKind::LEARNED.to_vec());
             print!("{}", dlo::bench::inference(&kinds, threads)?);
             Ok(())
         }

@@ -63,7 +63,13 @@ impl Reporter {
     /// A reporter and the receiving end of its events.
     pub fn channel() -> (Reporter, mpsc::Receiver<Event>) {
         let (tx, rx) = mpsc::channel();
-        (Reporter { tx: Some(tx), cancel: Arc::new(AtomicBool::new(false)) }, rx)
+        (
+            Reporter {
+                tx: Some(tx),
+                cancel: Arc::new(AtomicBool::new(false)),
+            },
+            rx,
+        )
     }
 
     pub fn emit(&self, ev: Event) {
@@ -74,7 +80,10 @@ impl Reporter {
     }
 
     pub fn stage(&self, label: impl Into<String>, total: u64) {
-        self.emit(Event::Stage { label: label.into(), total });
+        self.emit(Event::Stage {
+            label: label.into(),
+            total,
+        });
     }
 
     pub fn progress(&self, done: u64, total: u64) {

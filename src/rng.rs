@@ -19,7 +19,15 @@ fn splitmix(x: &mut u64) -> u64 {
 impl Rng {
     pub fn new(seed: u64) -> Rng {
         let mut x = seed;
-        Rng { s: [splitmix(&mut x), splitmix(&mut x), splitmix(&mut x), splitmix(&mut x)], spare_normal: None }
+        Rng {
+            s: [
+                splitmix(&mut x),
+                splitmix(&mut x),
+                splitmix(&mut x),
+                splitmix(&mut x),
+            ],
+            spare_normal: None,
+        }
     }
 
     /// An independent stream for `(seed, stream)`: sequence `k` of a dataset, epoch `e`, ...
@@ -103,7 +111,10 @@ mod tests {
         let z: Vec<f64> = (0..200_000).map(|_| r.normal()).collect();
         let mean = z.iter().sum::<f64>() / z.len() as f64;
         let var = z.iter().map(|v| (v - mean) * (v - mean)).sum::<f64>() / z.len() as f64;
-        assert!(mean.abs() < 0.01 && (var - 1.0).abs() < 0.01, "mean {mean} var {var}");
+        assert!(
+            mean.abs() < 0.01 && (var - 1.0).abs() < 0.01,
+            "mean {mean} var {var}"
+        );
         let mut v: Vec<usize> = (0..10).collect();
         r.shuffle(&mut v);
         let mut s = v.clone();

@@ -96,7 +96,13 @@ mod tests {
     fn percentiles_match_numpy_linear() {
         // numpy.percentile([1, 2, 3, 4], [0, 25, 50, 90, 100]) = [1, 1.75, 2.5, 3.7, 4]
         let v = [4.0, 1.0, 3.0, 2.0];
-        for (p, want) in [(0.0, 1.0), (25.0, 1.75), (50.0, 2.5), (90.0, 3.7), (100.0, 4.0)] {
+        for (p, want) in [
+            (0.0, 1.0),
+            (25.0, 1.75),
+            (50.0, 2.5),
+            (90.0, 3.7),
+            (100.0, 4.0),
+        ] {
             assert!((percentile(&v, p) - want).abs() < 1e-12, "p{p}");
         }
         assert!(percentile(&[], 50.0).is_nan());

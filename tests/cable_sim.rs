@@ -22,16 +22,27 @@ fn bend_and_release(name: &str, plastic: bool) -> (f64, f64) {
         p.yield_curvature = 0.0;
     }
     let (right, left0) = dlo::bench::standard_poses(&rig, 0.4);
-    let left = Isometry3::from_parts((left0.translation.vector + Vector3::new(0.0, 0.05, 0.0)).into(), left0.rotation);
+    let left = Isometry3::from_parts(
+        (left0.translation.vector + Vector3::new(0.0, 0.05, 0.0)).into(),
+        left0.rotation,
+    );
     let mut c = Cable::settle(&p, Grip::along(rig.cable_direction), right, left).unwrap();
     let before = exact_state(&c.nodes(), 16).unwrap();
     let turn = UnitQuaternion::from_scaled_axis(Vector3::x() * 1.2);
     let r2 = Isometry3::from_parts(right.translation, turn * right.rotation);
-    let l2 = Isometry3::from_parts((left.translation.vector - Vector3::new(0.0, 0.15, 0.0)).into(), turn * left.rotation);
+    let l2 = Isometry3::from_parts(
+        (left.translation.vector - Vector3::new(0.0, 0.15, 0.0)).into(),
+        turn * left.rotation,
+    );
     c.move_to(&r2, &l2).unwrap();
     c.move_to(&right, &left).unwrap();
     let after = exact_state(&c.nodes(), 16).unwrap();
-    let kept: f64 = c.rod().rest_curvature().iter().map(|k| (k[0] * k[0] + k[1] * k[1]).sqrt()).sum();
+    let kept: f64 = c
+        .rod()
+        .rest_curvature()
+        .iter()
+        .map(|k| (k[0] * k[0] + k[1] * k[1]).sqrt())
+        .sum();
     (kept.to_degrees(), l3(&before, &after))
 }
 
@@ -40,11 +51,23 @@ fn braided_keeps_much_more_of_a_strong_bend_than_two_wire_and_elastic_returns() 
     let (braided_kept, braided_shape) = bend_and_release("braided-50", true);
     let (two_kept, two_shape) = bend_and_release("two-wire-50", true);
     let (elastic_kept, elastic_shape) = bend_and_release("braided-50", false);
-    assert!(braided_kept > 2.0 * two_kept, "braided keeps {braided_kept:.1} deg of bend, two-wire {two_kept:.1} deg");
-    assert!(two_kept > 10.0, "two-wire keeps a measurable bend: {two_kept:.1} deg");
-    assert!(braided_shape > 1e-3 && two_shape > 1e-3, "the shape changed: {braided_shape} / {two_shape} m");
+    assert!(
+        braided_kept > 2.0 * two_kept,
+        "braided keeps {braided_kept:.1} deg of bend, two-wire {two_kept:.1} deg"
+    );
+    assert!(
+        two_kept > 10.0,
+        "two-wire keeps a measurable bend: {two_kept:.1} deg"
+    );
+    assert!(
+        braided_shape > 1e-3 && two_shape > 1e-3,
+        "the shape changed: {braided_shape} / {two_shape} m"
+    );
     assert_eq!(elastic_kept, 0.0);
-    assert!(elastic_shape < 1e-5, "an elastic cable returns to its shape: {elastic_shape} m");
+    assert!(
+        elastic_shape < 1e-5,
+        "an elastic cable returns to its shape: {elastic_shape} m"
+    );
 }
 
 #[test]
@@ -52,33 +75,66 @@ fn every_preset_sags_visibly_and_softer_sags_more() {
     let rig = Rig::builtin();
     let (right, left) = dlo::bench::standard_poses(&rig, 0.4);
     let sag = |name: &str| {
-        let c = Cable::settle(&preset(name).unwrap(), Grip::along(rig.cable_direction), right, left).unwrap();
+        let c = Cable::settle(
+            &preset(name).unwrap(),
+            Grip::along(rig.cable_direction),
+            right,
+            left,
+        )
+        .unwrap();
         let lowest = c.nodes().iter().map(|p| p.z).fold(f64::INFINITY, f64::min);
         right.translation.z - lowest
     };
     let (solar, two, braided) = (sag("solar-50"), sag("two-wire-50"), sag("braided-50"));
     assert!(solar > 0.03, "solar sags {solar} m");
-    assert!(braided > two && two > solar, "sag braided {braided}, two-wire {two}, solar {solar}");
+    assert!(
+        braided > two && two > solar,
+        "sag braided {braided}, two-wire {two}, solar {solar}"
+    );
 }
 
 fn dlo(args: &[&str]) -> std::process::Output {
-    std::process::Command::new(env!("CARGO_BIN_EXE_dlo")).args(args).output().expect("run dlo")
+    std::process::Command::new(env!("CARGO_BIN_EXE_dlo"))
+        .args(args)
+        .output()
+        .expect("run dlo")
 }
 
 #[test]
 fn cli_sim_solve_reports_equilibrium_and_parameters() {
     let out = dlo(&[
-        "sim", "solve", "--preset", "solar-50", "--right-tcp", "0.3 0.15 0.25 -0.7071068 0 0 0.7071068",
-        "--left-tcp", "0.3 0.55 0.25 0.7071068 0 0 0.7071068", "--json",
+        "sim",
+        "solve",
+        "--preset",
+        "solar-50",
+        "--right-tcp",
+        "0.3 0.15 0.25 -0.7071068 0 0 0.7071068",
+        "--left-tcp",
+        "0.3 0.55 0.25 0.7071068 0 0 0.7071068",
+        "--json",
     ]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(v["preset"]["bending_stiffness"], 8.0e-3);
     assert!(v["max_residual_force_n"].as_f64().unwrap() <= 1e-6);
     let nodes = v["nodes_m"].as_array().unwrap();
     assert_eq!(nodes.len(), 41);
-    assert!((nodes[0][1].as_f64().unwrap() - 0.15).abs() < 1e-12 && (nodes[40][1].as_f64().unwrap() - 0.55).abs() < 1e-12);
-    let out = dlo(&["sim", "solve", "--right-tcp", "0 0 0 0 0 0 2", "--left-tcp", "0 0.4 0 0 0 0 1"]);
+    assert!(
+        (nodes[0][1].as_f64().unwrap() - 0.15).abs() < 1e-12
+            && (nodes[40][1].as_f64().unwrap() - 0.55).abs() < 1e-12
+    );
+    let out = dlo(&[
+        "sim",
+        "solve",
+        "--right-tcp",
+        "0 0 0 0 0 0 2",
+        "--left-tcp",
+        "0 0.4 0 0 0 0 1",
+    ]);
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("--right-tcp: quaternion"));
 }
@@ -86,10 +142,20 @@ fn cli_sim_solve_reports_equilibrium_and_parameters() {
 #[test]
 fn grippers_too_far_apart_or_pulling_the_cable_taut_are_errors_naming_distance_and_length() {
     // 0.9 m apart on a 0.5 m cable: refused before any solve.
-    let out = dlo(&["sim", "solve", "--right-tcp", "0.3 0.0 0.25 -0.7071068 0 0 0.7071068", "--left-tcp", "0.3 0.9 0.25 0.7071068 0 0 0.7071068"]);
+    let out = dlo(&[
+        "sim",
+        "solve",
+        "--right-tcp",
+        "0.3 0.0 0.25 -0.7071068 0 0 0.7071068",
+        "--left-tcp",
+        "0.3 0.9 0.25 0.7071068 0 0 0.7071068",
+    ]);
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success(), "exit status {:?}", out.status);
-    assert!(err.contains("0.900 m apart") && err.contains("0.500 m long"), "{err}");
+    assert!(
+        err.contains("0.900 m apart") && err.contains("0.500 m long"),
+        "{err}"
+    );
     assert!(!String::from_utf8_lossy(&out.stdout).contains("in equilibrium"));
 
     // Closer than the cable's length (0.495 m), but offset sideways so that the cable leaving
@@ -99,17 +165,30 @@ fn grippers_too_far_apart_or_pulling_the_cable_taut_are_errors_naming_distance_a
     let p = preset("two-wire-50").unwrap();
     let (right, left) = dlo::bench::standard_poses(&rig, 0.35);
     let mut c = Cable::settle(&p, Grip::along(rig.cable_direction), right, left).unwrap();
-    let offset = Isometry3::from_parts((right.translation.vector + Vector3::new(0.35, 0.35, 0.0)).into(), left.rotation);
+    let offset = Isometry3::from_parts(
+        (right.translation.vector + Vector3::new(0.35, 0.35, 0.0)).into(),
+        left.rotation,
+    );
     let msg = c.move_to(&right, &offset).unwrap_err().to_string();
-    assert!(msg.contains("pulled taut") && msg.contains("m apart on a 0.500 m cable"), "{msg}");
+    assert!(
+        msg.contains("pulled taut") && msg.contains("m apart on a 0.500 m cable"),
+        "{msg}"
+    );
     assert!(c.rod().max_strain() < dlo::sim::cable::TAUT_STRAIN);
     // Moving to 0.9 m from a held cable is refused the same way as settling there.
-    let very_far = Isometry3::from_parts((right.translation.vector + Vector3::new(0.0, 0.9, 0.0)).into(), left.rotation);
-    assert!(matches!(c.move_to(&right, &very_far), Err(dlo::sim::cable::MoveError::TooFarApart { .. })));
+    let very_far = Isometry3::from_parts(
+        (right.translation.vector + Vector3::new(0.0, 0.9, 0.0)).into(),
+        left.rotation,
+    );
+    assert!(matches!(
+        c.move_to(&right, &very_far),
+        Err(dlo::sim::cable::MoveError::TooFarApart { .. })
+    ));
 }
 
 fn tiny_spec(seed: u64) -> GeneratorSpec {
-    let mut spec = GeneratorSpec::new(preset("two-wire-50").unwrap(), BTreeMap::new(), 1.0, seed).unwrap();
+    let mut spec =
+        GeneratorSpec::new(preset("two-wire-50").unwrap(), BTreeMap::new(), 1.0, seed).unwrap();
     spec.split_sizes = [120, 30, 30];
     spec.moves.moves_per_sequence = 6;
     spec
@@ -128,26 +207,64 @@ fn generated_sets_pass_the_check_and_the_same_seed_gives_the_same_bytes() {
     let s = generate(&spec, &rig, &a, 2, false, &Reporter::silent()).expect("generate");
     assert_eq!(s.samples, [120, 30, 30]);
     generate(&spec, &rig, &b, 1, false, &Reporter::silent()).expect("generate again, one thread");
-    for f in ["train.tsv", "val.tsv", "test.tsv", "meta.json", "exact/test.tsv", "joints/train.tsv"] {
-        assert_eq!(read(&a.join(f)), read(&b.join(f)), "{f} differs between runs with the same seed");
+    for f in [
+        "train.tsv",
+        "val.tsv",
+        "test.tsv",
+        "meta.json",
+        "exact/test.tsv",
+        "joints/train.tsv",
+    ] {
+        assert_eq!(
+            read(&a.join(f)),
+            read(&b.join(f)),
+            "{f} differs between runs with the same seed"
+        );
     }
     let (_, counts) = check(&a).expect("passes dlo dataset check");
-    assert_eq!(counts.iter().map(|c| c.1).collect::<Vec<_>>(), vec![120, 30, 30]);
+    assert_eq!(
+        counts.iter().map(|c| c.1).collect::<Vec<_>>(),
+        vec![120, 30, 30]
+    );
     check(&a.join("exact")).expect("the noise-free twin is a dataset too");
-    assert!(!dir.path().join("a.partial").exists(), "the cache is removed when done");
+    assert!(
+        !dir.path().join("a.partial").exists(),
+        "the cache is removed when done"
+    );
     // Existing output is never overwritten without --force.
     let before = read(&a.join("train.tsv"));
-    assert!(matches!(generate(&spec, &rig, &a, 2, false, &Reporter::silent()), Err(GenerateError::Exists { .. })));
+    assert!(matches!(
+        generate(&spec, &rig, &a, 2, false, &Reporter::silent()),
+        Err(GenerateError::Exists { .. })
+    ));
     assert_eq!(read(&a.join("train.tsv")), before);
     // Sequences are split-disjoint and pairs respect the paper's filter.
     let ds = Dataset::load(&a).unwrap();
     for s in ds.train.iter().chain(&ds.test) {
         assert!(dlo::sim::generate::keep_pair(s));
-        assert!((s.state_0[0]).norm() < 1e-12, "states start at the right TCP");
-        assert!((s.state_0[63] - s.t_left_0).norm() < 1e-12, "and end at the left TCP");
+        assert!(
+            (s.state_0[0]).norm() < 1e-12,
+            "states start at the right TCP"
+        );
+        assert!(
+            (s.state_0[63] - s.t_left_0).norm() < 1e-12,
+            "and end at the left TCP"
+        );
     }
-    let c = generate(&tiny_spec(4), &rig, &dir.path().join("c"), 2, false, &Reporter::silent()).unwrap();
-    assert_ne!(read(&a.join("train.tsv")), read(&c.dir.join("train.tsv")), "another seed, other data");
+    let c = generate(
+        &tiny_spec(4),
+        &rig,
+        &dir.path().join("c"),
+        2,
+        false,
+        &Reporter::silent(),
+    )
+    .unwrap();
+    assert_ne!(
+        read(&a.join("train.tsv")),
+        read(&c.dir.join("train.tsv")),
+        "another seed, other data"
+    );
 }
 
 #[test]
@@ -159,39 +276,86 @@ fn an_interrupted_generation_resumes_from_its_cached_sequences() {
     // A cancelled run stops before writing anything but the cache.
     let (rep, _rx) = Reporter::channel();
     rep.cancel();
-    assert!(matches!(generate(&spec, &rig, &out, 2, false, &rep), Err(GenerateError::Cancelled { .. })));
+    assert!(matches!(
+        generate(&spec, &rig, &out, 2, false, &rep),
+        Err(GenerateError::Cancelled { .. })
+    ));
     assert!(!out.exists());
     // Simulate one sequence as the interrupted run would have, with a marker the real
     // simulation never produces, and cache it.
     let mut seq = simulate_sequence(&spec, &rig, 0).unwrap();
     seq.failed_moves = 777;
     let partial = dir.path().join("set.partial");
-    std::fs::write(partial.join("seq-0000000.json"), serde_json::to_string(&seq).unwrap()).unwrap();
+    std::fs::write(
+        partial.join("seq-0000000.json"),
+        serde_json::to_string(&seq).unwrap(),
+    )
+    .unwrap();
     let s = generate(&spec, &rig, &out, 2, false, &Reporter::silent()).expect("resume");
-    assert!(s.failed_moves >= 777, "the cached sequence was used, not simulated again");
+    assert!(
+        s.failed_moves >= 777,
+        "the cached sequence was used, not simulated again"
+    );
     assert!(pairs(&seq).len() > 0);
     // A partial run of other parameters is not mixed in.
     let other = tiny_spec(10);
     std::fs::create_dir_all(dir.path().join("x.partial")).unwrap();
     std::fs::write(dir.path().join("x.partial/spec.json"), "{}").unwrap();
-    assert!(matches!(generate(&other, &rig, &dir.path().join("x"), 2, false, &Reporter::silent()), Err(GenerateError::OtherPartial { .. })));
+    assert!(matches!(
+        generate(
+            &other,
+            &rig,
+            &dir.path().join("x"),
+            2,
+            false,
+            &Reporter::silent()
+        ),
+        Err(GenerateError::OtherPartial { .. })
+    ));
 }
 
 #[test]
 fn overrides_change_the_cable_and_are_recorded() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("long");
-    let o = dlo(&["dataset", "generate", "--preset", "two-wire-50", "--length", "0.55", "--scale", "0.004", "--out", out.to_str().unwrap(), "--quiet"]);
+    let o = dlo(&[
+        "dataset",
+        "generate",
+        "--preset",
+        "two-wire-50",
+        "--length",
+        "0.55",
+        "--scale",
+        "0.004",
+        "--out",
+        out.to_str().unwrap(),
+        "--quiet",
+    ]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let ds = Dataset::load(&out).unwrap();
     let meta = ds.meta.clone().unwrap();
     assert_eq!(meta.length_m, 0.55);
-    assert_eq!(meta.generator.as_ref().unwrap()["spec"]["overrides"]["length"], 0.55);
+    assert_eq!(
+        meta.generator.as_ref().unwrap()["spec"]["overrides"]["length"],
+        0.55
+    );
     let median = dlo::dataset::stats::median_cable_length(&ds.train);
-    assert!((median - 0.55).abs() < 0.005, "median state length {median}");
+    assert!(
+        (median - 0.55).abs() < 0.005,
+        "median state length {median}"
+    );
     let o = dlo(&["dataset", "check", out.to_str().unwrap()]);
     assert!(o.status.success());
-    let o = dlo(&["dataset", "generate", "--preset", "two-wire-50", "--hardening", "2", "--out", dir.path().join("bad").to_str().unwrap()]);
+    let o = dlo(&[
+        "dataset",
+        "generate",
+        "--preset",
+        "two-wire-50",
+        "--hardening",
+        "2",
+        "--out",
+        dir.path().join("bad").to_str().unwrap(),
+    ]);
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("hardening = 2 must be in [0, 1]"));
 }

@@ -22,9 +22,15 @@ fn shoot(kappa0: f64, h: f64, steps: usize) -> (Vec<[f64; 3]>, [f64; 4]) {
     let ds = 0.5 * LENGTH / steps as f64;
     let f = |s: f64, y: [f64; 4]| -> [f64; 4] {
         let (sin, cos) = y[0].sin_cos();
-        [y[1], (h * sin - W * (s - 0.5 * LENGTH) * cos) / EI, cos, sin]
+        [
+            y[1],
+            (h * sin - W * (s - 0.5 * LENGTH) * cos) / EI,
+            cos,
+            sin,
+        ]
     };
-    let add = |y: [f64; 4], k: [f64; 4], a: f64| -> [f64; 4] { std::array::from_fn(|i| y[i] + a * k[i]) };
+    let add =
+        |y: [f64; 4], k: [f64; 4], a: f64| -> [f64; 4] { std::array::from_fn(|i| y[i] + a * k[i]) };
     let mut y = [0.0, kappa0, 0.0, 0.0];
     let mut out = vec![[0.0, 0.0, 0.0]];
     for i in 0..steps {
@@ -54,7 +60,10 @@ fn heavy_elastica(guess: (f64, f64), steps: usize) -> Vec<[f64; 3]> {
         }
         let e = 1e-7;
         let (rk, rh) = (residual(k + e, h), residual(k, h + e));
-        let j = [[(rk[0] - r[0]) / e, (rh[0] - r[0]) / e], [(rk[1] - r[1]) / e, (rh[1] - r[1]) / e]];
+        let j = [
+            [(rk[0] - r[0]) / e, (rh[0] - r[0]) / e],
+            [(rk[1] - r[1]) / e, (rh[1] - r[1]) / e],
+        ];
         let det = j[0][0] * j[1][1] - j[0][1] * j[1][0];
         k -= (j[1][1] * r[0] - j[0][1] * r[1]) / det;
         h -= (j[0][0] * r[1] - j[1][0] * r[0]) / det;
@@ -85,9 +94,18 @@ fn clamped_rod(edges: usize) -> Rod {
         })
         .collect();
     let mut rod = Rod::from_polyline(p, pts, Vector3::y());
-    let clamp = |x: f64, d: f64| End::Clamped { position: Vector3::new(x, 0.0, 0.0), direction: Unit::new_normalize(Vector3::new(d, 0.0, 0.0)), material: Vector3::y() };
+    let clamp = |x: f64, d: f64| End::Clamped {
+        position: Vector3::new(x, 0.0, 0.0),
+        direction: Unit::new_normalize(Vector3::new(d, 0.0, 0.0)),
+        material: Vector3::y(),
+    };
     rod.set_ends(clamp(0.0, 1.0), clamp(SPAN, -1.0));
-    rod.solve(&SolveOptions { force_tolerance: 1e-9, torque_tolerance: 1e-10, max_iterations: 400 }).expect("equilibrium");
+    rod.solve(&SolveOptions {
+        force_tolerance: 1e-9,
+        torque_tolerance: 1e-10,
+        max_iterations: 400,
+    })
+    .expect("equilibrium");
     rod
 }
 
@@ -112,11 +130,21 @@ fn clamped_heavy_cable_converges_at_second_order_to_the_heavy_elastica() {
     let reference = heavy_elastica((kappa0, h0), 20_000);
     let want = -reference.last().unwrap()[2];
     let errors: Vec<f64> = sags.iter().map(|s| (s - want) / want).collect();
-    println!("sags {sags:?}, reference {want}, relative errors {errors:?}, observed order {order:.3}");
+    println!(
+        "sags {sags:?}, reference {want}, relative errors {errors:?}, observed order {order:.3}"
+    );
     assert!(order >= 1.8, "observed order {order:.3} (sags {sags:?})");
-    assert!(errors[0].abs() < 0.005, "80 edges per metre: sag {} against {want} ({:.3} %)", sags[0], 100.0 * errors[0]);
+    assert!(
+        errors[0].abs() < 0.005,
+        "80 edges per metre: sag {} against {want} ({:.3} %)",
+        sags[0],
+        100.0 * errors[0]
+    );
     // Each refinement divides the error by about four.
-    assert!(errors[1].abs() < 0.35 * errors[0].abs() && errors[2].abs() < 0.35 * errors[1].abs(), "{errors:?}");
+    assert!(
+        errors[1].abs() < 0.35 * errors[0].abs() && errors[2].abs() < 0.35 * errors[1].abs(),
+        "{errors:?}"
+    );
 
     // The whole shape at 80 edges per metre: every node against the reference at its arc
     // length (the nodes of the held polyline sit at (k - 1/2) h from the clamp).
@@ -129,9 +157,15 @@ fn clamped_heavy_cable_converges_at_second_order_to_the_heavy_elastica() {
         let s = (k as f64 - 0.5) * h;
         let i = ((s / ds) as usize).min(reference.len() - 2);
         let t = (s - reference[i][0]) / ds;
-        let (rx, rz) = (reference[i][1] * (1.0 - t) + reference[i + 1][1] * t, reference[i][2] * (1.0 - t) + reference[i + 1][2] * t);
+        let (rx, rz) = (
+            reference[i][1] * (1.0 - t) + reference[i + 1][1] * t,
+            reference[i][2] * (1.0 - t) + reference[i + 1][2] * t,
+        );
         worst = worst.max(((p.x - rx).powi(2) + (p.z - rz).powi(2)).sqrt());
     }
     println!("largest node deviation at 80 edges per metre: {worst:.3e} m");
-    assert!(worst < 0.005 * want, "largest deviation from the heavy elastica {worst:.3e} m (sag {want:.4} m)");
+    assert!(
+        worst < 0.005 * want,
+        "largest deviation from the heavy elastica {worst:.3e} m (sag {want:.4} m)"
+    );
 }

@@ -17,7 +17,13 @@ fn fixtures() -> PathBuf {
 fn sample(k: usize) -> Sample {
     let f = |i: usize| ((i * 7919 + k * 104729) % 1000) as f64 / 997.0 - 0.5;
     let state = |off: usize, scale: f64| {
-        std::array::from_fn(|i| Vector3::new(f(off + 3 * i) * scale, f(off + 3 * i + 1) * 1e-7, f(off + 3 * i + 2) * 123.456))
+        std::array::from_fn(|i| {
+            Vector3::new(
+                f(off + 3 * i) * scale,
+                f(off + 3 * i + 1) * 1e-7,
+                f(off + 3 * i + 2) * 123.456,
+            )
+        })
     };
     Sample {
         r_left_0: EulerXyz::new(f(1), f(2), f(3) * 6.0).to_matrix(),
@@ -67,7 +73,10 @@ fn write_then_read_is_bit_exact() {
     // Writing what was read gives the same bytes.
     let path2 = dir.path().join("again.tsv");
     write_split(&path2, &back).expect("write again");
-    assert_eq!(std::fs::read(&path).unwrap(), std::fs::read(&path2).unwrap());
+    assert_eq!(
+        std::fs::read(&path).unwrap(),
+        std::fs::read(&path2).unwrap()
+    );
 }
 
 /// The rows of `tests/fixtures/make_numpy_fixture.py`, computed with the same IEEE operations.
@@ -88,7 +97,11 @@ fn numpy_fixture_rows() -> Vec<Vec<f64>> {
                 for i in 0..64usize {
                     let t = i as f64 * (0.5 / 63.0);
                     let i_f = i as f64;
-                    r.extend_from_slice(&[t, 0.001 * i_f * (k + 1) as f64 - 0.07 * half as f64, -0.0001 * i_f * i_f]);
+                    r.extend_from_slice(&[
+                        t,
+                        0.001 * i_f * (k + 1) as f64 - 0.07 * half as f64,
+                        -0.0001 * i_f * i_f,
+                    ]);
                 }
             }
             r
@@ -147,8 +160,22 @@ fn wrong_column_count_names_file_and_line() {
     lines[2] = &short;
     std::fs::write(&p, lines.join("\n")).unwrap();
     let (e, msg) = error_of(&p);
-    assert!(matches!(e, DatasetError::ColumnCount { line: 3, found: 425, expected: 426, .. }), "{msg}");
-    assert!(msg.contains("train.tsv:3:") && msg.contains("expected 426 columns, found 425"), "{msg}");
+    assert!(
+        matches!(
+            e,
+            DatasetError::ColumnCount {
+                line: 3,
+                found: 425,
+                expected: 426,
+                ..
+            }
+        ),
+        "{msg}"
+    );
+    assert!(
+        msg.contains("train.tsv:3:") && msg.contains("expected 426 columns, found 425"),
+        "{msg}"
+    );
 }
 
 #[test]
@@ -161,7 +188,18 @@ fn comma_or_space_separated_rows_are_named_as_such() {
     lines[1] = lines[1].replace('\t', ",");
     std::fs::write(&p, lines.join("\n")).unwrap();
     let (e, msg) = error_of(&p);
-    assert!(matches!(e, DatasetError::ColumnCount { line: 2, found: 1, expected: 426, .. }), "{msg}");
+    assert!(
+        matches!(
+            e,
+            DatasetError::ColumnCount {
+                line: 2,
+                found: 1,
+                expected: 426,
+                ..
+            }
+        ),
+        "{msg}"
+    );
     assert!(msg.contains("train.tsv:2: expected 426 columns, found 1 (the row holds commas: the format separates its numbers by tabs"), "{msg}");
     // Spaces with a field missing: the count is wrong and the message says what separates them.
     let mut lines: Vec<String> = content.lines().map(String::from).collect();
@@ -180,20 +218,44 @@ fn non_number_names_line_column_and_field() {
     // 0-based column 30 = state_0 point 3, x (21 + 9).
     tamper(&p, 2, 30, "0.12.3");
     let (e, msg) = error_of(&p);
-    assert!(matches!(e, DatasetError::NotANumber { line: 2, column: 31, .. }), "{msg}");
-    assert!(msg.contains("val.tsv:2: column 31 (state_0[3].x): \"0.12.3\" is not a number"), "{msg}");
+    assert!(
+        matches!(
+            e,
+            DatasetError::NotANumber {
+                line: 2,
+                column: 31,
+                ..
+            }
+        ),
+        "{msg}"
+    );
+    assert!(
+        msg.contains("val.tsv:2: column 31 (state_0[3].x): \"0.12.3\" is not a number"),
+        "{msg}"
+    );
 }
 
 #[test]
 fn nan_and_infinity_are_rejected() {
-    for (text, col, field) in [("nan", 19, "t_left_0.y"), ("-inf", 425, "state_1[63].z"), ("Infinity", 231, "t_left_1.x")] {
+    for (text, col, field) in [
+        ("nan", 19, "t_left_0.y"),
+        ("-inf", 425, "state_1[63].z"),
+        ("Infinity", 231, "t_left_1.x"),
+    ] {
         let dir = tempfile::tempdir().unwrap();
         write_valid_dataset(dir.path());
         let p = dir.path().join("test.tsv");
         tamper(&p, 3, col, text);
         let (e, msg) = error_of(&p);
-        assert!(matches!(e, DatasetError::NonFinite { line: 3, .. }), "{msg}");
-        assert!(msg.contains(&format!("test.tsv:3: column {} ({field})", col + 1)) && msg.contains("not finite"), "{msg}");
+        assert!(
+            matches!(e, DatasetError::NonFinite { line: 3, .. }),
+            "{msg}"
+        );
+        assert!(
+            msg.contains(&format!("test.tsv:3: column {} ({field})", col + 1))
+                && msg.contains("not finite"),
+            "{msg}"
+        );
     }
 }
 
@@ -204,27 +266,77 @@ fn non_orthonormal_and_reflected_rotations_are_rejected() {
     let p = dir.path().join("train.tsv");
     // Stretch r_right_1 (columns 222..231): entry [0][0] off by 1e-2.
     let content = std::fs::read_to_string(&p).unwrap();
-    let v: f64 = content.lines().next().unwrap().split('\t').nth(222).unwrap().parse().unwrap();
+    let v: f64 = content
+        .lines()
+        .next()
+        .unwrap()
+        .split('\t')
+        .nth(222)
+        .unwrap()
+        .parse()
+        .unwrap();
     tamper(&p, 1, 222, &format!("{:e}", v + 1e-2));
     let (e, msg) = error_of(&p);
-    assert!(matches!(e, DatasetError::NotARotation { line: 1, first: 223, last: 231, .. }), "{msg}");
-    assert!(msg.contains("train.tsv:1: columns 223-231 (r_right_1): not a rotation matrix"), "{msg}");
+    assert!(
+        matches!(
+            e,
+            DatasetError::NotARotation {
+                line: 1,
+                first: 223,
+                last: 231,
+                ..
+            }
+        ),
+        "{msg}"
+    );
+    assert!(
+        msg.contains("train.tsv:1: columns 223-231 (r_right_1): not a rotation matrix"),
+        "{msg}"
+    );
 
     // A reflection (det -1) is orthonormal but not a rotation: flip the sign of row 2 of r_left_0.
     write_valid_dataset(dir.path());
     let content = std::fs::read_to_string(&p).unwrap();
-    let line: Vec<String> = content.lines().nth(1).unwrap().split('\t').map(String::from).collect();
+    let line: Vec<String> = content
+        .lines()
+        .nth(1)
+        .unwrap()
+        .split('\t')
+        .map(String::from)
+        .collect();
     for c in 6..9 {
         let x: f64 = line[c].parse().unwrap();
         tamper(&p, 2, c, &format!("{:e}", -x));
     }
     let (e, msg) = error_of(&p);
-    assert!(matches!(e, DatasetError::NotARotation { line: 2, first: 1, last: 9, .. }), "{msg}");
-    assert!(msg.contains("(r_left_0)") && msg.contains("det = -1.0"), "{msg}");
+    assert!(
+        matches!(
+            e,
+            DatasetError::NotARotation {
+                line: 2,
+                first: 1,
+                last: 9,
+                ..
+            }
+        ),
+        "{msg}"
+    );
+    assert!(
+        msg.contains("(r_left_0)") && msg.contains("det = -1.0"),
+        "{msg}"
+    );
 
     // Within tolerance (5e-4 off) is accepted.
     write_valid_dataset(dir.path());
-    let v: f64 = content.lines().next().unwrap().split('\t').nth(0).unwrap().parse().unwrap();
+    let v: f64 = content
+        .lines()
+        .next()
+        .unwrap()
+        .split('\t')
+        .nth(0)
+        .unwrap()
+        .parse()
+        .unwrap();
     tamper(&p, 1, 0, &format!("{:e}", v + 1e-4));
     read_split(&p).expect("small defects are tolerated");
 }
@@ -256,7 +368,11 @@ fn dataset_folder_round_trip_with_meta() {
     assert_eq!(ds.split(Split::Val)[1], sample(6));
     assert_eq!(ds.cable_length(), 0.5);
 
-    std::fs::write(dir.path().join("meta.json"), "{\"cable\": \"x\", \"length_m\": \"long\"}").unwrap();
+    std::fs::write(
+        dir.path().join("meta.json"),
+        "{\"cable\": \"x\", \"length_m\": \"long\"}",
+    )
+    .unwrap();
     let e = Dataset::load(dir.path()).expect_err("bad meta");
     assert!(e.to_string().contains("meta.json: line 1 column"), "{e}");
 }
@@ -278,7 +394,10 @@ fn registry_finds_runs_datasets_and_extra_folders() {
 }
 
 fn dlo(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_dlo")).args(args).output().expect("run dlo")
+    Command::new(env!("CARGO_BIN_EXE_dlo"))
+        .args(args)
+        .output()
+        .expect("run dlo")
 }
 
 #[test]
@@ -288,9 +407,16 @@ fn cli_check_info_and_metric() {
     let d = dir.path().to_str().unwrap();
 
     let out = dlo(&["dataset", "check", d]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let text = String::from_utf8_lossy(&out.stdout);
-    assert!(text.contains("train       5 samples") && text.contains("test        3 samples"), "{text}");
+    assert!(
+        text.contains("train       5 samples") && text.contains("test        3 samples"),
+        "{text}"
+    );
 
     let out = dlo(&["dataset", "info", d]);
     assert!(out.status.success());
@@ -306,7 +432,10 @@ fn cli_check_info_and_metric() {
     assert_eq!(out.status.code(), Some(1));
     let err = String::from_utf8_lossy(&out.stderr);
     assert_eq!(err.lines().count(), 1, "one-line error: {err}");
-    assert!(err.contains("val.tsv:2: column 6 (r_left_0[1][2])"), "{err}");
+    assert!(
+        err.contains("val.tsv:2: column 6 (r_left_0[1][2])"),
+        "{err}"
+    );
 
     let a = dir.path().join("a.txt");
     let b = dir.path().join("b.txt");

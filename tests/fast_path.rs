@@ -6,25 +6,36 @@ mod common;
 
 use candle_core::Device;
 use dlo::features::{Features, Representation};
-use dlo::model::fast::{FastNet, FlatParams, Inputs};
 use dlo::model::fast::FastModel;
+use dlo::model::fast::{FastNet, FlatParams, Inputs};
 use dlo::model::{Model, ModelKind, ModelSpec, l1_loss};
 use dlo::rng::Rng;
 
 fn max_rel(a: &[f32], b: &[f32]) -> f32 {
     let scale = b.iter().map(|v| v.abs()).fold(0.0f32, f32::max).max(1e-6);
-    a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0f32, f32::max) / scale
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0f32, f32::max)
+        / scale
 }
 
 /// Elementwise closeness: the first index where `|a - b| > atol + rtol |b|`, with the values.
 fn first_far(a: &[f32], b: &[f32], atol: f32, rtol: f32) -> Option<(usize, f32, f32)> {
     assert_eq!(a.len(), b.len());
-    a.iter().zip(b).enumerate().find(|(_, (x, y))| !((*x - *y).abs() <= atol + rtol * y.abs())).map(|(i, (x, y))| (i, *x, *y))
+    a.iter()
+        .zip(b)
+        .enumerate()
+        .find(|(_, (x, y))| !((*x - *y).abs() <= atol + rtol * y.abs()))
+        .map(|(i, (x, y))| (i, *x, *y))
 }
 
 /// The largest `|a - b| / (atol + rtol |b|)` (at most 1 where [`first_far`] finds nothing).
 fn worst_ratio(a: &[f32], b: &[f32], atol: f32, rtol: f32) -> f32 {
-    a.iter().zip(b).map(|(x, y)| (x - y).abs() / (atol + rtol * y.abs())).fold(0.0, f32::max)
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs() / (atol + rtol * y.abs()))
+        .fold(0.0, f32::max)
 }
 
 /// A model whose every parameter is moved off its initial value: kernels by 30 % of their
@@ -37,8 +48,13 @@ fn perturbed_model(kind: ModelKind, features: &Features, seed: u64) -> Model {
     for v in p.values.iter_mut() {
         let rms = (v.iter().map(|x| (x * x) as f64).sum::<f64>() / v.len() as f64).sqrt();
         let is_unit_scale = v.iter().all(|x| *x == 1.0);
-        let spread = if is_unit_scale || rms == 0.0 { 0.1 } else { 0.3 * rms };
-        v.iter_mut().for_each(|x| *x += (spread * rng.normal()) as f32);
+        let spread = if is_unit_scale || rms == 0.0 {
+            0.1
+        } else {
+            0.3 * rms
+        };
+        v.iter_mut()
+            .for_each(|x| *x += (spread * rng.normal()) as f32);
     }
     p.write_to(&model.params).unwrap();
     model
@@ -47,8 +63,15 @@ fn perturbed_model(kind: ModelKind, features: &Features, seed: u64) -> Model {
 /// The representations the comparison covers: every model's paper representation, and all
 /// twelve for the MLP (whose inputs take every representation's groups unchanged).
 fn covered() -> Vec<(ModelKind, Representation)> {
-    let mut v: Vec<(ModelKind, Representation)> = Representation::all().into_iter().map(|r| (ModelKind::Mlp, r)).collect();
-    for kind in [ModelKind::Transformer, ModelKind::Jacmlp, ModelKind::Inbilstm] {
+    let mut v: Vec<(ModelKind, Representation)> = Representation::all()
+        .into_iter()
+        .map(|r| (ModelKind::Mlp, r))
+        .collect();
+    for kind in [
+        ModelKind::Transformer,
+        ModelKind::Jacmlp,
+        ModelKind::Inbilstm,
+    ] {
         v.push((kind, kind.paper_representation()));
     }
     // The paper's representation of the others with the MLP is among the twelve; one more
@@ -96,22 +119,36 @@ fn fast_path_equals_candle_in_outputs_and_gradients_on_one_and_two_threads() {
             let mut parts = Vec::new();
             let (fast_loss, used) = fast.loss_and_grad(&x, threads, &mut parts);
             assert_eq!(used, threads);
-            assert!((fast_loss - cl).abs() <= 1e-5 * cl.abs(), "{kind} {rep}, {threads} threads: loss {fast_loss} vs {cl}");
+            assert!(
+                (fast_loss - cl).abs() <= 1e-5 * cl.abs(),
+                "{kind} {rep}, {threads} threads: loss {fast_loss} vs {cl}"
+            );
             let mut g = parts[0].clone();
             for part in &parts[1..] {
                 g.add(part);
             }
             let mut worst = 0.0f32;
             for (name, gv) in g.names.iter().zip(&g.values) {
-                let want = grads.get(&model.params.vars[name]).unwrap().flatten_all().unwrap().to_vec1::<f32>().unwrap();
+                let want = grads
+                    .get(&model.params.vars[name])
+                    .unwrap()
+                    .flatten_all()
+                    .unwrap()
+                    .to_vec1::<f32>()
+                    .unwrap();
                 let largest = want.iter().fold(0.0f32, |m, v| m.max(v.abs()));
                 assert!(largest > 0.0, "{kind} {rep}: {name} has a zero gradient");
                 worst = worst.max(worst_ratio(gv, &want, GRAD_ATOL * largest, GRAD_RTOL));
                 if let Some((i, a, b)) = first_far(gv, &want, GRAD_ATOL * largest, GRAD_RTOL) {
-                    panic!("{kind} {rep}, {threads} threads: gradient {i} of {name} is {a}, the reference {b} (largest {largest})");
+                    panic!(
+                        "{kind} {rep}, {threads} threads: gradient {i} of {name} is {a}, the reference {b} (largest {largest})"
+                    );
                 }
             }
-            println!("{kind} {rep}, {threads} threads: outputs at {:.2}, gradients at {worst:.2} of their tolerance", worst_ratio(&out, &want_out, OUT_ATOL, OUT_RTOL));
+            println!(
+                "{kind} {rep}, {threads} threads: outputs at {:.2}, gradients at {worst:.2} of their tolerance",
+                worst_ratio(&out, &want_out, OUT_ATOL, OUT_RTOL)
+            );
         }
     }
 }
@@ -122,9 +159,21 @@ fn fast_path_equals_candle_in_outputs_and_gradients_on_one_and_two_threads() {
 fn the_comparison_sees_a_single_parameter_left_at_its_initial_value() {
     let samples = common::synthetic_samples(6, 4);
     let cases: [(ModelKind, fn(&str) -> bool, f32); 4] = [
-        (ModelKind::Transformer, |n| n.contains("norm2") && n.ends_with("beta"), 0.0),
-        (ModelKind::Transformer, |n| n.contains("norm1") && n.ends_with("gamma"), 1.0),
-        (ModelKind::Inbilstm, |n| n.contains("lstm") && n.ends_with(".bias"), 0.0),
+        (
+            ModelKind::Transformer,
+            |n| n.contains("norm2") && n.ends_with("beta"),
+            0.0,
+        ),
+        (
+            ModelKind::Transformer,
+            |n| n.contains("norm1") && n.ends_with("gamma"),
+            1.0,
+        ),
+        (
+            ModelKind::Inbilstm,
+            |n| n.contains("lstm") && n.ends_with(".bias"),
+            0.0,
+        ),
         (ModelKind::Mlp, |n| n.ends_with(".bias"), 0.0),
     ];
     for (kind, pick, initial) in cases {
@@ -132,13 +181,28 @@ fn the_comparison_sees_a_single_parameter_left_at_its_initial_value() {
         let model = perturbed_model(kind, &features, 7);
         let table = features.table(&samples);
         let idx: Vec<usize> = (0..samples.len()).collect();
-        let want = model.forward(&table.batch(&idx, &Device::Cpu).unwrap()).unwrap().flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        let want = model
+            .forward(&table.batch(&idx, &Device::Cpu).unwrap())
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1::<f32>()
+            .unwrap();
         let x = Inputs::gather(&table, &idx);
         let mut fast = FastModel::of(&model).unwrap();
         assert!(first_far(&fast.forward(&x), &want, OUT_ATOL, OUT_RTOL).is_none());
-        let i = fast.params.names.iter().position(|n| pick(n)).unwrap_or_else(|| panic!("{kind}: no such parameter in {:?}", fast.params.names));
+        let i = fast
+            .params
+            .names
+            .iter()
+            .position(|n| pick(n))
+            .unwrap_or_else(|| panic!("{kind}: no such parameter in {:?}", fast.params.names));
         fast.params.values[i].iter_mut().for_each(|v| *v = initial);
-        assert!(first_far(&fast.forward(&x), &want, OUT_ATOL, OUT_RTOL).is_some(), "{kind}: {} reset, and the outputs still agree", fast.params.names[i]);
+        assert!(
+            first_far(&fast.forward(&x), &want, OUT_ATOL, OUT_RTOL).is_some(),
+            "{kind}: {} reset, and the outputs still agree",
+            fast.params.names[i]
+        );
     }
 }
 
@@ -155,7 +219,11 @@ fn parallel_inference_gives_the_same_numbers_as_one_thread() {
             let one = fast.forward(&x);
             // Batch 1 splits each matrix-vector product by columns; larger ones split the batch.
             for _ in 0..3 {
-                assert_eq!(fast.forward_parallel(&x, 2), one, "{kind:?} at batch {batch}");
+                assert_eq!(
+                    fast.forward_parallel(&x, 2),
+                    one,
+                    "{kind:?} at batch {batch}"
+                );
             }
         }
     }
@@ -170,19 +238,45 @@ fn shared_start_path_equals_the_full_forward() {
             let features = Features::fit(rep, &common::synthetic_samples(40, 11));
             let table = features.table(&samples);
             let shared_table = features.table_shared_start(&samples);
-            assert!(table.rot == shared_table.rot && table.trans == shared_table.trans && table.cable == shared_table.cable, "{kind:?} {rep:?}: the table's input groups");
-            assert!(table.edges == shared_table.edges && table.move_vec == shared_table.move_vec && table.target == shared_table.target, "{kind:?} {rep:?}: the table's other groups");
+            assert!(
+                table.rot == shared_table.rot
+                    && table.trans == shared_table.trans
+                    && table.cable == shared_table.cable,
+                "{kind:?} {rep:?}: the table's input groups"
+            );
+            assert!(
+                table.edges == shared_table.edges
+                    && table.move_vec == shared_table.move_vec
+                    && table.target == shared_table.target,
+                "{kind:?} {rep:?}: the table's other groups"
+            );
             let lean = features.move_table(&samples);
-            assert!(lean.len == table.len && lean.rot == table.rot && lean.trans == table.trans && lean.move_vec == table.move_vec, "{kind:?} {rep:?}: the lean table's move groups");
-            assert!(lean.cable == table.cable[..192] && lean.edges == table.edges[..189] && lean.target == table.target[..192], "{kind:?} {rep:?}: the lean table's state groups");
-            let model = Model::new(ModelSpec::paper(kind), features.clone(), 4, &Device::Cpu).unwrap();
+            assert!(
+                lean.len == table.len
+                    && lean.rot == table.rot
+                    && lean.trans == table.trans
+                    && lean.move_vec == table.move_vec,
+                "{kind:?} {rep:?}: the lean table's move groups"
+            );
+            assert!(
+                lean.cable == table.cable[..192]
+                    && lean.edges == table.edges[..189]
+                    && lean.target == table.target[..192],
+                "{kind:?} {rep:?}: the lean table's state groups"
+            );
+            let model =
+                Model::new(ModelSpec::paper(kind), features.clone(), 4, &Device::Cpu).unwrap();
             let fast = FastModel::of(&model).unwrap();
             for batch in [1usize, 7, 40] {
                 let x = Inputs::gather(&table, &(0..batch).collect::<Vec<_>>());
                 let full = fast.forward(&x);
                 let shared = fast.shared_part(&x);
                 // Only the MLP and the JacMLP have a part that depends on the state alone.
-                assert_eq!(shared.is_some(), matches!(kind, ModelKind::Mlp | ModelKind::Jacmlp), "{kind:?}");
+                assert_eq!(
+                    shared.is_some(),
+                    matches!(kind, ModelKind::Mlp | ModelKind::Jacmlp),
+                    "{kind:?}"
+                );
                 assert_eq!(shared.is_some(), fast.shares_state(), "{kind:?}");
                 if let Some(part) = shared {
                     // The lean table of the planner: the state groups of row 0 only.
@@ -190,8 +284,16 @@ fn shared_start_path_equals_the_full_forward() {
                     assert!(fast.shared_part(&lean).is_some(), "{kind:?}");
                     for threads in [1, 2] {
                         let out = fast.forward_shared(&x, &part, threads);
-                        assert!(max_rel(&out, &full) < 1e-5, "{kind:?} {rep:?} batch {batch}: {}", max_rel(&out, &full));
-                        assert_eq!(fast.forward_shared(&lean, &part, threads), out, "{kind:?} {rep:?} batch {batch}: from the lean table");
+                        assert!(
+                            max_rel(&out, &full) < 1e-5,
+                            "{kind:?} {rep:?} batch {batch}: {}",
+                            max_rel(&out, &full)
+                        );
+                        assert_eq!(
+                            fast.forward_shared(&lean, &part, threads),
+                            out,
+                            "{kind:?} {rep:?} batch {batch}: from the lean table"
+                        );
                     }
                 }
             }

@@ -13,14 +13,26 @@ fn every_parameter_of_every_model_gets_a_gradient() {
     for kind in ModelKind::LEARNED {
         for rep in Representation::all() {
             let features = Features::fit(rep, &samples);
-            let model = Model::new(ModelSpec::paper(kind), features.clone(), 3, &Device::Cpu).unwrap();
+            let model =
+                Model::new(ModelSpec::paper(kind), features.clone(), 3, &Device::Cpu).unwrap();
             let batch = features.batch(&samples, &Device::Cpu).unwrap();
             let loss = l1_loss(&model.forward(&batch).unwrap(), &batch.target).unwrap();
             let grads = loss.backward().unwrap();
             for (name, var) in &model.params.vars {
-                let g = grads.get(var).unwrap_or_else(|| panic!("{kind} {rep}: {name} has no gradient"));
-                let m = g.abs().unwrap().max_all().unwrap().to_scalar::<f32>().unwrap();
-                assert!(m > 0.0 && m.is_finite(), "{kind} {rep}: gradient of {name} is {m}");
+                let g = grads
+                    .get(var)
+                    .unwrap_or_else(|| panic!("{kind} {rep}: {name} has no gradient"));
+                let m = g
+                    .abs()
+                    .unwrap()
+                    .max_all()
+                    .unwrap()
+                    .to_scalar::<f32>()
+                    .unwrap();
+                assert!(
+                    m > 0.0 && m.is_finite(),
+                    "{kind} {rep}: gradient of {name} is {m}"
+                );
             }
         }
     }
@@ -32,7 +44,17 @@ fn no_motion_predicts_zero_and_shapes_are_right() {
     let features = Features::fit(ModelKind::Mlp.paper_representation(), &samples);
     let batch = features.batch(&samples, &Device::Cpu).unwrap();
     let m = Model::new(ModelSpec::NoMotion, features.clone(), 0, &Device::Cpu).unwrap();
-    assert_eq!(m.forward(&batch).unwrap().abs().unwrap().max_all().unwrap().to_scalar::<f32>().unwrap(), 0.0);
+    assert_eq!(
+        m.forward(&batch)
+            .unwrap()
+            .abs()
+            .unwrap()
+            .max_all()
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap(),
+        0.0
+    );
     for kind in ModelKind::LEARNED {
         let f = Features::fit(kind.paper_representation(), &samples);
         let b = f.batch(&samples, &Device::Cpu).unwrap();

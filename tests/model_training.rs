@@ -20,7 +20,13 @@ fn overfit(kind: ModelKind, samples: &[dlo::dataset::Sample], steps: usize, lr: 
     let mut fast = FastModel::of(&model).unwrap();
     let table = f.table(samples);
     let x = Inputs::gather(&table, &(0..samples.len()).collect::<Vec<_>>());
-    let mut opt = Adam::new(&fast.params, AdamParams { learning_rate: lr, ..Default::default() });
+    let mut opt = Adam::new(
+        &fast.params,
+        AdamParams {
+            learning_rate: lr,
+            ..Default::default()
+        },
+    );
     let mut grads = Vec::new();
     for _ in 0..steps {
         let (_, parts) = fast.loss_and_grad(&x, 2, &mut grads);
@@ -36,13 +42,25 @@ fn each_architecture_overfits_a_small_generated_set() {
     for kind in ModelKind::LEARNED {
         let steps = 250;
         let rel = overfit(kind, small, steps, 1e-3);
-        eprintln!("{kind}: training median relative error {:.1} % after {steps} steps", 100.0 * rel);
-        assert!(rel < 0.2, "{kind}: {:.1} % (no motion is 100 %)", 100.0 * rel);
+        eprintln!(
+            "{kind}: training median relative error {:.1} % after {steps} steps",
+            100.0 * rel
+        );
+        assert!(
+            rel < 0.2,
+            "{kind}: {:.1} % (no motion is 100 %)",
+            100.0 * rel
+        );
     }
 }
 
 fn spec(dir: PathBuf, kind: ModelKind, epochs: usize) -> TrainSpec {
-    let mut s = TrainSpec::paper(dir, ModelSpec::paper(kind), kind.paper_representation(), Augment::None);
+    let mut s = TrainSpec::paper(
+        dir,
+        ModelSpec::paper(kind),
+        kind.paper_representation(),
+        Augment::None,
+    );
     s.epochs = epochs;
     s.batch_size = 32;
     s
@@ -56,7 +74,12 @@ fn tiny_dir() -> PathBuf {
 fn save_load_predict_is_bit_identical_and_mismatches_are_refused() {
     let out = tempfile::tempdir().unwrap();
     let ck = out.path().join("mlp");
-    let o = train(&spec(tiny_dir(), ModelKind::Mlp, 2), &ck, &Reporter::silent()).unwrap();
+    let o = train(
+        &spec(tiny_dir(), ModelKind::Mlp, 2),
+        &ck,
+        &Reporter::silent(),
+    )
+    .unwrap();
     assert_eq!(o.epochs, 2);
     let ds = common::tiny_dataset();
     let (m1, man) = checkpoint::load(&ck).unwrap();
@@ -76,12 +99,22 @@ fn save_load_predict_is_bit_identical_and_mismatches_are_refused() {
     let p3 = m2.predict_states(&ds.test, 7).unwrap();
     for (a, b) in p1.iter().zip(&p3) {
         for (x, y) in a.iter().zip(b) {
-            assert!((x - y).norm() < 1e-6, "batch 16 and batch 7 differ by {} m", (x - y).norm());
+            assert!(
+                (x - y).norm() < 1e-6,
+                "batch 16 and batch 7 differ by {} m",
+                (x - y).norm()
+            );
         }
     }
     // The fast path and the candle model agree on the loaded weights.
     let b = m1.features.batch(&ds.test[..4], &Device::Cpu).unwrap();
-    let reference = m1.forward(&b).unwrap().flatten_all().unwrap().to_vec1::<f32>().unwrap();
+    let reference = m1
+        .forward(&b)
+        .unwrap()
+        .flatten_all()
+        .unwrap()
+        .to_vec1::<f32>()
+        .unwrap();
     for (k, st) in p1.iter().take(4).enumerate() {
         for i in 0..64 {
             let d = st[i] - ds.test[k].state_0[i];
@@ -89,29 +122,63 @@ fn save_load_predict_is_bit_identical_and_mismatches_are_refused() {
         }
     }
     // A checkpoint of another architecture or representation is refused by name.
-    let e = checkpoint::load_expecting(&ck, &ModelSpec::paper(ModelKind::Jacmlp), &ModelKind::Mlp.paper_representation()).unwrap_err();
-    assert!(e.to_string().contains("holds a MLP") && e.to_string().contains("not the requested JacMLP"), "{e}");
-    let e = checkpoint::load_expecting(&ck, &ModelSpec::paper(ModelKind::Mlp), &ModelKind::Transformer.paper_representation()).unwrap_err();
+    let e = checkpoint::load_expecting(
+        &ck,
+        &ModelSpec::paper(ModelKind::Jacmlp),
+        &ModelKind::Mlp.paper_representation(),
+    )
+    .unwrap_err();
+    assert!(
+        e.to_string().contains("holds a MLP") && e.to_string().contains("not the requested JacMLP"),
+        "{e}"
+    );
+    let e = checkpoint::load_expecting(
+        &ck,
+        &ModelSpec::paper(ModelKind::Mlp),
+        &ModelKind::Transformer.paper_representation(),
+    )
+    .unwrap_err();
     assert!(e.to_string().contains("uses representation rotmat/end-pose/points, not the requested axis-angle/difference/edges"), "{e}");
     // Weights that do not fit the manifest's model.
     let other = out.path().join("other");
     std::fs::create_dir_all(&other).unwrap();
-    let jm = Model::new(ModelSpec::paper(ModelKind::Jacmlp), m1.features.clone(), 0, &Device::Cpu).unwrap();
+    let jm = Model::new(
+        ModelSpec::paper(ModelKind::Jacmlp),
+        m1.features.clone(),
+        0,
+        &Device::Cpu,
+    )
+    .unwrap();
     let tensors: std::collections::HashMap<_, _> = jm.params.tensors().into_iter().collect();
     let w = checkpoint::write_tensors(&other.join("model.safetensors"), &tensors).unwrap();
     let mut man2 = man.clone();
     man2.weights = w;
-    std::fs::write(other.join("manifest.json"), serde_json::to_string(&man2).unwrap()).unwrap();
+    std::fs::write(
+        other.join("manifest.json"),
+        serde_json::to_string(&man2).unwrap(),
+    )
+    .unwrap();
     let e = checkpoint::load(&other).unwrap_err();
-    assert!(matches!(e, CheckpointError::Incompatible { .. }) && e.to_string().contains("not those of a MLP"), "{e}");
+    assert!(
+        matches!(e, CheckpointError::Incompatible { .. })
+            && e.to_string().contains("not those of a MLP"),
+        "{e}"
+    );
     // Truncated and corrupt weights.
     let bytes = std::fs::read(ck.join("model.safetensors")).unwrap();
     std::fs::write(ck.join("model.safetensors"), &bytes[..bytes.len() / 2]).unwrap();
     let e = checkpoint::load(&ck).unwrap_err();
-    assert!(e.to_string().contains("model.safetensors: does not match its manifest"), "{e}");
+    assert!(
+        e.to_string()
+            .contains("model.safetensors: does not match its manifest"),
+        "{e}"
+    );
     std::fs::write(ck.join("model.safetensors"), b"this is not a tensor file").unwrap();
     let e = checkpoint::read_tensors(&ck.join("model.safetensors"), None).unwrap_err();
-    assert!(e.to_string().contains("not a valid safetensors file"), "{e}");
+    assert!(
+        e.to_string().contains("not a valid safetensors file"),
+        "{e}"
+    );
 }
 
 #[test]
@@ -140,7 +207,11 @@ fn a_killed_run_resumes_and_ends_exactly_where_an_uninterrupted_one_does() {
     assert_eq!(resumed.epochs, 3);
     assert_eq!(resumed.history.len(), 3);
     // Same losses and metrics epoch by epoch (timings aside).
-    let untimed = |h: &[dlo::progress::EpochReport]| h.iter().map(|r| (r.epoch, r.step, r.train_loss, r.val_loss, r.val_median_rel)).collect::<Vec<_>>();
+    let untimed = |h: &[dlo::progress::EpochReport]| {
+        h.iter()
+            .map(|r| (r.epoch, r.step, r.train_loss, r.val_loss, r.val_median_rel))
+            .collect::<Vec<_>>()
+    };
     assert_eq!(untimed(&resumed.history), untimed(&whole.history));
     let a = std::fs::read(out.path().join("whole/model.safetensors")).unwrap();
     let b = std::fs::read(dir.join("model.safetensors")).unwrap();
@@ -148,7 +219,12 @@ fn a_killed_run_resumes_and_ends_exactly_where_an_uninterrupted_one_does() {
     // Another spec in the same folder is refused rather than mixed in.
     let mut s2 = s.clone();
     s2.seed = 9;
-    assert!(train(&s2, &dir, &Reporter::silent()).unwrap_err().to_string().contains("a run with other settings is there"));
+    assert!(
+        train(&s2, &dir, &Reporter::silent())
+            .unwrap_err()
+            .to_string()
+            .contains("a run with other settings is there")
+    );
 }
 
 #[test]
@@ -162,13 +238,28 @@ fn the_time_limit_cuts_an_epoch_after_the_batch_under_way() {
     let o = train(&s, &dir, &Reporter::silent()).unwrap();
     assert_eq!((o.epochs, o.best_epoch, o.stopped), (1, 1, "time limit"));
     assert_eq!(o.history.len(), 1);
-    assert_eq!((o.history[0].step, o.history[0].samples), (1, s.batch_size), "one batch, then the cut");
+    assert_eq!(
+        (o.history[0].step, o.history[0].samples),
+        (1, s.batch_size),
+        "one batch, then the cut"
+    );
     assert_eq!((o.last_epoch_samples(), o.epoch_samples), (s.batch_size, n));
-    assert!(o.stopped_detail().starts_with("time limit (epoch 1 cut at "), "{}", o.stopped_detail());
-    assert!(checkpoint::load(&dir).is_ok(), "the cut epoch was validated and saved");
+    assert!(
+        o.stopped_detail()
+            .starts_with("time limit (epoch 1 cut at "),
+        "{}",
+        o.stopped_detail()
+    );
+    assert!(
+        checkpoint::load(&dir).is_ok(),
+        "the cut epoch was validated and saved"
+    );
     // Run again: the limit is spent, nothing more is trained and the cut is still reported.
     let again = train(&s, &dir, &Reporter::silent()).unwrap();
-    assert_eq!((again.epochs, again.history.len(), again.stopped), (1, 1, "time limit"));
+    assert_eq!(
+        (again.epochs, again.history.len(), again.stopped),
+        (1, 1, "time limit")
+    );
     assert_eq!(again.last_epoch_samples(), s.batch_size);
 }
 
@@ -182,14 +273,21 @@ fn zero_motion_adds_one_no_move_sample_per_sample() {
     for (orig, z) in ds.train.iter().zip(&aug[ds.train.len()..]) {
         assert_eq!(z, &zero_motion(orig));
         assert_eq!(z.state_1, z.state_0, "target equals input");
-        assert_eq!((z.r_left_1, z.r_right_1, z.t_left_1), (orig.r_left_0, orig.r_right_0, orig.t_left_0));
+        assert_eq!(
+            (z.r_left_1, z.r_right_1, z.t_left_1),
+            (orig.r_left_0, orig.r_right_0, orig.t_left_0)
+        );
     }
     s.augment = Augment::None;
     s.train_fraction = 0.25;
     let sub = training_samples(&s, &ds.train);
     assert_eq!(sub.len(), (ds.train.len() as f64 * 0.25).round() as usize);
     s.subset_seed = 1;
-    assert_ne!(training_samples(&s, &ds.train), sub, "another subset seed, another subset");
+    assert_ne!(
+        training_samples(&s, &ds.train),
+        sub,
+        "another subset seed, another subset"
+    );
 }
 
 #[test]
@@ -198,18 +296,37 @@ fn a_constant_input_feature_is_centred_not_amplified() {
     let ds = common::tiny_dataset();
     let rep = ModelKind::Mlp.paper_representation();
     let f = Features::fit(rep, &ds.train);
-    assert!(ds.train.iter().all(|s| s.state_0[0].norm() < 1e-12), "the first point is the right TCP");
+    assert!(
+        ds.train.iter().all(|s| s.state_0[0].norm() < 1e-12),
+        "the first point is the right TCP"
+    );
     let cable = &f.stats.cable;
-    assert_eq!(&cable.constant[..3], &[0, 1, 2], "the first point's coordinates are recorded as constant");
+    assert_eq!(
+        &cable.constant[..3],
+        &[0, 1, 2],
+        "the first point's coordinates are recorded as constant"
+    );
     assert!(cable.constant.iter().all(|&i| cable.std[i] == 1.0));
-    assert!(cable.std[3..].iter().all(|s| *s > 1e-5 && *s < 1.0), "the other points are scaled by their spread");
+    assert!(
+        cable.std[3..].iter().all(|s| *s > 1e-5 && *s < 1.0),
+        "the other points are scaled by their spread"
+    );
     // The manifest of a trained model records it.
     let out = tempfile::tempdir().unwrap();
     let ck = out.path().join("mlp");
-    train(&spec(tiny_dir(), ModelKind::Mlp, 3), &ck, &Reporter::silent()).unwrap();
-    let manifest: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(ck.join("manifest.json")).unwrap()).unwrap();
+    train(
+        &spec(tiny_dir(), ModelKind::Mlp, 3),
+        &ck,
+        &Reporter::silent(),
+    )
+    .unwrap();
+    let manifest: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(ck.join("manifest.json")).unwrap()).unwrap();
     let text = manifest.to_string();
-    assert!(text.contains("\"constant\":[0,1,2"), "the manifest names the constant features");
+    assert!(
+        text.contains("\"constant\":[0,1,2"),
+        "the manifest names the constant features"
+    );
     // Moving that point by 1 um (as a real tracker's noise would) moves the trained model's
     // predictions by about as much, not by centimetres.
     let (model, _) = checkpoint::load(&ck).unwrap();
@@ -233,28 +350,54 @@ fn a_constant_input_feature_is_centred_not_amplified() {
             worst = worst.max(((y - x).norm() - own).abs());
         }
     }
-    assert!(worst < 10.0 * 1e-6, "a 1 um shift of a constant feature changed a prediction by {worst:.3e} m");
+    assert!(
+        worst < 10.0 * 1e-6,
+        "a 1 um shift of a constant feature changed a prediction by {worst:.3e} m"
+    );
 }
 
 #[test]
 fn unusable_optimiser_settings_are_refused_and_a_diverging_run_stops_naming_epoch_and_batch() {
     let out = tempfile::tempdir().unwrap();
-    for (lr, name) in [(f64::NAN, "NaN"), (0.0, "0"), (-1e-3, "-0.001"), (f64::INFINITY, "inf")] {
+    for (lr, name) in [
+        (f64::NAN, "NaN"),
+        (0.0, "0"),
+        (-1e-3, "-0.001"),
+        (f64::INFINITY, "inf"),
+    ] {
         let mut s = spec(tiny_dir(), ModelKind::Mlp, 1);
         s.optimizer.learning_rate = lr;
-        let e = train(&s, &out.path().join("refused"), &Reporter::silent()).unwrap_err().to_string();
-        assert!(e.contains(&format!("learning rate {name}")) && e.contains("positive, finite"), "{e}");
-        assert!(!out.path().join("refused").exists(), "nothing is written for a refused spec");
+        let e = train(&s, &out.path().join("refused"), &Reporter::silent())
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains(&format!("learning rate {name}")) && e.contains("positive, finite"),
+            "{e}"
+        );
+        assert!(
+            !out.path().join("refused").exists(),
+            "nothing is written for a refused spec"
+        );
     }
     let mut s = spec(tiny_dir(), ModelKind::Mlp, 1);
     s.optimizer.beta2 = 1.0;
-    assert!(train(&s, &out.path().join("refused"), &Reporter::silent()).unwrap_err().to_string().contains("beta2 1: must be in [0, 1)"));
+    assert!(
+        train(&s, &out.path().join("refused"), &Reporter::silent())
+            .unwrap_err()
+            .to_string()
+            .contains("beta2 1: must be in [0, 1)")
+    );
 
     // A finite but absurd learning rate: the first step throws the weights to 1e37, and the
     // second batch's loss overflows. Training stops there with an error, and writes nothing
     // but its spec; the pretrained checkpoint it started from is untouched.
     let source = out.path().join("source");
-    train(&spec(tiny_dir(), ModelKind::Mlp, 1), &source, &Reporter::silent()).unwrap();
+    train(
+        &spec(tiny_dir(), ModelKind::Mlp, 1),
+        &source,
+        &Reporter::silent(),
+    )
+    .unwrap();
     let before = std::fs::read(source.join("model.safetensors")).unwrap();
     let mut s = spec(tiny_dir(), ModelKind::Mlp, 3);
     s.optimizer.learning_rate = 1e37;
@@ -262,8 +405,21 @@ fn unusable_optimiser_settings_are_refused_and_a_diverging_run_stops_naming_epoc
     let dir = out.path().join("diverged");
     let e = train(&s, &dir, &Reporter::silent()).unwrap_err();
     let msg = e.to_string();
-    assert!(matches!(e, dlo::train::TrainError::Diverged { epoch: 1, .. }), "{msg}");
-    assert!(msg.contains("epoch 1, batch 2 of ") && msg.contains("no checkpoint was written"), "{msg}");
-    assert!(!dir.join("manifest.json").exists() && !dir.join("model.safetensors").exists() && !dir.join("resume").exists());
-    assert_eq!(std::fs::read(source.join("model.safetensors")).unwrap(), before);
+    assert!(
+        matches!(e, dlo::train::TrainError::Diverged { epoch: 1, .. }),
+        "{msg}"
+    );
+    assert!(
+        msg.contains("epoch 1, batch 2 of ") && msg.contains("no checkpoint was written"),
+        "{msg}"
+    );
+    assert!(
+        !dir.join("manifest.json").exists()
+            && !dir.join("model.safetensors").exists()
+            && !dir.join("resume").exists()
+    );
+    assert_eq!(
+        std::fs::read(source.join("model.safetensors")).unwrap(),
+        before
+    );
 }

@@ -14,46 +14,102 @@ use dlo::sim::{Cable, Grip, preset};
 fn start_pose(rig: &Rig) -> (nalgebra::Isometry3<f64>, nalgebra::Isometry3<f64>, RigPose) {
     let (right, left) = dlo::bench::standard_poses(rig, 0.4);
     let seed = [0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0];
-    (right, left, RigPose { right: rig.ik_tcp(ArmSide::Right, &right, &seed).unwrap(), left: rig.ik_tcp(ArmSide::Left, &left, &seed).unwrap() })
+    (
+        right,
+        left,
+        RigPose {
+            right: rig.ik_tcp(ArmSide::Right, &right, &seed).unwrap(),
+            left: rig.ik_tcp(ArmSide::Left, &left, &seed).unwrap(),
+        },
+    )
 }
 
 #[test]
 fn with_the_simulator_as_the_model_cem_finds_a_move_that_works() {
     let rig = Rig::builtin();
     let (right, left, joints) = start_pose(&rig);
-    let cable = Cable::settle(&preset("two-wire-50").unwrap(), Grip::along(rig.cable_direction), right, left).unwrap();
+    let cable = Cable::settle(
+        &preset("two-wire-50").unwrap(),
+        Grip::along(rig.cable_direction),
+        right,
+        left,
+    )
+    .unwrap();
     // The target: what a known move does to the cable.
-    let truth = Move { left_translation: [0.02, -0.03, 0.015], left_rotation: [0.15, 0.0, 0.1], right_rotation: [0.0, 0.1, -0.1] };
+    let truth = Move {
+        left_translation: [0.02, -0.03, 0.015],
+        left_rotation: [0.15, 0.0, 0.1],
+        right_rotation: [0.0, 0.1, -0.1],
+    };
     let (r1, l1) = truth.apply(&right, &left);
     let mut moved = cable.clone();
     moved.move_to(&r1, &l1).unwrap();
-    let problem = Problem { right, left, joints, state: relative_exact(&cable), desired: relative_exact(&moved), cable_length: 0.5 };
+    let problem = Problem {
+        right,
+        left,
+        joints,
+        state: relative_exact(&cable),
+        desired: relative_exact(&moved),
+        cable_length: 0.5,
+    };
     let no_motion = dlo::geometry::l3(&problem.desired, &problem.state);
-    let spec = CemSpec { samples: 32, elites: 4, iterations: 8, ..Default::default() };
-    let mut sim = SimPredictor { cable: cable.clone() };
+    let spec = CemSpec {
+        samples: 32,
+        elites: 4,
+        iterations: 8,
+        ..Default::default()
+    };
+    let mut sim = SimPredictor {
+        cable: cable.clone(),
+    };
     let mut iterations = 0;
     // A slow observer (a recording, say) is not part of the plan's time.
     let observer_sleep = std::time::Duration::from_millis(20);
     let wall = std::time::Instant::now();
-    let p = plan(&mut sim, &rig, &problem, &spec, Some(&mut |_| {
-        iterations += 1;
-        std::thread::sleep(observer_sleep);
-    }))
+    let p = plan(
+        &mut sim,
+        &rig,
+        &problem,
+        &spec,
+        Some(&mut |_| {
+            iterations += 1;
+            std::thread::sleep(observer_sleep);
+        }),
+    )
     .expect("an executable move");
     let wall = wall.elapsed().as_secs_f64();
     assert_eq!(iterations, 8);
-    assert!(p.seconds > 0.0 && p.seconds <= wall - 8.0 * observer_sleep.as_secs_f64(), "plan {:.3} s of {wall:.3} s", p.seconds);
+    assert!(
+        p.seconds > 0.0 && p.seconds <= wall - 8.0 * observer_sleep.as_secs_f64(),
+        "plan {:.3} s of {wall:.3} s",
+        p.seconds
+    );
     let (_, executed) = execute(&cable, &p).unwrap();
     let err = dlo::geometry::l3(&problem.desired, &executed);
-    assert!(err < 0.004, "executed L3 {:.2} mm (the move itself is {:.1} mm)", 1e3 * err, 1e3 * no_motion);
+    assert!(
+        err < 0.004,
+        "executed L3 {:.2} mm (the move itself is {:.1} mm)",
+        1e3 * err,
+        1e3 * no_motion
+    );
     assert!(no_motion > 0.03);
     // The plan is executable: its joints reach its TCP poses.
     let r = rig.tcp_world(ArmSide::Right, &p.joints_right);
-    assert!((r.translation.vector - dlo::sim::generate::pose_from_array(&p.right_tcp).translation.vector).norm() < 1e-9);
+    assert!(
+        (r.translation.vector
+            - dlo::sim::generate::pose_from_array(&p.right_tcp)
+                .translation
+                .vector)
+            .norm()
+            < 1e-9
+    );
 }
 
 fn dlo(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_dlo")).args(args).output().expect("run dlo")
+    Command::new(env!("CARGO_BIN_EXE_dlo"))
+        .args(args)
+        .output()
+        .expect("run dlo")
 }
 
 #[test]
@@ -62,28 +118,86 @@ fn plan_and_shape_with_a_trained_model_execute_and_record() {
     let d = ds.dir.to_str().unwrap();
     let dir = tempfile::tempdir().unwrap();
     let ck = dir.path().join("mlp");
-    let o = dlo(&["train", "--dataset", d, "--model", "mlp", "--augment", "zero-motion", "--epochs", "15", "--batch-size", "32", "--out", ck.to_str().unwrap(), "--quiet", "--no-rrd"]);
+    let o = dlo(&[
+        "train",
+        "--dataset",
+        d,
+        "--model",
+        "mlp",
+        "--augment",
+        "zero-motion",
+        "--epochs",
+        "15",
+        "--batch-size",
+        "32",
+        "--out",
+        ck.to_str().unwrap(),
+        "--quiet",
+        "--no-rrd",
+    ]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let out = dir.path().join("shape");
     let o = dlo(&[
-        "shape", "--checkpoint", ck.to_str().unwrap(), "--dataset", d, "--indices", "0", "7", "--rounds", "2", "--iterations", "4",
-        "--out", out.to_str().unwrap(), "--json",
+        "shape",
+        "--checkpoint",
+        ck.to_str().unwrap(),
+        "--dataset",
+        d,
+        "--indices",
+        "0",
+        "7",
+        "--rounds",
+        "2",
+        "--iterations",
+        "4",
+        "--out",
+        out.to_str().unwrap(),
+        "--json",
     ]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     assert_eq!(v["targets"], 2);
     for t in v["outcomes"].as_array().unwrap() {
         let ex = t["executed_l3"].as_array().unwrap();
-        assert!(!ex.is_empty() && ex.len() <= 2, "executed in the simulator: {t}");
+        assert!(
+            !ex.is_empty() && ex.len() <= 2,
+            "executed in the simulator: {t}"
+        );
         assert!(ex.iter().all(|e| e.as_f64().unwrap().is_finite()));
     }
-    assert!(v["median_executed_final_cm"].as_f64().unwrap() < v["median_no_motion_cm"].as_f64().unwrap(), "planning beats standing still");
+    assert!(
+        v["median_executed_final_cm"].as_f64().unwrap()
+            < v["median_no_motion_cm"].as_f64().unwrap(),
+        "planning beats standing still"
+    );
     let rrd = out.join("plan.rrd");
-    let list = String::from_utf8_lossy(&Command::new("rerun").args(["rrd", "print", rrd.to_str().unwrap()]).output().expect("rerun CLI").stdout).into_owned();
-    for e in ["/plan/candidates", "/plan/elites", "/plan/mean", "/plan/chosen", "/world/cable/desired", "/world/cable/executed", "/world/robots/left/links/tool0"] {
+    let list = String::from_utf8_lossy(
+        &Command::new("rerun")
+            .args(["rrd", "print", rrd.to_str().unwrap()])
+            .output()
+            .expect("rerun CLI")
+            .stdout,
+    )
+    .into_owned();
+    for e in [
+        "/plan/candidates",
+        "/plan/elites",
+        "/plan/mean",
+        "/plan/chosen",
+        "/world/cable/desired",
+        "/world/cable/executed",
+        "/world/robots/left/links/tool0",
+    ] {
         assert!(list.contains(e), "{e} missing");
     }
-    let verbose = String::from_utf8_lossy(&Command::new("rerun").args(["rrd", "print", "-vv", rrd.to_str().unwrap()]).output().unwrap().stdout).into_owned();
+    let verbose = String::from_utf8_lossy(
+        &Command::new("rerun")
+            .args(["rrd", "print", "-vv", rrd.to_str().unwrap()])
+            .output()
+            .unwrap()
+            .stdout,
+    )
+    .into_owned();
     assert!(verbose.contains("index_name: iteration") && verbose.contains("index_name: sample"));
 }
 
@@ -93,9 +207,24 @@ fn a_candidate_sample_reused_for_another_move_is_that_moves_sample() {
     let rig = Rig::builtin();
     let (right, left, joints) = start_pose(&rig);
     let state = common::synthetic_samples(1, 3)[0].state_0;
-    let problem = Problem { right, left, joints, state, desired: state, cable_length: 0.5 };
-    let a = Move { left_translation: [0.02, -0.03, 0.015], left_rotation: [0.15, 0.0, 0.1], right_rotation: [0.0, 0.1, -0.1] };
-    let b = Move { left_translation: [-0.01, 0.0, 0.03], left_rotation: [0.0, -0.2, 0.05], right_rotation: [0.3, 0.0, 0.0] };
+    let problem = Problem {
+        right,
+        left,
+        joints,
+        state,
+        desired: state,
+        cable_length: 0.5,
+    };
+    let a = Move {
+        left_translation: [0.02, -0.03, 0.015],
+        left_rotation: [0.15, 0.0, 0.1],
+        right_rotation: [0.0, 0.1, -0.1],
+    };
+    let b = Move {
+        left_translation: [-0.01, 0.0, 0.03],
+        left_rotation: [0.0, -0.2, 0.05],
+        right_rotation: [0.3, 0.0, 0.0],
+    };
     let mut s = problem.sample_of(&a);
     assert_ne!(s, problem.sample_of(&b));
     problem.set_move(&mut s, &b);
@@ -106,7 +235,12 @@ fn a_candidate_sample_reused_for_another_move_is_that_moves_sample() {
 fn the_plan_benchmark_runs_and_prints_its_floor() {
     // Timings are not checked (that is the benchmark's job), only that every line is there.
     let out = dlo::bench::plan_time(2, None).unwrap();
-    for line in ["median", "with the candle reference network", "one model call on a population of 64", "its largest product alone on one core"] {
+    for line in [
+        "median",
+        "with the candle reference network",
+        "one model call on a population of 64",
+        "its largest product alone on one core",
+    ] {
         assert!(out.contains(line), "no '{line}' in:\n{out}");
     }
 }
@@ -120,19 +254,40 @@ fn the_planners_two_half_populations_give_the_numbers_of_one_batch() {
     // CEM's candidates: one current state (cable and grippers), many moves.
     let samples = common::shared_start_samples(41, 21);
     for kind in [ModelKind::Mlp, ModelKind::Jacmlp] {
-        let features = Features::fit(kind.paper_representation(), &common::synthetic_samples(40, 11));
-        let model = Model::new(ModelSpec::paper(kind), features.clone(), 5, &candle_core::Device::Cpu).unwrap();
+        let features = Features::fit(
+            kind.paper_representation(),
+            &common::synthetic_samples(40, 11),
+        );
+        let model = Model::new(
+            ModelSpec::paper(kind),
+            features.clone(),
+            5,
+            &candle_core::Device::Cpu,
+        )
+        .unwrap();
         let fast = FastModel::of(&model).unwrap();
         for scale in [None, Some(0.9)] {
-            let mut predictor = ModelPredictor::new(FastModel::of(&model).unwrap(), features.clone(), scale);
+            let mut predictor =
+                ModelPredictor::new(FastModel::of(&model).unwrap(), features.clone(), scale);
             for n in [1, 2, 41] {
                 let s = &samples[..n];
                 // One batch, split by rows inside the forward pass.
-                let scaled: Vec<_> = s.iter().map(|x| scale.map_or(x.clone(), |k| dlo::features::scale_sample(x, k))).collect();
+                let scaled: Vec<_> = s
+                    .iter()
+                    .map(|x| scale.map_or(x.clone(), |k| dlo::features::scale_sample(x, k)))
+                    .collect();
                 let x = Inputs::from_table(features.table_shared_start(&scaled));
                 let part = fast.shared_part(&x).unwrap();
-                let one_batch = dlo::model::next_states(s, &fast.forward_shared(&x, &part, 2), scale.unwrap_or(1.0));
-                assert_eq!(predictor.predict(s), one_batch, "{kind:?}, scale {scale:?}, {n} candidates");
+                let one_batch = dlo::model::next_states(
+                    s,
+                    &fast.forward_shared(&x, &part, 2),
+                    scale.unwrap_or(1.0),
+                );
+                assert_eq!(
+                    predictor.predict(s),
+                    one_batch,
+                    "{kind:?}, scale {scale:?}, {n} candidates"
+                );
             }
         }
     }

@@ -6,7 +6,12 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 fn dlo(runs: &Path, args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_dlo")).arg("--runs").arg(runs).args(args).output().expect("run dlo")
+    Command::new(env!("CARGO_BIN_EXE_dlo"))
+        .arg("--runs")
+        .arg(runs)
+        .args(args)
+        .output()
+        .expect("run dlo")
 }
 
 fn write_spec(dir: &Path, name: &str, body: &str) -> String {
@@ -16,7 +21,10 @@ fn write_spec(dir: &Path, name: &str, body: &str) -> String {
 }
 
 fn cells(runs: &Path, name: &str) -> Vec<String> {
-    let mut v: Vec<String> = std::fs::read_dir(runs.join("experiments").join(name).join("cells")).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect();
+    let mut v: Vec<String> = std::fs::read_dir(runs.join("experiments").join(name).join("cells"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
     v.sort();
     v
 }
@@ -27,8 +35,14 @@ fn assert_report_has_all_cells(runs: &Path, name: &str, expected: usize) -> Stri
     let ids = cells(runs, name);
     assert_eq!(ids.len(), expected, "{name}: {ids:?}");
     for id in &ids {
-        assert!(sweep.join("cells").join(id).join("done").exists(), "{name}: {id} not done");
-        assert!(md.contains(&format!("| `{id}` | Done |")), "{name}: {id} missing from the report");
+        assert!(
+            sweep.join("cells").join(id).join("done").exists(),
+            "{name}: {id} not done"
+        );
+        assert!(
+            md.contains(&format!("| `{id}` | Done |")),
+            "{name}: {id} missing from the report"
+        );
     }
     assert!(md.contains("Quick run"), "the report says it was quick");
     let csv = std::fs::read_to_string(sweep.join("results.csv")).unwrap();
@@ -38,11 +52,20 @@ fn assert_report_has_all_cells(runs: &Path, name: &str, expected: usize) -> Stri
 
 fn assert_svg(path: &Path, series: &[&str]) {
     let s = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-    assert!(s.starts_with("<svg xmlns=\"http://www.w3.org/2000/svg\"") && s.trim_end().ends_with("</svg>"), "{}", path.display());
+    assert!(
+        s.starts_with("<svg xmlns=\"http://www.w3.org/2000/svg\"")
+            && s.trim_end().ends_with("</svg>"),
+        "{}",
+        path.display()
+    );
     // Well-formed enough: every opened group is closed.
     assert_eq!(s.matches("<g ").count(), s.matches("</g>").count());
     for name in series {
-        assert!(s.contains(&format!("data-name=\"{name}\"")), "{}: series {name} missing", path.display());
+        assert!(
+            s.contains(&format!("data-name=\"{name}\"")),
+            "{}: series {name} missing",
+            path.display()
+        );
     }
 }
 
@@ -52,15 +75,34 @@ fn quick_sweeps_of_every_kind_complete_with_reports_and_figures() {
     let runs = dir.path().join("runs");
     let specs = dir.path();
     let kinds = [
-        ("length", "kind = \"length\"\nmodels = [\"mlp\", \"jacmlp\"]\ntrain_sets = [\"two-wire-50\", \"two-wire-40\"]\ntest_sets = [\"two-wire-40\", \"two-wire-50\"]\nunion = true\n", 6),
-        ("transfer", "kind = \"transfer\"\nmodels = [\"mlp\"]\ntargets = [\"braided-50\"]\nfractions = [1.0, 0.1]\n", 5),
-        ("timing", "kind = \"timing\"\nmodels = [\"mlp\", \"transformer\", \"jacmlp\", \"inbilstm\"]\n", 4),
+        (
+            "length",
+            "kind = \"length\"\nmodels = [\"mlp\", \"jacmlp\"]\ntrain_sets = [\"two-wire-50\", \"two-wire-40\"]\ntest_sets = [\"two-wire-40\", \"two-wire-50\"]\nunion = true\n",
+            6,
+        ),
+        (
+            "transfer",
+            "kind = \"transfer\"\nmodels = [\"mlp\"]\ntargets = [\"braided-50\"]\nfractions = [1.0, 0.1]\n",
+            5,
+        ),
+        (
+            "timing",
+            "kind = \"timing\"\nmodels = [\"mlp\", \"transformer\", \"jacmlp\", \"inbilstm\"]\n",
+            4,
+        ),
         ("planning", "kind = \"planning\"\nmodels = [\"mlp\"]\n", 2),
     ];
     for (name, body, n) in kinds {
         let spec = write_spec(specs, name, body);
-        let o = dlo(&runs, &["sweep", "run", &spec, "--quick", "--quiet", "--jobs", "2"]);
-        assert!(o.status.success(), "{name}: {}", String::from_utf8_lossy(&o.stderr));
+        let o = dlo(
+            &runs,
+            &["sweep", "run", &spec, "--quick", "--quiet", "--jobs", "2"],
+        );
+        assert!(
+            o.status.success(),
+            "{name}: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
         let md = assert_report_has_all_cells(&runs, name, n);
         let fig = |f: &str| runs.join("experiments").join(name).join("figures").join(f);
         match name {
@@ -70,14 +112,29 @@ fn quick_sweeps_of_every_kind_complete_with_reports_and_figures() {
                 assert_svg(&fig("length_generalisation.svg"), &["MLP", "JacMLP"]);
             }
             "transfer" => {
-                assert!(md.contains("## Transfer to `braided-50`") && md.contains("only two-wire-50"));
+                assert!(
+                    md.contains("## Transfer to `braided-50`") && md.contains("only two-wire-50")
+                );
                 let s = std::fs::read_to_string(fig("transfer_braided-50.svg")).unwrap();
-                assert!(s.contains("stroke-dasharray=\"8 4\"") && s.contains("stroke-dasharray=\"8 3 2 3\""), "solid, dashed and dash-dot lines");
-                assert_svg(&fig("transfer_braided-50.svg"), &["MLP scratch", "MLP pretrained", "MLP only two-wire-50"]);
+                assert!(
+                    s.contains("stroke-dasharray=\"8 4\"")
+                        && s.contains("stroke-dasharray=\"8 3 2 3\""),
+                    "solid, dashed and dash-dot lines"
+                );
+                assert_svg(
+                    &fig("transfer_braided-50.svg"),
+                    &["MLP scratch", "MLP pretrained", "MLP only two-wire-50"],
+                );
             }
             "timing" => {
-                assert!(md.contains("| MLP |") && md.contains("(5)"), "the paper's figure next to ours: {md}");
-                assert_svg(&fig("inference_time.svg"), &["MLP", "Transformer", "JacMLP", "IN-biLSTM"]);
+                assert!(
+                    md.contains("| MLP |") && md.contains("(5)"),
+                    "the paper's figure next to ours: {md}"
+                );
+                assert_svg(
+                    &fig("inference_time.svg"),
+                    &["MLP", "Transformer", "JacMLP", "IN-biLSTM"],
+                );
             }
             "planning" => assert!(md.contains("| MLP | 2 |"), "{md}"),
             _ => unreachable!(),
@@ -91,7 +148,11 @@ fn quick_sweeps_of_every_kind_complete_with_reports_and_figures() {
 fn a_killed_sweep_resumes_without_redoing_done_cells() {
     let dir = tempfile::tempdir().unwrap();
     let runs = dir.path().join("runs");
-    let spec = write_spec(dir.path(), "base", "kind = \"baseline\"\nmodels = [\"mlp\", \"jacmlp\", \"transformer\"]\n");
+    let spec = write_spec(
+        dir.path(),
+        "base",
+        "kind = \"baseline\"\nmodels = [\"mlp\", \"jacmlp\", \"transformer\"]\n",
+    );
     let mut child = Command::new(env!("CARGO_BIN_EXE_dlo"))
         .arg("--runs")
         .arg(&runs)
@@ -103,10 +164,23 @@ fn a_killed_sweep_resumes_without_redoing_done_cells() {
     // Kill it once two cells are done (and before all six are).
     let cells_dir = runs.join("experiments/base/cells");
     let start = Instant::now();
-    let done = |d: &Path| std::fs::read_dir(d).map(|rd| rd.filter(|e| e.as_ref().unwrap().path().join("done").exists()).count()).unwrap_or(0);
+    let done = |d: &Path| {
+        std::fs::read_dir(d)
+            .map(|rd| {
+                rd.filter(|e| e.as_ref().unwrap().path().join("done").exists())
+                    .count()
+            })
+            .unwrap_or(0)
+    };
     while done(&cells_dir) < 2 {
-        assert!(start.elapsed() < Duration::from_secs(300), "no cell finished");
-        assert!(child.try_wait().unwrap().is_none(), "the sweep ended before it could be killed");
+        assert!(
+            start.elapsed() < Duration::from_secs(300),
+            "no cell finished"
+        );
+        assert!(
+            child.try_wait().unwrap().is_none(),
+            "the sweep ended before it could be killed"
+        );
         std::thread::sleep(Duration::from_millis(50));
     }
     child.kill().unwrap();
@@ -115,26 +189,62 @@ fn a_killed_sweep_resumes_without_redoing_done_cells() {
         .unwrap()
         .map(|e| e.unwrap().path())
         .filter(|p| p.join("done").exists())
-        .map(|p| (p.file_name().unwrap().to_string_lossy().into_owned(), std::fs::metadata(p.join("done")).unwrap().modified().unwrap(), std::fs::read_to_string(p.join("result.json")).unwrap()))
+        .map(|p| {
+            (
+                p.file_name().unwrap().to_string_lossy().into_owned(),
+                std::fs::metadata(p.join("done"))
+                    .unwrap()
+                    .modified()
+                    .unwrap(),
+                std::fs::read_to_string(p.join("result.json")).unwrap(),
+            )
+        })
         .collect();
-    assert!(before.len() >= 2 && before.len() < 6, "killed mid-sweep: {} done", before.len());
-    let status = String::from_utf8_lossy(&dlo(&runs, &["sweep", "status", "base"]).stdout).into_owned();
-    assert!(status.contains("done") && (status.contains("interrupted") || status.contains("pending")), "{status}");
+    assert!(
+        before.len() >= 2 && before.len() < 6,
+        "killed mid-sweep: {} done",
+        before.len()
+    );
+    let status =
+        String::from_utf8_lossy(&dlo(&runs, &["sweep", "status", "base"]).stdout).into_owned();
+    assert!(
+        status.contains("done") && (status.contains("interrupted") || status.contains("pending")),
+        "{status}"
+    );
     let o = dlo(&runs, &["sweep", "run", &spec, "--quick", "--quiet"]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    assert!(String::from_utf8_lossy(&o.stdout).contains(&format!("{} were done before", before.len())));
+    assert!(
+        String::from_utf8_lossy(&o.stdout).contains(&format!("{} were done before", before.len()))
+    );
     for (id, mtime, result) in &before {
         let p = cells_dir.join(id);
-        assert_eq!(std::fs::metadata(p.join("done")).unwrap().modified().unwrap(), *mtime, "{id} was redone");
-        assert_eq!(&std::fs::read_to_string(p.join("result.json")).unwrap(), result);
+        assert_eq!(
+            std::fs::metadata(p.join("done"))
+                .unwrap()
+                .modified()
+                .unwrap(),
+            *mtime,
+            "{id} was redone"
+        );
+        assert_eq!(
+            &std::fs::read_to_string(p.join("result.json")).unwrap(),
+            result
+        );
     }
     let md = assert_report_has_all_cells(&runs, "base", 6);
     assert!(md.contains("| MLP | rotmat/end-pose/points |"));
-    assert_svg(&runs.join("experiments/base/figures/relative_error_by_model.svg"), &["no augmentation", "zero-motion augmentation"]);
+    assert_svg(
+        &runs.join("experiments/base/figures/relative_error_by_model.svg"),
+        &["no augmentation", "zero-motion augmentation"],
+    );
     // The figures are in the sweep's recording too.
     assert!(runs.join("experiments/base/sweep.rrd").exists());
     // A different spec under the same name is refused.
-    let other = write_spec(dir.path(), "base", "kind = \"baseline\"\nmodels = [\"mlp\"]\n");
+    let other = write_spec(
+        dir.path(),
+        "base",
+        "kind = \"baseline\"\nmodels = [\"mlp\"]\n",
+    );
     let o = dlo(&runs, &["sweep", "run", &other, "--quick"]);
     assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("another spec"));
 }

@@ -10,12 +10,17 @@ struct Session(String);
 
 impl Drop for Session {
     fn drop(&mut self) {
-        let _ = Command::new("tmux").args(["kill-session", "-t", &self.0]).output();
+        let _ = Command::new("tmux")
+            .args(["kill-session", "-t", &self.0])
+            .output();
     }
 }
 
 fn tmux(args: &[&str]) -> String {
-    let o = Command::new("tmux").args(args).output().expect("tmux is needed for this test (apt-get install tmux; the CI script installs it)");
+    let o = Command::new("tmux")
+        .args(args)
+        .output()
+        .expect("tmux is needed for this test (apt-get install tmux; the CI script installs it)");
     String::from_utf8_lossy(&o.stdout).into_owned()
 }
 
@@ -37,7 +42,10 @@ fn wait_for(s: &Session, what: &str, secs: u64) -> String {
         if c.contains(what) {
             return c;
         }
-        assert!(start.elapsed() < Duration::from_secs(secs), "waited {secs} s for {what:?}; the screen:\n{c}");
+        assert!(
+            start.elapsed() < Duration::from_secs(secs),
+            "waited {secs} s for {what:?}; the screen:\n{c}"
+        );
         std::thread::sleep(Duration::from_millis(200));
     }
 }
@@ -47,8 +55,22 @@ fn generate_and_train_from_the_workbench_in_tmux() {
     let dir = tempfile::tempdir().unwrap();
     let runs = dir.path().join("runs");
     let name = format!("dlo-e2e-{}", std::process::id());
-    let cmd = format!("{} --runs {}; echo DLO-EXITED-$?; sleep 60", env!("CARGO_BIN_EXE_dlo"), runs.display());
-    tmux(&["new-session", "-d", "-s", &name, "-x", "110", "-y", "32", &cmd]);
+    let cmd = format!(
+        "{} --runs {}; echo DLO-EXITED-$?; sleep 60",
+        env!("CARGO_BIN_EXE_dlo"),
+        runs.display()
+    );
+    tmux(&[
+        "new-session",
+        "-d",
+        "-s",
+        &name,
+        "-x",
+        "110",
+        "-y",
+        "32",
+        &cmd,
+    ]);
     let s = Session(name);
     wait_for(&s, "1 Datasets", 20);
     wait_for(&s, "Press g to generate", 10);
@@ -63,14 +85,28 @@ fn generate_and_train_from_the_workbench_in_tmux() {
     wait_for(&s, "two-wire-50-x0.003", 10);
     keys(&s, &["t"]);
     wait_for(&s, "Train on two-wire-50-x0.003", 10);
-    keys(&s, &["Down", "Down", "Down", "Down", "Down", "BSpace", "BSpace", "1", "Enter"]);
+    keys(
+        &s,
+        &[
+            "Down", "Down", "Down", "Down", "Down", "BSpace", "BSpace", "1", "Enter",
+        ],
+    );
     let screen = wait_for(&s, "[done] train MLP", 300);
     assert!(screen.contains("Jobs"), "{screen}");
     keys(&s, &["q"]);
     let after = wait_for(&s, "DLO-EXITED-0", 20);
-    assert!(!after.contains("1 Datasets"), "the alternate screen is gone after quitting:\n{after}");
+    assert!(
+        !after.contains("1 Datasets"),
+        "the alternate screen is gone after quitting:\n{after}"
+    );
     let ck = runs.join("checkpoints");
-    let made: Vec<_> = std::fs::read_dir(&ck).unwrap().map(|e| e.unwrap().path()).collect();
+    let made: Vec<_> = std::fs::read_dir(&ck)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
     assert_eq!(made.len(), 1, "{made:?}");
-    assert!(Path::new(&made[0]).join("model.safetensors").exists() && made[0].join("manifest.json").exists());
+    assert!(
+        Path::new(&made[0]).join("model.safetensors").exists()
+            && made[0].join("manifest.json").exists()
+    );
 }

@@ -37,11 +37,33 @@ fn fixture(runs: &Path) {
     for f in ["train.tsv", "val.tsv", "test.tsv", "meta.json"] {
         std::fs::copy(ds.dir.join(f), dst.join(f)).unwrap();
     }
-    let mut spec = dlo::train::TrainSpec::paper(dst.clone(), dlo::model::ModelSpec::paper(dlo::model::ModelKind::Mlp), dlo::model::ModelKind::Mlp.paper_representation(), dlo::train::Augment::None);
+    let mut spec = dlo::train::TrainSpec::paper(
+        dst.clone(),
+        dlo::model::ModelSpec::paper(dlo::model::ModelKind::Mlp),
+        dlo::model::ModelKind::Mlp.paper_representation(),
+        dlo::train::Augment::None,
+    );
     spec.epochs = 1;
-    dlo::train::train(&spec, &runs.join("checkpoints/mlp-fixture"), &dlo::progress::Reporter::silent()).unwrap();
-    let sweep = dlo::experiment::ExperimentSpec::parse("name = \"timing-fixture\"\nkind = \"timing\"\nmodels = [\"mlp\"]\n").unwrap();
-    dlo::experiment::run(&sweep, runs, &dlo::experiment::RunOptions { jobs: 1, quick: true }, &dlo::progress::Reporter::silent()).unwrap();
+    dlo::train::train(
+        &spec,
+        &runs.join("checkpoints/mlp-fixture"),
+        &dlo::progress::Reporter::silent(),
+    )
+    .unwrap();
+    let sweep = dlo::experiment::ExperimentSpec::parse(
+        "name = \"timing-fixture\"\nkind = \"timing\"\nmodels = [\"mlp\"]\n",
+    )
+    .unwrap();
+    dlo::experiment::run(
+        &sweep,
+        runs,
+        &dlo::experiment::RunOptions {
+            jobs: 1,
+            quick: true,
+        },
+        &dlo::progress::Reporter::silent(),
+    )
+    .unwrap();
 }
 
 #[test]
@@ -53,7 +75,10 @@ fn views_render_their_rows_and_keys_work() {
     let s = screen(&app, 80, 24);
     assert!(s.contains("1 Datasets") && s.contains("4 Jobs"), "{s}");
     assert!(s.contains("tiny-set") && s.contains("256/64/64"), "{s}");
-    assert!(s.contains("g generate") && s.contains("q quit"), "footer: {s}");
+    assert!(
+        s.contains("g generate") && s.contains("q quit"),
+        "footer: {s}"
+    );
     // The statistics arrive from a background thread.
     for _ in 0..100 {
         if screen(&app, 120, 40).contains("real two-wire 50") {
@@ -61,7 +86,11 @@ fn views_render_their_rows_and_keys_work() {
         }
         std::thread::sleep(std::time::Duration::from_millis(50));
     }
-    assert!(screen(&app, 120, 40).contains("real two-wire 50"), "dataset statistics shown: {}", screen(&app, 120, 40));
+    assert!(
+        screen(&app, 120, 40).contains("real two-wire 50"),
+        "dataset statistics shown: {}",
+        screen(&app, 120, 40)
+    );
 
     app.on_key(key(KeyCode::Char('2')));
     assert_eq!(app.tab, Tab::Checkpoints);
@@ -70,7 +99,10 @@ fn views_render_their_rows_and_keys_work() {
     app.on_key(key(KeyCode::Tab));
     assert_eq!(app.tab, Tab::Experiments);
     let s = screen(&app, 100, 30);
-    assert!(s.contains("timing-fixture  1/1") && s.contains("done"), "{s}");
+    assert!(
+        s.contains("timing-fixture  1/1") && s.contains("done"),
+        "{s}"
+    );
     app.on_key(key(KeyCode::Tab));
     assert!(screen(&app, 80, 24).contains("No jobs yet"));
 
@@ -85,7 +117,9 @@ fn views_render_their_rows_and_keys_work() {
     app.on_key(key(KeyCode::Esc));
     assert_eq!(app.mode, Mode::Normal);
     app.on_key(key(KeyCode::Char('t')));
-    let Mode::Form(f) = &app.mode else { panic!("train form") };
+    let Mode::Form(f) = &app.mode else {
+        panic!("train form")
+    };
     assert!(f.title.contains("tiny-set"));
     app.on_key(key(KeyCode::Esc));
     app.on_key(key(KeyCode::Char('?')));
@@ -144,7 +178,13 @@ fn a_job_started_from_a_form_runs_and_shows_in_the_jobs_view() {
     let s = screen(&app, 100, 30);
     assert!(s.contains("[done] generate two-wire-50"), "{s}");
     assert!(runs.join("datasets/two-wire-50-x0.003/test.tsv").exists());
-    assert!(runs.join("jobs").read_dir().unwrap().next().is_some(), "the job's log is in runs/jobs");
+    assert!(
+        runs.join("jobs").read_dir().unwrap().next().is_some(),
+        "the job's log is in runs/jobs"
+    );
     app.on_key(key(KeyCode::Char('1')));
-    assert!(screen(&app, 80, 24).contains("two-wire-50-x0.003"), "the list was refreshed");
+    assert!(
+        screen(&app, 80, 24).contains("two-wire-50-x0.003"),
+        "the list was refreshed"
+    );
 }

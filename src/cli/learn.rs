@@ -37,14 +37,25 @@ pub struct TrainArgs {
 }
 
 /// The representation: the paper's best for the model, with any part overridden.
-pub fn representation(model: ModelKind, rotation: Option<Rotation>, move_: Option<Move>, cable: Option<Cable>) -> Representation {
+pub fn representation(
+    model: ModelKind,
+    rotation: Option<Rotation>,
+    move_: Option<Move>,
+    cable: Option<Cable>,
+) -> Representation {
     let d = model.paper_representation();
-    Representation { rotation: rotation.unwrap_or(d.rotation), move_: move_.unwrap_or(d.move_), cable: cable.unwrap_or(d.cable) }
+    Representation {
+        rotation: rotation.unwrap_or(d.rotation),
+        move_: move_.unwrap_or(d.move_),
+        cable: cable.unwrap_or(d.cable),
+    }
 }
 
 pub fn train_cmd(g: &Globals, a: &TrainArgs) -> Result<()> {
     if a.model == ModelKind::NoMotion {
-        bail!("the no-motion baseline has nothing to train; evaluate it with `dlo eval --model no-motion`");
+        bail!(
+            "the no-motion baseline has nothing to train; evaluate it with `dlo eval --model no-motion`"
+        );
     }
     let dir = registry::resolve(&a.dataset, &g.runs);
     let rep = representation(a.model, a.rotation, a.move_, a.cable);
@@ -57,23 +68,39 @@ pub fn train_cmd(g: &Globals, a: &TrainArgs) -> Result<()> {
     spec.train_fraction = a.train_fraction;
     spec.time_limit_s = a.time_limit_s;
     spec.init_from = a.init_from.clone();
-    let out = a.out.clone().unwrap_or_else(|| g.runs.join("checkpoints").join(crate::train::run_name(&dir.display().to_string(), a.model, &rep, a.augment, a.seed)));
+    let out = a.out.clone().unwrap_or_else(|| {
+        g.runs.join("checkpoints").join(crate::train::run_name(
+            &dir.display().to_string(),
+            a.model,
+            &rep,
+            a.augment,
+            a.seed,
+        ))
+    });
     let (reporter, rx) = Reporter::channel();
     let recorder = match &a.rrd {
         Some((path, connect)) => {
             let p = path.clone().unwrap_or_else(|| out.join("train.rrd"));
-            Some(std::sync::Arc::new(crate::record::Recorder::create("dlo_train", &p, connect.as_deref())?))
+            Some(std::sync::Arc::new(crate::record::Recorder::create(
+                "dlo_train",
+                &p,
+                connect.as_deref(),
+            )?))
         }
         None => None,
     };
     let drawer = match &recorder {
         Some(r) => {
             let r = r.clone();
-            progress_bar::spawn_with(rx, a.quiet, Box::new(move |ev| {
-                if let crate::progress::Event::Epoch(report) = ev {
-                    let _ = crate::record::scene::log_epoch(&r.rec, report);
-                }
-            }))
+            progress_bar::spawn_with(
+                rx,
+                a.quiet,
+                Box::new(move |ev| {
+                    if let crate::progress::Event::Epoch(report) = ev {
+                        let _ = crate::record::scene::log_epoch(&r.rec, report);
+                    }
+                }),
+            )
         }
         None => progress_bar::spawn(rx, a.quiet),
     };
@@ -82,14 +109,23 @@ pub fn train_cmd(g: &Globals, a: &TrainArgs) -> Result<()> {
     let _ = drawer.join();
     let o = res.with_context(|| format!("training into {}", out.display()))?;
     if let Some(r) = recorder {
-        let rec = std::sync::Arc::try_unwrap(r).map_err(|_| anyhow::anyhow!("recorder still in use"))?;
+        let rec =
+            std::sync::Arc::try_unwrap(r).map_err(|_| anyhow::anyhow!("recorder still in use"))?;
         let ds = Dataset::load(&dir)?;
         let (model, _) = checkpoint::load(&out)?;
         let n = a.record_samples.min(ds.val.len());
         let idx: Vec<usize> = (0..n).collect();
         let val: Vec<_> = idx.iter().map(|&i| ds.val[i].clone()).collect();
         let preds = model.predict_states(&val, 64)?;
-        crate::record::views::record_samples(&rec, &g.rig()?, &ds, Split::Val, &idx, Some(&preds), &|i| format!("validation sample {i}, best epoch {}", o.best_epoch))?;
+        crate::record::views::record_samples(
+            &rec,
+            &g.rig()?,
+            &ds,
+            Split::Val,
+            &idx,
+            Some(&preds),
+            &|i| format!("validation sample {i}, best epoch {}", o.best_epoch),
+        )?;
         let path = rec.finish()?;
         println!("recording: {}", path.display());
     }
@@ -133,11 +169,19 @@ pub fn eval_cmd(g: &Globals, a: &EvalArgs) -> Result<EvalSummary> {
         (None, true) => {
             let rep = ModelKind::NoMotion.paper_representation();
             let f = crate::features::Features::fit(rep, &samples[..samples.len().min(16)]);
-            (crate::model::Model::new(ModelSpec::NoMotion, f, 0, &candle_core::Device::Cpu)?, ds.cable_length(), "no-motion".into())
+            (
+                crate::model::Model::new(ModelSpec::NoMotion, f, 0, &candle_core::Device::Cpu)?,
+                ds.cable_length(),
+                "no-motion".into(),
+            )
         }
         _ => bail!("give either --checkpoint C or --no-motion"),
     };
-    let scale = a.scale_to_length.map(|l| crate::features::length_scale(train_length, l)).transpose().map_err(|e| anyhow::anyhow!("--scale-to-length: {e}"))?;
+    let scale = a
+        .scale_to_length
+        .map(|l| crate::features::length_scale(train_length, l))
+        .transpose()
+        .map_err(|e| anyhow::anyhow!("--scale-to-length: {e}"))?;
     let preds = predict(&model, samples, scale)?;
     let res = results(samples, &preds);
     let (rel, l3_cm) = summarize(&res);
@@ -153,14 +197,33 @@ pub fn eval_cmd(g: &Globals, a: &EvalArgs) -> Result<EvalSummary> {
         l3_cm,
     };
     let out = a.out.clone().unwrap_or_else(|| {
-        let base = a.checkpoint.clone().unwrap_or_else(|| g.runs.join("no-motion"));
-        base.join("eval").join(format!("{}-{}{}", ds.name(), a.split, a.scale_to_length.map(|l| format!("-scaled-to-{l}")).unwrap_or_default()))
+        let base = a
+            .checkpoint
+            .clone()
+            .unwrap_or_else(|| g.runs.join("no-motion"));
+        base.join("eval").join(format!(
+            "{}-{}{}",
+            ds.name(),
+            a.split,
+            a.scale_to_length
+                .map(|l| format!("-scaled-to-{l}"))
+                .unwrap_or_default()
+        ))
     });
     let files = write_outputs(&out, &summary, &res, samples, &preds)?;
     if let (Some((path, connect)), Some(c)) = (&a.rrd, &a.checkpoint) {
         let p = path.clone().unwrap_or_else(|| out.join("eval.rrd"));
         let quiet = a.json;
-        let recorded = super::record::record_eval_cmd(g, c, &a.dataset, a.split, &[], Some(p), connect.clone(), true);
+        let recorded = super::record::record_eval_cmd(
+            g,
+            c,
+            &a.dataset,
+            a.split,
+            &[],
+            Some(p),
+            connect.clone(),
+            true,
+        );
         if let Err(e) = recorded {
             if !quiet {
                 eprintln!("warning: no recording: {e:#}");
@@ -171,24 +234,54 @@ pub fn eval_cmd(g: &Globals, a: &EvalArgs) -> Result<EvalSummary> {
         println!("{}", serde_json::to_string_pretty(&summary)?);
     } else {
         print!("{}", summary.render());
-        println!("  written: {}", files.iter().map(|f| f.display().to_string()).collect::<Vec<_>>().join(", "));
+        println!(
+            "  written: {}",
+            files
+                .iter()
+                .map(|f| f.display().to_string())
+                .collect::<Vec<_>>()
+                .join(", ")
+        );
     }
     Ok(summary)
 }
 
-pub fn predict_cmd(g: &Globals, checkpoint_dir: &PathBuf, dataset: &str, split: Split, index: usize, json: bool) -> Result<()> {
+pub fn predict_cmd(
+    g: &Globals,
+    checkpoint_dir: &PathBuf,
+    dataset: &str,
+    split: Split,
+    index: usize,
+    json: bool,
+) -> Result<()> {
     let ds = Dataset::load(&registry::resolve(dataset, &g.runs))?;
     let samples = ds.split(split);
-    let s = samples.get(index).with_context(|| format!("--index {index}: the {split} split has {} samples", samples.len()))?;
+    let s = samples.get(index).with_context(|| {
+        format!(
+            "--index {index}: the {split} split has {} samples",
+            samples.len()
+        )
+    })?;
     let (model, _) = checkpoint::load(checkpoint_dir)?;
     let p = model.predict_states(std::slice::from_ref(s), 1)?.remove(0);
     let err = crate::geometry::l3(&s.state_1, &p);
     let motion = crate::geometry::l3(&s.state_1, &s.state_0);
     if json {
         let pts: Vec<[f64; 3]> = p.iter().map(|v| [v.x, v.y, v.z]).collect();
-        println!("{}", serde_json::to_string_pretty(&serde_json::json!({ "index": index, "split": split, "prediction_m": pts, "l3_m": err, "relative_error": err / motion }))?);
+        println!(
+            "{}",
+            serde_json::to_string_pretty(
+                &serde_json::json!({ "index": index, "split": split, "prediction_m": pts, "l3_m": err, "relative_error": err / motion })
+            )?
+        );
     } else {
-        println!("{} sample {index}: L3 {:.3} cm, relative error {:.2} % (the cable moved {:.3} cm)", split, 100.0 * err, 100.0 * err / motion, 100.0 * motion);
+        println!(
+            "{} sample {index}: L3 {:.3} cm, relative error {:.2} % (the cable moved {:.3} cm)",
+            split,
+            100.0 * err,
+            100.0 * err / motion,
+            100.0 * motion
+        );
         for (i, v) in p.iter().enumerate() {
             println!("  {i:>2} {:>9.5} {:>9.5} {:>9.5}", v.x, v.y, v.z);
         }

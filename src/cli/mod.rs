@@ -4,8 +4,8 @@
 pub mod demo;
 pub mod learn;
 pub mod plan;
-pub mod record;
 pub mod progress_bar;
+pub mod record;
 pub mod robot;
 pub mod sim;
 pub mod sweep;
@@ -42,7 +42,12 @@ pub fn dataset_check(g: &Globals, dir: &str) -> Result<()> {
     let (meta, counts) = dataset::check(&dir)?;
     println!("{}: ok", dir.display());
     if let Some(m) = meta {
-        println!("  {} cable, {:.1} cm, {:?}", m.cable, m.length_m * 100.0, m.origin);
+        println!(
+            "  {} cable, {:.1} cm, {:?}",
+            m.cable,
+            m.length_m * 100.0,
+            m.origin
+        );
     }
     for (split, n) in counts {
         println!("  {:<5} {:>7} samples", split.name(), n);
@@ -67,17 +72,36 @@ pub fn dataset_info(g: &Globals, dir: &str, json: bool) -> Result<()> {
 pub fn dataset_list(g: &Globals, extra: &[PathBuf]) -> Result<()> {
     let found = registry::discover(&g.runs, extra);
     if found.is_empty() {
-        println!("no datasets under {}", registry::datasets_dir(&g.runs).display());
+        println!(
+            "no datasets under {}",
+            registry::datasets_dir(&g.runs).display()
+        );
         return Ok(());
     }
-    println!("{:<24} {:>8} {:>7} {:>7}  {:<10} {:>8}  folder", "name", "train", "val", "test", "cable", "length");
+    println!(
+        "{:<24} {:>8} {:>7} {:>7}  {:<10} {:>8}  folder",
+        "name", "train", "val", "test", "cable", "length"
+    );
     for e in found {
-        let n = |i: usize| e.lines[i].map(|n| n.to_string()).unwrap_or_else(|| "-".into());
+        let n = |i: usize| {
+            e.lines[i]
+                .map(|n| n.to_string())
+                .unwrap_or_else(|| "-".into())
+        };
         let (cable, len) = match &e.meta {
             Some(m) => (m.cable.clone(), format!("{:.1} cm", m.length_m * 100.0)),
             None => ("?".into(), "?".into()),
         };
-        println!("{:<24} {:>8} {:>7} {:>7}  {:<10} {:>8}  {}", e.name, n(0), n(1), n(2), cable, len, e.dir.display());
+        println!(
+            "{:<24} {:>8} {:>7} {:>7}  {:<10} {:>8}  {}",
+            e.name,
+            n(0),
+            n(1),
+            n(2),
+            cable,
+            len,
+            e.dir.display()
+        );
     }
     Ok(())
 }

@@ -2,13 +2,13 @@
 
 use std::path::PathBuf;
 
-use anyhow::{Context, Result};
 use super::Globals;
 use crate::dataset::{Dataset, Split, State, registry};
 use crate::plan::summary::{PlanSummary, summarize};
 use crate::plan::{CemSpec, model_predictor, scenario, shape};
-use crate::record::scene::{self, CableRole};
 use crate::record::Recorder;
+use crate::record::scene::{self, CableRole};
+use anyhow::{Context, Result};
 
 /// Options shared by `plan` and `shape`.
 pub struct PlanArgs {
@@ -35,12 +35,25 @@ pub fn run(g: &Globals, a: &PlanArgs) -> Result<PlanSummary> {
     let dir = registry::resolve(&a.dataset, &g.runs);
     let ds = Dataset::load(&dir)?;
     let rig = g.rig()?;
-    let mut predictor = model_predictor(&a.checkpoint, a.scale_to_length).map_err(anyhow::Error::msg)?;
+    let mut predictor =
+        model_predictor(&a.checkpoint, a.scale_to_length).map_err(anyhow::Error::msg)?;
     let sensing = crate::plan::sensing_of(&ds);
-    let ck_name = a.checkpoint.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-    let out = a.out.clone().unwrap_or_else(|| g.runs.join("plans").join(format!("{ck_name}-{}-{}", ds.name(), a.split)));
+    let ck_name = a
+        .checkpoint
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let out = a.out.clone().unwrap_or_else(|| {
+        g.runs
+            .join("plans")
+            .join(format!("{ck_name}-{}-{}", ds.name(), a.split))
+    });
     let recorder = match &a.rrd {
-        Some((p, c)) => Some(Recorder::create("dlo_plan", &p.clone().unwrap_or_else(|| out.join("plan.rrd")), c.as_deref())?),
+        Some((p, c)) => Some(Recorder::create(
+            "dlo_plan",
+            &p.clone().unwrap_or_else(|| out.join("plan.rrd")),
+            c.as_deref(),
+        )?),
         None => None,
     };
     if let Some(r) = &recorder {
@@ -48,43 +61,98 @@ pub fn run(g: &Globals, a: &PlanArgs) -> Result<PlanSummary> {
     }
     let mut outcomes = Vec::new();
     for (k, &i) in a.indices.iter().enumerate() {
-        let sc = scenario(&rig, &ds, a.split, i).map_err(anyhow::Error::msg).with_context(|| format!("target {i}"))?;
+        let sc = scenario(&rig, &ds, a.split, i)
+            .map_err(anyhow::Error::msg)
+            .with_context(|| format!("target {i}"))?;
         let origin = sc.problem.right.translation.vector;
         if let Some(r) = &recorder {
             r.rec.set_time_sequence("sample", k as i64);
             r.rec.set_time_sequence("iteration", 0);
-            scene::log_arms(&r.rec, &rig, &sc.problem.joints.right, &sc.problem.joints.left)?;
+            scene::log_arms(
+                &r.rec,
+                &rig,
+                &sc.problem.joints.right,
+                &sc.problem.joints.left,
+            )?;
             scene::log_cable(&r.rec, CableRole::Initial, &sc.problem.state, &origin)?;
             scene::log_cable(&r.rec, CableRole::Desired, &sc.problem.desired, &origin)?;
         }
         let rec = recorder.as_ref().map(|r| &r.rec);
-        let mut observe = |round: usize, it: &crate::plan::cem::Iteration, p: &crate::plan::Problem| {
-            if let Some(rec) = rec {
-                let o = p.right.translation.vector;
-                let _ = scene::log_cem_iteration(rec, round * a.cem.iterations + it.index, &it.predictions, &it.costs, &it.elites, it.mean_prediction.as_ref(), &o);
-            }
+        let mut observe =
+            |round: usize, it: &crate::plan::cem::Iteration, p: &crate::plan::Problem| {
+                if let Some(rec) = rec {
+                    let o = p.right.translation.vector;
+                    let _ = scene::log_cem_iteration(
+                        rec,
+                        round * a.cem.iterations + it.index,
+                        &it.predictions,
+                        &it.costs,
+                        &it.elites,
+                        it.mean_prediction.as_ref(),
+                        &o,
+                    );
+                }
+            };
+        let observe: Option<
+            &mut dyn FnMut(usize, &crate::plan::cem::Iteration, &crate::plan::Problem),
+        > = if rec.is_some() {
+            Some(&mut observe)
+        } else {
+            None
         };
-        let observe: Option<&mut dyn FnMut(usize, &crate::plan::cem::Iteration, &crate::plan::Problem)> = if rec.is_some() { Some(&mut observe) } else { None };
         let mut executed = |round: usize, p: &crate::plan::Plan, st: Option<&State>| {
             if let Some(rec) = rec {
                 rec.set_time_sequence("iteration", ((round + 1) * a.cem.iterations) as i64);
                 let _ = scene::log_chosen(rec, &pts(&p.predicted), &origin);
                 let _ = scene::log_arms(rec, &rig, &p.joints_right, &p.joints_left);
                 if let Some(st) = st {
-                    let o = crate::sim::generate::pose_from_array(&p.right_tcp).translation.vector;
+                    let o = crate::sim::generate::pose_from_array(&p.right_tcp)
+                        .translation
+                        .vector;
                     let _ = scene::log_cable(rec, CableRole::Executed, st, &o);
                 }
             }
         };
-        let o = shape(&mut predictor, &rig, &sc, &a.cem, a.rounds, a.threshold, &sensing, observe, &mut executed).map_err(anyhow::Error::msg).with_context(|| format!("target {i}"))?;
+        let o = shape(
+            &mut predictor,
+            &rig,
+            &sc,
+            &a.cem,
+            a.rounds,
+            a.threshold,
+            &sensing,
+            observe,
+            &mut executed,
+        )
+        .map_err(anyhow::Error::msg)
+        .with_context(|| format!("target {i}"))?;
         if let Some(r) = &recorder {
-            let _ = r.rec.log("sample/description", &rerun::TextLog::new(format!("target {i}: executed L3 {:?} cm", o.executed_l3.iter().map(|v| format!("{:.2}", 100.0 * v)).collect::<Vec<_>>())));
+            let _ = r.rec.log(
+                "sample/description",
+                &rerun::TextLog::new(format!(
+                    "target {i}: executed L3 {:?} cm",
+                    o.executed_l3
+                        .iter()
+                        .map(|v| format!("{:.2}", 100.0 * v))
+                        .collect::<Vec<_>>()
+                )),
+            );
         }
         outcomes.push(o);
     }
-    let summary = summarize(&a.checkpoint.display().to_string(), &ds.name(), a.split, a.rounds, a.cem, outcomes);
+    let summary = summarize(
+        &a.checkpoint.display().to_string(),
+        &ds.name(),
+        a.split,
+        a.rounds,
+        a.cem,
+        outcomes,
+    );
     std::fs::create_dir_all(&out)?;
-    crate::fsutil::write_atomic_bytes(&out.join("summary.json"), serde_json::to_string_pretty(&summary)?.as_bytes())?;
+    crate::fsutil::write_atomic_bytes(
+        &out.join("summary.json"),
+        serde_json::to_string_pretty(&summary)?.as_bytes(),
+    )?;
     if let Some(r) = recorder {
         let p = r.finish()?;
         if !a.json {

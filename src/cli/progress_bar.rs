@@ -31,10 +31,17 @@ pub fn spawn(rx: Receiver<Event>, quiet: bool) -> JoinHandle<()> {
         return spawn_plain(rx);
     }
     std::thread::spawn(move || {
-        let target = || if quiet { ProgressDrawTarget::hidden() } else { ProgressDrawTarget::stderr() };
-        let style = ProgressStyle::with_template("{msg:<28} [{bar:30}] {pos}/{len} ({elapsed}, eta {eta})")
-            .unwrap_or_else(|_| ProgressStyle::default_bar())
-            .progress_chars("=> ");
+        let target = || {
+            if quiet {
+                ProgressDrawTarget::hidden()
+            } else {
+                ProgressDrawTarget::stderr()
+            }
+        };
+        let style =
+            ProgressStyle::with_template("{msg:<28} [{bar:30}] {pos}/{len} ({elapsed}, eta {eta})")
+                .unwrap_or_else(|_| ProgressStyle::default_bar())
+                .progress_chars("=> ");
         let mut bar: Option<ProgressBar> = None;
         for ev in rx {
             match ev {
@@ -85,7 +92,13 @@ pub fn spawn(rx: Receiver<Event>, quiet: bool) -> JoinHandle<()> {
 fn epoch_line(r: &crate::progress::EpochReport) -> String {
     format!(
         "epoch {:>3}/{}  train {:.5}  val {:.5}  val median rel {:.2} %  {:.0} samples/s  eta {:.0} s",
-        r.epoch, r.epochs, r.train_loss, r.val_loss, 100.0 * r.val_median_rel, r.samples_per_s, r.eta_s
+        r.epoch,
+        r.epochs,
+        r.train_loss,
+        r.val_loss,
+        100.0 * r.val_median_rel,
+        r.samples_per_s,
+        r.eta_s
     )
 }
 

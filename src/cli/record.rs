@@ -11,7 +11,9 @@ use crate::record::{DEFAULT_VIEWER, Recorder};
 
 /// `--connect` given without a value means the default viewer address.
 pub fn connect_url(connect: &Option<Option<String>>) -> Option<String> {
-    connect.as_ref().map(|c| c.clone().unwrap_or_else(|| DEFAULT_VIEWER.to_string()))
+    connect
+        .as_ref()
+        .map(|c| c.clone().unwrap_or_else(|| DEFAULT_VIEWER.to_string()))
 }
 
 /// The samples to draw: `--indices`, else the first `--samples`.
@@ -19,23 +21,57 @@ pub fn pick(n: usize, samples: Option<usize>, indices: &[usize]) -> Result<Vec<u
     if let Some(bad) = indices.iter().find(|i| **i >= n) {
         bail!("--indices {bad}: the split has {n} samples");
     }
-    Ok(if indices.is_empty() { (0..samples.unwrap_or(20).min(n)).collect() } else { indices.to_vec() })
+    Ok(if indices.is_empty() {
+        (0..samples.unwrap_or(20).min(n)).collect()
+    } else {
+        indices.to_vec()
+    })
 }
 
-pub fn record_dataset_cmd(g: &Globals, dataset: &str, split: Split, samples: Option<usize>, indices: &[usize], rrd: Option<PathBuf>, connect: Option<String>) -> Result<()> {
+pub fn record_dataset_cmd(
+    g: &Globals,
+    dataset: &str,
+    split: Split,
+    samples: Option<usize>,
+    indices: &[usize],
+    rrd: Option<PathBuf>,
+    connect: Option<String>,
+) -> Result<()> {
     let dir = registry::resolve(dataset, &g.runs);
     let ds = Dataset::load(&dir)?;
     let idx = pick(ds.split(split).len(), samples, indices)?;
-    let path = rrd.unwrap_or_else(|| g.runs.join("recordings").join(format!("{}-{split}.rrd", ds.name())));
+    let path = rrd.unwrap_or_else(|| {
+        g.runs
+            .join("recordings")
+            .join(format!("{}-{split}.rrd", ds.name()))
+    });
     let rig = g.rig()?;
     let (path, unreachable) = record_dataset(&rig, &ds, split, &idx, &path, connect.as_deref())?;
-    println!("{}: {} samples{}", path.display(), idx.len(), if unreachable > 0 { format!(" ({unreachable} without arms: their TCP poses are out of IK reach)") } else { String::new() });
+    println!(
+        "{}: {} samples{}",
+        path.display(),
+        idx.len(),
+        if unreachable > 0 {
+            format!(" ({unreachable} without arms: their TCP poses are out of IK reach)")
+        } else {
+            String::new()
+        }
+    );
     Ok(())
 }
 
 /// Records the 5th / 50th / 95th percentile samples of an evaluation (the paper's figure of
 /// examples) plus chosen indices, with predictions.
-pub fn record_eval_cmd(g: &Globals, checkpoint: &Path, dataset: &str, split: Split, indices: &[usize], rrd: Option<PathBuf>, connect: Option<String>, quiet: bool) -> Result<PathBuf> {
+pub fn record_eval_cmd(
+    g: &Globals,
+    checkpoint: &Path,
+    dataset: &str,
+    split: Split,
+    indices: &[usize],
+    rrd: Option<PathBuf>,
+    connect: Option<String>,
+    quiet: bool,
+) -> Result<PathBuf> {
     let ds = Dataset::load(&registry::resolve(dataset, &g.runs))?;
     let (model, _) = crate::train::checkpoint::load(checkpoint)?;
     let samples = ds.split(split);
@@ -48,7 +84,11 @@ pub fn record_eval_cmd(g: &Globals, checkpoint: &Path, dataset: &str, split: Spl
             idx.push(i);
         }
     }
-    let path = rrd.unwrap_or_else(|| checkpoint.join("eval").join(format!("{}-{split}.rrd", ds.name())));
+    let path = rrd.unwrap_or_else(|| {
+        checkpoint
+            .join("eval")
+            .join(format!("{}-{split}.rrd", ds.name()))
+    });
     let rec = Recorder::create("dlo_eval", &path, connect.as_deref())?;
     let picked: Vec<_> = idx.iter().map(|&i| preds[i]).collect();
     let n_pct = 3;
@@ -56,13 +96,31 @@ pub fn record_eval_cmd(g: &Globals, checkpoint: &Path, dataset: &str, split: Spl
     let order = idx.clone();
     record_samples(&rec, &g.rig()?, &ds, split, &idx, Some(&picked), &|i| {
         let k = order.iter().position(|&j| j == i).unwrap_or(0);
-        let what = if k < n_pct { labels[k].to_string() } else { "chosen".into() };
-        format!("{} {split} sample {i} ({what}): L3 {:.2} cm, relative error {:.1} %", ds.name(), 100.0 * res[i].l3, 100.0 * res[i].rel)
+        let what = if k < n_pct {
+            labels[k].to_string()
+        } else {
+            "chosen".into()
+        };
+        format!(
+            "{} {split} sample {i} ({what}): L3 {:.2} cm, relative error {:.1} %",
+            ds.name(),
+            100.0 * res[i].l3,
+            100.0 * res[i].rel
+        )
     })
     .context("recording")?;
     let path = rec.finish()?;
     if !quiet {
-        println!("{}: samples {:?} (5th / 50th / 95th percentile of the relative error{})", path.display(), idx, if idx.len() > 3 { ", then the chosen ones" } else { "" });
+        println!(
+            "{}: samples {:?} (5th / 50th / 95th percentile of the relative error{})",
+            path.display(),
+            idx,
+            if idx.len() > 3 {
+                ", then the chosen ones"
+            } else {
+                ""
+            }
+        );
     }
     Ok(path)
 }

@@ -13,17 +13,32 @@ pub fn parse_pose(text: &str, what: &str) -> Result<Isometry3<f64>> {
         .split(|c: char| c.is_whitespace() || c == ',')
         .filter(|s| !s.is_empty())
         .enumerate()
-        .map(|(i, s)| s.parse::<f64>().with_context(|| format!("{what}: field {} ({s:?}) is not a number", i + 1)))
+        .map(|(i, s)| {
+            s.parse::<f64>()
+                .with_context(|| format!("{what}: field {} ({s:?}) is not a number", i + 1))
+        })
         .collect::<Result<_>>()?;
     if v.len() != 7 {
-        bail!("{what}: expected 7 numbers \"x y z qx qy qz qw\", got {}", v.len());
+        bail!(
+            "{what}: expected 7 numbers \"x y z qx qy qz qw\", got {}",
+            v.len()
+        );
     }
     let q = nalgebra::Quaternion::new(v[6], v[3], v[4], v[5]);
     let n = q.norm();
     if !(n.is_finite() && (n - 1.0).abs() < 1e-3) {
-        bail!("{what}: quaternion ({}, {}, {}, {}) has norm {n:.6}, not 1", v[3], v[4], v[5], v[6]);
+        bail!(
+            "{what}: quaternion ({}, {}, {}, {}) has norm {n:.6}, not 1",
+            v[3],
+            v[4],
+            v[5],
+            v[6]
+        );
     }
-    Ok(Isometry3::from_parts(Translation3::new(v[0], v[1], v[2]), UnitQuaternion::from_quaternion(q)))
+    Ok(Isometry3::from_parts(
+        Translation3::new(v[0], v[1], v[2]),
+        UnitQuaternion::from_quaternion(q),
+    ))
 }
 
 fn pose_json(p: &Isometry3<f64>) -> serde_json::Value {
@@ -35,7 +50,10 @@ fn pose_json(p: &Isometry3<f64>) -> serde_json::Value {
 fn pose_line(p: &Isometry3<f64>) -> String {
     let t = p.translation.vector;
     let q = p.rotation.quaternion().coords;
-    format!("position [m] {:>9.5} {:>9.5} {:>9.5}   quaternion (x y z w) {:>8.5} {:>8.5} {:>8.5} {:>8.5}", t.x, t.y, t.z, q.x, q.y, q.z, q.w)
+    format!(
+        "position [m] {:>9.5} {:>9.5} {:>9.5}   quaternion (x y z w) {:>8.5} {:>8.5} {:>8.5} {:>8.5}",
+        t.x, t.y, t.z, q.x, q.y, q.z, q.w
+    )
 }
 
 /// A pose in the DH base frame seen from the dataset base frame (turned 180 degrees about z).
@@ -55,7 +73,9 @@ fn from_dataset(p: &Isometry3<f64>) -> Isometry3<f64> {
 
 /// `dlo robot fk`.
 pub fn fk(rig: &Rig, side: ArmSide, joints: &[f64], json: bool) -> Result<()> {
-    let q: Joints = joints.try_into().map_err(|_| anyhow::anyhow!("--joints needs 6 values, got {}", joints.len()))?;
+    let q: Joints = joints
+        .try_into()
+        .map_err(|_| anyhow::anyhow!("--joints needs 6 values, got {}", joints.len()))?;
     rig.arm.check_limits(&q)?;
     let flange = rig.arm.fk_flange(&q);
     let tcp = flange * rig.flange_to_tcp();
@@ -80,23 +100,64 @@ pub fn fk(rig: &Rig, side: ArmSide, joints: &[f64], json: bool) -> Result<()> {
 }
 
 /// `dlo robot ik`.
-pub fn ik(rig: &Rig, side: ArmSide, pose: &str, dataset_frame: bool, flange: bool, seed: Option<&[f64]>, json: bool) -> Result<()> {
+pub fn ik(
+    rig: &Rig,
+    side: ArmSide,
+    pose: &str,
+    dataset_frame: bool,
+    flange: bool,
+    seed: Option<&[f64]>,
+    json: bool,
+) -> Result<()> {
     let target = parse_pose(pose, "--pose")?;
-    let target = if dataset_frame { from_dataset(&target) } else { target };
-    let flange_target = if flange { target } else { target * rig.flange_to_tcp().inverse() };
+    let target = if dataset_frame {
+        from_dataset(&target)
+    } else {
+        target
+    };
+    let flange_target = if flange {
+        target
+    } else {
+        target * rig.flange_to_tcp().inverse()
+    };
     let seed: Joints = match seed {
-        Some(s) => s.try_into().map_err(|_| anyhow::anyhow!("--seed needs 6 values, got {}", s.len()))?,
+        Some(s) => s
+            .try_into()
+            .map_err(|_| anyhow::anyhow!("--seed needs 6 values, got {}", s.len()))?,
         None => [0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0],
     };
-    let q = crate::robot::ik::solve_flange(&rig.arm, &flange_target, &seed, &Default::default(), side.name())?;
+    let q = crate::robot::ik::solve_flange(
+        &rig.arm,
+        &flange_target,
+        &seed,
+        &Default::default(),
+        side.name(),
+    )?;
     let check = rig.arm.fk_flange(&q);
     let err = crate::robot::ik::pose_error(&flange_target, &check);
-    let (ep, er) = (Vector3::new(err[0], err[1], err[2]).norm(), Vector3::new(err[3], err[4], err[5]).norm());
+    let (ep, er) = (
+        Vector3::new(err[0], err[1], err[2]).norm(),
+        Vector3::new(err[3], err[4], err[5]).norm(),
+    );
     if json {
-        println!("{}", serde_json::to_string_pretty(&serde_json::json!({ "arm": side.name(), "joints": q, "position_error_m": ep, "rotation_error_rad": er }))?);
+        println!(
+            "{}",
+            serde_json::to_string_pretty(
+                &serde_json::json!({ "arm": side.name(), "joints": q, "position_error_m": ep, "rotation_error_rad": er })
+            )?
+        );
     } else {
-        println!("{} arm joints [rad]: {}", side.name(), q.iter().map(|v| format!("{v:.6}")).collect::<Vec<_>>().join(" "));
-        println!("forward kinematics check: position error {ep:.2e} m, rotation error {er:.2e} rad");
+        println!(
+            "{} arm joints [rad]: {}",
+            side.name(),
+            q.iter()
+                .map(|v| format!("{v:.6}"))
+                .collect::<Vec<_>>()
+                .join(" ")
+        );
+        println!(
+            "forward kinematics check: position error {ep:.2e} m, rotation error {er:.2e} rad"
+        );
     }
     Ok(())
 }

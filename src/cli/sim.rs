@@ -25,7 +25,9 @@ pub fn standard_sag(rig: &Rig, p: &CablePreset) -> Result<f64> {
 pub fn list_presets(rig: &Rig, json: bool, sag: bool) -> Result<()> {
     let all = presets();
     if sag {
-        println!("mid-span sag at the standard pose (grippers 80 % of the cable length apart, 25 cm high, facing each other):");
+        println!(
+            "mid-span sag at the standard pose (grippers 80 % of the cable length apart, 25 cm high, facing each other):"
+        );
         for p in &all {
             println!("  {:<12} {:>6.1} cm", p.name, 100.0 * standard_sag(rig, p)?);
         }
@@ -37,9 +39,22 @@ pub fn list_presets(rig: &Rig, json: bool, sag: bool) -> Result<()> {
     }
     println!(
         "{:<12} {:>6} {:>6} {:>8} {:>9} {:>9} {:>7} {:>7} {:>6} {:>6}  {}",
-        "preset", "L [m]", "d [mm]", "rho", "EI", "GJ", "EA [N]", "yield", "hard.", "Lb [m]", "train/val/test"
+        "preset",
+        "L [m]",
+        "d [mm]",
+        "rho",
+        "EI",
+        "GJ",
+        "EA [N]",
+        "yield",
+        "hard.",
+        "Lb [m]",
+        "train/val/test"
     );
-    println!("{:<12} {:>6} {:>6} {:>8} {:>9} {:>9} {:>7} {:>7} {:>6} {:>6}", "", "", "", "[kg/m]", "[N m2]", "[N m2]", "", "[1/m]", "", "");
+    println!(
+        "{:<12} {:>6} {:>6} {:>8} {:>9} {:>9} {:>7} {:>7} {:>6} {:>6}",
+        "", "", "", "[kg/m]", "[N m2]", "[N m2]", "", "[1/m]", "", ""
+    );
     for p in all {
         println!(
             "{:<12} {:>6.2} {:>6.1} {:>8.3} {:>9.2e} {:>9.2e} {:>7.0} {:>7.1} {:>6.2} {:>6.3}  {}/{}/{}",
@@ -58,24 +73,37 @@ pub fn list_presets(rig: &Rig, json: bool, sag: bool) -> Result<()> {
             p.split_sizes[2]
         );
     }
-    println!("(Lb: gravity bending length (EI / (rho g))^(1/3); yield: largest elastic curvature; hard.: hardening)");
+    println!(
+        "(Lb: gravity bending length (EI / (rho g))^(1/3); yield: largest elastic curvature; hard.: hardening)"
+    );
     Ok(())
 }
 
 /// A preset with command-line overrides applied.
-pub fn preset_with(name: &str, overrides: &BTreeMap<String, f64>) -> Result<(CablePreset, GeneratorSpec)> {
+pub fn preset_with(
+    name: &str,
+    overrides: &BTreeMap<String, f64>,
+) -> Result<(CablePreset, GeneratorSpec)> {
     let p = preset(name).map_err(anyhow::Error::msg)?;
     let spec = GeneratorSpec::new(p, overrides.clone(), 1.0, 0).map_err(anyhow::Error::msg)?;
     Ok((spec.cable.clone(), spec))
 }
 
 /// `dlo sim solve`.
-pub fn solve(rig: &Rig, name: &str, overrides: &BTreeMap<String, f64>, right: &str, left: &str, json: bool) -> Result<()> {
+pub fn solve(
+    rig: &Rig,
+    name: &str,
+    overrides: &BTreeMap<String, f64>,
+    right: &str,
+    left: &str,
+    json: bool,
+) -> Result<()> {
     let (cable, _) = preset_with(name, overrides)?;
     let right = super::robot::parse_pose(right, "--right-tcp")?;
     let left = super::robot::parse_pose(left, "--left-tcp")?;
     let t0 = std::time::Instant::now();
-    let c = Cable::settle(&cable, Grip::along(rig.cable_direction), right, left).context("solving the cable's equilibrium")?;
+    let c = Cable::settle(&cable, Grip::along(rig.cable_direction), right, left)
+        .context("solving the cable's equilibrium")?;
     let secs = t0.elapsed().as_secs_f64();
     let e = c.energy();
     let nodes: Vec<[f64; 3]> = c.nodes().iter().map(|p| [p.x, p.y, p.z]).collect();
@@ -92,14 +120,23 @@ pub fn solve(rig: &Rig, name: &str, overrides: &BTreeMap<String, f64>, right: &s
         });
         println!("{}", serde_json::to_string_pretty(&v)?);
     } else {
-        println!("{} in equilibrium ({} edges, {:.1} ms)", cable.name, cable.edges(), secs * 1e3);
+        println!(
+            "{} in equilibrium ({} edges, {:.1} ms)",
+            cable.name,
+            cable.edges(),
+            secs * 1e3
+        );
         println!("node positions [m], right arm base frame:");
         for (i, p) in nodes.iter().enumerate() {
             println!("  {i:>3} {:>9.5} {:>9.5} {:>9.5}", p[0], p[1], p[2]);
         }
         println!(
             "energy [J]: stretching {:.4e}  bending {:.4e}  twisting {:.4e}  gravity {:.4e}  total {:.6e}",
-            e.stretching, e.bending, e.twisting, e.gravity, e.total()
+            e.stretching,
+            e.bending,
+            e.twisting,
+            e.gravity,
+            e.total()
         );
         println!("largest residual force: {:.2e} N", c.max_force());
     }
@@ -123,11 +160,13 @@ pub fn dataset_generate(g: &Globals, rig: &Rig, a: &GenerateArgs) -> Result<Vec<
     let mut written = Vec::new();
     for name in &a.presets {
         let p = preset(name).map_err(anyhow::Error::msg)?;
-        let spec = GeneratorSpec::new(p, a.overrides.clone(), a.scale, a.seed).map_err(anyhow::Error::msg)?;
+        let spec = GeneratorSpec::new(p, a.overrides.clone(), a.scale, a.seed)
+            .map_err(anyhow::Error::msg)?;
         let out = match (&a.out, a.presets.len()) {
             (Some(o), 1) => o.clone(),
             (Some(o), _) => o.join(crate::sim::generate::default_name(&spec, name)),
-            (None, _) => registry::datasets_dir(&g.runs).join(crate::sim::generate::default_name(&spec, name)),
+            (None, _) => registry::datasets_dir(&g.runs)
+                .join(crate::sim::generate::default_name(&spec, name)),
         };
         let (reporter, rx) = Reporter::channel();
         let drawer = progress_bar::spawn(rx, a.quiet);

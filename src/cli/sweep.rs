@@ -12,7 +12,9 @@ use crate::progress::Reporter;
 /// Reads a spec file; a name of a shipped spec (`length`, ...) that is not a file gives the
 /// compiled-in copy of `experiments/<name>.toml`.
 pub fn load_spec(path: &Path) -> Result<ExperimentSpec> {
-    let shipped = crate::experiment::SHIPPED.iter().find(|(n, _)| Path::new(n) == path && !path.exists());
+    let shipped = crate::experiment::SHIPPED
+        .iter()
+        .find(|(n, _)| Path::new(n) == path && !path.exists());
     let text = match shipped {
         Some((_, text)) => text.to_string(),
         None => std::fs::read_to_string(path).with_context(|| format!("{}", path.display()))?,
@@ -28,7 +30,10 @@ pub fn run(g: &Globals, spec_path: &Path, jobs: usize, quick: bool, quiet: bool)
     drop(reporter);
     let _ = drawer.join();
     let s = res?;
-    println!("sweep {}: {} cells done now, {} were done before, {} failed", spec.name, s.done, s.skipped, s.failed);
+    println!(
+        "sweep {}: {} cells done now, {} were done before, {} failed",
+        spec.name, s.done, s.skipped, s.failed
+    );
     let files = report::write(&g.runs, &spec.name).map_err(anyhow::Error::msg)?;
     println!("report: {}", files.markdown.display());
     Ok(())
@@ -46,7 +51,9 @@ pub fn submit(g: &Globals, spec_path: &Path, a: &SubmitArgs) -> Result<()> {
     let spec = load_spec(spec_path)?;
     let (reporter, rx) = Reporter::channel();
     let drawer = progress_bar::spawn(rx, a.dry_run);
-    let res = crate::experiment::slurm::submit(&spec, &g.runs, a.quick, &a.slurm, a.dry_run, a.missing, &reporter);
+    let res = crate::experiment::slurm::submit(
+        &spec, &g.runs, a.quick, &a.slurm, a.dry_run, a.missing, &reporter,
+    );
     drop(reporter);
     let _ = drawer.join();
     let (scripts, subs) = res?;
@@ -60,7 +67,13 @@ pub fn submit(g: &Globals, spec_path: &Path, a: &SubmitArgs) -> Result<()> {
         println!("nothing to submit: every cell is done, pending or running");
     }
     for s in subs.iter().rev().take(scripts.len()).rev() {
-        println!("submitted job {} (wave {}, {} cells): {}", s.job_id, s.wave, s.cells.len(), s.script.display());
+        println!(
+            "submitted job {} (wave {}, {} cells): {}",
+            s.job_id,
+            s.wave,
+            s.cells.len(),
+            s.script.display()
+        );
     }
     Ok(())
 }
@@ -80,7 +93,10 @@ pub fn cell(g: &Globals, spec_path: &Path, index: usize, quick: bool) -> Result<
             Ok(())
         }
         other => {
-            let err = std::fs::read_to_string(runner::cell_dir(&sweep_dir(&g.runs, &spec.name), id).join("failed.json")).unwrap_or_default();
+            let err = std::fs::read_to_string(
+                runner::cell_dir(&sweep_dir(&g.runs, &spec.name), id).join("failed.json"),
+            )
+            .unwrap_or_default();
             anyhow::bail!("cell {index} ({id}): {other:?} {err}")
         }
     }
@@ -92,22 +108,45 @@ pub fn status(g: &Globals, name: &str) -> Result<()> {
     let cells = spec.cells();
     let slurm = crate::experiment::slurm::slurm_states(&dir);
     let mut counts = std::collections::BTreeMap::new();
-    println!("sweep {name} ({:?}{}), {} cells:", spec.kind, if dir.join("quick").exists() { ", quick" } else { "" }, cells.len());
+    println!(
+        "sweep {name} ({:?}{}), {} cells:",
+        spec.kind,
+        if dir.join("quick").exists() {
+            ", quick"
+        } else {
+            ""
+        },
+        cells.len()
+    );
     for c in &cells {
         let st = runner::cell_state(&dir, &c.id);
         // Merge the scheduler's view: a cell that is not done may be queued or running on
         // the cluster, or its task may have died (timeout, node failure) without a record.
         let label = match (&st, slurm.get(&c.id).map(|s| s.as_str())) {
             (CellState::Done, _) => "done".to_string(),
-            (_, Some("PENDING")) | (_, Some("REQUEUED")) | (_, Some("CONFIGURING")) => "pending".to_string(),
+            (_, Some("PENDING")) | (_, Some("REQUEUED")) | (_, Some("CONFIGURING")) => {
+                "pending".to_string()
+            }
             (_, Some("RUNNING")) | (_, Some("COMPLETING")) => "running".to_string(),
-            (_, Some(s @ ("FAILED" | "TIMEOUT" | "CANCELLED" | "NODE_FAIL" | "OUT_OF_MEMORY" | "PREEMPTED" | "BOOT_FAIL" | "DEADLINE"))) => format!("failed ({})", s.to_lowercase()),
+            (
+                _,
+                Some(
+                    s @ ("FAILED" | "TIMEOUT" | "CANCELLED" | "NODE_FAIL" | "OUT_OF_MEMORY"
+                    | "PREEMPTED" | "BOOT_FAIL" | "DEADLINE"),
+                ),
+            ) => format!("failed ({})", s.to_lowercase()),
             (s, _) => format!("{s:?}").to_lowercase(),
         };
         let key = label.split(' ').next().unwrap_or("").to_string();
         *counts.entry(key).or_insert(0) += 1;
         let mut extra = match st {
-            CellState::Failed => std::fs::read_to_string(runner::cell_dir(&dir, &c.id).join("failed.json")).ok().and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok()).and_then(|v| v["error"].as_str().map(|s| format!(": {s}"))).unwrap_or_default(),
+            CellState::Failed => {
+                std::fs::read_to_string(runner::cell_dir(&dir, &c.id).join("failed.json"))
+                    .ok()
+                    .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+                    .and_then(|v| v["error"].as_str().map(|s| format!(": {s}")))
+                    .unwrap_or_default()
+            }
             _ => String::new(),
         };
         if label.starts_with("failed") || slurm.contains_key(&c.id) && st != CellState::Done {
@@ -117,7 +156,14 @@ pub fn status(g: &Globals, name: &str) -> Result<()> {
         }
         println!("  {label:<18} {}{extra}", c.id);
     }
-    println!("{}", counts.iter().map(|(k, v)| format!("{v} {k}")).collect::<Vec<_>>().join(", "));
+    println!(
+        "{}",
+        counts
+            .iter()
+            .map(|(k, v)| format!("{v} {k}"))
+            .collect::<Vec<_>>()
+            .join(", ")
+    );
     Ok(())
 }
 

@@ -4,52 +4,97 @@
 
 /// A finite `f64`.
 fn finite(s: &str) -> Result<f64, String> {
-    let v: f64 = s.trim().parse().map_err(|_| format!("{s:?} is not a number"))?;
-    if v.is_finite() { Ok(v) } else { Err(format!("{v} is not a finite number")) }
+    let v: f64 = s
+        .trim()
+        .parse()
+        .map_err(|_| format!("{s:?} is not a number"))?;
+    if v.is_finite() {
+        Ok(v)
+    } else {
+        Err(format!("{v} is not a finite number"))
+    }
 }
 
 /// A finite number greater than zero.
 pub fn positive(s: &str) -> Result<f64, String> {
     let v = finite(s)?;
-    if v > 0.0 { Ok(v) } else { Err(format!("must be a positive number (greater than 0), not {v}")) }
+    if v > 0.0 {
+        Ok(v)
+    } else {
+        Err(format!(
+            "must be a positive number (greater than 0), not {v}"
+        ))
+    }
 }
 
 /// A finite number of at least zero.
 pub fn non_negative(s: &str) -> Result<f64, String> {
     let v = finite(s)?;
-    if v >= 0.0 { Ok(v) } else { Err(format!("must be a number of at least 0, not {v}")) }
+    if v >= 0.0 {
+        Ok(v)
+    } else {
+        Err(format!("must be a number of at least 0, not {v}"))
+    }
 }
 
 /// A number in `[0, 1]`.
 pub fn unit_interval(s: &str) -> Result<f64, String> {
     let v = finite(s)?;
-    if (0.0..=1.0).contains(&v) { Ok(v) } else { Err(format!("must be in [0, 1], not {v}")) }
+    if (0.0..=1.0).contains(&v) {
+        Ok(v)
+    } else {
+        Err(format!("must be in [0, 1], not {v}"))
+    }
 }
 
 /// A fraction in `(0, 1]`.
 pub fn fraction(s: &str) -> Result<f64, String> {
     let v = finite(s)?;
-    if v > 0.0 && v <= 1.0 { Ok(v) } else { Err(format!("must be a fraction in (0, 1], not {v}")) }
+    if v > 0.0 && v <= 1.0 {
+        Ok(v)
+    } else {
+        Err(format!("must be a fraction in (0, 1], not {v}"))
+    }
 }
 
 /// A whole number of at least one.
 pub fn at_least_one(s: &str) -> Result<usize, String> {
-    let v: i128 = s.trim().parse().map_err(|_| format!("{s:?} is not a whole number"))?;
-    if v >= 1 && v <= usize::MAX as i128 { Ok(v as usize) } else { Err(format!("must be a whole number of at least 1, not {v}")) }
+    let v: i128 = s
+        .trim()
+        .parse()
+        .map_err(|_| format!("{s:?} is not a whole number"))?;
+    if v >= 1 && v <= usize::MAX as i128 {
+        Ok(v as usize)
+    } else {
+        Err(format!("must be a whole number of at least 1, not {v}"))
+    }
 }
 
 /// A whole number of at least zero.
 pub fn count(s: &str) -> Result<usize, String> {
-    let v: i128 = s.trim().parse().map_err(|_| format!("{s:?} is not a whole number"))?;
-    if v >= 0 && v <= usize::MAX as i128 { Ok(v as usize) } else { Err(format!("must be a whole number of at least 0, not {v}")) }
+    let v: i128 = s
+        .trim()
+        .parse()
+        .map_err(|_| format!("{s:?} is not a whole number"))?;
+    if v >= 0 && v <= usize::MAX as i128 {
+        Ok(v as usize)
+    } else {
+        Err(format!("must be a whole number of at least 0, not {v}"))
+    }
 }
 
 /// Sample indices: whole numbers and ranges, `3`, `0..99` (end included, as written in the
 /// README's shaping example), `0..=99`, `10..20` with `..<20` for an open end.
 pub fn indices(s: &str) -> Result<Vec<usize>, String> {
-    let bad = || format!("{s:?} is not an index or a range of indices (for example 7, 0..99, 0..=99 or 0..<100)");
+    let bad = || {
+        format!(
+            "{s:?} is not an index or a range of indices (for example 7, 0..99, 0..=99 or 0..<100)"
+        )
+    };
     let s = s.trim();
-    let Some((a, b)) = s.split_once("..") else { return count(s).map(|i| vec![i]) };
+    let Some((a, b)) = s.split_once("..") else {
+        return count(s).map(|i| vec![i]);
+    };
     let lo = count(a).map_err(|_| bad())?;
     let (hi, inclusive) = if let Some(b) = b.strip_prefix('=') {
         (count(b).map_err(|_| bad())?, true)
@@ -58,7 +103,11 @@ pub fn indices(s: &str) -> Result<Vec<usize>, String> {
     } else {
         (count(b).map_err(|_| bad())?, true)
     };
-    let end = if inclusive { hi.checked_add(1).ok_or_else(bad)? } else { hi };
+    let end = if inclusive {
+        hi.checked_add(1).ok_or_else(bad)?
+    } else {
+        hi
+    };
     if end <= lo {
         return Err(format!("{s:?} is an empty range"));
     }
@@ -96,7 +145,11 @@ mod tests {
         assert_eq!(indices("0..<3").unwrap(), vec![0, 1, 2]);
         assert_eq!(indices("5").unwrap(), vec![5]);
         assert!(indices("3..1").unwrap_err().contains("empty range"));
-        assert!(indices("a..b").unwrap_err().contains("not an index or a range"));
+        assert!(
+            indices("a..b")
+                .unwrap_err()
+                .contains("not an index or a range")
+        );
         assert!(indices("-1").is_err());
         assert!(positive("0").unwrap_err().contains("positive"));
         assert!(positive("-1").is_err() && positive("nan").is_err() && positive("inf").is_err());
@@ -104,6 +157,8 @@ mod tests {
         assert!(fraction("0").is_err() && fraction("1.5").is_err() && fraction("1").is_ok());
         assert!(unit_interval("1.01").is_err() && unit_interval("0").is_ok());
         assert!(non_negative("-0.1").is_err() && non_negative("0").is_ok());
-        assert!(at_least_one("0").is_err() && at_least_one("-3").unwrap_err().contains("at least 1"));
+        assert!(
+            at_least_one("0").is_err() && at_least_one("-3").unwrap_err().contains("at least 1")
+        );
     }
 }

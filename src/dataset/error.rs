@@ -7,7 +7,10 @@ use std::path::PathBuf;
 #[non_exhaustive]
 pub enum DatasetError {
     #[error("{}: {source}", path.display())]
-    Io { path: PathBuf, source: std::io::Error },
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
     #[error("{}: not a folder", path.display())]
     NotAFolder { path: PathBuf },
     #[error("{}: missing split {file} (a dataset needs train.tsv, val.tsv and test.tsv)", dir.display())]
@@ -17,11 +20,29 @@ pub enum DatasetError {
     #[error("{}: no points", path.display())]
     NoPoints { path: PathBuf },
     #[error("{}:{line}: expected {expected} columns, found {found}{hint}", path.display())]
-    ColumnCount { path: PathBuf, line: usize, found: usize, expected: usize, hint: String },
+    ColumnCount {
+        path: PathBuf,
+        line: usize,
+        found: usize,
+        expected: usize,
+        hint: String,
+    },
     #[error("{}:{line}: column {column} ({field}): {text:?} is not a number", path.display())]
-    NotANumber { path: PathBuf, line: usize, column: usize, field: String, text: String },
+    NotANumber {
+        path: PathBuf,
+        line: usize,
+        column: usize,
+        field: String,
+        text: String,
+    },
     #[error("{}:{line}: column {column} ({field}): {value} is not finite", path.display())]
-    NonFinite { path: PathBuf, line: usize, column: usize, field: String, value: f64 },
+    NonFinite {
+        path: PathBuf,
+        line: usize,
+        column: usize,
+        field: String,
+        value: f64,
+    },
     #[error(
         "{}:{line}: columns {first}-{last} ({field}): not a rotation matrix \
          (max |R^T R - I| = {defect:.3e}, det = {det:.6}; tolerance {tolerance:.0e})",
@@ -43,6 +64,9 @@ pub enum DatasetError {
 
 impl DatasetError {
     pub(crate) fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
-        DatasetError::Io { path: path.into(), source }
+        DatasetError::Io {
+            path: path.into(),
+            source,
+        }
     }
 }

@@ -139,7 +139,13 @@ impl Dataset {
         let train = load_split(dir, Split::Train)?;
         let val = load_split(dir, Split::Val)?;
         let test = load_split(dir, Split::Test)?;
-        Ok(Dataset { dir: dir.to_path_buf(), meta, train, val, test })
+        Ok(Dataset {
+            dir: dir.to_path_buf(),
+            meta,
+            train,
+            val,
+            test,
+        })
     }
 
     pub fn split(&self, split: Split) -> &[Sample] {
@@ -177,12 +183,16 @@ impl Dataset {
 }
 
 pub(crate) fn folder_name(dir: &Path) -> String {
-    dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| dir.display().to_string())
+    dir.file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_else(|| dir.display().to_string())
 }
 
 fn check_folder(dir: &Path) -> Result<(), DatasetError> {
     if !dir.is_dir() {
-        return Err(DatasetError::NotAFolder { path: dir.to_path_buf() });
+        return Err(DatasetError::NotAFolder {
+            path: dir.to_path_buf(),
+        });
     }
     Ok(())
 }
@@ -191,7 +201,10 @@ fn check_folder(dir: &Path) -> Result<(), DatasetError> {
 pub fn load_split(dir: &Path, split: Split) -> Result<Vec<Sample>, DatasetError> {
     let path = dir.join(split.file_name());
     if !path.exists() {
-        return Err(DatasetError::MissingSplit { dir: dir.to_path_buf(), file: split.file_name().into() });
+        return Err(DatasetError::MissingSplit {
+            dir: dir.to_path_buf(),
+            file: split.file_name().into(),
+        });
     }
     tsv::read_split(&path)
 }
@@ -201,7 +214,10 @@ pub fn check(dir: &Path) -> Result<(Option<Meta>, Vec<(Split, usize)>), DatasetE
     check_folder(dir)?;
     for split in Split::ALL {
         if !dir.join(split.file_name()).exists() {
-            return Err(DatasetError::MissingSplit { dir: dir.to_path_buf(), file: split.file_name().into() });
+            return Err(DatasetError::MissingSplit {
+                dir: dir.to_path_buf(),
+                file: split.file_name().into(),
+            });
         }
     }
     let meta = Meta::read(dir)?;
@@ -219,7 +235,10 @@ pub fn read_joints(dir: &Path, split: Split) -> Option<Vec<[f64; 24]>> {
     text.lines()
         .filter(|l| !l.trim().is_empty())
         .map(|l| {
-            let v: Vec<f64> = l.split('\t').filter_map(|x| x.trim().parse().ok()).collect();
+            let v: Vec<f64> = l
+                .split('\t')
+                .filter_map(|x| x.trim().parse().ok())
+                .collect();
             (v.len() == 24).then(|| std::array::from_fn(|i| v[i]))
         })
         .collect()
@@ -233,7 +252,11 @@ pub fn read_provenance(dir: &Path, split: Split) -> Option<Vec<(u64, usize, usiz
         .filter(|l| !l.trim().is_empty())
         .map(|l| {
             let v: Vec<&str> = l.split('\t').collect();
-            Some((v.first()?.parse().ok()?, v.get(1)?.parse().ok()?, v.get(2)?.parse().ok()?))
+            Some((
+                v.first()?.parse().ok()?,
+                v.get(1)?.parse().ok()?,
+                v.get(2)?.parse().ok()?,
+            ))
         })
         .collect()
 }

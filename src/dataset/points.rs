@@ -15,9 +15,18 @@ pub fn read_points(path: &Path) -> Result<Vec<Vector3<f64>>, DatasetError> {
         if t.is_empty() || t.starts_with('#') {
             continue;
         }
-        let fields: Vec<&str> = t.split(|c: char| c.is_ascii_whitespace() || c == ',').filter(|f| !f.is_empty()).collect();
+        let fields: Vec<&str> = t
+            .split(|c: char| c.is_ascii_whitespace() || c == ',')
+            .filter(|f| !f.is_empty())
+            .collect();
         if fields.len() != 3 {
-            return Err(DatasetError::ColumnCount { path: path.into(), line: i + 1, found: fields.len(), expected: 3, hint: String::new() });
+            return Err(DatasetError::ColumnCount {
+                path: path.into(),
+                line: i + 1,
+                found: fields.len(),
+                expected: 3,
+                hint: String::new(),
+            });
         }
         let mut v = [0.0; 3];
         for (c, f) in fields.iter().enumerate() {
@@ -30,7 +39,13 @@ pub fn read_points(path: &Path) -> Result<Vec<Vector3<f64>>, DatasetError> {
                 text: f.to_string(),
             })?;
             if !x.is_finite() {
-                return Err(DatasetError::NonFinite { path: path.into(), line: i + 1, column: c + 1, field, value: x });
+                return Err(DatasetError::NonFinite {
+                    path: path.into(),
+                    line: i + 1,
+                    column: c + 1,
+                    field,
+                    value: x,
+                });
             }
             v[c] = x;
         }

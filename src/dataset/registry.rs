@@ -23,7 +23,13 @@ impl DatasetEntry {
             Err(e) => (None, Some(e.to_string())),
         };
         let lines = Split::ALL.map(|s| count_lines(&dir.join(s.file_name())));
-        DatasetEntry { name: folder_name(dir), dir: dir.to_path_buf(), meta, meta_error, lines }
+        DatasetEntry {
+            name: folder_name(dir),
+            dir: dir.to_path_buf(),
+            meta,
+            meta_error,
+            lines,
+        }
     }
 
     /// All three splits are present.
@@ -49,13 +55,18 @@ pub fn resolve(arg: &str, runs: &Path) -> PathBuf {
 
 fn looks_like_dataset(dir: &Path) -> bool {
     dir.is_dir()
-        && (dir.join(Meta::FILE).exists() || Split::ALL.iter().any(|s| dir.join(s.file_name()).exists()))
+        && (dir.join(Meta::FILE).exists()
+            || Split::ALL.iter().any(|s| dir.join(s.file_name()).exists()))
 }
 
 /// Datasets under `runs/datasets/` (sorted by name) followed by `extra` folders.
 pub fn discover(runs: &Path, extra: &[PathBuf]) -> Vec<DatasetEntry> {
     let mut dirs: Vec<PathBuf> = std::fs::read_dir(datasets_dir(runs))
-        .map(|rd| rd.filter_map(|e| e.ok().map(|e| e.path())).filter(|p| looks_like_dataset(p)).collect())
+        .map(|rd| {
+            rd.filter_map(|e| e.ok().map(|e| e.path()))
+                .filter(|p| looks_like_dataset(p))
+                .collect()
+        })
         .unwrap_or_default();
     dirs.sort();
     for e in extra {

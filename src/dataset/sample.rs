@@ -146,8 +146,18 @@ impl Sample {
     pub fn to_row(&self) -> Vec<f64> {
         let mut row = Vec::with_capacity(COLUMNS);
         for (r_l, r_r, t, s) in [
-            (&self.r_left_0, &self.r_right_0, &self.t_left_0, &self.state_0),
-            (&self.r_left_1, &self.r_right_1, &self.t_left_1, &self.state_1),
+            (
+                &self.r_left_0,
+                &self.r_right_0,
+                &self.t_left_0,
+                &self.state_0,
+            ),
+            (
+                &self.r_left_1,
+                &self.r_right_1,
+                &self.t_left_1,
+                &self.state_1,
+            ),
         ] {
             row.extend_from_slice(&matrix_to_row_major(r_l));
             row.extend_from_slice(&matrix_to_row_major(r_r));

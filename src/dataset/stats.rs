@@ -59,11 +59,21 @@ fn split_info(split: Split, samples: &[Sample]) -> SplitInfo {
 
 impl DatasetInfo {
     pub fn of(ds: &Dataset) -> DatasetInfo {
-        let splits: Vec<SplitInfo> = Split::ALL.iter().map(|s| split_info(*s, ds.split(*s))).collect();
-        let all: Vec<Sample> = Split::ALL.iter().flat_map(|s| ds.split(*s).iter().cloned()).collect();
+        let splits: Vec<SplitInfo> = Split::ALL
+            .iter()
+            .map(|s| split_info(*s, ds.split(*s)))
+            .collect();
+        let all: Vec<Sample> = Split::ALL
+            .iter()
+            .flat_map(|s| ds.split(*s).iter().cloned())
+            .collect();
         let mut all_info = split_info(Split::Train, &all);
         all_info.samples = all.len();
-        DatasetInfo { name: ds.name(), splits, all: all_info }
+        DatasetInfo {
+            name: ds.name(),
+            splits,
+            all: all_info,
+        }
     }
 
     /// The printed report.
@@ -82,9 +92,20 @@ impl DatasetInfo {
                 m.seed.map(|x| format!(", seed {x}")).unwrap_or_default()
             );
         }
-        let _ = writeln!(s, "  {:<6} {:>8}   {:>31}   {:>39}", "split", "samples", "cable length [cm] min/med/max", "motion L3(s1,s0) [cm] p5/p25/med/p75/p95");
+        let _ = writeln!(
+            s,
+            "  {:<6} {:>8}   {:>31}   {:>39}",
+            "split",
+            "samples",
+            "cable length [cm] min/med/max",
+            "motion L3(s1,s0) [cm] p5/p25/med/p75/p95"
+        );
         for i in self.splits.iter().chain(std::iter::once(&self.all)) {
-            let name = if std::ptr::eq(i, &self.all) { "all" } else { i.split.name() };
+            let name = if std::ptr::eq(i, &self.all) {
+                "all"
+            } else {
+                i.split.name()
+            };
             let c = i.cable_length_m.scaled(100.0);
             let m = &i.motion_cm;
             let _ = writeln!(

@@ -40,7 +40,9 @@ pub fn parse_split(text: &str, path: &Path) -> Result<Vec<Sample>, DatasetError>
         samples.push(Sample::from_row(&row));
     }
     if samples.is_empty() {
-        return Err(DatasetError::EmptySplit { path: path.to_path_buf() });
+        return Err(DatasetError::EmptySplit {
+            path: path.to_path_buf(),
+        });
     }
     Ok(samples)
 }
@@ -94,7 +96,9 @@ pub(crate) fn separator_hint(line: &str) -> String {
     let has_tab = line.contains('\t');
     for (sep, name) in [(',', "commas"), (';', "semicolons")] {
         if line.contains(sep) {
-            return format!(" (the row holds {name}: the format separates its numbers by tabs, as numpy.savetxt(..., delimiter=\"\\t\") writes them)");
+            return format!(
+                " (the row holds {name}: the format separates its numbers by tabs, as numpy.savetxt(..., delimiter=\"\\t\") writes them)"
+            );
         }
     }
     if !has_tab && line.trim().contains(' ') {
@@ -134,7 +138,9 @@ pub fn push_numpy_e18(out: &mut String, x: f64) {
     // Rust's `{:.18e}` is correctly rounded like glibc's printf; only the exponent differs
     // (`e-1` instead of `e-01`).
     let _ = write!(out, "{x:.18e}");
-    let Some(epos) = out[start..].find('e').map(|p| p + start) else { return };
+    let Some(epos) = out[start..].find('e').map(|p| p + start) else {
+        return;
+    };
     let exp: i32 = out[epos + 1..].parse().unwrap_or(0);
     out.truncate(epos);
     let sign = if exp < 0 { '-' } else { '+' };

@@ -52,7 +52,9 @@ impl EvalSummary {
             self.dataset,
             self.split,
             self.samples,
-            self.scale.map(|k| format!(", length-scaled by {k:.4}")).unwrap_or_default(),
+            self.scale
+                .map(|k| format!(", length-scaled by {k:.4}"))
+                .unwrap_or_default(),
             r.median,
             r.mean,
             r.p5,
@@ -67,12 +69,20 @@ impl EvalSummary {
 
 /// Predicted next states of samples, with test-time length scaling by `scale` (inputs
 /// multiplied by it, predictions divided by it).
-pub fn predict(model: &Model, samples: &[Sample], scale: Option<f64>) -> candle_core::Result<Vec<State>> {
+pub fn predict(
+    model: &Model,
+    samples: &[Sample],
+    scale: Option<f64>,
+) -> candle_core::Result<Vec<State>> {
     match scale {
         None => model.predict_states(samples, 512),
         Some(k) => {
             let scaled: Vec<Sample> = samples.iter().map(|s| scale_sample(s, k)).collect();
-            Ok(model.predict_states(&scaled, 512)?.into_iter().map(|st| st.map(|p| p / k)).collect())
+            Ok(model
+                .predict_states(&scaled, 512)?
+                .into_iter()
+                .map(|st| st.map(|p| p / k))
+                .collect())
         }
     }
 }
@@ -86,7 +96,12 @@ pub fn results(samples: &[Sample], predictions: &[State]) -> Vec<SampleResult> {
         .map(|(index, (s, p))| {
             let err = l3(&s.state_1, p);
             let motion = l3(&s.state_1, &s.state_0);
-            SampleResult { index, l3: err, rel: err / motion, motion }
+            SampleResult {
+                index,
+                l3: err,
+                rel: err / motion,
+                motion,
+            }
         })
         .collect()
 }
@@ -98,7 +113,13 @@ pub fn summarize(results: &[SampleResult]) -> (Summary, Summary) {
 }
 
 /// Writes `per_sample.csv`, `summary.json` and `predictions.tsv` into `dir` (each atomically).
-pub fn write_outputs(dir: &Path, summary: &EvalSummary, results: &[SampleResult], samples: &[Sample], predictions: &[State]) -> std::io::Result<Vec<PathBuf>> {
+pub fn write_outputs(
+    dir: &Path,
+    summary: &EvalSummary,
+    results: &[SampleResult],
+    samples: &[Sample],
+    predictions: &[State],
+) -> std::io::Result<Vec<PathBuf>> {
     std::fs::create_dir_all(dir)?;
     let csv = dir.join("per_sample.csv");
     crate::fsutil::write_atomic(&csv, |w| {
@@ -109,9 +130,22 @@ pub fn write_outputs(dir: &Path, summary: &EvalSummary, results: &[SampleResult]
         Ok(())
     })?;
     let json = dir.join("summary.json");
-    crate::fsutil::write_atomic_bytes(&json, format!("{}\n", serde_json::to_string_pretty(summary).unwrap_or_default()).as_bytes())?;
+    crate::fsutil::write_atomic_bytes(
+        &json,
+        format!(
+            "{}\n",
+            serde_json::to_string_pretty(summary).unwrap_or_default()
+        )
+        .as_bytes(),
+    )?;
     let tsv = dir.join("predictions.tsv");
-    let rows = samples.iter().zip(predictions).map(|(s, p)| Sample { state_1: *p, ..s.clone() }.to_row());
+    let rows = samples.iter().zip(predictions).map(|(s, p)| {
+        Sample {
+            state_1: *p,
+            ..s.clone()
+        }
+        .to_row()
+    });
     crate::dataset::tsv::write_rows(&tsv, rows).map_err(std::io::Error::other)?;
     Ok(vec![csv, json, tsv])
 }

@@ -11,10 +11,15 @@ const R: f64 = 170.0;
 const T: f64 = 40.0;
 const B: f64 = 60.0;
 
-const COLORS: [&str; 8] = ["#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f"];
+const COLORS: [&str; 8] = [
+    "#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f",
+];
 
 fn esc(s: &str) -> String {
-    s.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;").replace('"', "&quot;")
+    s.replace('&', "&amp;")
+        .replace('<', "&lt;")
+        .replace('>', "&gt;")
+        .replace('"', "&quot;")
 }
 
 fn header(title: &str, ylabel: &str, xlabel: &str) -> String {
@@ -39,7 +44,11 @@ fn ticks(lo: f64, hi: f64) -> Vec<f64> {
     let span = (hi - lo).max(1e-12);
     let raw = span / 5.0;
     let mag = 10f64.powf(raw.log10().floor());
-    let step = [1.0, 2.0, 2.5, 5.0, 10.0].iter().map(|m| m * mag).find(|s| span / s <= 6.0).unwrap_or(mag * 10.0);
+    let step = [1.0, 2.0, 2.5, 5.0, 10.0]
+        .iter()
+        .map(|m| m * mag)
+        .find(|s| span / s <= 6.0)
+        .unwrap_or(mag * 10.0);
     let mut v = Vec::new();
     let mut t = (lo / step).ceil() * step;
     while t <= hi + 1e-9 * span {
@@ -57,13 +66,22 @@ struct Axis {
 
 impl Axis {
     fn new(values: impl Iterator<Item = f64>, log: bool, zero: bool) -> Axis {
-        let v: Vec<f64> = values.filter(|x| x.is_finite() && (!log || *x > 0.0)).collect();
-        let (mut lo, mut hi) = v.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), x| (a.min(*x), b.max(*x)));
+        let v: Vec<f64> = values
+            .filter(|x| x.is_finite() && (!log || *x > 0.0))
+            .collect();
+        let (mut lo, mut hi) = v
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), x| {
+                (a.min(*x), b.max(*x))
+            });
         if !lo.is_finite() {
             (lo, hi) = (0.0, 1.0);
         }
         if log {
-            (lo, hi) = (10f64.powf(lo.log10().floor()), 10f64.powf(hi.log10().ceil()));
+            (lo, hi) = (
+                10f64.powf(lo.log10().floor()),
+                10f64.powf(hi.log10().ceil()),
+            );
             if hi <= lo {
                 hi = lo * 10.0;
             }
@@ -81,7 +99,11 @@ impl Axis {
     }
 
     fn frac(&self, v: f64) -> f64 {
-        if self.log { (v.max(1e-300).log10() - self.lo.log10()) / (self.hi.log10() - self.lo.log10()) } else { (v - self.lo) / (self.hi - self.lo) }
+        if self.log {
+            (v.max(1e-300).log10() - self.lo.log10()) / (self.hi.log10() - self.lo.log10())
+        } else {
+            (v - self.lo) / (self.hi - self.lo)
+        }
     }
 
     fn y(&self, v: f64) -> f64 {
@@ -94,7 +116,10 @@ impl Axis {
 
     fn ticks(&self) -> Vec<f64> {
         if self.log {
-            let (a, b) = (self.lo.log10().round() as i32, self.hi.log10().round() as i32);
+            let (a, b) = (
+                self.lo.log10().round() as i32,
+                self.hi.log10().round() as i32,
+            );
             (a..=b).map(|e| 10f64.powi(e)).collect()
         } else {
             ticks(self.lo, self.hi)
@@ -103,14 +128,30 @@ impl Axis {
 }
 
 fn fmt_tick(v: f64) -> String {
-    if v != 0.0 && (v.abs() >= 1e4 || v.abs() < 1e-2) { format!("{v:.0e}") } else { format!("{}", (v * 1000.0).round() / 1000.0) }
+    if v != 0.0 && (v.abs() >= 1e4 || v.abs() < 1e-2) {
+        format!("{v:.0e}")
+    } else {
+        format!("{}", (v * 1000.0).round() / 1000.0)
+    }
 }
 
 fn y_axis(s: &mut String, a: &Axis) {
-    let _ = write!(s, r#"<line x1="{L}" y1="{T}" x2="{L}" y2="{}" stroke="black"/>"#, H - B);
+    let _ = write!(
+        s,
+        r#"<line x1="{L}" y1="{T}" x2="{L}" y2="{}" stroke="black"/>"#,
+        H - B
+    );
     for t in a.ticks() {
         let y = a.y(t);
-        let _ = write!(s, r##"<line x1="{}" y1="{y}" x2="{}" y2="{y}" stroke="#ddd"/><text x="{}" y="{}" text-anchor="end">{}</text>"##, L, W - R, L - 6.0, y + 4.0, fmt_tick(t));
+        let _ = write!(
+            s,
+            r##"<line x1="{}" y1="{y}" x2="{}" y2="{y}" stroke="#ddd"/><text x="{}" y="{}" text-anchor="end">{}</text>"##,
+            L,
+            W - R,
+            L - 6.0,
+            y + 4.0,
+            fmt_tick(t)
+        );
     }
 }
 
@@ -131,7 +172,12 @@ fn legend(s: &mut String, items: &[(String, &str, &str)]) {
 
 /// Box plots: for each group (x label), one box per series (e.g. "no augmentation",
 /// "zero-motion") of the values (whiskers at the 5th and 95th percentiles).
-pub fn box_plot(title: &str, ylabel: &str, groups: &[String], series: &[(String, Vec<Vec<f64>>)]) -> String {
+pub fn box_plot(
+    title: &str,
+    ylabel: &str,
+    groups: &[String],
+    series: &[(String, Vec<Vec<f64>>)],
+) -> String {
     let all = series.iter().flat_map(|(_, g)| g.iter().flatten().copied());
     let ax = Axis::new(all.map(|v| v.min(2.0)), false, true);
     let mut s = header(title, ylabel, "");
@@ -139,7 +185,13 @@ pub fn box_plot(title: &str, ylabel: &str, groups: &[String], series: &[(String,
     let gw = (W - L - R) / groups.len().max(1) as f64;
     let bw = gw * 0.7 / series.len().max(1) as f64;
     for (gi, g) in groups.iter().enumerate() {
-        let _ = write!(s, r#"<text x="{}" y="{}" text-anchor="middle">{}</text>"#, L + gw * (gi as f64 + 0.5), H - B + 18.0, esc(g));
+        let _ = write!(
+            s,
+            r#"<text x="{}" y="{}" text-anchor="middle">{}</text>"#,
+            L + gw * (gi as f64 + 0.5),
+            H - B + 18.0,
+            esc(g)
+        );
     }
     for (si, (name, per_group)) in series.iter().enumerate() {
         let c = COLORS[si % COLORS.len()];
@@ -150,7 +202,13 @@ pub fn box_plot(title: &str, ylabel: &str, groups: &[String], series: &[(String,
             }
             let st = crate::stats::Summary::of(vals);
             let x = L + gw * gi as f64 + gw * 0.15 + bw * si as f64;
-            let (y5, y25, y50, y75, y95) = (ax.y(st.p5.min(ax.hi)), ax.y(st.p25.min(ax.hi)), ax.y(st.median.min(ax.hi)), ax.y(st.p75.min(ax.hi)), ax.y(st.p95.min(ax.hi)));
+            let (y5, y25, y50, y75, y95) = (
+                ax.y(st.p5.min(ax.hi)),
+                ax.y(st.p25.min(ax.hi)),
+                ax.y(st.median.min(ax.hi)),
+                ax.y(st.p75.min(ax.hi)),
+                ax.y(st.p95.min(ax.hi)),
+            );
             let xm = x + bw / 2.0;
             let _ = write!(
                 s,
@@ -164,21 +222,40 @@ pub fn box_plot(title: &str, ylabel: &str, groups: &[String], series: &[(String,
         }
         s.push_str("</g>");
     }
-    let items: Vec<(String, &str, &str)> = series.iter().enumerate().map(|(i, (n, _))| (n.clone(), COLORS[i % COLORS.len()], "")).collect();
+    let items: Vec<(String, &str, &str)> = series
+        .iter()
+        .enumerate()
+        .map(|(i, (n, _))| (n.clone(), COLORS[i % COLORS.len()], ""))
+        .collect();
     legend(&mut s, &items);
     s.push_str("</svg>\n");
     s
 }
 
 /// Grouped bars: categories on x, one bar per series.
-pub fn grouped_bars(title: &str, ylabel: &str, categories: &[String], series: &[(String, Vec<Option<f64>>)]) -> String {
-    let ax = Axis::new(series.iter().flat_map(|(_, v)| v.iter().flatten().copied()), false, true);
+pub fn grouped_bars(
+    title: &str,
+    ylabel: &str,
+    categories: &[String],
+    series: &[(String, Vec<Option<f64>>)],
+) -> String {
+    let ax = Axis::new(
+        series.iter().flat_map(|(_, v)| v.iter().flatten().copied()),
+        false,
+        true,
+    );
     let mut s = header(title, ylabel, "");
     y_axis(&mut s, &ax);
     let gw = (W - L - R) / categories.len().max(1) as f64;
     let bw = gw * 0.8 / series.len().max(1) as f64;
     for (ci, c) in categories.iter().enumerate() {
-        let _ = write!(s, r#"<text x="{}" y="{}" text-anchor="middle">{}</text>"#, L + gw * (ci as f64 + 0.5), H - B + 18.0, esc(c));
+        let _ = write!(
+            s,
+            r#"<text x="{}" y="{}" text-anchor="middle">{}</text>"#,
+            L + gw * (ci as f64 + 0.5),
+            H - B + 18.0,
+            esc(c)
+        );
     }
     for (si, (name, vals)) in series.iter().enumerate() {
         let col = COLORS[si % COLORS.len()];
@@ -187,12 +264,22 @@ pub fn grouped_bars(title: &str, ylabel: &str, categories: &[String], series: &[
             if let Some(v) = v {
                 let x = L + gw * ci as f64 + gw * 0.1 + bw * si as f64;
                 let (y0, y1) = (ax.y(0.0f64.max(ax.lo)), ax.y(*v));
-                let _ = write!(s, r#"<rect class="bar" x="{x}" y="{}" width="{}" height="{}" fill="{col}"/>"#, y1.min(y0), bw - 2.0, (y0 - y1).abs());
+                let _ = write!(
+                    s,
+                    r#"<rect class="bar" x="{x}" y="{}" width="{}" height="{}" fill="{col}"/>"#,
+                    y1.min(y0),
+                    bw - 2.0,
+                    (y0 - y1).abs()
+                );
             }
         }
         s.push_str("</g>");
     }
-    let items: Vec<(String, &str, &str)> = series.iter().enumerate().map(|(i, (n, _))| (n.clone(), COLORS[i % COLORS.len()], "")).collect();
+    let items: Vec<(String, &str, &str)> = series
+        .iter()
+        .enumerate()
+        .map(|(i, (n, _))| (n.clone(), COLORS[i % COLORS.len()], ""))
+        .collect();
     legend(&mut s, &items);
     s.push_str("</svg>\n");
     s
@@ -205,19 +292,49 @@ pub const DASH_DOT: &str = "8 3 2 3";
 
 /// Line chart of series of `(x, y)` points; each series has a colour index and a dash style.
 #[allow(clippy::type_complexity)]
-pub fn lines(title: &str, xlabel: &str, ylabel: &str, log_x: bool, log_y: bool, series: &[(String, usize, &str, Vec<(f64, f64)>)]) -> String {
-    let ax = Axis::new(series.iter().flat_map(|(_, _, _, p)| p.iter().map(|q| q.0)), log_x, false);
-    let ay = Axis::new(series.iter().flat_map(|(_, _, _, p)| p.iter().map(|q| q.1)), log_y, !log_y);
+pub fn lines(
+    title: &str,
+    xlabel: &str,
+    ylabel: &str,
+    log_x: bool,
+    log_y: bool,
+    series: &[(String, usize, &str, Vec<(f64, f64)>)],
+) -> String {
+    let ax = Axis::new(
+        series.iter().flat_map(|(_, _, _, p)| p.iter().map(|q| q.0)),
+        log_x,
+        false,
+    );
+    let ay = Axis::new(
+        series.iter().flat_map(|(_, _, _, p)| p.iter().map(|q| q.1)),
+        log_y,
+        !log_y,
+    );
     let mut s = header(title, ylabel, xlabel);
     y_axis(&mut s, &ay);
-    let _ = write!(s, r#"<line x1="{L}" y1="{}" x2="{}" y2="{}" stroke="black"/>"#, H - B, W - R, H - B);
+    let _ = write!(
+        s,
+        r#"<line x1="{L}" y1="{}" x2="{}" y2="{}" stroke="black"/>"#,
+        H - B,
+        W - R,
+        H - B
+    );
     for t in ax.ticks() {
         let x = ax.x(t);
-        let _ = write!(s, r#"<text x="{x}" y="{}" text-anchor="middle">{}</text>"#, H - B + 18.0, fmt_tick(t));
+        let _ = write!(
+            s,
+            r#"<text x="{x}" y="{}" text-anchor="middle">{}</text>"#,
+            H - B + 18.0,
+            fmt_tick(t)
+        );
     }
     for (name, color, dash, pts) in series {
         let c = COLORS[color % COLORS.len()];
-        let path: Vec<String> = pts.iter().filter(|(x, y)| x.is_finite() && y.is_finite()).map(|(x, y)| format!("{:.2},{:.2}", ax.x(*x), ay.y(*y))).collect();
+        let path: Vec<String> = pts
+            .iter()
+            .filter(|(x, y)| x.is_finite() && y.is_finite())
+            .map(|(x, y)| format!("{:.2},{:.2}", ax.x(*x), ay.y(*y)))
+            .collect();
         let _ = write!(
             s,
             r#"<g class="series" data-name="{}"><polyline points="{}" fill="none" stroke="{c}" stroke-width="2" stroke-dasharray="{dash}"/>"#,
@@ -230,7 +347,10 @@ pub fn lines(title: &str, xlabel: &str, ylabel: &str, log_x: bool, log_y: bool, 
         }
         s.push_str("</g>");
     }
-    let items: Vec<(String, &str, &str)> = series.iter().map(|(n, c, d, _)| (n.clone(), COLORS[c % COLORS.len()], *d)).collect();
+    let items: Vec<(String, &str, &str)> = series
+        .iter()
+        .map(|(n, c, d, _)| (n.clone(), COLORS[c % COLORS.len()], *d))
+        .collect();
     legend(&mut s, &items);
     s.push_str("</svg>\n");
     s
@@ -242,11 +362,26 @@ mod tests {
 
     #[test]
     fn figures_are_well_formed_with_their_series() {
-        let b = box_plot("t", "rel", &["MLP".into(), "JacMLP".into()], &[("none".into(), vec![vec![0.1, 0.2, 0.3], vec![0.2]]), ("aug".into(), vec![vec![0.1], vec![]])]);
+        let b = box_plot(
+            "t",
+            "rel",
+            &["MLP".into(), "JacMLP".into()],
+            &[
+                ("none".into(), vec![vec![0.1, 0.2, 0.3], vec![0.2]]),
+                ("aug".into(), vec![vec![0.1], vec![]]),
+            ],
+        );
         assert!(b.starts_with("<svg") && b.trim_end().ends_with("</svg>"));
         assert_eq!(b.matches(r#"class="series""#).count(), 2);
         assert_eq!(b.matches(r#"class="box""#).count(), 3);
-        let l = lines("t", "x", "y", true, true, &[("a".into(), 0, DASHED, vec![(1.0, 1.0), (10.0, 5.0)])]);
+        let l = lines(
+            "t",
+            "x",
+            "y",
+            true,
+            true,
+            &[("a".into(), 0, DASHED, vec![(1.0, 1.0), (10.0, 5.0)])],
+        );
         assert!(l.contains(r#"stroke-dasharray="8 4""#) && l.contains("polyline"));
         let t = ticks(0.0, 1.0);
         assert_eq!(t.len(), 6);

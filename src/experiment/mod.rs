@@ -13,8 +13,14 @@ pub use spec::{Cell, CellWork, ExperimentSpec, Kind};
 /// The example specs shipped in `experiments/` (compiled in, so the workbench offers them
 /// wherever it runs).
 pub const SHIPPED: [(&str, &str); 6] = [
-    ("baseline-paper", include_str!("../../experiments/baseline-paper.toml")),
-    ("baseline-full", include_str!("../../experiments/baseline-full.toml")),
+    (
+        "baseline-paper",
+        include_str!("../../experiments/baseline-paper.toml"),
+    ),
+    (
+        "baseline-full",
+        include_str!("../../experiments/baseline-full.toml"),
+    ),
     ("length", include_str!("../../experiments/length.toml")),
     ("transfer", include_str!("../../experiments/transfer.toml")),
     ("timing", include_str!("../../experiments/timing.toml")),

@@ -22,7 +22,10 @@ pub fn timing(m: ModelKind, batch: usize) -> Option<f64> {
         ModelKind::Inbilstm => [236.0, 285.0, 427.0, 717.0],
         ModelKind::NoMotion => return None,
     };
-    [1, 16, 128, 512].iter().position(|b| *b == batch).map(|i| row[i])
+    [1, 16, 128, 512]
+        .iter()
+        .position(|b| *b == batch)
+        .map(|i| row[i])
 }
 
 fn model_col(m: ModelKind) -> Option<usize> {
@@ -49,12 +52,19 @@ pub fn length(m: ModelKind, test_cm: u32, train_cm: u32, scaled: bool) -> Option
         (55, 50, true, [42.7, 43.3, 37.1, 49.2]),
     ];
     let c = model_col(m)?;
-    ROWS.iter().find(|r| r.0 == test_cm && r.1 == train_cm && r.2 == scaled).map(|r| r.3[c])
+    ROWS.iter()
+        .find(|r| r.0 == test_cm && r.1 == train_cm && r.2 == scaled)
+        .map(|r| r.3[c])
 }
 
 /// Transfer, median relative error [%] on a target ("solar" or "braided"): fraction of the
 /// target's training data, pretrained or not; `None` fraction = two-wire only.
-pub fn transfer(m: ModelKind, target: &str, fraction: Option<f64>, pretrained: bool) -> Option<f64> {
+pub fn transfer(
+    m: ModelKind,
+    target: &str,
+    fraction: Option<f64>,
+    pretrained: bool,
+) -> Option<f64> {
     // Columns: 0.1 %, 0.1 % pre, 1 %, 1 % pre, 10 %, 10 % pre, 100 %, 100 % pre, only 2w.
     let table: [[f64; 9]; 4] = if target.starts_with("braided") {
         [
@@ -77,7 +87,9 @@ pub fn transfer(m: ModelKind, target: &str, fraction: Option<f64>, pretrained: b
     let col = match fraction {
         None => 8,
         Some(f) => {
-            let base = [0.001, 0.01, 0.1, 1.0].iter().position(|x| (x - f).abs() < 1e-9)?;
+            let base = [0.001, 0.01, 0.1, 1.0]
+                .iter()
+                .position(|x| (x - f).abs() < 1e-9)?;
             2 * base + usize::from(pretrained)
         }
     };

@@ -8,7 +8,9 @@ use std::path::{Path, PathBuf};
 
 use super::figures;
 use super::paper;
-use super::runner::{CellResult, CellState, EvalResult, cell_dir, cell_state, results, stored_spec, sweep_dir};
+use super::runner::{
+    CellResult, CellState, EvalResult, cell_dir, cell_state, results, stored_spec, sweep_dir,
+};
 use super::spec::{CellWork, ExperimentSpec, Kind, fraction_tag};
 use crate::model::ModelKind;
 use crate::train::Augment;
@@ -18,7 +20,11 @@ fn over_seeds(v: &[f64]) -> String {
     match v.len() {
         0 => "-".into(),
         1 => format!("{:.2}", v[0]),
-        _ => format!("{:.2} ± {:.2}", crate::stats::mean(v), crate::stats::std_dev(v)),
+        _ => format!(
+            "{:.2} ± {:.2}",
+            crate::stats::mean(v),
+            crate::stats::std_dev(v)
+        ),
     }
 }
 
@@ -43,7 +49,11 @@ fn dataset_length_cm(name: &str, data: &BTreeMap<String, f64>) -> Option<u32> {
 fn lengths(sweep: &Path, runs: &Path, spec: &ExperimentSpec, quick: bool) -> BTreeMap<String, f64> {
     let mut out = BTreeMap::new();
     for name in spec.datasets_used() {
-        let candidates = [sweep.join("quick-data").join(&name), sweep.join("data").join(&name), runs.join("datasets").join(&name)];
+        let candidates = [
+            sweep.join("quick-data").join(&name),
+            sweep.join("data").join(&name),
+            runs.join("datasets").join(&name),
+        ];
         for c in candidates.iter().skip(if quick { 0 } else { 1 }) {
             if let Ok(Some(m)) = crate::dataset::Meta::read(c) {
                 out.insert(name.clone(), m.length_m);
@@ -74,7 +84,11 @@ pub fn write(runs: &Path, name: &str) -> Result<ReportFiles, String> {
     let mut md = String::new();
     let _ = writeln!(md, "# Sweep `{}` ({:?})\n", spec.name, spec.kind);
     if quick {
-        let _ = writeln!(md, "**Quick run**: tiny datasets (scale {}) and 2 epochs per cell. The numbers test the machinery, not the models.\n", super::runner::QUICK_SCALE);
+        let _ = writeln!(
+            md,
+            "**Quick run**: tiny datasets (scale {}) and 2 epochs per cell. The numbers test the machinery, not the models.\n",
+            super::runner::QUICK_SCALE
+        );
     }
     let states: Vec<CellState> = cells.iter().map(|c| cell_state(&sweep, &c.id)).collect();
     let count = |s: CellState| states.iter().filter(|x| **x == s).count();
@@ -96,11 +110,17 @@ pub fn write(runs: &Path, name: &str) -> Result<ReportFiles, String> {
                 spec.budget.epochs,
                 spec.budget.patience,
                 spec.budget.batch_size,
-                spec.budget.time_limit_s.map(|t| format!(", at most {t:.0} s of training")).unwrap_or_default()
+                spec.budget
+                    .time_limit_s
+                    .map(|t| format!(", at most {t:.0} s of training"))
+                    .unwrap_or_default()
             )
         }
     );
-    let _ = writeln!(md, "Relative error = L3(gt, pred) / L3(gt, s_0) in %, on the test split; numbers in parentheses are the paper's.\n");
+    let _ = writeln!(
+        md,
+        "Relative error = L3(gt, pred) / L3(gt, s_0) in %, on the test split; numbers in parentheses are the paper's.\n"
+    );
     let mut figs: Vec<(String, String)> = Vec::new();
     let mut bars: Vec<(String, Vec<f64>)> = Vec::new();
     match spec.kind {
@@ -116,15 +136,26 @@ pub fn write(runs: &Path, name: &str) -> Result<ReportFiles, String> {
         .zip(&states)
         .filter(|(_, s)| **s == CellState::Failed)
         .map(|(c, _)| {
-            let e = std::fs::read_to_string(cell_dir(&sweep, &c.id).join("failed.json")).unwrap_or_default();
-            format!("- `{}`: {}", c.id, serde_json::from_str::<serde_json::Value>(&e).ok().and_then(|v| v["error"].as_str().map(String::from)).unwrap_or(e))
+            let e = std::fs::read_to_string(cell_dir(&sweep, &c.id).join("failed.json"))
+                .unwrap_or_default();
+            format!(
+                "- `{}`: {}",
+                c.id,
+                serde_json::from_str::<serde_json::Value>(&e)
+                    .ok()
+                    .and_then(|v| v["error"].as_str().map(String::from))
+                    .unwrap_or(e)
+            )
         })
         .collect();
     if !failed.is_empty() {
         let _ = writeln!(md, "\n## Failed cells\n\n{}\n", failed.join("\n"));
     }
     // Cell list with their training budgets.
-    let _ = writeln!(md, "\n## Cells\n\n| cell | state | epochs (best) | stopped | train samples | seconds |\n|---|---|---|---|---|---|");
+    let _ = writeln!(
+        md,
+        "\n## Cells\n\n| cell | state | epochs (best) | stopped | train samples | seconds |\n|---|---|---|---|---|---|"
+    );
     for (c, s) in cells.iter().zip(&states) {
         let r = res.iter().find(|r| r.id == c.id);
         let t = r.and_then(|r| r.train.as_ref());
@@ -133,16 +164,20 @@ pub fn write(runs: &Path, name: &str) -> Result<ReportFiles, String> {
             "| `{}` | {:?} | {} | {} | {} | {} |",
             c.id,
             s,
-            t.map(|t| format!("{} ({})", t.epochs, t.best_epoch)).unwrap_or_else(|| "-".into()),
+            t.map(|t| format!("{} ({})", t.epochs, t.best_epoch))
+                .unwrap_or_else(|| "-".into()),
             t.map(|t| t.stopped.clone()).unwrap_or_else(|| "-".into()),
-            t.map(|t| t.train_samples.to_string()).unwrap_or_else(|| "-".into()),
-            r.map(|r| format!("{:.0}", r.seconds)).unwrap_or_else(|| "-".into())
+            t.map(|t| t.train_samples.to_string())
+                .unwrap_or_else(|| "-".into()),
+            r.map(|r| format!("{:.0}", r.seconds))
+                .unwrap_or_else(|| "-".into())
         );
     }
     let md_path = sweep.join("report.md");
     crate::fsutil::write_atomic_bytes(&md_path, md.as_bytes()).map_err(|e| e.to_string())?;
     let csv_path = sweep.join("results.csv");
-    crate::fsutil::write_atomic_bytes(&csv_path, csv(&res).as_bytes()).map_err(|e| e.to_string())?;
+    crate::fsutil::write_atomic_bytes(&csv_path, csv(&res).as_bytes())
+        .map_err(|e| e.to_string())?;
     let mut fig_paths = Vec::new();
     for (n, svg) in &figs {
         let p = sweep.join("figures").join(format!("{n}.svg"));
@@ -152,20 +187,37 @@ pub fn write(runs: &Path, name: &str) -> Result<ReportFiles, String> {
     let recording = if bars.is_empty() {
         None
     } else {
-        let rec = crate::record::Recorder::create("dlo_sweep", &sweep.join("sweep.rrd"), None).map_err(|e| e.to_string())?;
+        let rec = crate::record::Recorder::create("dlo_sweep", &sweep.join("sweep.rrd"), None)
+            .map_err(|e| e.to_string())?;
         for (n, v) in &bars {
             crate::record::scene::log_bar_chart(&rec.rec, n, v).map_err(|e| e.to_string())?;
         }
         Some(rec.finish().map_err(|e| e.to_string())?)
     };
-    Ok(ReportFiles { markdown: md_path, csv: csv_path, figures: fig_paths, recording })
+    Ok(ReportFiles {
+        markdown: md_path,
+        csv: csv_path,
+        figures: fig_paths,
+        recording,
+    })
 }
 
 fn csv(res: &[CellResult]) -> String {
-    let mut s = String::from("cell,kind,model,representation,augment,train_dataset,fraction,pretrained,seed,eval_dataset,scaled,samples,median_rel,mean_rel,p25_rel,p75_rel,median_l3_cm,epochs,best_epoch,train_seconds,batch,ms_per_call\n");
+    let mut s = String::from(
+        "cell,kind,model,representation,augment,train_dataset,fraction,pretrained,seed,eval_dataset,scaled,samples,median_rel,mean_rel,p25_rel,p75_rel,median_l3_cm,epochs,best_epoch,train_seconds,batch,ms_per_call\n",
+    );
     for r in res {
         match &r.work {
-            CellWork::Train { dataset, model, representation, augment, seed, fraction, init_from, .. } => {
+            CellWork::Train {
+                dataset,
+                model,
+                representation,
+                augment,
+                seed,
+                fraction,
+                init_from,
+                ..
+            } => {
                 for e in &r.evals {
                     let t = r.train.as_ref();
                     let _ = writeln!(
@@ -198,7 +250,12 @@ fn csv(res: &[CellResult]) -> String {
                     let _ = writeln!(s, "{},timing,{},,,,,,,,,,,,,,,,,,{b},{ms:.5}", r.id, model);
                 }
             }
-            CellWork::Planning { model, dataset, seed, .. } => {
+            CellWork::Planning {
+                model,
+                dataset,
+                seed,
+                ..
+            } => {
                 let p = r.planning.clone().unwrap_or_default();
                 let _ = writeln!(
                     s,
@@ -219,32 +276,87 @@ fn csv(res: &[CellResult]) -> String {
 
 fn train_parts(r: &CellResult) -> Option<(ModelKind, Augment, f64, bool, String)> {
     match &r.work {
-        CellWork::Train { model, augment, fraction, init_from, dataset, .. } => Some((*model, *augment, *fraction, init_from.is_some(), dataset.clone())),
+        CellWork::Train {
+            model,
+            augment,
+            fraction,
+            init_from,
+            dataset,
+            ..
+        } => Some((
+            *model,
+            *augment,
+            *fraction,
+            init_from.is_some(),
+            dataset.clone(),
+        )),
         _ => None,
     }
 }
 
-fn baseline(sweep: &Path, spec: &ExperimentSpec, res: &[CellResult], md: &mut String, figs: &mut Vec<(String, String)>, bars: &mut Vec<(String, Vec<f64>)>) {
-    let _ = writeln!(md, "## Baseline on `{}`\n\n| model | representation | no augmentation: median / mean | zero-motion: median / mean | test samples | seeds |\n|---|---|---|---|---|---|", spec.dataset);
+fn baseline(
+    sweep: &Path,
+    spec: &ExperimentSpec,
+    res: &[CellResult],
+    md: &mut String,
+    figs: &mut Vec<(String, String)>,
+    bars: &mut Vec<(String, Vec<f64>)>,
+) {
+    let _ = writeln!(
+        md,
+        "## Baseline on `{}`\n\n| model | representation | no augmentation: median / mean | zero-motion: median / mean | test samples | seeds |\n|---|---|---|---|---|---|",
+        spec.dataset
+    );
     let mut groups = Vec::new();
     let mut box_none = Vec::new();
     let mut box_aug = Vec::new();
     let mut medians = Vec::new();
     for &m in &spec.models {
-        let reps: Vec<_> = res.iter().filter_map(|r| match &r.work { CellWork::Train { model, representation, .. } if *model == m => Some(*representation), _ => None }).collect::<std::collections::BTreeSet<_>>().into_iter().collect();
+        let reps: Vec<_> = res
+            .iter()
+            .filter_map(|r| match &r.work {
+                CellWork::Train {
+                    model,
+                    representation,
+                    ..
+                } if *model == m => Some(*representation),
+                _ => None,
+            })
+            .collect::<std::collections::BTreeSet<_>>()
+            .into_iter()
+            .collect();
         for rep in reps {
             let pick = |a: Augment| -> Vec<&CellResult> {
                 res.iter().filter(|r| matches!(&r.work, CellWork::Train { model, representation, augment, .. } if *model == m && *representation == rep && *augment == a)).collect()
             };
             let stats = |cells: &[&CellResult]| -> (Vec<f64>, Vec<f64>, usize) {
-                let med: Vec<f64> = cells.iter().filter_map(|r| r.evals.first()).map(|e| 100.0 * e.median_rel).collect();
-                let mean: Vec<f64> = cells.iter().filter_map(|r| r.evals.first()).map(|e| 100.0 * e.mean_rel).collect();
-                (med, mean, cells.iter().filter_map(|r| r.evals.first()).map(|e| e.samples).max().unwrap_or(0))
+                let med: Vec<f64> = cells
+                    .iter()
+                    .filter_map(|r| r.evals.first())
+                    .map(|e| 100.0 * e.median_rel)
+                    .collect();
+                let mean: Vec<f64> = cells
+                    .iter()
+                    .filter_map(|r| r.evals.first())
+                    .map(|e| 100.0 * e.mean_rel)
+                    .collect();
+                (
+                    med,
+                    mean,
+                    cells
+                        .iter()
+                        .filter_map(|r| r.evals.first())
+                        .map(|e| e.samples)
+                        .max()
+                        .unwrap_or(0),
+                )
             };
             let (n_cells, a_cells) = (pick(Augment::None), pick(Augment::ZeroMotion));
             let (nm, nmean, ns) = stats(&n_cells);
             let (am, amean, as_) = stats(&a_cells);
-            let paper = (rep == m.paper_representation()).then(|| paper::baseline(m)).flatten();
+            let paper = (rep == m.paper_representation())
+                .then(|| paper::baseline(m))
+                .flatten();
             let _ = writeln!(
                 md,
                 "| {} | {} | {} / {} | {} / {} | {} | {} |",
@@ -259,21 +371,59 @@ fn baseline(sweep: &Path, spec: &ExperimentSpec, res: &[CellResult], md: &mut St
             );
             if rep == m.paper_representation() {
                 groups.push(m.label().to_string());
-                let pool = |cells: &[&CellResult]| -> Vec<f64> { cells.iter().flat_map(|r| r.evals.first().map(|e| read_per_sample(sweep, r, e)).unwrap_or_default()).map(|v| 100.0 * v).collect() };
+                let pool = |cells: &[&CellResult]| -> Vec<f64> {
+                    cells
+                        .iter()
+                        .flat_map(|r| {
+                            r.evals
+                                .first()
+                                .map(|e| read_per_sample(sweep, r, e))
+                                .unwrap_or_default()
+                        })
+                        .map(|v| 100.0 * v)
+                        .collect()
+                };
                 box_none.push(pool(&n_cells));
                 box_aug.push(pool(&a_cells));
                 medians.extend(nm.first().copied().into_iter().chain(am.first().copied()));
             }
         }
     }
-    figs.push(("relative_error_by_model".into(), figures::box_plot("Relative error on the test set", "relative error [%]", &groups, &[("no augmentation".into(), box_none), ("zero-motion augmentation".into(), box_aug)])));
+    figs.push((
+        "relative_error_by_model".into(),
+        figures::box_plot(
+            "Relative error on the test set",
+            "relative error [%]",
+            &groups,
+            &[
+                ("no augmentation".into(), box_none),
+                ("zero-motion augmentation".into(), box_aug),
+            ],
+        ),
+    ));
     bars.push(("baseline_median_relative_error".into(), medians));
 }
 
-fn length(spec: &ExperimentSpec, res: &[CellResult], lens: &BTreeMap<String, f64>, md: &mut String, figs: &mut Vec<(String, String)>, bars: &mut Vec<(String, Vec<f64>)>) {
+fn length(
+    spec: &ExperimentSpec,
+    res: &[CellResult],
+    lens: &BTreeMap<String, f64>,
+    md: &mut String,
+    figs: &mut Vec<(String, String)>,
+    bars: &mut Vec<(String, Vec<f64>)>,
+) {
     let _ = writeln!(md, "## Length generalisation (median relative error %)\n");
     let models: Vec<ModelKind> = spec.models.clone();
-    let _ = writeln!(md, "| test set | trained on | {} | test samples |\n|---|---|{}---|", models.iter().map(|m| m.label()).collect::<Vec<_>>().join(" | "), "---|".repeat(models.len()));
+    let _ = writeln!(
+        md,
+        "| test set | trained on | {} | test samples |\n|---|---|{}---|",
+        models
+            .iter()
+            .map(|m| m.label())
+            .collect::<Vec<_>>()
+            .join(" | "),
+        "---|".repeat(models.len())
+    );
     let mut rows: Vec<(String, String, bool)> = Vec::new();
     for r in res {
         if let Some((_, _, _, _, train)) = train_parts(r) {
@@ -286,7 +436,10 @@ fn length(spec: &ExperimentSpec, res: &[CellResult], lens: &BTreeMap<String, f64
         }
     }
     let mut categories = Vec::new();
-    let mut series: Vec<(String, Vec<Option<f64>>)> = models.iter().map(|m| (m.label().to_string(), vec![])).collect();
+    let mut series: Vec<(String, Vec<Option<f64>>)> = models
+        .iter()
+        .map(|m| (m.label().to_string(), vec![]))
+        .collect();
     let mut all = Vec::new();
     for (test, train, scaled) in &rows {
         let mut cols = Vec::new();
@@ -301,8 +454,13 @@ fn length(spec: &ExperimentSpec, res: &[CellResult], lens: &BTreeMap<String, f64
                     v
                 })
                 .collect();
-            let p = match (dataset_length_cm(test, lens), dataset_length_cm(train, lens)) {
-                (Some(a), Some(b)) if !train.starts_with("union") => paper::length(m, a, b, *scaled),
+            let p = match (
+                dataset_length_cm(test, lens),
+                dataset_length_cm(train, lens),
+            ) {
+                (Some(a), Some(b)) if !train.starts_with("union") => {
+                    paper::length(m, a, b, *scaled)
+                }
                 _ => None,
             };
             cols.push(with_paper(&vals, p));
@@ -311,9 +469,22 @@ fn length(spec: &ExperimentSpec, res: &[CellResult], lens: &BTreeMap<String, f64
         }
         let tr = format!("{train}{}", if *scaled { ", scaled" } else { "" });
         let _ = writeln!(md, "| {test} | {tr} | {} | {n} |", cols.join(" | "));
-        categories.push(format!("{} / {}{}", short(test), short(train), if *scaled { " s" } else { "" }));
+        categories.push(format!(
+            "{} / {}{}",
+            short(test),
+            short(train),
+            if *scaled { " s" } else { "" }
+        ));
     }
-    figs.push(("length_generalisation".into(), figures::grouped_bars("Length generalisation (test / train)", "median relative error [%]", &categories, &series)));
+    figs.push((
+        "length_generalisation".into(),
+        figures::grouped_bars(
+            "Length generalisation (test / train)",
+            "median relative error [%]",
+            &categories,
+            &series,
+        ),
+    ));
     bars.push(("length_median_relative_error".into(), all));
 }
 
@@ -321,7 +492,13 @@ fn short(name: &str) -> String {
     name.replace("two-wire-", "").replace("union-", "u:")
 }
 
-fn transfer(spec: &ExperimentSpec, res: &[CellResult], md: &mut String, figs: &mut Vec<(String, String)>, bars: &mut Vec<(String, Vec<f64>)>) {
+fn transfer(
+    spec: &ExperimentSpec,
+    res: &[CellResult],
+    md: &mut String,
+    figs: &mut Vec<(String, String)>,
+    bars: &mut Vec<(String, Vec<f64>)>,
+) {
     let mut all = Vec::new();
     for target in &spec.targets {
         let _ = writeln!(md, "## Transfer to `{target}` (median relative error %)\n");
@@ -331,7 +508,11 @@ fn transfer(spec: &ExperimentSpec, res: &[CellResult], md: &mut String, figs: &m
             let _ = write!(head, " {} | {} pre |", fraction_tag(*f), fraction_tag(*f));
             sep.push_str("---|---|");
         }
-        let _ = writeln!(md, "{head} only {} | test samples |\n{sep}---|---|", spec.source);
+        let _ = writeln!(
+            md,
+            "{head} only {} | test samples |\n{sep}---|---|",
+            spec.source
+        );
         let mut series = Vec::new();
         for (mi, &m) in spec.models.iter().enumerate() {
             let mut row = format!("| {} |", m.label());
@@ -347,7 +528,11 @@ fn transfer(spec: &ExperimentSpec, res: &[CellResult], md: &mut String, figs: &m
                             100.0 * e.median_rel
                         }))
                         .collect();
-                    let _ = write!(row, " {} |", with_paper(&vals, paper::transfer(m, target, Some(f), pre)));
+                    let _ = write!(
+                        row,
+                        " {} |",
+                        with_paper(&vals, paper::transfer(m, target, Some(f), pre))
+                    );
                     if let Some(v) = vals.first() {
                         (if pre { &mut pre_pts } else { &mut scratch_pts }).push((100.0 * f, *v));
                         all.push(*v);
@@ -359,32 +544,73 @@ fn transfer(spec: &ExperimentSpec, res: &[CellResult], md: &mut String, figs: &m
                 .filter(|r| matches!(train_parts(r), Some((mm, _, _, _, ref d)) if mm == m && *d == spec.source))
                 .flat_map(|r| r.evals.iter().filter(|e| &e.dataset == target).map(|e| 100.0 * e.median_rel))
                 .collect();
-            let _ = writeln!(row, " {} | {n} |", with_paper(&only, paper::transfer(m, target, None, false)));
+            let _ = writeln!(
+                row,
+                " {} | {n} |",
+                with_paper(&only, paper::transfer(m, target, None, false))
+            );
             md.push_str(&row);
             let label = m.label().to_string();
             let xs: Vec<f64> = spec.fractions.iter().map(|f| 100.0 * f).collect();
             series.push((format!("{label} scratch"), mi, figures::SOLID, scratch_pts));
             series.push((format!("{label} pretrained"), mi, figures::DASHED, pre_pts));
             if let Some(o) = only.first() {
-                series.push((format!("{label} only {}", spec.source), mi, figures::DASH_DOT, xs.iter().map(|x| (*x, *o)).collect()));
+                series.push((
+                    format!("{label} only {}", spec.source),
+                    mi,
+                    figures::DASH_DOT,
+                    xs.iter().map(|x| (*x, *o)).collect(),
+                ));
             }
         }
         let _ = writeln!(md);
-        figs.push((format!("transfer_{target}"), figures::lines(&format!("Transfer to {target}"), "share of the target's training data [%]", "median relative error [%]", true, false, &series)));
+        figs.push((
+            format!("transfer_{target}"),
+            figures::lines(
+                &format!("Transfer to {target}"),
+                "share of the target's training data [%]",
+                "median relative error [%]",
+                true,
+                false,
+                &series,
+            ),
+        ));
     }
     bars.push(("transfer_median_relative_error".into(), all));
 }
 
-fn timing(res: &[CellResult], md: &mut String, figs: &mut Vec<(String, String)>, bars: &mut Vec<(String, Vec<f64>)>) {
-    let mut batches: Vec<usize> = res.iter().flat_map(|r| r.timing.iter().map(|t| t.0)).collect();
+fn timing(
+    res: &[CellResult],
+    md: &mut String,
+    figs: &mut Vec<(String, String)>,
+    bars: &mut Vec<(String, Vec<f64>)>,
+) {
+    let mut batches: Vec<usize> = res
+        .iter()
+        .flat_map(|r| r.timing.iter().map(|t| t.0))
+        .collect();
     batches.sort_unstable();
     batches.dedup();
-    let _ = writeln!(md, "## Inference time [ms per call] (this machine; the paper's TensorFlow figures in parentheses)\n");
-    let _ = writeln!(md, "| model | {} |\n|---|{}", batches.iter().map(|b| format!("batch {b}")).collect::<Vec<_>>().join(" | "), "---|".repeat(batches.len()));
+    let _ = writeln!(
+        md,
+        "## Inference time [ms per call] (this machine; the paper's TensorFlow figures in parentheses)\n"
+    );
+    let _ = writeln!(
+        md,
+        "| model | {} |\n|---|{}",
+        batches
+            .iter()
+            .map(|b| format!("batch {b}"))
+            .collect::<Vec<_>>()
+            .join(" | "),
+        "---|".repeat(batches.len())
+    );
     let mut series = Vec::new();
     let mut all = Vec::new();
     for (i, r) in res.iter().enumerate() {
-        let CellWork::Timing { model } = &r.work else { continue };
+        let CellWork::Timing { model } = &r.work else {
+            continue;
+        };
         let cols: Vec<String> = batches
             .iter()
             .map(|b| match r.timing.iter().find(|t| t.0 == *b) {
@@ -396,22 +622,56 @@ fn timing(res: &[CellResult], md: &mut String, figs: &mut Vec<(String, String)>,
             })
             .collect();
         let _ = writeln!(md, "| {} | {} |", model.label(), cols.join(" | "));
-        series.push((model.label().to_string(), i, figures::SOLID, r.timing.iter().map(|(b, ms)| (*b as f64, *ms)).collect::<Vec<_>>()));
+        series.push((
+            model.label().to_string(),
+            i,
+            figures::SOLID,
+            r.timing
+                .iter()
+                .map(|(b, ms)| (*b as f64, *ms))
+                .collect::<Vec<_>>(),
+        ));
         all.extend(r.timing.iter().map(|t| t.1));
     }
-    figs.push(("inference_time".into(), figures::lines("Inference time", "batch size", "ms per call", true, true, &series)));
+    figs.push((
+        "inference_time".into(),
+        figures::lines(
+            "Inference time",
+            "batch size",
+            "ms per call",
+            true,
+            true,
+            &series,
+        ),
+    ));
     bars.push(("inference_ms".into(), all));
 }
 
 fn planning(res: &[CellResult], md: &mut String, bars: &mut Vec<(String, Vec<f64>)>) {
-    let _ = writeln!(md, "## Planning (executed in the simulator; L3 in cm; the paper's real robot: about 1.5 cm)\n");
-    let _ = writeln!(md, "| model | targets | no motion median | one plan median / p95 | closed loop median / p95 | under 1 / 1.5 / 2 cm | plan ms |\n|---|---|---|---|---|---|---|");
+    let _ = writeln!(
+        md,
+        "## Planning (executed in the simulator; L3 in cm; the paper's real robot: about 1.5 cm)\n"
+    );
+    let _ = writeln!(
+        md,
+        "| model | targets | no motion median | one plan median / p95 | closed loop median / p95 | under 1 / 1.5 / 2 cm | plan ms |\n|---|---|---|---|---|---|---|"
+    );
     let mut all = Vec::new();
     for r in res {
-        let CellWork::Planning { model, .. } = &r.work else { continue };
+        let CellWork::Planning { model, .. } = &r.work else {
+            continue;
+        };
         let p = r.planning.clone().unwrap_or_default();
-        let f = |k: &str| p[k].as_f64().map(|v| format!("{v:.2}")).unwrap_or_else(|| "-".into());
-        let pct = |k: &str| p[k].as_f64().map(|v| format!("{:.0}%", 100.0 * v)).unwrap_or_else(|| "-".into());
+        let f = |k: &str| {
+            p[k].as_f64()
+                .map(|v| format!("{v:.2}"))
+                .unwrap_or_else(|| "-".into())
+        };
+        let pct = |k: &str| {
+            p[k].as_f64()
+                .map(|v| format!("{:.0}%", 100.0 * v))
+                .unwrap_or_else(|| "-".into())
+        };
         let _ = writeln!(
             md,
             "| {} | {} | {} | {} / {} | {} / {} | {} / {} / {} | {} |",

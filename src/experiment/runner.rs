@@ -120,17 +120,29 @@ pub enum SweepError {
     #[error("{}: {message}", path.display())]
     Spec { path: PathBuf, message: String },
     #[error("{}: {source}", path.display())]
-    Io { path: PathBuf, source: std::io::Error },
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
     #[error("dataset {name}: {message}")]
     Dataset { name: String, message: String },
 }
 
 fn io<'a>(path: &'a Path) -> impl FnOnce(std::io::Error) -> SweepError + 'a {
-    move |source| SweepError::Io { path: path.to_path_buf(), source }
+    move |source| SweepError::Io {
+        path: path.to_path_buf(),
+        source,
+    }
 }
 
 /// Resolves (making it if needed) every dataset the sweep uses: name to folder.
-pub fn prepare_datasets(spec: &ExperimentSpec, runs: &Path, sweep: &Path, quick: bool, reporter: &Reporter) -> Result<BTreeMap<String, PathBuf>, SweepError> {
+pub fn prepare_datasets(
+    spec: &ExperimentSpec,
+    runs: &Path,
+    sweep: &Path,
+    quick: bool,
+    reporter: &Reporter,
+) -> Result<BTreeMap<String, PathBuf>, SweepError> {
     let mut out = BTreeMap::new();
     let rig = crate::robot::Rig::builtin();
     let union = (spec.kind == Kind::Length && spec.union).then(|| spec.union_name());
@@ -139,46 +151,89 @@ pub fn prepare_datasets(spec: &ExperimentSpec, runs: &Path, sweep: &Path, quick:
             continue;
         }
         let full = registry::datasets_dir(runs).join(&name);
-        let dir = if quick { sweep.join("quick-data").join(&name) } else { full.clone() };
+        let dir = if quick {
+            sweep.join("quick-data").join(&name)
+        } else {
+            full.clone()
+        };
         if !dir.join("test.tsv").exists() {
-            let recipe = spec.datasets.get(&name).cloned().unwrap_or_else(|| Recipe { preset: name.clone(), overrides: BTreeMap::new() });
+            let recipe = spec.datasets.get(&name).cloned().unwrap_or_else(|| Recipe {
+                preset: name.clone(),
+                overrides: BTreeMap::new(),
+            });
             let preset = crate::sim::preset(&recipe.preset).map_err(|m| SweepError::Dataset {
                 name: name.clone(),
-                message: format!("{} is not under {} and {m}; give a recipe in the spec's [datasets.{name}]", name, registry::datasets_dir(runs).display()),
+                message: format!(
+                    "{} is not under {} and {m}; give a recipe in the spec's [datasets.{name}]",
+                    name,
+                    registry::datasets_dir(runs).display()
+                ),
             })?;
-            let gs = crate::sim::generate::GeneratorSpec::new(preset, recipe.overrides.clone(), if quick { QUICK_SCALE } else { 1.0 }, 0)
-                .map_err(|m| SweepError::Dataset { name: name.clone(), message: m })?;
+            let gs = crate::sim::generate::GeneratorSpec::new(
+                preset,
+                recipe.overrides.clone(),
+                if quick { QUICK_SCALE } else { 1.0 },
+                0,
+            )
+            .map_err(|m| SweepError::Dataset {
+                name: name.clone(),
+                message: m,
+            })?;
             reporter.log(format!("generating dataset {name} into {}", dir.display()));
-            let jobs = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(2);
-            crate::sim::generate::generate(&gs, &rig, &dir, jobs, false, reporter).map_err(|e| SweepError::Dataset { name: name.clone(), message: e.to_string() })?;
+            let jobs = std::thread::available_parallelism()
+                .map(|n| n.get())
+                .unwrap_or(2);
+            crate::sim::generate::generate(&gs, &rig, &dir, jobs, false, reporter).map_err(
+                |e| SweepError::Dataset {
+                    name: name.clone(),
+                    message: e.to_string(),
+                },
+            )?;
         }
         out.insert(name, dir);
     }
     if let Some(u) = union {
-        let dir = sweep.join(if quick { "quick-data" } else { "data" }).join(&u);
+        let dir = sweep
+            .join(if quick { "quick-data" } else { "data" })
+            .join(&u);
         if !dir.join("test.tsv").exists() {
             let parts: Vec<Dataset> = spec
                 .train_sets
                 .iter()
-                .map(|n| Dataset::load(&out[n]).map_err(|e| SweepError::Dataset { name: n.clone(), message: e.to_string() }))
+                .map(|n| {
+                    Dataset::load(&out[n]).map_err(|e| SweepError::Dataset {
+                        name: n.clone(),
+                        message: e.to_string(),
+                    })
+                })
                 .collect::<Result<_, _>>()?;
             let lengths: Vec<f64> = parts.iter().map(|d| d.cable_length()).collect();
             let ds = Dataset {
                 dir: dir.clone(),
                 meta: Some(Meta {
-                    cable: parts[0].meta.as_ref().map(|m| m.cable.clone()).unwrap_or_else(|| "mixed".into()),
+                    cable: parts[0]
+                        .meta
+                        .as_ref()
+                        .map(|m| m.cable.clone())
+                        .unwrap_or_else(|| "mixed".into()),
                     length_m: crate::stats::mean(&lengths),
                     diameter_m: parts[0].meta.as_ref().map(|m| m.diameter_m).unwrap_or(0.0),
                     origin: Origin::Simulated,
                     generator: None,
                     seed: None,
-                    notes: Some(format!("union of {}; length_m is the mean of their lengths", spec.train_sets.join(", "))),
+                    notes: Some(format!(
+                        "union of {}; length_m is the mean of their lengths",
+                        spec.train_sets.join(", ")
+                    )),
                 }),
                 train: parts.iter().flat_map(|d| d.train.iter().cloned()).collect(),
                 val: parts.iter().flat_map(|d| d.val.iter().cloned()).collect(),
                 test: parts.iter().flat_map(|d| d.test.iter().cloned()).collect(),
             };
-            ds.write().map_err(|e| SweepError::Dataset { name: u.clone(), message: e.to_string() })?;
+            ds.write().map_err(|e| SweepError::Dataset {
+                name: u.clone(),
+                message: e.to_string(),
+            })?;
         }
         out.insert(u, dir);
     }
@@ -187,19 +242,46 @@ pub fn prepare_datasets(spec: &ExperimentSpec, runs: &Path, sweep: &Path, quick:
 
 /// Threads of each cell's training when `jobs` cells run at once.
 fn cell_threads(jobs: usize) -> usize {
-    let cores = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(2);
+    let cores = std::thread::available_parallelism()
+        .map(|n| n.get())
+        .unwrap_or(2);
     (cores / jobs.max(1)).max(1)
 }
 
 /// The training spec of a train cell.
-pub fn train_spec(spec: &ExperimentSpec, cell: &Cell, data: &BTreeMap<String, PathBuf>, sweep: &Path, opts: &RunOptions) -> Option<TrainSpec> {
-    let CellWork::Train { dataset, model, representation, augment, seed, fraction, init_from, .. } = &cell.work else { return None };
-    let mut t = TrainSpec::paper(data[dataset].clone(), crate::model::ModelSpec::paper(*model), *representation, *augment);
+pub fn train_spec(
+    spec: &ExperimentSpec,
+    cell: &Cell,
+    data: &BTreeMap<String, PathBuf>,
+    sweep: &Path,
+    opts: &RunOptions,
+) -> Option<TrainSpec> {
+    let CellWork::Train {
+        dataset,
+        model,
+        representation,
+        augment,
+        seed,
+        fraction,
+        init_from,
+        ..
+    } = &cell.work
+    else {
+        return None;
+    };
+    let mut t = TrainSpec::paper(
+        data[dataset].clone(),
+        crate::model::ModelSpec::paper(*model),
+        *representation,
+        *augment,
+    );
     t.seed = *seed;
     t.subset_seed = *seed;
     t.train_fraction = *fraction;
     t.threads = cell_threads(opts.jobs);
-    t.init_from = init_from.as_ref().map(|c| cell_dir(sweep, c).join("checkpoint"));
+    t.init_from = init_from
+        .as_ref()
+        .map(|c| cell_dir(sweep, c).join("checkpoint"));
     if opts.quick {
         t.epochs = 2;
         t.patience = 2;
@@ -213,16 +295,29 @@ pub fn train_spec(spec: &ExperimentSpec, cell: &Cell, data: &BTreeMap<String, Pa
     Some(t)
 }
 
-fn evaluate(ck: &Path, e: &EvalSpec, data: &BTreeMap<String, PathBuf>, out: &Path) -> Result<EvalResult, String> {
+fn evaluate(
+    ck: &Path,
+    e: &EvalSpec,
+    data: &BTreeMap<String, PathBuf>,
+    out: &Path,
+) -> Result<EvalResult, String> {
     let (model, man) = checkpoint::load(ck).map_err(|e| e.to_string())?;
     let ds = Dataset::load(&data[&e.dataset]).map_err(|e| e.to_string())?;
-    let scale = e.scaled.then(|| crate::features::length_scale(man.dataset.length_m, ds.cable_length())).transpose()?;
+    let scale = e
+        .scaled
+        .then(|| crate::features::length_scale(man.dataset.length_m, ds.cable_length()))
+        .transpose()?;
     let preds = crate::eval::predict(&model, &ds.test, scale).map_err(|e| e.to_string())?;
     let res = crate::eval::results(&ds.test, &preds);
     let (rel, l3cm) = crate::eval::summarize(&res);
-    let file = format!("eval-{}{}.txt", e.dataset, if e.scaled { "-scaled" } else { "" });
+    let file = format!(
+        "eval-{}{}.txt",
+        e.dataset,
+        if e.scaled { "-scaled" } else { "" }
+    );
     let text: String = res.iter().map(|r| format!("{:.9e}\n", r.rel)).collect();
-    crate::fsutil::write_atomic_bytes(&out.join(&file), text.as_bytes()).map_err(|e| e.to_string())?;
+    crate::fsutil::write_atomic_bytes(&out.join(&file), text.as_bytes())
+        .map_err(|e| e.to_string())?;
     Ok(EvalResult {
         dataset: e.dataset.clone(),
         scaled: e.scaled,
@@ -238,15 +333,35 @@ fn evaluate(ck: &Path, e: &EvalSpec, data: &BTreeMap<String, PathBuf>, out: &Pat
 }
 
 /// Runs one cell (which must not be done) and records its outcome.
-fn run_cell(spec: &ExperimentSpec, cell: &Cell, data: &BTreeMap<String, PathBuf>, sweep: &Path, opts: &RunOptions, reporter: &Reporter) -> Result<CellResult, String> {
+fn run_cell(
+    spec: &ExperimentSpec,
+    cell: &Cell,
+    data: &BTreeMap<String, PathBuf>,
+    sweep: &Path,
+    opts: &RunOptions,
+    reporter: &Reporter,
+) -> Result<CellResult, String> {
     let dir = cell_dir(sweep, &cell.id);
     let t0 = std::time::Instant::now();
-    let mut result = CellResult { id: cell.id.clone(), work: cell.work.clone(), quick: opts.quick, train: None, evals: vec![], timing: vec![], planning: None, seconds: 0.0 };
+    let mut result = CellResult {
+        id: cell.id.clone(),
+        work: cell.work.clone(),
+        quick: opts.quick,
+        train: None,
+        evals: vec![],
+        timing: vec![],
+        planning: None,
+        seconds: 0.0,
+    };
     match &cell.work {
         CellWork::Train { evals, .. } => {
             let ts = train_spec(spec, cell, data, sweep, opts).ok_or("not a train cell")?;
             let ck = dir.join("checkpoint");
-            let train_samples = crate::train::training_samples(&ts, &Dataset::load(&ts.dataset).map_err(|e| e.to_string())?.train).len();
+            let train_samples = crate::train::training_samples(
+                &ts,
+                &Dataset::load(&ts.dataset).map_err(|e| e.to_string())?.train,
+            )
+            .len();
             let sub = Reporter::silent();
             let o = crate::train::train(&ts, &ck, &sub).map_err(|e| e.to_string())?;
             result.train = Some(TrainInfo {
@@ -262,17 +377,40 @@ fn run_cell(spec: &ExperimentSpec, cell: &Cell, data: &BTreeMap<String, PathBuf>
             }
         }
         CellWork::Timing { model } => {
-            let batches = if opts.quick { vec![1, 16] } else { spec.batches.clone() };
-            result.timing = crate::bench::inference_times(*model, &batches, if opts.quick { 3 } else { 0 }).map_err(|e| e.to_string())?;
+            let batches = if opts.quick {
+                vec![1, 16]
+            } else {
+                spec.batches.clone()
+            };
+            result.timing =
+                crate::bench::inference_times(*model, &batches, if opts.quick { 3 } else { 0 })
+                    .map_err(|e| e.to_string())?;
         }
-        CellWork::Planning { checkpoint_cell, dataset, seed, .. } => {
+        CellWork::Planning {
+            checkpoint_cell,
+            dataset,
+            seed,
+            ..
+        } => {
             let ck = cell_dir(sweep, checkpoint_cell).join("checkpoint");
             let ds = Dataset::load(&data[dataset]).map_err(|e| e.to_string())?;
             let n = if opts.quick { 2 } else { spec.plan_targets }.min(ds.test.len());
             let step = (ds.test.len() / n.max(1)).max(1);
             let indices: Vec<usize> = (0..n).map(|k| k * step).collect();
-            let cem = crate::plan::CemSpec { seed: *seed, iterations: if opts.quick { 3 } else { 10 }, ..Default::default() };
-            let summary = crate::plan::summary::plan_targets(&ck, &ds, crate::dataset::Split::Test, &indices, &cem, if opts.quick { 2 } else { spec.rounds }, 0.01)?;
+            let cem = crate::plan::CemSpec {
+                seed: *seed,
+                iterations: if opts.quick { 3 } else { 10 },
+                ..Default::default()
+            };
+            let summary = crate::plan::summary::plan_targets(
+                &ck,
+                &ds,
+                crate::dataset::Split::Test,
+                &indices,
+                &cem,
+                if opts.quick { 2 } else { spec.rounds },
+                0.01,
+            )?;
             result.planning = Some(serde_json::to_value(&summary).map_err(|e| e.to_string())?);
         }
     }
@@ -291,7 +429,12 @@ pub struct RunSummary {
 
 /// Sets the sweep's folder up (its stored spec and quick marker, refusing another spec or
 /// another --quick setting under the same name) and resolves its datasets.
-pub fn prepare(spec: &ExperimentSpec, runs: &Path, opts: &RunOptions, reporter: &Reporter) -> Result<BTreeMap<String, PathBuf>, SweepError> {
+pub fn prepare(
+    spec: &ExperimentSpec,
+    runs: &Path,
+    opts: &RunOptions,
+    reporter: &Reporter,
+) -> Result<BTreeMap<String, PathBuf>, SweepError> {
     let sweep = sweep_dir(runs, &spec.name);
     std::fs::create_dir_all(&sweep).map_err(io(&sweep))?;
     let spec_path = sweep.join("spec.json");
@@ -301,14 +444,23 @@ pub fn prepare(spec: &ExperimentSpec, runs: &Path, opts: &RunOptions, reporter: 
             return Err(SweepError::Spec { path: spec_path, message: "a sweep of this name with another spec is here; rename the new one or remove the old folder".into() });
         }
         Ok(_) => {}
-        Err(_) => crate::fsutil::write_atomic_bytes(&spec_path, text.as_bytes()).map_err(io(&spec_path))?,
+        Err(_) => crate::fsutil::write_atomic_bytes(&spec_path, text.as_bytes())
+            .map_err(io(&spec_path))?,
     }
     let quick_marker = sweep.join("quick");
-    match (opts.quick, quick_marker.exists(), sweep.join("cells").exists()) {
+    match (
+        opts.quick,
+        quick_marker.exists(),
+        sweep.join("cells").exists(),
+    ) {
         (true, false, true) | (false, true, _) => {
-            return Err(SweepError::Spec { path: sweep.clone(), message: "this sweep was started with another --quick setting".into() });
+            return Err(SweepError::Spec {
+                path: sweep.clone(),
+                message: "this sweep was started with another --quick setting".into(),
+            });
         }
-        (true, false, false) => crate::fsutil::write_atomic_bytes(&quick_marker, b"quick\n").map_err(io(&quick_marker))?,
+        (true, false, false) => crate::fsutil::write_atomic_bytes(&quick_marker, b"quick\n")
+            .map_err(io(&quick_marker))?,
         _ => {}
     }
     prepare_datasets(spec, runs, &sweep, opts.quick, reporter)
@@ -316,18 +468,32 @@ pub fn prepare(spec: &ExperimentSpec, runs: &Path, opts: &RunOptions, reporter: 
 
 /// Runs one cell: marks it running, does its work, writes `result.json` and `done` (or
 /// `failed.json`). A done cell is left alone; a cell whose needs are not done fails.
-pub fn execute(spec: &ExperimentSpec, cell: &Cell, data: &BTreeMap<String, PathBuf>, sweep: &Path, opts: &RunOptions, reporter: &Reporter) -> CellState {
+pub fn execute(
+    spec: &ExperimentSpec,
+    cell: &Cell,
+    data: &BTreeMap<String, PathBuf>,
+    sweep: &Path,
+    opts: &RunOptions,
+    reporter: &Reporter,
+) -> CellState {
     if cell_state(sweep, &cell.id) == CellState::Done {
         return CellState::Done;
     }
     let dir = cell_dir(sweep, &cell.id);
     let _ = std::fs::create_dir_all(&dir);
-    if let Some(n) = cell.needs().iter().find(|n| cell_state(sweep, n) != CellState::Done) {
+    if let Some(n) = cell
+        .needs()
+        .iter()
+        .find(|n| cell_state(sweep, n) != CellState::Done)
+    {
         let _ = record_failure(sweep, cell, &format!("needs cell {n}, which is not done"));
         return CellState::Failed;
     }
     let _ = std::fs::remove_file(dir.join("failed.json"));
-    let _ = crate::fsutil::write_atomic_bytes(&dir.join("running"), format!("{}\n", std::process::id()).as_bytes());
+    let _ = crate::fsutil::write_atomic_bytes(
+        &dir.join("running"),
+        format!("{}\n", std::process::id()).as_bytes(),
+    );
     reporter.log(format!("cell {} started", cell.id));
     let state = match run_cell(spec, cell, data, sweep, opts, reporter) {
         Ok(r) => match write_done(&dir, &r) {
@@ -355,98 +521,152 @@ pub fn execute(spec: &ExperimentSpec, cell: &Cell, data: &BTreeMap<String, PathB
 }
 
 /// `dlo sweep cell`: one cell, after resolving (and if needed making) the datasets.
-pub fn run_single(spec: &ExperimentSpec, runs: &Path, cell: &Cell, opts: &RunOptions, reporter: &Reporter) -> Result<CellState, SweepError> {
+pub fn run_single(
+    spec: &ExperimentSpec,
+    runs: &Path,
+    cell: &Cell,
+    opts: &RunOptions,
+    reporter: &Reporter,
+) -> Result<CellState, SweepError> {
     let data = prepare(spec, runs, opts, reporter)?;
-    Ok(execute(spec, cell, &data, &sweep_dir(runs, &spec.name), opts, reporter))
+    Ok(execute(
+        spec,
+        cell,
+        &data,
+        &sweep_dir(runs, &spec.name),
+        opts,
+        reporter,
+    ))
 }
 
 /// Runs the sweep: prepares its datasets, then every cell not done yet (`jobs` at a time,
 /// each after the cells it needs).
-pub fn run(spec: &ExperimentSpec, runs: &Path, opts: &RunOptions, reporter: &Reporter) -> Result<RunSummary, SweepError> {
+pub fn run(
+    spec: &ExperimentSpec,
+    runs: &Path,
+    opts: &RunOptions,
+    reporter: &Reporter,
+) -> Result<RunSummary, SweepError> {
     let sweep = sweep_dir(runs, &spec.name);
     let data = prepare(spec, runs, opts, reporter)?;
     let cells = spec.cells();
-    let state: Arc<Mutex<HashMap<String, CellState>>> = Arc::new(Mutex::new(cells.iter().map(|c| (c.id.clone(), cell_state(&sweep, &c.id))).collect()));
+    let state: Arc<Mutex<HashMap<String, CellState>>> = Arc::new(Mutex::new(
+        cells
+            .iter()
+            .map(|c| (c.id.clone(), cell_state(&sweep, &c.id)))
+            .collect(),
+    ));
     let summary = Arc::new(Mutex::new(RunSummary::default()));
     {
-        let s = state.lock().map_err(|_| SweepError::Spec { path: sweep.clone(), message: "poisoned".into() })?;
-        let mut sm = summary.lock().map_err(|_| SweepError::Spec { path: sweep.clone(), message: "poisoned".into() })?;
+        let s = state.lock().map_err(|_| SweepError::Spec {
+            path: sweep.clone(),
+            message: "poisoned".into(),
+        })?;
+        let mut sm = summary.lock().map_err(|_| SweepError::Spec {
+            path: sweep.clone(),
+            message: "poisoned".into(),
+        })?;
         sm.skipped = s.values().filter(|v| **v == CellState::Done).count();
     }
     let total = cells.len() as u64;
-    reporter.stage(format!("sweep {}{}", spec.name, if opts.quick { " (quick)" } else { "" }), total);
+    reporter.stage(
+        format!(
+            "sweep {}{}",
+            spec.name,
+            if opts.quick { " (quick)" } else { "" }
+        ),
+        total,
+    );
     let queue = Arc::new(Mutex::new(cells.clone()));
     let jobs = opts.jobs.max(1);
     std::thread::scope(|scope| {
         for _ in 0..jobs {
-            let (queue, state, summary, sweep, data) = (queue.clone(), state.clone(), summary.clone(), sweep.clone(), &data);
-            scope.spawn(move || loop {
-                if reporter.is_cancelled() {
-                    return;
-                }
-                // Take the first cell that is not done and whose needs are done.
-                let next = {
-                    let mut q = match queue.lock() {
-                        Ok(q) => q,
-                        Err(_) => return,
-                    };
-                    let st = match state.lock() {
-                        Ok(s) => s,
-                        Err(_) => return,
-                    };
-                    let mut pick = None;
-                    let mut blocked = false;
-                    for (i, c) in q.iter().enumerate() {
-                        if st.get(&c.id) == Some(&CellState::Done) {
-                            continue;
-                        }
-                        let needs = c.needs();
-                        if needs.iter().all(|n| st.get(n) == Some(&CellState::Done)) {
-                            pick = Some(i);
-                            break;
-                        }
-                        if needs.iter().any(|n| matches!(st.get(n), Some(CellState::Running) | Some(CellState::Interrupted) | Some(CellState::Pending))) {
-                            blocked = true;
-                        }
+            let (queue, state, summary, sweep, data) = (
+                queue.clone(),
+                state.clone(),
+                summary.clone(),
+                sweep.clone(),
+                &data,
+            );
+            scope.spawn(move || {
+                loop {
+                    if reporter.is_cancelled() {
+                        return;
                     }
-                    match pick {
-                        Some(i) => Some(q.remove(i)),
-                        None => {
-                            // Whatever is left waits on a running cell, or on a failed one.
-                            let left: Vec<Cell> = q.drain(..).filter(|c| st.get(&c.id) != Some(&CellState::Done)).collect();
-                            if blocked && !left.is_empty() {
-                                q.extend(left);
-                                drop(st);
-                                drop(q);
-                                std::thread::sleep(std::time::Duration::from_millis(200));
+                    // Take the first cell that is not done and whose needs are done.
+                    let next = {
+                        let mut q = match queue.lock() {
+                            Ok(q) => q,
+                            Err(_) => return,
+                        };
+                        let st = match state.lock() {
+                            Ok(s) => s,
+                            Err(_) => return,
+                        };
+                        let mut pick = None;
+                        let mut blocked = false;
+                        for (i, c) in q.iter().enumerate() {
+                            if st.get(&c.id) == Some(&CellState::Done) {
                                 continue;
                             }
-                            for c in left {
-                                let _ = record_failure(&sweep, &c, "a cell it needs failed");
-                                if let Ok(mut sm) = summary.lock() {
-                                    sm.failed += 1;
-                                }
+                            let needs = c.needs();
+                            if needs.iter().all(|n| st.get(n) == Some(&CellState::Done)) {
+                                pick = Some(i);
+                                break;
                             }
-                            None
+                            if needs.iter().any(|n| {
+                                matches!(
+                                    st.get(n),
+                                    Some(CellState::Running)
+                                        | Some(CellState::Interrupted)
+                                        | Some(CellState::Pending)
+                                )
+                            }) {
+                                blocked = true;
+                            }
+                        }
+                        match pick {
+                            Some(i) => Some(q.remove(i)),
+                            None => {
+                                // Whatever is left waits on a running cell, or on a failed one.
+                                let left: Vec<Cell> = q
+                                    .drain(..)
+                                    .filter(|c| st.get(&c.id) != Some(&CellState::Done))
+                                    .collect();
+                                if blocked && !left.is_empty() {
+                                    q.extend(left);
+                                    drop(st);
+                                    drop(q);
+                                    std::thread::sleep(std::time::Duration::from_millis(200));
+                                    continue;
+                                }
+                                for c in left {
+                                    let _ = record_failure(&sweep, &c, "a cell it needs failed");
+                                    if let Ok(mut sm) = summary.lock() {
+                                        sm.failed += 1;
+                                    }
+                                }
+                                None
+                            }
+                        }
+                    };
+                    let Some(cell) = next else { return };
+                    if let Ok(mut st) = state.lock() {
+                        st.insert(cell.id.clone(), CellState::Running);
+                    }
+                    let final_state = execute(spec, &cell, data, &sweep, opts, reporter);
+                    if let Ok(mut sm) = summary.lock() {
+                        match final_state {
+                            CellState::Done => sm.done += 1,
+                            CellState::Failed => sm.failed += 1,
+                            _ => {}
                         }
                     }
-                };
-                let Some(cell) = next else { return };
-                if let Ok(mut st) = state.lock() {
-                    st.insert(cell.id.clone(), CellState::Running);
-                }
-                let final_state = execute(spec, &cell, data, &sweep, opts, reporter);
-                if let Ok(mut sm) = summary.lock() {
-                    match final_state {
-                        CellState::Done => sm.done += 1,
-                        CellState::Failed => sm.failed += 1,
-                        _ => {}
+                    if let Ok(mut st) = state.lock() {
+                        st.insert(cell.id.clone(), final_state);
+                        let done = st.values().filter(|v| **v == CellState::Done).count() as u64;
+                        reporter.progress(done, total);
                     }
-                }
-                if let Ok(mut st) = state.lock() {
-                    st.insert(cell.id.clone(), final_state);
-                    let done = st.values().filter(|v| **v == CellState::Done).count() as u64;
-                    reporter.progress(done, total);
                 }
             });
         }
@@ -457,7 +677,8 @@ pub fn run(spec: &ExperimentSpec, runs: &Path, opts: &RunOptions, reporter: &Rep
 
 fn write_done(dir: &Path, r: &CellResult) -> Result<(), String> {
     let text = serde_json::to_string_pretty(r).map_err(|e| e.to_string())?;
-    crate::fsutil::write_atomic_bytes(&dir.join("result.json"), text.as_bytes()).map_err(|e| e.to_string())?;
+    crate::fsutil::write_atomic_bytes(&dir.join("result.json"), text.as_bytes())
+        .map_err(|e| e.to_string())?;
     crate::fsutil::write_atomic_bytes(&dir.join("done"), b"done\n").map_err(|e| e.to_string())
 }
 
@@ -465,7 +686,8 @@ fn record_failure(sweep: &Path, cell: &Cell, error: &str) -> Result<(), String> 
     let dir = cell_dir(sweep, &cell.id);
     std::fs::create_dir_all(&dir).map_err(|e| e.to_string())?;
     let v = serde_json::json!({ "id": cell.id, "error": error });
-    crate::fsutil::write_atomic_bytes(&dir.join("failed.json"), v.to_string().as_bytes()).map_err(|e| e.to_string())
+    crate::fsutil::write_atomic_bytes(&dir.join("failed.json"), v.to_string().as_bytes())
+        .map_err(|e| e.to_string())
 }
 
 /// Results of the done cells.
@@ -473,7 +695,11 @@ pub fn results(sweep: &Path, spec: &ExperimentSpec) -> Vec<CellResult> {
     spec.cells()
         .iter()
         .filter(|c| cell_state(sweep, &c.id) == CellState::Done)
-        .filter_map(|c| std::fs::read_to_string(cell_dir(sweep, &c.id).join("result.json")).ok().and_then(|t| serde_json::from_str(&t).ok()))
+        .filter_map(|c| {
+            std::fs::read_to_string(cell_dir(sweep, &c.id).join("result.json"))
+                .ok()
+                .and_then(|t| serde_json::from_str(&t).ok())
+        })
         .collect()
 }
 
@@ -481,5 +707,8 @@ pub fn results(sweep: &Path, spec: &ExperimentSpec) -> Vec<CellResult> {
 pub fn stored_spec(sweep: &Path) -> Result<ExperimentSpec, SweepError> {
     let p = sweep.join("spec.json");
     let text = std::fs::read_to_string(&p).map_err(io(&p))?;
-    serde_json::from_str(&text).map_err(|e| SweepError::Spec { path: p, message: e.to_string() })
+    serde_json::from_str(&text).map_err(|e| SweepError::Spec {
+        path: p,
+        message: e.to_string(),
+    })
 }

@@ -60,17 +60,46 @@ pub fn waves(spec: &ExperimentSpec, only: &[usize]) -> Vec<Vec<usize>> {
         }
     }
     let max = depth.iter().copied().max().unwrap_or(0);
-    (0..=max).map(|w| (0..cells.len()).filter(|i| depth[*i] == w && only.contains(i)).collect::<Vec<_>>()).filter(|v| !v.is_empty()).collect()
+    (0..=max)
+        .map(|w| {
+            (0..cells.len())
+                .filter(|i| depth[*i] == w && only.contains(i))
+                .collect::<Vec<_>>()
+        })
+        .filter(|v| !v.is_empty())
+        .collect()
 }
 
 /// The sbatch script of one wave.
-pub fn script(spec: &ExperimentSpec, runs: &Path, sweep: &Path, wave: usize, indices: &[usize], quick: bool, o: &SlurmOptions) -> String {
-    let dlo = o.dlo.clone().or_else(|| std::env::current_exe().ok()).unwrap_or_else(|| PathBuf::from("dlo"));
+pub fn script(
+    spec: &ExperimentSpec,
+    runs: &Path,
+    sweep: &Path,
+    wave: usize,
+    indices: &[usize],
+    quick: bool,
+    o: &SlurmOptions,
+) -> String {
+    let dlo = o
+        .dlo
+        .clone()
+        .or_else(|| std::env::current_exe().ok())
+        .unwrap_or_else(|| PathBuf::from("dlo"));
     let abs = |p: &Path| std::path::absolute(p).unwrap_or_else(|_| p.to_path_buf());
     let mut s = String::from("#!/bin/bash\n");
     s.push_str(&format!("#SBATCH --job-name=dlo-{}-w{wave}\n", spec.name));
-    s.push_str(&format!("#SBATCH --array={}\n", indices.iter().map(|i| i.to_string()).collect::<Vec<_>>().join(",")));
-    s.push_str(&format!("#SBATCH --output={}/%A_%a.out\n", abs(&slurm_dir(sweep)).display()));
+    s.push_str(&format!(
+        "#SBATCH --array={}\n",
+        indices
+            .iter()
+            .map(|i| i.to_string())
+            .collect::<Vec<_>>()
+            .join(",")
+    ));
+    s.push_str(&format!(
+        "#SBATCH --output={}/%A_%a.out\n",
+        abs(&slurm_dir(sweep)).display()
+    ));
     if let Some(p) = &o.partition {
         s.push_str(&format!("#SBATCH --partition={p}\n"));
     }
@@ -110,24 +139,44 @@ pub enum SlurmError {
 }
 
 fn write(path: &Path, text: &str) -> Result<(), SlurmError> {
-    crate::fsutil::write_atomic_bytes(path, text.as_bytes()).map_err(|e| SlurmError::File { path: path.to_path_buf(), message: e.to_string() })
+    crate::fsutil::write_atomic_bytes(path, text.as_bytes()).map_err(|e| SlurmError::File {
+        path: path.to_path_buf(),
+        message: e.to_string(),
+    })
 }
 
 /// Submissions recorded so far.
 pub fn submissions(sweep: &Path) -> Vec<Submission> {
-    std::fs::read_to_string(slurm_dir(sweep).join("jobs.json")).ok().and_then(|t| serde_json::from_str(&t).ok()).unwrap_or_default()
+    std::fs::read_to_string(slurm_dir(sweep).join("jobs.json"))
+        .ok()
+        .and_then(|t| serde_json::from_str(&t).ok())
+        .unwrap_or_default()
 }
 
 /// Prepares the sweep (its folder, stored spec, datasets) and writes the scripts; submits
 /// them with sbatch unless `dry_run`. With `missing`, only cells that are not done (and not
 /// pending or running in Slurm). Returns the scripts and, when submitted, the submissions.
-pub fn submit(spec: &ExperimentSpec, runs: &Path, quick: bool, o: &SlurmOptions, dry_run: bool, missing: bool, reporter: &Reporter) -> Result<(Vec<String>, Vec<Submission>), SlurmError> {
+pub fn submit(
+    spec: &ExperimentSpec,
+    runs: &Path,
+    quick: bool,
+    o: &SlurmOptions,
+    dry_run: bool,
+    missing: bool,
+    reporter: &Reporter,
+) -> Result<(Vec<String>, Vec<Submission>), SlurmError> {
     let sweep = runner::sweep_dir(runs, &spec.name);
     if !dry_run {
         runner::prepare(spec, runs, &RunOptions { jobs: 1, quick }, reporter)?;
-        let toml = toml::to_string(spec).map_err(|e| SlurmError::File { path: node_spec(&sweep), message: e.to_string() })?;
+        let toml = toml::to_string(spec).map_err(|e| SlurmError::File {
+            path: node_spec(&sweep),
+            message: e.to_string(),
+        })?;
         write(&node_spec(&sweep), &toml)?;
-        std::fs::create_dir_all(slurm_dir(&sweep)).map_err(|e| SlurmError::File { path: slurm_dir(&sweep), message: e.to_string() })?;
+        std::fs::create_dir_all(slurm_dir(&sweep)).map_err(|e| SlurmError::File {
+            path: slurm_dir(&sweep),
+            message: e.to_string(),
+        })?;
     }
     let cells = spec.cells();
     let live = slurm_states(&sweep);
@@ -137,7 +186,11 @@ pub fn submit(spec: &ExperimentSpec, runs: &Path, quick: bool, o: &SlurmOptions,
             if !missing {
                 return true;
             }
-            st != CellState::Done && !matches!(live.get(&cells[i].id).map(|s| s.as_str()), Some("PENDING") | Some("RUNNING") | Some("REQUEUED") | Some("CONFIGURING"))
+            st != CellState::Done
+                && !matches!(
+                    live.get(&cells[i].id).map(|s| s.as_str()),
+                    Some("PENDING") | Some("RUNNING") | Some("REQUEUED") | Some("CONFIGURING")
+                )
         })
         .collect();
     let mut scripts = Vec::new();
@@ -156,17 +209,39 @@ pub fn submit(spec: &ExperimentSpec, runs: &Path, quick: bool, o: &SlurmOptions,
         if let Some(p) = &previous {
             cmd.arg(format!("--dependency=afterany:{p}"));
         }
-        let out = cmd.arg(&path).output().map_err(|e| SlurmError::Command { command: "sbatch".into(), message: format!("{e} (is Slurm installed and is sbatch on PATH?)") })?;
+        let out = cmd.arg(&path).output().map_err(|e| SlurmError::Command {
+            command: "sbatch".into(),
+            message: format!("{e} (is Slurm installed and is sbatch on PATH?)"),
+        })?;
         if !out.status.success() {
-            return Err(SlurmError::Command { command: format!("sbatch {}", path.display()), message: String::from_utf8_lossy(&out.stderr).trim().to_string() });
+            return Err(SlurmError::Command {
+                command: format!("sbatch {}", path.display()),
+                message: String::from_utf8_lossy(&out.stderr).trim().to_string(),
+            });
         }
-        let id = String::from_utf8_lossy(&out.stdout).trim().split(';').next().unwrap_or("").to_string();
-        reporter.log(format!("submitted wave {w} as job {id}: {} cells", idx.len()));
+        let id = String::from_utf8_lossy(&out.stdout)
+            .trim()
+            .split(';')
+            .next()
+            .unwrap_or("")
+            .to_string();
+        reporter.log(format!(
+            "submitted wave {w} as job {id}: {} cells",
+            idx.len()
+        ));
         previous = Some(id.clone());
-        subs.push(Submission { wave: w, job_id: id, cells: idx.iter().map(|&i| (i, cells[i].id.clone())).collect(), script: path });
+        subs.push(Submission {
+            wave: w,
+            job_id: id,
+            cells: idx.iter().map(|&i| (i, cells[i].id.clone())).collect(),
+            script: path,
+        });
     }
     if !dry_run {
-        write(&slurm_dir(&sweep).join("jobs.json"), &serde_json::to_string_pretty(&subs).unwrap_or_default())?;
+        write(
+            &slurm_dir(&sweep).join("jobs.json"),
+            &serde_json::to_string_pretty(&subs).unwrap_or_default(),
+        )?;
     }
     Ok((scripts, subs))
 }
@@ -177,20 +252,31 @@ pub fn submit(spec: &ExperimentSpec, runs: &Path, quick: bool, o: &SlurmOptions,
 pub fn slurm_states(sweep: &Path) -> std::collections::HashMap<String, String> {
     let mut out = std::collections::HashMap::new();
     for sub in submissions(sweep) {
-        let mut task_state: std::collections::HashMap<usize, String> = std::collections::HashMap::new();
-        if let Ok(o) = Command::new("sacct").args(["-n", "-P", "-X", "--format=JobID,State", "-j", &sub.job_id]).output() {
+        let mut task_state: std::collections::HashMap<usize, String> =
+            std::collections::HashMap::new();
+        if let Ok(o) = Command::new("sacct")
+            .args(["-n", "-P", "-X", "--format=JobID,State", "-j", &sub.job_id])
+            .output()
+        {
             for line in String::from_utf8_lossy(&o.stdout).lines() {
                 let mut parts = line.split('|');
-                let (Some(id), Some(st)) = (parts.next(), parts.next()) else { continue };
+                let (Some(id), Some(st)) = (parts.next(), parts.next()) else {
+                    continue;
+                };
                 if let Some(task) = id.split('_').nth(1).and_then(|t| t.parse::<usize>().ok()) {
                     task_state.insert(task, st.split_whitespace().next().unwrap_or(st).to_string());
                 }
             }
         }
-        if let Ok(o) = Command::new("squeue").args(["-h", "-r", "-o", "%i|%T", "-j", &sub.job_id]).output() {
+        if let Ok(o) = Command::new("squeue")
+            .args(["-h", "-r", "-o", "%i|%T", "-j", &sub.job_id])
+            .output()
+        {
             for line in String::from_utf8_lossy(&o.stdout).lines() {
                 let mut parts = line.split('|');
-                let (Some(id), Some(st)) = (parts.next(), parts.next()) else { continue };
+                let (Some(id), Some(st)) = (parts.next(), parts.next()) else {
+                    continue;
+                };
                 if let Some(task) = id.split('_').nth(1).and_then(|t| t.parse::<usize>().ok()) {
                     task_state.insert(task, st.to_string());
                 }
@@ -207,14 +293,32 @@ pub fn slurm_states(sweep: &Path) -> std::collections::HashMap<String, String> {
 
 /// The log file of a cell's latest array task.
 pub fn task_log(sweep: &Path, cell: &str) -> Option<PathBuf> {
-    submissions(sweep).iter().rev().find_map(|s| s.cells.iter().find(|(_, id)| id == cell).map(|(i, _)| slurm_dir(sweep).join(format!("{}_{i}.out", s.job_id))))
+    submissions(sweep).iter().rev().find_map(|s| {
+        s.cells
+            .iter()
+            .find(|(_, id)| id == cell)
+            .map(|(i, _)| slurm_dir(sweep).join(format!("{}_{i}.out", s.job_id)))
+    })
 }
 
 /// `dlo sweep cell`: runs cell `index` of the sweep if it is not done.
-pub fn run_one(spec: &ExperimentSpec, runs: &Path, index: usize, quick: bool, reporter: &Reporter) -> Result<CellState, String> {
+pub fn run_one(
+    spec: &ExperimentSpec,
+    runs: &Path,
+    index: usize,
+    quick: bool,
+    reporter: &Reporter,
+) -> Result<CellState, String> {
     let cells = spec.cells();
-    let cell = cells.get(index).ok_or_else(|| format!("--index {index}: the sweep has {} cells (0 to {})", cells.len(), cells.len().saturating_sub(1)))?;
+    let cell = cells.get(index).ok_or_else(|| {
+        format!(
+            "--index {index}: the sweep has {} cells (0 to {})",
+            cells.len(),
+            cells.len().saturating_sub(1)
+        )
+    })?;
     let sweep = runner::sweep_dir(runs, &spec.name);
     let _ = cell_dir(&sweep, &cell.id);
-    runner::run_single(spec, runs, cell, &RunOptions { jobs: 1, quick }, reporter).map_err(|e| e.to_string())
+    runner::run_single(spec, runs, cell, &RunOptions { jobs: 1, quick }, reporter)
+        .map_err(|e| e.to_string())
 }

@@ -57,7 +57,12 @@ fn batch() -> usize {
 
 impl Default for Budget {
     fn default() -> Self {
-        Budget { epochs: epochs(), patience: patience(), time_limit_s: None, batch_size: batch() }
+        Budget {
+            epochs: epochs(),
+            patience: patience(),
+            time_limit_s: None,
+            batch_size: batch(),
+        }
     }
 }
 
@@ -184,8 +189,12 @@ impl Cell {
     /// Cells that must be done first.
     pub fn needs(&self) -> Vec<String> {
         match &self.work {
-            CellWork::Train { init_from: Some(c), .. } => vec![c.clone()],
-            CellWork::Planning { checkpoint_cell, .. } => vec![checkpoint_cell.clone()],
+            CellWork::Train {
+                init_from: Some(c), ..
+            } => vec![c.clone()],
+            CellWork::Planning {
+                checkpoint_cell, ..
+            } => vec![checkpoint_cell.clone()],
             _ => vec![],
         }
     }
@@ -211,7 +220,8 @@ pub fn fraction_tag(f: f64) -> String {
 
 impl ExperimentSpec {
     pub fn parse(text: &str) -> Result<ExperimentSpec, String> {
-        let spec: ExperimentSpec = toml::from_str(text).map_err(|e| e.to_string().replace('\n', " "))?;
+        let spec: ExperimentSpec =
+            toml::from_str(text).map_err(|e| e.to_string().replace('\n', " "))?;
         spec.validate()?;
         Ok(spec)
     }
@@ -224,8 +234,12 @@ impl ExperimentSpec {
             return Err("seeds and models must not be empty".into());
         }
         match self.kind {
-            Kind::Length if self.train_sets.is_empty() || self.test_sets.is_empty() => return Err("a length sweep needs train_sets and test_sets".into()),
-            Kind::Transfer if self.targets.is_empty() || self.fractions.is_empty() => return Err("a transfer sweep needs targets and fractions".into()),
+            Kind::Length if self.train_sets.is_empty() || self.test_sets.is_empty() => {
+                return Err("a length sweep needs train_sets and test_sets".into());
+            }
+            Kind::Transfer if self.targets.is_empty() || self.fractions.is_empty() => {
+                return Err("a transfer sweep needs targets and fractions".into());
+            }
             _ => {}
         }
         if let Some(f) = self.fractions.iter().find(|f| !(**f > 0.0 && **f <= 1.0)) {
@@ -249,7 +263,14 @@ impl ExperimentSpec {
     /// All cells, in an order where every cell comes after the cells it needs.
     pub fn cells(&self) -> Vec<Cell> {
         let mut out = Vec::new();
-        let train = |dataset: &str, m: ModelKind, r: Representation, a: Augment, seed: u64, fraction: f64, init_from: Option<String>, evals: Vec<EvalSpec>| CellWork::Train {
+        let train = |dataset: &str,
+                     m: ModelKind,
+                     r: Representation,
+                     a: Augment,
+                     seed: u64,
+                     fraction: f64,
+                     init_from: Option<String>,
+                     evals: Vec<EvalSpec>| CellWork::Train {
             dataset: dataset.into(),
             model: m,
             representation: r,
@@ -265,9 +286,16 @@ impl ExperimentSpec {
                     for r in self.reps(m) {
                         for &a in &self.augment {
                             for &seed in &self.seeds {
-                                let id = format!("{}-{}-{}-s{seed}", m.name(), rep_tag(&r), aug_tag(a));
-                                let evals = vec![EvalSpec { dataset: self.dataset.clone(), scaled: false }];
-                                out.push(Cell { id, work: train(&self.dataset, m, r, a, seed, 1.0, None, evals) });
+                                let id =
+                                    format!("{}-{}-{}-s{seed}", m.name(), rep_tag(&r), aug_tag(a));
+                                let evals = vec![EvalSpec {
+                                    dataset: self.dataset.clone(),
+                                    scaled: false,
+                                }];
+                                out.push(Cell {
+                                    id,
+                                    work: train(&self.dataset, m, r, a, seed, 1.0, None, evals),
+                                });
                             }
                         }
                     }
@@ -285,13 +313,22 @@ impl ExperimentSpec {
                             let is_union = self.union && *set == self.union_name();
                             let mut evals = Vec::new();
                             for t in &self.test_sets {
-                                evals.push(EvalSpec { dataset: t.clone(), scaled: false });
+                                evals.push(EvalSpec {
+                                    dataset: t.clone(),
+                                    scaled: false,
+                                });
                                 if t != set && !is_union {
-                                    evals.push(EvalSpec { dataset: t.clone(), scaled: true });
+                                    evals.push(EvalSpec {
+                                        dataset: t.clone(),
+                                        scaled: true,
+                                    });
                                 }
                             }
                             let a = self.augment.first().copied().unwrap_or(Augment::None);
-                            out.push(Cell { id: format!("{}-on-{set}-s{seed}", m.name()), work: train(set, m, r, a, seed, 1.0, None, evals) });
+                            out.push(Cell {
+                                id: format!("{}-on-{set}-s{seed}", m.name()),
+                                work: train(set, m, r, a, seed, 1.0, None, evals),
+                            });
                         }
                     }
                 }
@@ -303,15 +340,33 @@ impl ExperimentSpec {
                     for &seed in &self.seeds {
                         // The source model, evaluated on the targets too ("only two-wire").
                         let src = format!("{}-{}-s{seed}", m.name(), self.source);
-                        let mut evals = vec![EvalSpec { dataset: self.source.clone(), scaled: false }];
-                        evals.extend(self.targets.iter().map(|t| EvalSpec { dataset: t.clone(), scaled: false }));
-                        out.push(Cell { id: src.clone(), work: train(&self.source, m, r, a, seed, 1.0, None, evals) });
+                        let mut evals = vec![EvalSpec {
+                            dataset: self.source.clone(),
+                            scaled: false,
+                        }];
+                        evals.extend(self.targets.iter().map(|t| EvalSpec {
+                            dataset: t.clone(),
+                            scaled: false,
+                        }));
+                        out.push(Cell {
+                            id: src.clone(),
+                            work: train(&self.source, m, r, a, seed, 1.0, None, evals),
+                        });
                         for t in &self.targets {
                             for &f in &self.fractions {
-                                let ev = vec![EvalSpec { dataset: t.clone(), scaled: false }];
+                                let ev = vec![EvalSpec {
+                                    dataset: t.clone(),
+                                    scaled: false,
+                                }];
                                 let tag = fraction_tag(f);
-                                out.push(Cell { id: format!("{}-{t}-{tag}-scratch-s{seed}", m.name()), work: train(t, m, r, a, seed, f, None, ev.clone()) });
-                                out.push(Cell { id: format!("{}-{t}-{tag}-pre-s{seed}", m.name()), work: train(t, m, r, a, seed, f, Some(src.clone()), ev) });
+                                out.push(Cell {
+                                    id: format!("{}-{t}-{tag}-scratch-s{seed}", m.name()),
+                                    work: train(t, m, r, a, seed, f, None, ev.clone()),
+                                });
+                                out.push(Cell {
+                                    id: format!("{}-{t}-{tag}-pre-s{seed}", m.name()),
+                                    work: train(t, m, r, a, seed, f, Some(src.clone()), ev),
+                                });
                             }
                         }
                     }
@@ -319,16 +374,42 @@ impl ExperimentSpec {
             }
             Kind::Timing => {
                 for &m in &self.models {
-                    out.push(Cell { id: format!("timing-{}", m.name()), work: CellWork::Timing { model: m } });
+                    out.push(Cell {
+                        id: format!("timing-{}", m.name()),
+                        work: CellWork::Timing { model: m },
+                    });
                 }
             }
             Kind::Planning => {
                 for &m in &self.models {
                     for &seed in &self.seeds {
                         let tr = format!("{}-{}-aug-s{seed}", m.name(), self.dataset);
-                        let evals = vec![EvalSpec { dataset: self.dataset.clone(), scaled: false }];
-                        out.push(Cell { id: tr.clone(), work: train(&self.dataset, m, m.paper_representation(), Augment::ZeroMotion, seed, 1.0, None, evals) });
-                        out.push(Cell { id: format!("plan-{}-s{seed}", m.name()), work: CellWork::Planning { model: m, checkpoint_cell: tr, dataset: self.dataset.clone(), seed } });
+                        let evals = vec![EvalSpec {
+                            dataset: self.dataset.clone(),
+                            scaled: false,
+                        }];
+                        out.push(Cell {
+                            id: tr.clone(),
+                            work: train(
+                                &self.dataset,
+                                m,
+                                m.paper_representation(),
+                                Augment::ZeroMotion,
+                                seed,
+                                1.0,
+                                None,
+                                evals,
+                            ),
+                        });
+                        out.push(Cell {
+                            id: format!("plan-{}-s{seed}", m.name()),
+                            work: CellWork::Planning {
+                                model: m,
+                                checkpoint_cell: tr,
+                                dataset: self.dataset.clone(),
+                                seed,
+                            },
+                        });
                     }
                 }
             }
@@ -366,17 +447,25 @@ mod tests {
     fn specs_expand_into_the_paper_cells() {
         let b = ExperimentSpec::parse("name = \"b\"\nkind = \"baseline\"\n").unwrap();
         assert_eq!(b.cells().len(), 8, "4 models x 2 augmentations");
-        let full = ExperimentSpec::parse("name = \"b\"\nkind = \"baseline\"\nrepresentations = \"full\"\n").unwrap();
+        let full = ExperimentSpec::parse(
+            "name = \"b\"\nkind = \"baseline\"\nrepresentations = \"full\"\n",
+        )
+        .unwrap();
         assert_eq!(full.cells().len(), 96);
         let t = ExperimentSpec::parse("name = \"t\"\nkind = \"transfer\"\ntargets = [\"solar-50\", \"braided-50\"]\nfractions = [1.0, 0.1, 0.01, 0.001]\nmodels = [\"mlp\"]\n").unwrap();
         let cells = t.cells();
         assert_eq!(cells.len(), 1 + 2 * 4 * 2);
-        let pre = cells.iter().find(|c| c.id == "mlp-braided-50-0.1pct-pre-s0").unwrap();
+        let pre = cells
+            .iter()
+            .find(|c| c.id == "mlp-braided-50-0.1pct-pre-s0")
+            .unwrap();
         assert_eq!(pre.needs(), vec!["mlp-two-wire-50-s0".to_string()]);
         let l = ExperimentSpec::parse("name = \"l\"\nkind = \"length\"\ntrain_sets = [\"two-wire-50\", \"two-wire-45\"]\ntest_sets = [\"two-wire-45\", \"two-wire-50\"]\nunion = true\nmodels = [\"transformer\"]\n").unwrap();
         let cells = l.cells();
         assert_eq!(cells.len(), 3);
-        let CellWork::Train { evals, .. } = &cells[0].work else { panic!() };
+        let CellWork::Train { evals, .. } = &cells[0].work else {
+            panic!()
+        };
         assert_eq!(evals.len(), 3, "45 plain and scaled, 50 plain");
         assert!(ExperimentSpec::parse("name = \"x\"\nkind = \"length\"\n").is_err());
         assert!(ExperimentSpec::parse("name = \"x\"\nkind = \"bogus\"\n").is_err());
@@ -396,8 +485,14 @@ mod tests {
         }
         assert!(files.len() >= 9, "{files:?}");
         for p in files {
-            let spec = ExperimentSpec::parse(&std::fs::read_to_string(&p).unwrap()).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
-            assert_eq!(Some(spec.name.as_str()), p.file_stem().and_then(|s| s.to_str()), "{}: name and file differ", p.display());
+            let spec = ExperimentSpec::parse(&std::fs::read_to_string(&p).unwrap())
+                .unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+            assert_eq!(
+                Some(spec.name.as_str()),
+                p.file_stem().and_then(|s| s.to_str()),
+                "{}: name and file differ",
+                p.display()
+            );
             assert!(!spec.cells().is_empty(), "{}", p.display());
         }
     }

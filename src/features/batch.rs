@@ -38,20 +38,36 @@ impl Whitening {
         mean.iter_mut().for_each(|m| *m /= n);
         let mut var = vec![0.0f64; width];
         for row in table.chunks(width) {
-            row.iter().zip(&mean).zip(var.iter_mut()).for_each(|((x, m), v)| *v += (x - m) * (x - m));
+            row.iter()
+                .zip(&mean)
+                .zip(var.iter_mut())
+                .for_each(|((x, m), v)| *v += (x - m) * (x - m));
         }
         let sd: Vec<f64> = var.iter().map(|v| (v / n).sqrt()).collect();
         Whitening {
             mean: mean.iter().map(|m| *m as f32).collect(),
-            std: sd.iter().map(|s| if *s < MIN_STD { 1.0 } else { (s + 1e-8) as f32 }).collect(),
-            constant: sd.iter().enumerate().filter(|(_, s)| **s < MIN_STD).map(|(i, _)| i).collect(),
+            std: sd
+                .iter()
+                .map(|s| if *s < MIN_STD { 1.0 } else { (s + 1e-8) as f32 })
+                .collect(),
+            constant: sd
+                .iter()
+                .enumerate()
+                .filter(|(_, s)| **s < MIN_STD)
+                .map(|(i, _)| i)
+                .collect(),
         }
     }
 
     fn apply(&self, table: &[f64]) -> Vec<f32> {
         let mut out = Vec::with_capacity(table.len());
         for row in table.chunks(self.mean.len().max(1)) {
-            out.extend(row.iter().zip(&self.mean).zip(&self.std).map(|((x, m), s)| ((*x as f32) - m) / s));
+            out.extend(
+                row.iter()
+                    .zip(&self.mean)
+                    .zip(&self.std)
+                    .map(|((x, m), s)| ((*x as f32) - m) / s),
+            );
         }
         out
     }
@@ -117,7 +133,11 @@ fn raw(rep: &Representation, samples: &[Sample], groups: Groups) -> Raw {
 
 /// Appends `a[i] - b[i]` for every point, x y z (a sized write: pushing each point through a
 /// temporary had made this about a third of the cost of building a planning batch).
-fn push_differences(out: &mut Vec<f64>, a: &[nalgebra::Vector3<f64>], b: &[nalgebra::Vector3<f64>]) {
+fn push_differences(
+    out: &mut Vec<f64>,
+    a: &[nalgebra::Vector3<f64>],
+    b: &[nalgebra::Vector3<f64>],
+) {
     let start = out.len();
     out.resize(start + 3 * a.len(), 0.0);
     for ((o, p), q) in out[start..].chunks_exact_mut(3).zip(a).zip(b) {
@@ -168,7 +188,10 @@ impl Features {
             cable: Whitening::of(&r.cable, 3 * N_POINTS),
             edges: Whitening::of(&r.edges, 3 * (N_POINTS - 1)),
         };
-        Features { representation, stats }
+        Features {
+            representation,
+            stats,
+        }
     }
 
     /// Whitened feature table of samples.
@@ -207,8 +230,13 @@ impl Features {
     /// the first only. The rows it has are those of [`Features::table`]; a network that read
     /// another state row would panic on the short group instead of reading a wrong one.
     pub fn move_table(&self, samples: &[Sample]) -> FeatureTable {
-        let Some(first) = samples.first() else { return self.table(samples) };
-        debug_assert!(samples.iter().all(|s| s.state_0 == first.state_0), "samples with different current cables");
+        let Some(first) = samples.first() else {
+            return self.table(samples);
+        };
+        debug_assert!(
+            samples.iter().all(|s| s.state_0 == first.state_0),
+            "samples with different current cables"
+        );
         let mut t = self.table(std::slice::from_ref(first));
         let r = raw(&self.representation, samples, Groups::Moves);
         t.len = samples.len();
@@ -239,12 +267,28 @@ impl FeatureTable {
     pub fn batch(&self, idx: &[usize], device: &Device) -> candle_core::Result<Batch> {
         let b = idx.len();
         Ok(Batch {
-            rot: Tensor::from_vec(gather_rows(&self.rot, self.rot_width, idx), (b, self.rot_width), device)?,
+            rot: Tensor::from_vec(
+                gather_rows(&self.rot, self.rot_width, idx),
+                (b, self.rot_width),
+                device,
+            )?,
             trans: Tensor::from_vec(gather_rows(&self.trans, 6, idx), (b, 6), device)?,
             cable: Tensor::from_vec(gather_rows(&self.cable, 192, idx), (b, N_POINTS, 3), device)?,
-            edges: Tensor::from_vec(gather_rows(&self.edges, 189, idx), (b, N_POINTS - 1, 3), device)?,
-            move_vec: Tensor::from_vec(gather_rows(&self.move_vec, self.move_width, idx), (b, self.move_width), device)?,
-            target: Tensor::from_vec(gather_rows(&self.target, 192, idx), (b, N_POINTS, 3), device)?,
+            edges: Tensor::from_vec(
+                gather_rows(&self.edges, 189, idx),
+                (b, N_POINTS - 1, 3),
+                device,
+            )?,
+            move_vec: Tensor::from_vec(
+                gather_rows(&self.move_vec, self.move_width, idx),
+                (b, self.move_width),
+                device,
+            )?,
+            target: Tensor::from_vec(
+                gather_rows(&self.target, 192, idx),
+                (b, N_POINTS, 3),
+                device,
+            )?,
         })
     }
 }

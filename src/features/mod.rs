@@ -89,7 +89,11 @@ impl Representation {
         for rotation in [Rotation::Quat, Rotation::Rotmat, Rotation::AxisAngle] {
             for move_ in [Move::EndPose, Move::Difference] {
                 for cable in [Cable::Points, Cable::Edges] {
-                    v.push(Representation { rotation, move_, cable });
+                    v.push(Representation {
+                        rotation,
+                        move_,
+                        cable,
+                    });
                 }
             }
         }
@@ -158,7 +162,9 @@ impl Representation {
     /// The cable of a state (before whitening).
     pub fn cable_of(&self, state: &crate::dataset::State, out: &mut Vec<f64>) {
         match self.cable {
-            Cable::Points => state.iter().for_each(|p| out.extend_from_slice(p.as_slice())),
+            Cable::Points => state
+                .iter()
+                .for_each(|p| out.extend_from_slice(p.as_slice())),
             Cable::Edges => {
                 out.extend_from_slice(state[0].as_slice());
                 for w in state.windows(2) {
@@ -209,10 +215,14 @@ pub fn zero_motion(s: &Sample) -> Sample {
 /// unless both are positive and finite.
 pub fn length_scale(train_length: f64, test_length: f64) -> Result<f64, String> {
     if !(test_length.is_finite() && test_length > 0.0) {
-        return Err(format!("length to scale to {test_length} m: must be a positive, finite length in metres"));
+        return Err(format!(
+            "length to scale to {test_length} m: must be a positive, finite length in metres"
+        ));
     }
     if !(train_length.is_finite() && train_length > 0.0) {
-        return Err(format!("training cable length {train_length} m: must be a positive, finite length in metres"));
+        return Err(format!(
+            "training cable length {train_length} m: must be a positive, finite length in metres"
+        ));
     }
     Ok(train_length / test_length)
 }
@@ -240,11 +250,23 @@ mod tests {
             r_left_0: EulerXyz::new(0.1, 0.2, 0.3).to_matrix(),
             r_right_0: EulerXyz::new(-0.4, 0.1, 2.0).to_matrix(),
             t_left_0: Vector3::new(0.0, 0.4, 0.01),
-            state_0: std::array::from_fn(|i| Vector3::new(0.0, 0.4 * i as f64 / 63.0, -0.1 * (i as f64 / 63.0 * 3.14).sin())),
+            state_0: std::array::from_fn(|i| {
+                Vector3::new(
+                    0.0,
+                    0.4 * i as f64 / 63.0,
+                    -0.1 * (i as f64 / 63.0 * 3.14).sin(),
+                )
+            }),
             r_left_1: EulerXyz::new(0.3, 0.2, 0.1).to_matrix(),
             r_right_1: EulerXyz::new(-0.4, 0.3, 2.2).to_matrix(),
             t_left_1: Vector3::new(0.02, 0.38, 0.03),
-            state_1: std::array::from_fn(|i| Vector3::new(0.01, 0.38 * i as f64 / 63.0, -0.09 * (i as f64 / 63.0 * 3.14).sin())),
+            state_1: std::array::from_fn(|i| {
+                Vector3::new(
+                    0.01,
+                    0.38 * i as f64 / 63.0,
+                    -0.09 * (i as f64 / 63.0 * 3.14).sin(),
+                )
+            }),
         }
     }
 
@@ -258,7 +280,10 @@ mod tests {
             let mut mv = Vec::new();
             r.move_vector(&s, &mut mv);
             assert_eq!(mv.len(), r.move_dim());
-            assert!(mv.iter().all(|v| v.abs() < 1e-12), "{r}: no move is the zero move vector");
+            assert!(
+                mv.iter().all(|v| v.abs() < 1e-12),
+                "{r}: no move is the zero move vector"
+            );
             let mut c = Vec::new();
             r.cable_of(&s.state_0, &mut c);
             assert_eq!(c.len(), 192);
@@ -267,7 +292,13 @@ mod tests {
                 let mut id = Vec::new();
                 r.encode_rotation(&Matrix3::identity(), &mut id);
                 let d = r.rot_dim();
-                assert!(rot[2 * d..3 * d].iter().zip(&id).all(|(a, b)| (a - b).abs() < 1e-12), "{r}");
+                assert!(
+                    rot[2 * d..3 * d]
+                        .iter()
+                        .zip(&id)
+                        .all(|(a, b)| (a - b).abs() < 1e-12),
+                    "{r}"
+                );
             }
         }
         assert_eq!(Representation::all().len(), 12);
@@ -276,13 +307,20 @@ mod tests {
     #[test]
     fn edges_are_first_point_then_differences() {
         let s = sample();
-        let r = Representation { rotation: Rotation::Quat, move_: Move::EndPose, cable: Cable::Edges };
+        let r = Representation {
+            rotation: Rotation::Quat,
+            move_: Move::EndPose,
+            cable: Cable::Edges,
+        };
         let mut c = Vec::new();
         r.cable_of(&s.state_0, &mut c);
         assert_eq!(&c[0..3], s.state_0[0].as_slice());
         let d = s.state_0[5] - s.state_0[4];
         assert!((c[15] - d.x).abs() < 1e-15 && (c[17] - d.z).abs() < 1e-15);
-        assert_eq!("axis-angle".parse::<Rotation>().unwrap(), Rotation::AxisAngle);
+        assert_eq!(
+            "axis-angle".parse::<Rotation>().unwrap(),
+            Rotation::AxisAngle
+        );
         assert_eq!(Move::Difference.to_string(), "difference");
         assert!("euler".parse::<Rotation>().is_err());
     }

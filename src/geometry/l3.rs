@@ -24,7 +24,9 @@ pub fn normalized_arc_params(p: &[Vector3<f64>]) -> Vec<f64> {
         cum.iter_mut().for_each(|c| *c /= total);
     } else if p.len() > 1 {
         let n = (p.len() - 1) as f64;
-        cum.iter_mut().enumerate().for_each(|(i, c)| *c = i as f64 / n);
+        cum.iter_mut()
+            .enumerate()
+            .for_each(|(i, c)| *c = i as f64 / n);
     }
     cum
 }
@@ -47,7 +49,11 @@ fn one_way(a: &[Vector3<f64>], ta: &[f64], b: &[Vector3<f64>], tb: &[f64]) -> f6
             j += 1;
         }
         let seg = tb[j + 1] - tb[j];
-        let f = if seg > 0.0 { ((t - tb[j]) / seg).clamp(0.0, 1.0) } else { 0.0 };
+        let f = if seg > 0.0 {
+            ((t - tb[j]) / seg).clamp(0.0, 1.0)
+        } else {
+            0.0
+        };
         let q = b[j] + (b[j + 1] - b[j]) * f;
         sum += (p - q).norm();
     }
@@ -78,10 +84,12 @@ mod tests {
     }
 
     fn curve() -> Vec<Vector3<f64>> {
-        (0..64).map(|i| {
-            let t = i as f64 / 63.0;
-            v(0.5 * t, 0.1 * (3.0 * t).sin(), -0.05 * t * t)
-        }).collect()
+        (0..64)
+            .map(|i| {
+                let t = i as f64 / 63.0;
+                v(0.5 * t, 0.1 * (3.0 * t).sin(), -0.05 * t * t)
+            })
+            .collect()
     }
 
     #[test]
@@ -114,7 +122,11 @@ mod tests {
     #[test]
     fn ratio_of_perfect_and_no_motion() {
         let s0 = curve();
-        let gt: Vec<_> = s0.iter().enumerate().map(|(i, p)| p + v(0.0, 0.0, 0.001 * i as f64)).collect();
+        let gt: Vec<_> = s0
+            .iter()
+            .enumerate()
+            .map(|(i, p)| p + v(0.0, 0.0, 0.001 * i as f64))
+            .collect();
         assert_eq!(l3_ratio(&gt, &gt, &s0), 0.0);
         assert_eq!(l3_ratio(&gt, &s0, &s0), 1.0);
         // Half the motion predicted: the remaining error is half (a uniform shift).

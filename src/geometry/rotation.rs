@@ -35,7 +35,12 @@ pub struct EulerXyz {
 }
 
 impl Quat {
-    pub const IDENTITY: Quat = Quat { x: 0.0, y: 0.0, z: 0.0, w: 1.0 };
+    pub const IDENTITY: Quat = Quat {
+        x: 0.0,
+        y: 0.0,
+        z: 0.0,
+        w: 1.0,
+    };
 
     pub fn new(x: f64, y: f64, z: f64, w: f64) -> Self {
         Quat { x, y, z, w }
@@ -51,12 +56,26 @@ impl Quat {
         if n == 0.0 {
             return *self;
         }
-        Quat { x: self.x / n, y: self.y / n, z: self.z / n, w: self.w / n }
+        Quat {
+            x: self.x / n,
+            y: self.y / n,
+            z: self.z / n,
+            w: self.w / n,
+        }
     }
 
     /// The same rotation with `w >= 0` (q and -q are one rotation).
     pub fn canonical(&self) -> Quat {
-        if self.w < 0.0 { Quat { x: -self.x, y: -self.y, z: -self.z, w: -self.w } } else { *self }
+        if self.w < 0.0 {
+            Quat {
+                x: -self.x,
+                y: -self.y,
+                z: -self.z,
+                w: -self.w,
+            }
+        } else {
+            *self
+        }
     }
 
     pub fn to_array(&self) -> [f64; 4] {
@@ -134,7 +153,12 @@ impl Quat {
     }
 
     pub fn conjugate(&self) -> Quat {
-        Quat { x: -self.x, y: -self.y, z: -self.z, w: self.w }
+        Quat {
+            x: -self.x,
+            y: -self.y,
+            z: -self.z,
+            w: self.w,
+        }
     }
 
     /// Rotation vector of this quaternion, angle in `[0, pi]`.
@@ -143,7 +167,11 @@ impl Quat {
         let v = Vector3::new(q.x, q.y, q.z);
         let s = v.norm();
         // angle = 2 atan2(s, w); rotvec = v * angle / s, with the series 2 / w for tiny s.
-        let scale = if s < 1e-8 { 2.0 / q.w } else { 2.0 * s.atan2(q.w) / s };
+        let scale = if s < 1e-8 {
+            2.0 / q.w
+        } else {
+            2.0 * s.atan2(q.w) / s
+        };
         AxisAngle(v * scale)
     }
 
@@ -151,8 +179,17 @@ impl Quat {
         let angle = r.0.norm();
         let half = 0.5 * angle;
         // sin(half) / angle, with its Taylor series near zero.
-        let k = if angle < 1e-6 { 0.5 - angle * angle / 48.0 } else { half.sin() / angle };
-        Quat { x: r.0.x * k, y: r.0.y * k, z: r.0.z * k, w: half.cos() }
+        let k = if angle < 1e-6 {
+            0.5 - angle * angle / 48.0
+        } else {
+            half.sin() / angle
+        };
+        Quat {
+            x: r.0.x * k,
+            y: r.0.y * k,
+            z: r.0.z * k,
+            w: half.cos(),
+        }
     }
 }
 
@@ -184,10 +221,18 @@ impl EulerXyz {
         let cy = (m[(0, 0)] * m[(0, 0)] + m[(1, 0)] * m[(1, 0)]).sqrt();
         let y = (-m[(2, 0)]).atan2(cy);
         if cy > 1e-12 {
-            EulerXyz { x: m[(2, 1)].atan2(m[(2, 2)]), y, z: m[(1, 0)].atan2(m[(0, 0)]) }
+            EulerXyz {
+                x: m[(2, 1)].atan2(m[(2, 2)]),
+                y,
+                z: m[(1, 0)].atan2(m[(0, 0)]),
+            }
         } else {
             // R = Rz(z) Ry(+-pi/2) Rx(0): the (0,1), (1,1) entries give z.
-            EulerXyz { x: 0.0, y, z: (-m[(0, 1)]).atan2(m[(1, 1)]) }
+            EulerXyz {
+                x: 0.0,
+                y,
+                z: (-m[(0, 1)]).atan2(m[(1, 1)]),
+            }
         }
     }
 }
@@ -260,7 +305,9 @@ mod tests {
 
     /// A small deterministic generator for test angles (no external RNG in unit tests).
     fn lcg(state: &mut u64) -> f64 {
-        *state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        *state = state
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
         ((*state >> 11) as f64) / ((1u64 << 53) as f64)
     }
 
@@ -272,16 +319,18 @@ mod tests {
         let mut out = vec![Matrix3::identity()];
         let mut s = 7u64;
         let axes: Vec<Vector3<f64>> = (0..40)
-            .map(|_| Vector3::new(lcg(&mut s) - 0.5, lcg(&mut s) - 0.5, lcg(&mut s) - 0.5).normalize())
+            .map(|_| {
+                Vector3::new(lcg(&mut s) - 0.5, lcg(&mut s) - 0.5, lcg(&mut s) - 0.5).normalize()
+            })
             .collect();
         for (i, axis) in axes.iter().enumerate() {
             let pi = std::f64::consts::PI;
             let angle = match i % 5 {
-                0 => 1e-9,                // near identity
-                1 => 1e-5,                // small
-                2 => pi - 1e-9,           // near 180 degrees
-                3 => pi,                  // exactly 180 degrees
-                _ => lcg(&mut s) * pi,    // anywhere
+                0 => 1e-9,             // near identity
+                1 => 1e-5,             // small
+                2 => pi - 1e-9,        // near 180 degrees
+                3 => pi,               // exactly 180 degrees
+                _ => lcg(&mut s) * pi, // anywhere
             };
             out.push(AxisAngle(axis * angle).to_matrix());
         }
@@ -308,7 +357,10 @@ mod tests {
             let q = Quat::from_matrix(&m);
             assert!(max_diff(&q.to_matrix(), &m) < 1e-12, "quat round trip {m}");
             let aa = AxisAngle::from_matrix(&m);
-            assert!(max_diff(&aa.to_matrix(), &m) < 1e-12, "axis-angle round trip {m}");
+            assert!(
+                max_diff(&aa.to_matrix(), &m) < 1e-12,
+                "axis-angle round trip {m}"
+            );
             assert!(aa.angle() <= std::f64::consts::PI + 1e-12);
             let e = EulerXyz::from_matrix(&m);
             assert!(max_diff(&e.to_matrix(), &m) < 1e-12, "euler round trip {m}");
@@ -337,7 +389,11 @@ mod tests {
         let m = rot_z(2.1) * rot_y(-0.7) * rot_x(0.3);
         assert!(max_diff(&e.to_matrix(), &m) < 1e-15);
         let back = EulerXyz::from_matrix(&m);
-        assert!((back.x - 0.3).abs() < 1e-12 && (back.y + 0.7).abs() < 1e-12 && (back.z - 2.1).abs() < 1e-12);
+        assert!(
+            (back.x - 0.3).abs() < 1e-12
+                && (back.y + 0.7).abs() < 1e-12
+                && (back.z - 2.1).abs() < 1e-12
+        );
         for y in [std::f64::consts::FRAC_PI_2, -std::f64::consts::FRAC_PI_2] {
             let m = EulerXyz::new(0.4, y, -1.0).to_matrix();
             assert!(max_diff(&EulerXyz::from_matrix(&m).to_matrix(), &m) < 1e-12);

@@ -56,7 +56,10 @@ impl BSpline {
             });
         }
         if points.len() < n_ctrl {
-            return Err(GeometryError::TooFewPoints { got: points.len(), need: n_ctrl });
+            return Err(GeometryError::TooFewPoints {
+                got: points.len(),
+                need: n_ctrl,
+            });
         }
         let params = chord_length_params(points)?;
         let knots = averaging_knots(&params, n_ctrl);
@@ -116,8 +119,9 @@ impl BSpline {
 
     /// Arc length tabulated at `ARC_TABLE_CHORDS + 1` uniform parameters.
     fn arc_table(&self) -> (Vec<Vector3<f64>>, Vec<f64>) {
-        let pts: Vec<Vector3<f64>> =
-            (0..=ARC_TABLE_CHORDS).map(|i| self.eval(i as f64 / ARC_TABLE_CHORDS as f64)).collect();
+        let pts: Vec<Vector3<f64>> = (0..=ARC_TABLE_CHORDS)
+            .map(|i| self.eval(i as f64 / ARC_TABLE_CHORDS as f64))
+            .collect();
         let mut cum = Vec::with_capacity(pts.len());
         cum.push(0.0);
         for w in pts.windows(2) {
@@ -147,7 +151,11 @@ impl BSpline {
                 j += 1;
             }
             let seg = cum[j + 1] - cum[j];
-            let t = if seg > 0.0 { ((s - cum[j]) / seg).clamp(0.0, 1.0) } else { 0.0 };
+            let t = if seg > 0.0 {
+                ((s - cum[j]) / seg).clamp(0.0, 1.0)
+            } else {
+                0.0
+            };
             // Refine inside the chord by evaluating the curve itself, not the chord.
             let u = (j as f64 + t) / ARC_TABLE_CHORDS as f64;
             out.push(if i == 0 {
@@ -182,7 +190,9 @@ fn chord_length_params(points: &[Vector3<f64>]) -> Result<Vec<f64>, GeometryErro
     }
     let total = *cum.last().unwrap_or(&0.0);
     if !(total > 0.0 && total.is_finite()) {
-        return Err(GeometryError::Degenerate { reason: "all points coincide".into() });
+        return Err(GeometryError::Degenerate {
+            reason: "all points coincide".into(),
+        });
     }
     Ok(cum.into_iter().map(|c| c / total).collect())
 }
@@ -271,8 +281,9 @@ mod tests {
 
     #[test]
     fn fit_reproduces_a_line_exactly_and_interpolates_ends() {
-        let pts: Vec<Vector3<f64>> =
-            (0..30).map(|i| Vector3::new(0.1 * i as f64, -0.02 * i as f64, 1.0)).collect();
+        let pts: Vec<Vector3<f64>> = (0..30)
+            .map(|i| Vector3::new(0.1 * i as f64, -0.02 * i as f64, 1.0))
+            .collect();
         let s = BSpline::fit(&pts, 8).expect("fit");
         assert!((s.eval(0.0) - pts[0]).norm() < 1e-12);
         assert!((s.eval(1.0) - pts[29]).norm() < 1e-12);
@@ -283,14 +294,23 @@ mod tests {
     #[test]
     fn circle_arc_resamples_onto_the_arc_equally_spaced() {
         let radius = 0.25;
-        for sweep in [std::f64::consts::FRAC_PI_2, std::f64::consts::PI, 1.5 * std::f64::consts::PI] {
+        for sweep in [
+            std::f64::consts::FRAC_PI_2,
+            std::f64::consts::PI,
+            1.5 * std::f64::consts::PI,
+        ] {
             let pts = arc(radius, sweep, 100);
-            let out = resample_equidistant(&pts, DEFAULT_CONTROL_POINTS, DEFAULT_STATE_POINTS).expect("fit");
+            let out = resample_equidistant(&pts, DEFAULT_CONTROL_POINTS, DEFAULT_STATE_POINTS)
+                .expect("fit");
             assert_eq!(out.len(), 64);
             let mut spacing = Vec::new();
             for (i, p) in out.iter().enumerate() {
                 let r = (p.x * p.x + p.y * p.y).sqrt();
-                assert!((r - radius).abs() < 1e-4 * radius, "point {i} off the arc by {}", r - radius);
+                assert!(
+                    (r - radius).abs() < 1e-4 * radius,
+                    "point {i} off the arc by {}",
+                    r - radius
+                );
                 assert!((p.z - 0.3).abs() < 1e-12);
                 if i > 0 {
                     spacing.push((out[i] - out[i - 1]).norm());
@@ -299,7 +319,11 @@ mod tests {
             let max = spacing.iter().cloned().fold(0.0, f64::max);
             let min = spacing.iter().cloned().fold(f64::INFINITY, f64::min);
             let mean = spacing.iter().sum::<f64>() / spacing.len() as f64;
-            assert!((max - min) / mean < 0.01, "spacing spread {}", (max - min) / mean);
+            assert!(
+                (max - min) / mean < 0.01,
+                "spacing spread {}",
+                (max - min) / mean
+            );
             // Chords of an arc: 63 equal chords of the whole sweep.
             let chord = 2.0 * radius * (sweep / 63.0 / 2.0).sin();
             assert!((mean - chord).abs() < 1e-4 * chord);
@@ -309,8 +333,14 @@ mod tests {
     #[test]
     fn too_few_or_coincident_points_are_errors() {
         let pts = arc(1.0, 1.0, 5);
-        assert!(matches!(BSpline::fit(&pts, 16), Err(GeometryError::TooFewPoints { got: 5, need: 16 })));
+        assert!(matches!(
+            BSpline::fit(&pts, 16),
+            Err(GeometryError::TooFewPoints { got: 5, need: 16 })
+        ));
         let same = vec![Vector3::new(1.0, 2.0, 3.0); 20];
-        assert!(matches!(BSpline::fit(&same, 16), Err(GeometryError::Degenerate { .. })));
+        assert!(matches!(
+            BSpline::fit(&same, 16),
+            Err(GeometryError::Degenerate { .. })
+        ));
     }
 }

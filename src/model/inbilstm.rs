@@ -37,7 +37,11 @@ fn lstm_layers() -> usize {
 
 impl Default for InBiLstmSpec {
     fn default() -> Self {
-        InBiLstmSpec { latent: latent(), lstm_units: lstm_units(), lstm_layers: lstm_layers() }
+        InBiLstmSpec {
+            latent: latent(),
+            lstm_units: lstm_units(),
+            lstm_layers: lstm_layers(),
+        }
     }
 }
 
@@ -60,18 +64,58 @@ impl InBiLstm {
         let mut input = l;
         for i in 0..spec.lstm_layers {
             lstm.push((
-                Lstm::new(p, &format!("inbilstm.lstm.{i}.forward"), input, spec.lstm_units)?,
-                Lstm::new(p, &format!("inbilstm.lstm.{i}.backward"), input, spec.lstm_units)?,
+                Lstm::new(
+                    p,
+                    &format!("inbilstm.lstm.{i}.forward"),
+                    input,
+                    spec.lstm_units,
+                )?,
+                Lstm::new(
+                    p,
+                    &format!("inbilstm.lstm.{i}.backward"),
+                    input,
+                    spec.lstm_units,
+                )?,
             ));
             input = 2 * spec.lstm_units;
         }
         Ok(InBiLstm {
-            edge_encoder: Stack::new(p, "inbilstm.edge_encoder", &[3, l, l, l, l], Activation::Tanh, false)?,
-            left_move: Stack::new(p, "inbilstm.left_move", &[2 * rd + 6, l, l], Activation::Tanh, false)?,
-            right_move: Stack::new(p, "inbilstm.right_move", &[2 * rd, l, l], Activation::Tanh, false)?,
+            edge_encoder: Stack::new(
+                p,
+                "inbilstm.edge_encoder",
+                &[3, l, l, l, l],
+                Activation::Tanh,
+                false,
+            )?,
+            left_move: Stack::new(
+                p,
+                "inbilstm.left_move",
+                &[2 * rd + 6, l, l],
+                Activation::Tanh,
+                false,
+            )?,
+            right_move: Stack::new(
+                p,
+                "inbilstm.right_move",
+                &[2 * rd, l, l],
+                Activation::Tanh,
+                false,
+            )?,
             lstm,
-            point_encoder: Stack::new(p, "inbilstm.point_encoder", &[3, l, l, l, l], Activation::Tanh, false)?,
-            head: Stack::with_output(p, "inbilstm.head", &[input + l, l, l, l, 3], Activation::Tanh, false)?,
+            point_encoder: Stack::new(
+                p,
+                "inbilstm.point_encoder",
+                &[3, l, l, l, l],
+                Activation::Tanh,
+                false,
+            )?,
+            head: Stack::with_output(
+                p,
+                "inbilstm.head",
+                &[input + l, l, l, l, 3],
+                Activation::Tanh,
+                false,
+            )?,
             rot_dim: rd,
         })
     }
@@ -81,7 +125,14 @@ impl InBiLstm {
         let rd = self.rot_dim;
         let n_edges = b.edges.dim(1)?;
         // Left: R_l_0, left move rotation, translations. Right: R_r_0, right move rotation.
-        let left_in = Tensor::cat(&[b.rot.narrow(1, 0, rd)?, b.rot.narrow(1, 2 * rd, rd)?, b.trans.clone()], 1)?;
+        let left_in = Tensor::cat(
+            &[
+                b.rot.narrow(1, 0, rd)?,
+                b.rot.narrow(1, 2 * rd, rd)?,
+                b.trans.clone(),
+            ],
+            1,
+        )?;
         let right_in = Tensor::cat(&[b.rot.narrow(1, rd, rd)?, b.rot.narrow(1, 3 * rd, rd)?], 1)?;
         let left = self.left_move.forward(&left_in)?.unsqueeze(1)?;
         let right = self.right_move.forward(&right_in)?.unsqueeze(1)?;

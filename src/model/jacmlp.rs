@@ -29,7 +29,10 @@ fn default_layers() -> usize {
 
 impl Default for JacMlpSpec {
     fn default() -> Self {
-        JacMlpSpec { hidden: default_hidden(), layers: default_layers() }
+        JacMlpSpec {
+            hidden: default_hidden(),
+            layers: default_layers(),
+        }
     }
 }
 
@@ -51,8 +54,19 @@ impl JacMlp {
             rot: Dense::new(p, "jacmlp.rot_embed", 2 * rep.rot_dim(), h)?,
             trans: Dense::new(p, "jacmlp.trans_embed", 3, h)?,
             cable: Dense::new(p, "jacmlp.cable_embed", Representation::CABLE_FEATURES, h)?,
-            trunk: Stack::new(p, "jacmlp.trunk", &[vec![3 * h], vec![h; spec.layers]].concat(), Activation::Tanh, false)?,
-            head: Dense::output(p, "jacmlp.head", h, Representation::CABLE_FEATURES * rep.move_dim())?,
+            trunk: Stack::new(
+                p,
+                "jacmlp.trunk",
+                &[vec![3 * h], vec![h; spec.layers]].concat(),
+                Activation::Tanh,
+                false,
+            )?,
+            head: Dense::output(
+                p,
+                "jacmlp.head",
+                h,
+                Representation::CABLE_FEATURES * rep.move_dim(),
+            )?,
             rot_dim: rep.rot_dim(),
             move_dim: rep.move_dim(),
         })

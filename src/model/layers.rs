@@ -8,7 +8,9 @@
 
 use std::collections::BTreeMap;
 
-use candle_core::{CpuStorage, CustomOp1, D, DType, Device, Layout, Module, Result, Shape, Tensor, Var};
+use candle_core::{
+    CpuStorage, CustomOp1, D, DType, Device, Layout, Module, Result, Shape, Tensor, Var,
+};
 
 use crate::rng::Rng;
 
@@ -36,12 +38,18 @@ pub enum Init {
 
 fn name_hash(name: &str) -> u64 {
     // FNV-1a: stable across runs and platforms.
-    name.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| (h ^ b as u64).wrapping_mul(0x0000_0100_0000_01b3))
+    name.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
+        (h ^ b as u64).wrapping_mul(0x0000_0100_0000_01b3)
+    })
 }
 
 impl ParamStore {
     pub fn new(seed: u64, device: &Device) -> ParamStore {
-        ParamStore { vars: BTreeMap::new(), seed, device: device.clone() }
+        ParamStore {
+            vars: BTreeMap::new(),
+            seed,
+            device: device.clone(),
+        }
     }
 
     pub fn device(&self) -> &Device {
@@ -57,8 +65,16 @@ impl ParamStore {
             Init::Ones => vec![1.0; n],
             Init::Constant(c) => vec![c; n],
             Init::Glorot | Init::GlorotScaled(_) => {
-                let (fan_in, fan_out) = if shape.len() >= 2 { (shape[0], shape[shape.len() - 1]) } else { (n, n) };
-                let k = if let Init::GlorotScaled(k) = init { k } else { 1.0 };
+                let (fan_in, fan_out) = if shape.len() >= 2 {
+                    (shape[0], shape[shape.len() - 1])
+                } else {
+                    (n, n)
+                };
+                let k = if let Init::GlorotScaled(k) = init {
+                    k
+                } else {
+                    1.0
+                };
                 let limit = k * (6.0 / (fan_in + fan_out) as f64).sqrt();
                 (0..n).map(|_| rng.range(-limit, limit) as f32).collect()
             }
@@ -89,16 +105,28 @@ impl ParamStore {
 
     /// The parameters as named tensors (for safetensors).
     pub fn tensors(&self) -> BTreeMap<String, Tensor> {
-        self.vars.iter().map(|(k, v)| (k.clone(), v.as_tensor().clone())).collect()
+        self.vars
+            .iter()
+            .map(|(k, v)| (k.clone(), v.as_tensor().clone()))
+            .collect()
     }
 
     /// Overwrites every parameter from `tensors`, which must have exactly the same names and
     /// shapes.
-    pub fn load(&self, tensors: &std::collections::HashMap<String, Tensor>) -> std::result::Result<(), String> {
+    pub fn load(
+        &self,
+        tensors: &std::collections::HashMap<String, Tensor>,
+    ) -> std::result::Result<(), String> {
         for (name, var) in &self.vars {
-            let t = tensors.get(name).ok_or_else(|| format!("parameter {name} is missing"))?;
+            let t = tensors
+                .get(name)
+                .ok_or_else(|| format!("parameter {name} is missing"))?;
             if t.dims() != var.dims() {
-                return Err(format!("parameter {name} has shape {:?}, the model needs {:?}", t.dims(), var.dims()));
+                return Err(format!(
+                    "parameter {name} has shape {:?}, the model needs {:?}",
+                    t.dims(),
+                    var.dims()
+                ));
             }
             let t = t.to_dtype(DType::F32).map_err(|e| e.to_string())?;
             var.set(&t).map_err(|e| e.to_string())?;
@@ -148,7 +176,11 @@ impl Dense {
     /// shrinking them; measured in `tests/model_training.rs`.)
     pub fn output(p: &mut ParamStore, name: &str, fan_in: usize, fan_out: usize) -> Result<Dense> {
         Ok(Dense {
-            kernel: p.get(&format!("{name}.kernel"), &[fan_in, fan_out], Init::GlorotScaled(OUTPUT_INIT_SCALE))?,
+            kernel: p.get(
+                &format!("{name}.kernel"),
+                &[fan_in, fan_out],
+                Init::GlorotScaled(OUTPUT_INIT_SCALE),
+            )?,
             bias: p.get(&format!("{name}.bias"), &[fan_out], Init::Zeros)?,
         })
     }
@@ -168,7 +200,10 @@ impl Module for Dense {
         let dims = x.dims().to_vec();
         let last = dims[dims.len() - 1];
         let rows = x.elem_count() / last;
-        let y = x.reshape((rows, last))?.matmul(&self.kernel)?.broadcast_add(&self.bias)?;
+        let y = x
+            .reshape((rows, last))?
+            .matmul(&self.kernel)?
+            .broadcast_add(&self.bias)?;
         let mut out = dims;
         *out.last_mut().unwrap_or(&mut 0) = self.fan_out();
         y.reshape(out)
@@ -202,20 +237,50 @@ impl Activation {
 }
 
 impl Stack {
-    pub fn new(p: &mut ParamStore, name: &str, sizes: &[usize], act: Activation, linear_last: bool) -> Result<Stack> {
-        let layers = sizes.windows(2).enumerate().map(|(i, w)| Dense::new(p, &format!("{name}.{i}"), w[0], w[1])).collect::<Result<_>>()?;
-        Ok(Stack { layers, act, linear_last })
+    pub fn new(
+        p: &mut ParamStore,
+        name: &str,
+        sizes: &[usize],
+        act: Activation,
+        linear_last: bool,
+    ) -> Result<Stack> {
+        let layers = sizes
+            .windows(2)
+            .enumerate()
+            .map(|(i, w)| Dense::new(p, &format!("{name}.{i}"), w[0], w[1]))
+            .collect::<Result<_>>()?;
+        Ok(Stack {
+            layers,
+            act,
+            linear_last,
+        })
     }
 
     /// A stack whose last layer is an output layer ([`Dense::output`]).
-    pub fn with_output(p: &mut ParamStore, name: &str, sizes: &[usize], act: Activation, linear_last: bool) -> Result<Stack> {
+    pub fn with_output(
+        p: &mut ParamStore,
+        name: &str,
+        sizes: &[usize],
+        act: Activation,
+        linear_last: bool,
+    ) -> Result<Stack> {
         let n = sizes.len() - 1;
         let layers = sizes
             .windows(2)
             .enumerate()
-            .map(|(i, w)| if i + 1 == n { Dense::output(p, &format!("{name}.{i}"), w[0], w[1]) } else { Dense::new(p, &format!("{name}.{i}"), w[0], w[1]) })
+            .map(|(i, w)| {
+                if i + 1 == n {
+                    Dense::output(p, &format!("{name}.{i}"), w[0], w[1])
+                } else {
+                    Dense::new(p, &format!("{name}.{i}"), w[0], w[1])
+                }
+            })
             .collect::<Result<_>>()?;
-        Ok(Stack { layers, act, linear_last })
+        Ok(Stack {
+            layers,
+            act,
+            linear_last,
+        })
     }
 }
 
@@ -245,7 +310,10 @@ pub const LAYER_NORM_EPS: f64 = 1e-3;
 
 impl LayerNorm {
     pub fn new(p: &mut ParamStore, name: &str, dim: usize) -> Result<LayerNorm> {
-        Ok(LayerNorm { gamma: p.get(&format!("{name}.gamma"), &[dim], Init::Ones)?, beta: p.get(&format!("{name}.beta"), &[dim], Init::Zeros)? })
+        Ok(LayerNorm {
+            gamma: p.get(&format!("{name}.gamma"), &[dim], Init::Ones)?,
+            beta: p.get(&format!("{name}.beta"), &[dim], Init::Zeros)?,
+        })
     }
 }
 
@@ -274,11 +342,21 @@ pub struct Attention {
 }
 
 impl Attention {
-    pub fn new(p: &mut ParamStore, name: &str, model_dim: usize, heads: usize, key_dim: usize) -> Result<Attention> {
+    pub fn new(
+        p: &mut ParamStore,
+        name: &str,
+        model_dim: usize,
+        heads: usize,
+        key_dim: usize,
+    ) -> Result<Attention> {
         let inner = heads * key_dim;
         Ok(Attention {
             q: Dense::new(p, &format!("{name}.query"), model_dim, inner)?,
-            k: p.get(&format!("{name}.key.kernel"), &[model_dim, inner], Init::Glorot)?,
+            k: p.get(
+                &format!("{name}.key.kernel"),
+                &[model_dim, inner],
+                Init::Glorot,
+            )?,
             v: Dense::new(p, &format!("{name}.value"), model_dim, inner)?,
             o: Dense::new(p, &format!("{name}.output"), inner, model_dim)?,
             heads,
@@ -293,11 +371,20 @@ impl Attention {
         let (h, dk) = (self.heads, self.key_dim);
         let split = |x: Tensor, n: usize| x.reshape((b, n, h, dk))?.transpose(1, 2)?.contiguous();
         let q = split(self.q.forward(query)?, nq)?;
-        let k = split(context.reshape((b * nk, context.dim(2)?))?.matmul(&self.k)?, nk)?;
+        let k = split(
+            context
+                .reshape((b * nk, context.dim(2)?))?
+                .matmul(&self.k)?,
+            nk,
+        )?;
         let v = split(self.v.forward(context)?, nk)?;
         let scores = (q.matmul(&k.transpose(2, 3)?.contiguous()?)? / (dk as f64).sqrt())?;
         let weights = candle_nn::ops::softmax(&scores, D::Minus1)?;
-        let out = weights.matmul(&v)?.transpose(1, 2)?.contiguous()?.reshape((b, nq, h * dk))?;
+        let out = weights
+            .matmul(&v)?
+            .transpose(1, 2)?
+            .contiguous()?
+            .reshape((b, nq, h * dk))?;
         self.o.forward(&out)
     }
 }
@@ -314,11 +401,20 @@ pub struct Lstm {
 impl Lstm {
     pub fn new(p: &mut ParamStore, name: &str, input: usize, units: usize) -> Result<Lstm> {
         let kernel = p.get(&format!("{name}.kernel"), &[input, 4 * units], Init::Glorot)?;
-        let recurrent = p.get(&format!("{name}.recurrent_kernel"), &[units, 4 * units], Init::Orthogonal)?;
+        let recurrent = p.get(
+            &format!("{name}.recurrent_kernel"),
+            &[units, 4 * units],
+            Init::Orthogonal,
+        )?;
         let mut b = vec![0.0f32; 4 * units];
         b[units..2 * units].iter_mut().for_each(|v| *v = 1.0);
         let bias = p.get_data(&format!("{name}.bias"), &[4 * units], b)?;
-        Ok(Lstm { kernel, recurrent, bias, units })
+        Ok(Lstm {
+            kernel,
+            recurrent,
+            bias,
+            units,
+        })
     }
 
     /// `x [B, T, in]` -> hidden states `[B, T, units]`, running over time forwards or
@@ -327,7 +423,11 @@ impl Lstm {
         let (b, t, _) = x.dims3()?;
         let u = self.units;
         // All input projections at once.
-        let xw = Dense { kernel: self.kernel.clone(), bias: self.bias.clone() }.forward(x)?;
+        let xw = Dense {
+            kernel: self.kernel.clone(),
+            bias: self.bias.clone(),
+        }
+        .forward(x)?;
         let mut h = Tensor::zeros((b, u), DType::F32, x.device())?;
         let mut c = Tensor::zeros((b, u), DType::F32, x.device())?;
         let mut outs: Vec<Tensor> = Vec::with_capacity(t);
@@ -398,7 +498,9 @@ impl CustomOp1 for FastTanh {
             return Err(candle_core::Error::Msg("fast-tanh needs f32".into()));
         };
         let Some((start, end)) = layout.contiguous_offsets() else {
-            return Err(candle_core::Error::Msg("fast-tanh needs a contiguous tensor".into()));
+            return Err(candle_core::Error::Msg(
+                "fast-tanh needs a contiguous tensor".into(),
+            ));
         };
         let mut out = data[start..end].to_vec();
         tanh_slice(&mut out);
@@ -433,8 +535,16 @@ mod tests {
     fn fast_tanh_gradient() -> Result<()> {
         let x = Var::new(&[-2.0f32, -0.5, 0.0, 0.3, 4.0], &Device::Cpu)?;
         let y = tanh(x.as_tensor())?.sum_all()?;
-        let g = y.backward()?.get(&x).cloned().ok_or(candle_core::Error::Msg("no grad".into()))?;
-        for (gi, xi) in g.to_vec1::<f32>()?.iter().zip([-2.0f32, -0.5, 0.0, 0.3, 4.0]) {
+        let g = y
+            .backward()?
+            .get(&x)
+            .cloned()
+            .ok_or(candle_core::Error::Msg("no grad".into()))?;
+        for (gi, xi) in g
+            .to_vec1::<f32>()?
+            .iter()
+            .zip([-2.0f32, -0.5, 0.0, 0.3, 4.0])
+        {
             let want = 1.0 - xi.tanh() * xi.tanh();
             assert!((gi - want).abs() < 1e-6);
         }

@@ -28,7 +28,10 @@ fn default_layers() -> usize {
 
 impl Default for MlpSpec {
     fn default() -> Self {
-        MlpSpec { hidden: default_hidden(), layers: default_layers() }
+        MlpSpec {
+            hidden: default_hidden(),
+            layers: default_layers(),
+        }
     }
 }
 
@@ -48,7 +51,13 @@ impl Mlp {
             rot: Dense::new(p, "mlp.rot_embed", rep.rot_features(), h)?,
             trans: Dense::new(p, "mlp.trans_embed", Representation::TRANS_FEATURES, h)?,
             cable: Dense::new(p, "mlp.cable_embed", Representation::CABLE_FEATURES, h)?,
-            trunk: Stack::new(p, "mlp.trunk", &[vec![3 * h], vec![h; spec.layers]].concat(), Activation::Tanh, false)?,
+            trunk: Stack::new(
+                p,
+                "mlp.trunk",
+                &[vec![3 * h], vec![h; spec.layers]].concat(),
+                Activation::Tanh,
+                false,
+            )?,
             head: Dense::output(p, "mlp.head", h, Representation::CABLE_FEATURES)?,
         })
     }

@@ -2,8 +2,8 @@
 //! `s_1 - s_0` of the 64 points from a [`Batch`]. A "no motion" baseline predicts zero, the
 //! floor of every report.
 
-pub mod inbilstm;
 pub mod fast;
+pub mod inbilstm;
 pub mod jacmlp;
 pub mod layers;
 pub mod mlp;
@@ -32,7 +32,12 @@ pub enum ModelKind {
 }
 
 impl ModelKind {
-    pub const LEARNED: [ModelKind; 4] = [ModelKind::Mlp, ModelKind::Transformer, ModelKind::Jacmlp, ModelKind::Inbilstm];
+    pub const LEARNED: [ModelKind; 4] = [
+        ModelKind::Mlp,
+        ModelKind::Transformer,
+        ModelKind::Jacmlp,
+        ModelKind::Inbilstm,
+    ];
 
     pub fn name(self) -> &'static str {
         match self {
@@ -60,10 +65,16 @@ impl ModelKind {
         let (rotation, move_, cable) = match self {
             ModelKind::Transformer => (Rotation::AxisAngle, Move::Difference, Cable::Edges),
             ModelKind::Inbilstm => (Rotation::AxisAngle, Move::EndPose, Cable::Points),
-            ModelKind::Mlp | ModelKind::NoMotion => (Rotation::Rotmat, Move::EndPose, Cable::Points),
+            ModelKind::Mlp | ModelKind::NoMotion => {
+                (Rotation::Rotmat, Move::EndPose, Cable::Points)
+            }
             ModelKind::Jacmlp => (Rotation::Rotmat, Move::Difference, Cable::Edges),
         };
-        Representation { rotation, move_, cable }
+        Representation {
+            rotation,
+            move_,
+            cable,
+        }
     }
 }
 
@@ -76,7 +87,9 @@ impl std::str::FromStr for ModelKind {
             "jacmlp" => Ok(ModelKind::Jacmlp),
             "inbilstm" | "in-bilstm" => Ok(ModelKind::Inbilstm),
             "no-motion" | "nomotion" => Ok(ModelKind::NoMotion),
-            _ => Err(format!("unknown model {s:?} (mlp, transformer, jacmlp, inbilstm, no-motion)")),
+            _ => Err(format!(
+                "unknown model {s:?} (mlp, transformer, jacmlp, inbilstm, no-motion)"
+            )),
         }
     }
 }
@@ -150,7 +163,12 @@ impl Model {
             ModelSpec::Inbilstm(s) => Net::Inbilstm(InBiLstm::new(s, &rep, &mut params)?),
             ModelSpec::NoMotion => Net::NoMotion,
         };
-        Ok(Model { spec, features, params, net })
+        Ok(Model {
+            spec,
+            features,
+            params,
+            net,
+        })
     }
 
     pub fn kind(&self) -> ModelKind {
@@ -184,7 +202,12 @@ impl Model {
 /// Each sample's `state_0` plus its predicted displacement (rows of `d`, `[B, 192]`) divided
 /// by `unscale` (test-time length scaling; 1 without).
 pub fn next_states(samples: &[Sample], d: &[f32], unscale: f64) -> Vec<State> {
-    assert!(d.len() >= 192 * samples.len(), "{} displacements for {} samples", d.len() / 192, samples.len());
+    assert!(
+        d.len() >= 192 * samples.len(),
+        "{} displacements for {} samples",
+        d.len() / 192,
+        samples.len()
+    );
     samples
         .iter()
         .zip(d.chunks_exact(192))
@@ -202,5 +225,8 @@ pub fn next_states(samples: &[Sample], d: &[f32], unscale: f64) -> Vec<State> {
 
 /// The paper's loss: mean over the points of the summed absolute x/y/z error.
 pub fn l1_loss(pred: &Tensor, target: &Tensor) -> Result<Tensor> {
-    (pred - target)?.abs()?.sum(candle_core::D::Minus1)?.mean_all()
+    (pred - target)?
+        .abs()?
+        .sum(candle_core::D::Minus1)?
+        .mean_all()
 }

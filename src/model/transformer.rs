@@ -51,7 +51,13 @@ fn layers() -> usize {
 
 impl Default for TransformerSpec {
     fn default() -> Self {
-        TransformerSpec { model_dim: d_model(), heads: heads(), key_dim: key_dim(), feed_forward: ff(), layers: layers() }
+        TransformerSpec {
+            model_dim: d_model(),
+            heads: heads(),
+            key_dim: key_dim(),
+            feed_forward: ff(),
+            layers: layers(),
+        }
     }
 }
 
@@ -92,17 +98,37 @@ pub fn positional_encoding(n: usize, d: usize) -> Vec<f32> {
 }
 
 impl Transformer {
-    pub fn new(spec: &TransformerSpec, rep: &Representation, p: &mut ParamStore) -> Result<Transformer> {
+    pub fn new(
+        spec: &TransformerSpec,
+        rep: &Representation,
+        p: &mut ParamStore,
+    ) -> Result<Transformer> {
         let d = spec.model_dim;
         let ctx_in = rep.rot_features() + Representation::TRANS_FEATURES;
         let layers = (0..spec.layers)
             .map(|i| {
                 let n = format!("transformer.decoder.{i}");
                 Ok(DecoderLayer {
-                    self_attn: Attention::new(p, &format!("{n}.self_attention"), d, spec.heads, spec.key_dim)?,
+                    self_attn: Attention::new(
+                        p,
+                        &format!("{n}.self_attention"),
+                        d,
+                        spec.heads,
+                        spec.key_dim,
+                    )?,
                     norm1: LayerNorm::new(p, &format!("{n}.norm1"), d)?,
-                    cross_value: Dense::new(p, &format!("{n}.cross_attention.value"), d, spec.heads * spec.key_dim)?,
-                    cross_output: Dense::new(p, &format!("{n}.cross_attention.output"), spec.heads * spec.key_dim, d)?,
+                    cross_value: Dense::new(
+                        p,
+                        &format!("{n}.cross_attention.value"),
+                        d,
+                        spec.heads * spec.key_dim,
+                    )?,
+                    cross_output: Dense::new(
+                        p,
+                        &format!("{n}.cross_attention.output"),
+                        spec.heads * spec.key_dim,
+                        d,
+                    )?,
                     norm2: LayerNorm::new(p, &format!("{n}.norm2"), d)?,
                     ff1: Dense::new(p, &format!("{n}.ff1"), d, spec.feed_forward)?,
                     ff2: Dense::new(p, &format!("{n}.ff2"), spec.feed_forward, d)?,
@@ -114,7 +140,11 @@ impl Transformer {
             context1: Dense::new(p, "transformer.context.0", ctx_in, d)?,
             context2: Dense::new(p, "transformer.context.1", d, d)?,
             embed: Dense::new(p, "transformer.embed", 3, d)?,
-            positions: Tensor::from_vec(positional_encoding(N_POINTS, d), (1, N_POINTS, d), p.device())?,
+            positions: Tensor::from_vec(
+                positional_encoding(N_POINTS, d),
+                (1, N_POINTS, d),
+                p.device(),
+            )?,
             layers,
             head: Dense::output(p, "transformer.head", d, 3)?,
             model_dim: d,
@@ -124,8 +154,16 @@ impl Transformer {
     /// `-> [B, 64, 3]`.
     pub fn forward(&self, b: &Batch) -> Result<Tensor> {
         // [B, 1, d]
-        let ctx = self.context2.forward(&self.context1.forward(&Tensor::cat(&[&b.rot, &b.trans], 1)?)?)?.unsqueeze(1)?;
-        let mut x = (self.embed.forward(&b.cable)? * (self.model_dim as f64).sqrt())?.broadcast_add(&self.positions)?;
+        let ctx = self
+            .context2
+            .forward(
+                &self
+                    .context1
+                    .forward(&Tensor::cat(&[&b.rot, &b.trans], 1)?)?,
+            )?
+            .unsqueeze(1)?;
+        let mut x = (self.embed.forward(&b.cable)? * (self.model_dim as f64).sqrt())?
+            .broadcast_add(&self.positions)?;
         for l in &self.layers {
             x = l.norm1.forward(&(&x + l.self_attn.forward(&x, &x)?)?)?;
             let cross = l.cross_output.forward(&l.cross_value.forward(&ctx)?)?;

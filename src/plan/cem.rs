@@ -60,21 +60,36 @@ pub struct Move {
 
 impl Move {
     pub fn to_vec(&self) -> [f64; 9] {
-        let (a, b, c) = (self.left_translation, self.left_rotation, self.right_rotation);
+        let (a, b, c) = (
+            self.left_translation,
+            self.left_rotation,
+            self.right_rotation,
+        );
         [a[0], a[1], a[2], b[0], b[1], b[2], c[0], c[1], c[2]]
     }
 
     pub fn from_vec(v: &[f64; 9]) -> Move {
-        Move { left_translation: [v[0], v[1], v[2]], left_rotation: [v[3], v[4], v[5]], right_rotation: [v[6], v[7], v[8]] }
+        Move {
+            left_translation: [v[0], v[1], v[2]],
+            left_rotation: [v[3], v[4], v[5]],
+            right_rotation: [v[6], v[7], v[8]],
+        }
     }
 
     /// The TCP poses after this move from `(right, left)`.
-    pub fn apply(&self, right: &Isometry3<f64>, left: &Isometry3<f64>) -> (Isometry3<f64>, Isometry3<f64>) {
+    pub fn apply(
+        &self,
+        right: &Isometry3<f64>,
+        left: &Isometry3<f64>,
+    ) -> (Isometry3<f64>, Isometry3<f64>) {
         let rl = UnitQuaternion::from_scaled_axis(Vector3::from(self.left_rotation));
         let rr = UnitQuaternion::from_scaled_axis(Vector3::from(self.right_rotation));
         (
             Isometry3::from_parts(right.translation, rr * right.rotation),
-            Isometry3::from_parts((left.translation.vector + Vector3::from(self.left_translation)).into(), rl * left.rotation),
+            Isometry3::from_parts(
+                (left.translation.vector + Vector3::from(self.left_translation)).into(),
+                rl * left.rotation,
+            ),
         )
     }
 }
@@ -139,7 +154,11 @@ fn rotation_matrix(p: &Isometry3<f64>) -> Matrix3<f64> {
 /// The paper's cost: mean absolute difference between predicted and desired points (over
 /// the 64 points and x, y, z) [m].
 pub fn cost(pred: &State, desired: &State) -> f64 {
-    pred.iter().zip(desired).map(|(a, b)| (a - b).abs().sum()).sum::<f64>() / (3 * N_POINTS) as f64
+    pred.iter()
+        .zip(desired)
+        .map(|(a, b)| (a - b).abs().sum())
+        .sum::<f64>()
+        / (3 * N_POINTS) as f64
 }
 
 /// One iteration, for recordings and reports.
@@ -187,20 +206,35 @@ pub fn executable(rig: &Rig, p: &Problem, mv: &Move, max_distance: f64) -> Optio
     }
     let qr = rig.ik_tcp(ArmSide::Right, &r1, &p.joints.right).ok()?;
     let ql = rig.ik_tcp(ArmSide::Left, &l1, &p.joints.left).ok()?;
-    let pose = RigPose { right: qr, left: ql };
+    let pose = RigPose {
+        right: qr,
+        left: ql,
+    };
     rig.check_feasible(&pose).ok()?;
     Some(pose)
 }
 
 /// [`executable`] for the candidates `which`, in order, the second half on the helper thread.
-fn executable_all(rig: &Rig, p: &Problem, candidates: &[Move], which: &[usize], max_distance: f64) -> Vec<Option<RigPose>> {
-    let check = |idx: &[usize]| -> Vec<Option<RigPose>> { idx.iter().map(|&i| executable(rig, p, &candidates[i], max_distance)).collect() };
+fn executable_all(
+    rig: &Rig,
+    p: &Problem,
+    candidates: &[Move],
+    which: &[usize],
+    max_distance: f64,
+) -> Vec<Option<RigPose>> {
+    let check = |idx: &[usize]| -> Vec<Option<RigPose>> {
+        idx.iter()
+            .map(|&i| executable(rig, p, &candidates[i], max_distance))
+            .collect()
+    };
     if which.len() < 2 {
         return check(which);
     }
     let (first, second) = which.split_at(which.len().div_ceil(2));
     let (mut a, mut b) = (Vec::new(), Vec::new());
-    crate::model::fast::ops::with_column_split(|| crate::model::fast::ops::par2(|| a = check(first), || b = check(second)));
+    crate::model::fast::ops::with_column_split(|| {
+        crate::model::fast::ops::par2(|| a = check(first), || b = check(second))
+    });
     a.extend(b);
     a
 }
@@ -208,15 +242,39 @@ fn executable_all(rig: &Rig, p: &Problem, candidates: &[Move], which: &[usize], 
 /// Runs CEM. `observe`, when given, sees every iteration (recordings) with the prediction of
 /// its refitted mean (one more model call per iteration, skipped without an observer); the
 /// plan's `seconds` leave out that call and the observer's own time.
-pub fn plan(predictor: &mut dyn Predictor, rig: &Rig, problem: &Problem, spec: &CemSpec, mut observe: Option<&mut dyn FnMut(&Iteration)>) -> Option<Plan> {
+pub fn plan(
+    predictor: &mut dyn Predictor,
+    rig: &Rig,
+    problem: &Problem,
+    spec: &CemSpec,
+    mut observe: Option<&mut dyn FnMut(&Iteration)>,
+) -> Option<Plan> {
     let t0 = std::time::Instant::now();
     // The feasibility checks, and the model calls of a predictor that says so, split their
     // work with the helper thread: then keep it awake between them.
-    let _awake = predictor.uses_helper_only().then(crate::model::fast::ops::HelperAwake::hold);
+    let _awake = predictor
+        .uses_helper_only()
+        .then(crate::model::fast::ops::HelperAwake::hold);
     let mut rng = Rng::new(spec.seed);
     let mut mean = [0.0f64; 9];
-    let mut std = [spec.init_translation, spec.init_translation, spec.init_translation, spec.init_rotation, spec.init_rotation, spec.init_rotation, spec.init_rotation, spec.init_rotation, spec.init_rotation];
-    let floor = |i: usize| if i < 3 { spec.min_translation } else { spec.min_rotation };
+    let mut std = [
+        spec.init_translation,
+        spec.init_translation,
+        spec.init_translation,
+        spec.init_rotation,
+        spec.init_rotation,
+        spec.init_rotation,
+        spec.init_rotation,
+        spec.init_rotation,
+        spec.init_rotation,
+    ];
+    let floor = |i: usize| {
+        if i < 3 {
+            spec.min_translation
+        } else {
+            spec.min_rotation
+        }
+    };
     let mut best: Option<(f64, Move, State, RigPose)> = None;
     let mut rejected_total = 0;
     let mut samples: Vec<Sample> = Vec::new();
@@ -245,7 +303,10 @@ pub fn plan(predictor: &mut dyn Predictor, rig: &Rig, problem: &Problem, spec: &
             problem.set_move(s, m);
         }
         let predictions = predictor.predict(&samples);
-        let costs: Vec<f64> = predictions.iter().map(|p| cost(p, &problem.desired)).collect();
+        let costs: Vec<f64> = predictions
+            .iter()
+            .map(|p| cost(p, &problem.desired))
+            .collect();
         let mut order: Vec<usize> = (0..candidates.len()).collect();
         order.sort_by(|a, b| costs[*a].total_cmp(&costs[*b]));
         // Elites: the cheapest executable candidates. Feasibility is checked lazily, in cost
@@ -257,9 +318,23 @@ pub fn plan(predictor: &mut dyn Predictor, rig: &Rig, problem: &Problem, spec: &
         while elites.len() < spec.elites && next < order.len() {
             let chunk = &order[next..(next + spec.elites - elites.len()).min(order.len())];
             next += chunk.len();
-            let unknown: Vec<usize> = chunk.iter().copied().filter(|&i| !(i == 0 && incumbent.is_some())).collect();
-            let mut checked = executable_all(rig, problem, &candidates, &unknown, spec.max_distance).into_iter();
-            let poses: Vec<Option<RigPose>> = chunk.iter().map(|&i| if i == 0 && incumbent.is_some() { incumbent } else { checked.next().flatten() }).collect();
+            let unknown: Vec<usize> = chunk
+                .iter()
+                .copied()
+                .filter(|&i| !(i == 0 && incumbent.is_some()))
+                .collect();
+            let mut checked =
+                executable_all(rig, problem, &candidates, &unknown, spec.max_distance).into_iter();
+            let poses: Vec<Option<RigPose>> = chunk
+                .iter()
+                .map(|&i| {
+                    if i == 0 && incumbent.is_some() {
+                        incumbent
+                    } else {
+                        checked.next().flatten()
+                    }
+                })
+                .collect();
             for (&i, q) in chunk.iter().zip(poses) {
                 match q {
                     Some(q) => {
@@ -292,7 +367,16 @@ pub fn plan(predictor: &mut dyn Predictor, rig: &Rig, problem: &Problem, spec: &
             let t = std::time::Instant::now();
             let mean_move = Move::from_vec(&mean);
             let mean_prediction = predictor.predict(&[problem.sample_of(&mean_move)]).pop();
-            observe(&Iteration { index: it, candidates, predictions, costs, elites, mean: mean_move, mean_prediction, rejected });
+            observe(&Iteration {
+                index: it,
+                candidates,
+                predictions,
+                costs,
+                elites,
+                mean: mean_move,
+                mean_prediction,
+                rejected,
+            });
             observing += t.elapsed();
         }
     }

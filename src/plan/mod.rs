@@ -35,12 +35,20 @@ pub struct ModelPredictor {
 
 /// Whether two samples have the same current state (cable and both gripper poses).
 fn same_start(a: &Sample, b: &Sample) -> bool {
-    a.state_0 == b.state_0 && a.r_left_0 == b.r_left_0 && a.r_right_0 == b.r_right_0 && a.t_left_0 == b.t_left_0
+    a.state_0 == b.state_0
+        && a.r_left_0 == b.r_left_0
+        && a.r_right_0 == b.r_right_0
+        && a.t_left_0 == b.t_left_0
 }
 
 impl ModelPredictor {
     pub fn new(model: FastModel, features: Features, scale: Option<f64>) -> ModelPredictor {
-        ModelPredictor { model, features, scale, shared: None }
+        ModelPredictor {
+            model,
+            features,
+            scale,
+            shared: None,
+        }
     }
 }
 
@@ -50,19 +58,31 @@ impl Predictor for ModelPredictor {
         // are prepared (between CEM's iterations it has gone to sleep).
         crate::model::fast::ops::nudge_helper();
         let k = self.scale.unwrap_or(1.0);
-        let scaled: Option<Vec<Sample>> = self.scale.map(|k| samples.iter().map(|s| scale_sample(s, k)).collect());
+        let scaled: Option<Vec<Sample>> = self
+            .scale
+            .map(|k| samples.iter().map(|s| scale_sample(s, k)).collect());
         let inputs = scaled.as_deref().unwrap_or(samples);
-        let shared = samples.first().filter(|first| samples.iter().all(|s| same_start(s, first)));
+        let shared = samples
+            .first()
+            .filter(|first| samples.iter().all(|s| same_start(s, first)));
         if let Some(first) = shared.filter(|_| self.model.shares_state()) {
             // Only the moves differ: their groups per sample, the state's once.
-            if !self.shared.as_ref().is_some_and(|(s, _)| same_start(s, first)) {
+            if !self
+                .shared
+                .as_ref()
+                .is_some_and(|(s, _)| same_start(s, first))
+            {
                 let x0 = Inputs::from_table(self.features.move_table(&inputs[..1]));
                 self.shared = self.model.shared_part(&x0).map(|p| (first.clone(), p));
             }
             if let Some((_, part)) = &self.shared {
                 let run = |rows: std::ops::Range<usize>| {
                     let x = Inputs::from_table(self.features.move_table(&inputs[rows.clone()]));
-                    crate::model::next_states(&samples[rows], &self.model.forward_shared(&x, part, 1), k)
+                    crate::model::next_states(
+                        &samples[rows],
+                        &self.model.forward_shared(&x, part, 1),
+                        k,
+                    )
                 };
                 let n = samples.len();
                 if n < 2 || !matches!(self.model.net, FastNet::Mlp(_)) {
@@ -72,13 +92,23 @@ impl Predictor for ModelPredictor {
                 // from its features to its next states (the same numbers as one batch split
                 // by rows inside the forward pass, with less left to this thread alone).
                 let (mut a, mut b) = (Vec::new(), Vec::new());
-                crate::model::fast::ops::with_column_split(|| crate::model::fast::ops::par2(|| a = run(0..n / 2), || b = run(n / 2..n)));
+                crate::model::fast::ops::with_column_split(|| {
+                    crate::model::fast::ops::par2(|| a = run(0..n / 2), || b = run(n / 2..n))
+                });
                 a.extend(b);
                 return a;
             }
         }
-        let table = if shared.is_some() { self.features.table_shared_start(inputs) } else { self.features.table(inputs) };
-        crate::model::next_states(samples, &self.model.forward_parallel(&Inputs::from_table(table), 2), k)
+        let table = if shared.is_some() {
+            self.features.table_shared_start(inputs)
+        } else {
+            self.features.table(inputs)
+        };
+        crate::model::next_states(
+            samples,
+            &self.model.forward_parallel(&Inputs::from_table(table), 2),
+            k,
+        )
     }
 
     /// The MLP's shared-start forward splits its batch with the helper thread, and the
@@ -123,14 +153,26 @@ impl Predictor for SimPredictor {
 
 /// World TCP poses after a sample's move, with the right TCP at `right_tcp`.
 fn world_poses(s: &Sample, right_tcp: &Vector3<f64>) -> (Isometry3<f64>, Isometry3<f64>) {
-    let iso = |r: &nalgebra::Matrix3<f64>, p: Vector3<f64>| Isometry3::from_parts(p.into(), nalgebra::UnitQuaternion::from_rotation_matrix(&nalgebra::Rotation3::from_matrix_unchecked(*r)));
-    (iso(&s.r_right_1, *right_tcp), iso(&s.r_left_1, right_tcp + s.t_left_1))
+    let iso = |r: &nalgebra::Matrix3<f64>, p: Vector3<f64>| {
+        Isometry3::from_parts(
+            p.into(),
+            nalgebra::UnitQuaternion::from_rotation_matrix(
+                &nalgebra::Rotation3::from_matrix_unchecked(*r),
+            ),
+        )
+    };
+    (
+        iso(&s.r_right_1, *right_tcp),
+        iso(&s.r_left_1, right_tcp + s.t_left_1),
+    )
 }
 
 /// The cable's noise-free state relative to its right TCP.
 pub fn relative_exact(c: &Cable) -> State {
     let o = c.right_tcp().translation.vector;
-    exact_state(&c.nodes(), 16).map(|s| s.map(|p| p - o)).unwrap_or([Vector3::zeros(); 64])
+    exact_state(&c.nodes(), 16)
+        .map(|s| s.map(|p| p - o))
+        .unwrap_or([Vector3::zeros(); 64])
 }
 
 /// A planning scenario from a dataset sample: start at its `s_0`, aim at its `s_1`. For a
@@ -145,9 +187,22 @@ pub struct Scenario {
 
 /// Builds the scenario of sample `index` of `split`.
 pub fn scenario(rig: &Rig, ds: &Dataset, split: Split, index: usize) -> Result<Scenario, String> {
-    let s = ds.split(split).get(index).ok_or_else(|| format!("sample {index}: the {split} split has {} samples", ds.split(split).len()))?.clone();
+    let s = ds
+        .split(split)
+        .get(index)
+        .ok_or_else(|| {
+            format!(
+                "sample {index}: the {split} split has {} samples",
+                ds.split(split).len()
+            )
+        })?
+        .clone();
     let length = ds.cable_length();
-    let spec: Option<GeneratorSpec> = ds.meta.as_ref().and_then(|m| m.generator.as_ref()).and_then(|g| serde_json::from_value(g["spec"].clone()).ok());
+    let spec: Option<GeneratorSpec> = ds
+        .meta
+        .as_ref()
+        .and_then(|m| m.generator.as_ref())
+        .and_then(|g| serde_json::from_value(g["spec"].clone()).ok());
     let prov = crate::dataset::folder::read_provenance(&ds.dir, split);
     if let (Some(spec), Some(prov)) = (spec, prov) {
         if spec.physics_revision != crate::sim::PHYSICS_REVISION {
@@ -158,25 +213,62 @@ pub fn scenario(rig: &Rig, ds: &Dataset, split: Split, index: usize) -> Result<S
                 crate::sim::PHYSICS_REVISION
             ));
         }
-        let (seq, i, _) = *prov.get(index).ok_or_else(|| format!("provenance of sample {index} is missing"))?;
+        let (seq, i, _) = *prov
+            .get(index)
+            .ok_or_else(|| format!("provenance of sample {index} is missing"))?;
         let (cable, joints) = replay_state(&spec, rig, seq, i).map_err(|e| e.to_string())?;
-        let problem = Problem { right: *cable.right_tcp(), left: *cable.left_tcp(), joints, state: s.state_0, desired: s.state_1, cable_length: length };
-        return Ok(Scenario { index, problem, cable: Some(cable), sample: s });
+        let problem = Problem {
+            right: *cable.right_tcp(),
+            left: *cable.left_tcp(),
+            joints,
+            state: s.state_0,
+            desired: s.state_1,
+            cable_length: length,
+        };
+        return Ok(Scenario {
+            index,
+            problem,
+            cable: Some(cable),
+            sample: s,
+        });
     }
     let origin = Vector3::from(crate::record::scene::NOMINAL_RIGHT_TCP);
     let (right, left) = crate::record::scene::sample_tcps(&s, &origin, true);
     let seed = [0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0];
-    let qr = rig.ik_tcp(ArmSide::Right, &right, &seed).map_err(|e| e.to_string())?;
-    let ql = rig.ik_tcp(ArmSide::Left, &left, &seed).map_err(|e| e.to_string())?;
-    let problem = Problem { right, left, joints: RigPose { right: qr, left: ql }, state: s.state_0, desired: s.state_1, cable_length: length };
-    Ok(Scenario { index, problem, cable: None, sample: s })
+    let qr = rig
+        .ik_tcp(ArmSide::Right, &right, &seed)
+        .map_err(|e| e.to_string())?;
+    let ql = rig
+        .ik_tcp(ArmSide::Left, &left, &seed)
+        .map_err(|e| e.to_string())?;
+    let problem = Problem {
+        right,
+        left,
+        joints: RigPose {
+            right: qr,
+            left: ql,
+        },
+        state: s.state_0,
+        desired: s.state_1,
+        cable_length: length,
+    };
+    Ok(Scenario {
+        index,
+        problem,
+        cable: None,
+        sample: s,
+    })
 }
 
 /// Applies a plan in the simulator: the cable after the planned move (noise-free, relative
 /// to the right TCP).
 pub fn execute(cable: &Cable, plan: &Plan) -> Result<(Cable, State), String> {
     let mut c = cable.clone();
-    c.move_to(&pose_from_array(&plan.right_tcp), &pose_from_array(&plan.left_tcp)).map_err(|e| e.to_string())?;
+    c.move_to(
+        &pose_from_array(&plan.right_tcp),
+        &pose_from_array(&plan.left_tcp),
+    )
+    .map_err(|e| e.to_string())?;
     let st = relative_exact(&c);
     Ok((c, st))
 }
@@ -211,13 +303,32 @@ pub fn shape(
 ) -> Result<ShapeOutcome, String> {
     let mut problem = sc.problem.clone();
     let mut cable = sc.cable.clone();
-    let mut out = ShapeOutcome { index: sc.index, no_motion_l3: l3(&problem.desired, &problem.state), predicted_l3: f64::NAN, executed_l3: vec![], plan_seconds: vec![], rejected: 0 };
+    let mut out = ShapeOutcome {
+        index: sc.index,
+        no_motion_l3: l3(&problem.desired, &problem.state),
+        predicted_l3: f64::NAN,
+        executed_l3: vec![],
+        plan_seconds: vec![],
+        rejected: 0,
+    };
     let mut noise = crate::rng::Rng::stream(spec.seed ^ 0x0b5e, sc.index as u64);
     for round in 0..rounds.max(1) {
-        let round_spec = CemSpec { seed: spec.seed.wrapping_add(round as u64 * 7919), ..*spec };
+        let round_spec = CemSpec {
+            seed: spec.seed.wrapping_add(round as u64 * 7919),
+            ..*spec
+        };
         let now = &problem;
-        let mut seen = observe.as_mut().map(|o| move |it: &cem::Iteration| o(round, it, now));
-        let p = plan(predictor, rig, now, &round_spec, seen.as_mut().map(|o| o as &mut dyn FnMut(&cem::Iteration))).ok_or("no executable move was found")?;
+        let mut seen = observe
+            .as_mut()
+            .map(|o| move |it: &cem::Iteration| o(round, it, now));
+        let p = plan(
+            predictor,
+            rig,
+            now,
+            &round_spec,
+            seen.as_mut().map(|o| o as &mut dyn FnMut(&cem::Iteration)),
+        )
+        .ok_or("no executable move was found")?;
         drop(seen);
         out.plan_seconds.push(p.seconds);
         out.rejected += p.rejected;
@@ -239,20 +350,29 @@ pub fn shape(
         // Observe: the tracker's view of the new state, then plan again from there.
         let o = c2.right_tcp().translation.vector;
         let exact = exact_state(&c2.nodes(), 16).map_err(|e| e.to_string())?;
-        let seen = sensed_state(&exact, &rig.camera, sensing, &mut noise).map_err(|e| e.to_string())?;
+        let seen =
+            sensed_state(&exact, &rig.camera, sensing, &mut noise).map_err(|e| e.to_string())?;
         problem.state = seen.map(|pt| pt - o);
         problem.right = *c2.right_tcp();
         problem.left = *c2.left_tcp();
-        problem.joints = RigPose { right: p.joints_right, left: p.joints_left };
+        problem.joints = RigPose {
+            right: p.joints_right,
+            left: p.joints_left,
+        };
         cable = Some(c2);
     }
     Ok(out)
 }
 
 /// Loads a checkpoint as a predictor for a dataset (length-scaled when `scale_to_length`).
-pub fn model_predictor(checkpoint: &Path, scale_to_length: Option<f64>) -> Result<ModelPredictor, String> {
+pub fn model_predictor(
+    checkpoint: &Path,
+    scale_to_length: Option<f64>,
+) -> Result<ModelPredictor, String> {
     let (model, man) = crate::train::checkpoint::load(checkpoint).map_err(|e| e.to_string())?;
     let fast = FastModel::of(&model)?;
-    let scale = scale_to_length.map(|l| crate::features::length_scale(man.dataset.length_m, l)).transpose()?;
+    let scale = scale_to_length
+        .map(|l| crate::features::length_scale(man.dataset.length_m, l))
+        .transpose()?;
     Ok(ModelPredictor::new(fast, model.features.clone(), scale))
 }

@@ -31,13 +31,32 @@ pub struct PlanSummary {
     pub outcomes: Vec<ShapeOutcome>,
 }
 
-pub fn summarize(checkpoint: &str, dataset: &str, split: Split, rounds: usize, cem: CemSpec, outcomes: Vec<ShapeOutcome>) -> PlanSummary {
+pub fn summarize(
+    checkpoint: &str,
+    dataset: &str,
+    split: Split,
+    rounds: usize,
+    cem: CemSpec,
+    outcomes: Vec<ShapeOutcome>,
+) -> PlanSummary {
     use crate::stats::{median, percentile};
     let cm = |v: Vec<f64>| v.into_iter().map(|x| 100.0 * x).collect::<Vec<_>>();
-    let first: Vec<f64> = cm(outcomes.iter().filter_map(|o| o.executed_l3.first().copied()).collect());
-    let last: Vec<f64> = cm(outcomes.iter().filter_map(|o| o.executed_l3.last().copied()).collect());
-    let share = |lim: f64| (!last.is_empty()).then(|| last.iter().filter(|v| **v < lim).count() as f64 / last.len() as f64);
-    let times: Vec<f64> = outcomes.iter().flat_map(|o| o.plan_seconds.iter().map(|s| 1e3 * s)).collect();
+    let first: Vec<f64> = cm(outcomes
+        .iter()
+        .filter_map(|o| o.executed_l3.first().copied())
+        .collect());
+    let last: Vec<f64> = cm(outcomes
+        .iter()
+        .filter_map(|o| o.executed_l3.last().copied())
+        .collect());
+    let share = |lim: f64| {
+        (!last.is_empty())
+            .then(|| last.iter().filter(|v| **v < lim).count() as f64 / last.len() as f64)
+    };
+    let times: Vec<f64> = outcomes
+        .iter()
+        .flat_map(|o| o.plan_seconds.iter().map(|s| 1e3 * s))
+        .collect();
     PlanSummary {
         checkpoint: checkpoint.into(),
         dataset: dataset.into(),
@@ -63,9 +82,16 @@ impl PlanSummary {
     pub fn render(&self) -> String {
         use std::fmt::Write;
         let mut s = String::new();
-        let _ = writeln!(s, "{:>6} {:>12} {:>12} {:>12} {:>12} {:>8}", "target", "no motion", "predicted", "executed 1", "executed", "plan ms");
+        let _ = writeln!(
+            s,
+            "{:>6} {:>12} {:>12} {:>12} {:>12} {:>8}",
+            "target", "no motion", "predicted", "executed 1", "executed", "plan ms"
+        );
         for o in &self.outcomes {
-            let f = |v: Option<&f64>| v.map(|x| format!("{:.2}", 100.0 * x)).unwrap_or_else(|| "-".into());
+            let f = |v: Option<&f64>| {
+                v.map(|x| format!("{:.2}", 100.0 * x))
+                    .unwrap_or_else(|| "-".into())
+            };
             let _ = writeln!(
                 s,
                 "{:>6} {:>12.2} {:>12.2} {:>12} {:>12} {:>8.1}",
@@ -77,8 +103,14 @@ impl PlanSummary {
                 1e3 * o.plan_seconds.first().copied().unwrap_or(f64::NAN)
             );
         }
-        let opt = |v: Option<f64>| v.map(|x| format!("{x:.2}")).unwrap_or_else(|| "n/a (no simulator for this dataset)".into());
-        let pct = |v: Option<f64>| v.map(|x| format!("{:.0} %", 100.0 * x)).unwrap_or_else(|| "-".into());
+        let opt = |v: Option<f64>| {
+            v.map(|x| format!("{x:.2}"))
+                .unwrap_or_else(|| "n/a (no simulator for this dataset)".into())
+        };
+        let pct = |v: Option<f64>| {
+            v.map(|x| format!("{:.0} %", 100.0 * x))
+                .unwrap_or_else(|| "-".into())
+        };
         let _ = writeln!(
             s,
             "{} targets, L3 [cm]: no motion median {:.2}; predicted median {:.2}; executed after one plan median {} (p95 {}); after up to {} rounds median {} (p95 {}); under 1 / 1.5 / 2 cm: {} / {} / {}; plan time median {:.1} ms",
@@ -99,17 +131,44 @@ impl PlanSummary {
     }
 }
 
-
 /// Plans (closed loop with `rounds > 1`) for the targets `indices` of a split, without
 /// recording: the planning experiment's work.
-pub fn plan_targets(checkpoint: &Path, ds: &Dataset, split: Split, indices: &[usize], cem: &CemSpec, rounds: usize, threshold: f64) -> Result<PlanSummary, String> {
+pub fn plan_targets(
+    checkpoint: &Path,
+    ds: &Dataset,
+    split: Split,
+    indices: &[usize],
+    cem: &CemSpec,
+    rounds: usize,
+    threshold: f64,
+) -> Result<PlanSummary, String> {
     let rig = crate::robot::Rig::builtin();
     let mut predictor = model_predictor(checkpoint, None)?;
     let sensing = super::sensing_of(&ds);
     let mut outcomes = Vec::new();
     for &i in indices {
         let sc = scenario(&rig, ds, split, i)?;
-        outcomes.push(shape(&mut predictor, &rig, &sc, cem, rounds, threshold, &sensing, None, &mut |_, _, _| {}).map_err(|e| format!("target {i}: {e}"))?);
+        outcomes.push(
+            shape(
+                &mut predictor,
+                &rig,
+                &sc,
+                cem,
+                rounds,
+                threshold,
+                &sensing,
+                None,
+                &mut |_, _, _| {},
+            )
+            .map_err(|e| format!("target {i}: {e}"))?,
+        );
     }
-    Ok(summarize(&checkpoint.display().to_string(), &ds.name(), split, rounds, *cem, outcomes))
+    Ok(summarize(
+        &checkpoint.display().to_string(),
+        &ds.name(),
+        split,
+        rounds,
+        *cem,
+        outcomes,
+    ))
 }

@@ -56,23 +56,43 @@ pub struct Recorder {
 impl Recorder {
     /// Starts a recording of application `app` (`dlo_dataset`, `dlo_train`, ...) into
     /// `path`; `connect` streams it to a viewer as well.
-    pub fn create(app: &'static str, path: &Path, connect: Option<&str>) -> Result<Recorder, RecordError> {
+    pub fn create(
+        app: &'static str,
+        path: &Path,
+        connect: Option<&str>,
+    ) -> Result<Recorder, RecordError> {
         if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-            std::fs::create_dir_all(dir).map_err(|e| RecordError::File { path: dir.to_path_buf(), message: e.to_string() })?;
+            std::fs::create_dir_all(dir).map_err(|e| RecordError::File {
+                path: dir.to_path_buf(),
+                message: e.to_string(),
+            })?;
         }
         let tmp = crate::fsutil::temp_sibling(path);
-        let file = rerun::sink::FileSink::new(&tmp).map_err(|e| RecordError::File { path: tmp.clone(), message: e.to_string() })?;
+        let file = rerun::sink::FileSink::new(&tmp).map_err(|e| RecordError::File {
+            path: tmp.clone(),
+            message: e.to_string(),
+        })?;
         let builder = rerun::RecordingStreamBuilder::new(app);
         let rec = match connect {
             None => builder.set_sinks((file,)),
             Some(url) => {
-                let uri: rerun::external::re_uri::ProxyUri = url.parse().map_err(|e: rerun::external::re_uri::Error| RecordError::Connect { url: url.into(), message: e.to_string() })?;
+                let uri: rerun::external::re_uri::ProxyUri =
+                    url.parse().map_err(|e: rerun::external::re_uri::Error| {
+                        RecordError::Connect {
+                            url: url.into(),
+                            message: e.to_string(),
+                        }
+                    })?;
                 builder.set_sinks((file, rerun::sink::GrpcSink::new(uri)))
             }
         }
         .map_err(|e| RecordError::Rerun(e.to_string()))?;
         scene::log_world(&rec)?;
-        Ok(Recorder { rec, tmp, path: path.to_path_buf() })
+        Ok(Recorder {
+            rec,
+            tmp,
+            path: path.to_path_buf(),
+        })
     }
 
     pub fn path(&self) -> &Path {
@@ -81,9 +101,14 @@ impl Recorder {
 
     /// Flushes and moves the file into place.
     pub fn finish(self) -> Result<PathBuf, RecordError> {
-        self.rec.flush_blocking().map_err(|e| RecordError::Rerun(e.to_string()))?;
+        self.rec
+            .flush_blocking()
+            .map_err(|e| RecordError::Rerun(e.to_string()))?;
         drop(self.rec);
-        std::fs::rename(&self.tmp, &self.path).map_err(|e| RecordError::File { path: self.path.clone(), message: e.to_string() })?;
+        std::fs::rename(&self.tmp, &self.path).map_err(|e| RecordError::File {
+            path: self.path.clone(),
+            message: e.to_string(),
+        })?;
         Ok(self.path)
     }
 }

@@ -44,7 +44,10 @@ impl CableRole {
 /// Joint values of both arms for one picture, or why there are none.
 #[derive(Debug, Clone, PartialEq)]
 pub enum ArmPoses {
-    Known { right: Joints, left: Joints },
+    Known {
+        right: Joints,
+        left: Joints,
+    },
     /// The sample's TCP poses could not be reached by IK (the text is logged).
     Unreachable(String),
 }
@@ -64,8 +67,9 @@ fn v3(v: &Vector3<f64>) -> [f32; 3] {
 
 fn transform(p: &Isometry3<f64>) -> rerun::Transform3D {
     let q = p.rotation.quaternion().coords;
-    rerun::Transform3D::from_translation(v3(&p.translation.vector))
-        .with_quaternion(rerun::Quaternion::from_xyzw([q.x as f32, q.y as f32, q.z as f32, q.w as f32]))
+    rerun::Transform3D::from_translation(v3(&p.translation.vector)).with_quaternion(
+        rerun::Quaternion::from_xyzw([q.x as f32, q.y as f32, q.z as f32, q.w as f32]),
+    )
 }
 
 /// World poses of every link of an arm at joints `q`, with their entity paths: the values
@@ -75,7 +79,12 @@ pub fn arm_link_transforms(rig: &Rig, side: ArmSide, q: &Joints) -> Vec<(String,
     rig.arm
         .link_poses(q)
         .into_iter()
-        .map(|(name, pose)| (format!("world/robots/{}/links/{name}", side.name()), base * pose))
+        .map(|(name, pose)| {
+            (
+                format!("world/robots/{}/links/{name}", side.name()),
+                base * pose,
+            )
+        })
         .collect()
 }
 
@@ -92,21 +101,30 @@ pub fn log_robot_geometry(rec: &RecordingStream, rig: &Rig) -> Result<(), Record
             );
             rr(rec.log_static(path.clone(), &transform(&v.origin)))?;
             match &v.shape {
-                VisualShape::Cylinder { radius, length } => {
-                    rr(rec.log_static(path, &rerun::Cylinders3D::from_lengths_and_radii([*length as f32], [*radius as f32]).with_colors([color])))?
-                }
-                VisualShape::Capsule { radius, length } => {
-                    rr(rec.log_static(path, &rerun::Capsules3D::from_lengths_and_radii([*length as f32], [*radius as f32]).with_colors([color])))?
-                }
+                VisualShape::Cylinder { radius, length } => rr(rec.log_static(
+                    path,
+                    &rerun::Cylinders3D::from_lengths_and_radii([*length as f32], [*radius as f32])
+                        .with_colors([color]),
+                ))?,
+                VisualShape::Capsule { radius, length } => rr(rec.log_static(
+                    path,
+                    &rerun::Capsules3D::from_lengths_and_radii([*length as f32], [*radius as f32])
+                        .with_colors([color]),
+                ))?,
                 VisualShape::Box { size } => rr(rec.log_static(
                     path,
-                    &rerun::Boxes3D::from_sizes([[size[0] as f32, size[1] as f32, size[2] as f32]]).with_colors([color]),
+                    &rerun::Boxes3D::from_sizes([[size[0] as f32, size[1] as f32, size[2] as f32]])
+                        .with_colors([color]),
                 ))?,
                 VisualShape::Sphere { radius } => rr(rec.log_static(
                     path,
-                    &rerun::Ellipsoids3D::from_half_sizes([[*radius as f32; 3]]).with_colors([color]),
+                    &rerun::Ellipsoids3D::from_half_sizes([[*radius as f32; 3]])
+                        .with_colors([color]),
                 ))?,
-                VisualShape::Mesh { filename } => rr(rec.log_static(path, &rerun::TextLog::new(format!("mesh {filename} not drawn"))))?,
+                VisualShape::Mesh { filename } => rr(rec.log_static(
+                    path,
+                    &rerun::TextLog::new(format!("mesh {filename} not drawn")),
+                ))?,
             }
         }
         // The gripper: a body from the flange to the TCP, in the TCP frame.
@@ -120,32 +138,63 @@ pub fn log_robot_geometry(rec: &RecordingStream, rig: &Rig) -> Result<(), Record
         ))?;
         rr(rec.log_static(
             format!("{g}/axes"),
-            &rerun::Arrows3D::from_vectors([[0.05f32, 0.0, 0.0], [0.0, 0.05, 0.0], [0.0, 0.0, 0.05]])
-                .with_colors([rerun::Color::from_rgb(230, 40, 40), rerun::Color::from_rgb(40, 200, 40), rerun::Color::from_rgb(40, 80, 230)]),
+            &rerun::Arrows3D::from_vectors([
+                [0.05f32, 0.0, 0.0],
+                [0.0, 0.05, 0.0],
+                [0.0, 0.0, 0.05],
+            ])
+            .with_colors([
+                rerun::Color::from_rgb(230, 40, 40),
+                rerun::Color::from_rgb(40, 200, 40),
+                rerun::Color::from_rgb(40, 80, 230),
+            ]),
         ))?;
     }
     Ok(())
 }
 
 /// Poses the arms (link transforms) and the grippers at the current time.
-pub fn log_arms(rec: &RecordingStream, rig: &Rig, right: &Joints, left: &Joints) -> Result<(), RecordError> {
+pub fn log_arms(
+    rec: &RecordingStream,
+    rig: &Rig,
+    right: &Joints,
+    left: &Joints,
+) -> Result<(), RecordError> {
     for (side, q) in [(ArmSide::Right, right), (ArmSide::Left, left)] {
         for (path, pose) in arm_link_transforms(rig, side, q) {
             rr(rec.log(path, &transform(&pose)))?;
         }
-        rr(rec.log(format!("world/grippers/{}", side.name()), &transform(&rig.tcp_world(side, q))))?;
+        rr(rec.log(
+            format!("world/grippers/{}", side.name()),
+            &transform(&rig.tcp_world(side, q)),
+        ))?;
     }
     Ok(())
 }
 
 /// A cable state (points relative to `origin`, the right TCP in the world) as a line strip
 /// with its points.
-pub fn log_cable(rec: &RecordingStream, role: CableRole, state: &State, origin: &Vector3<f64>) -> Result<(), RecordError> {
+pub fn log_cable(
+    rec: &RecordingStream,
+    role: CableRole,
+    state: &State,
+    origin: &Vector3<f64>,
+) -> Result<(), RecordError> {
     let pts: Vec<[f32; 3]> = state.iter().map(|p| v3(&(p + origin))).collect();
     let c = role.color();
     let color = rerun::Color::from_unmultiplied_rgba(c[0], c[1], c[2], c[3]);
-    rr(rec.log(role.path(), &rerun::LineStrips3D::new([pts.clone()]).with_colors([color]).with_radii([rerun::Radius::new_scene_units(0.0025)])))?;
-    rr(rec.log(format!("{}/points", role.path()), &rerun::Points3D::new(pts).with_colors([color]).with_radii([rerun::Radius::new_scene_units(0.003)])))?;
+    rr(rec.log(
+        role.path(),
+        &rerun::LineStrips3D::new([pts.clone()])
+            .with_colors([color])
+            .with_radii([rerun::Radius::new_scene_units(0.0025)]),
+    ))?;
+    rr(rec.log(
+        format!("{}/points", role.path()),
+        &rerun::Points3D::new(pts)
+            .with_colors([color])
+            .with_radii([rerun::Radius::new_scene_units(0.003)]),
+    ))?;
     Ok(())
 }
 
@@ -154,20 +203,38 @@ pub fn clear(rec: &RecordingStream, path: &str) -> Result<(), RecordError> {
 }
 
 /// The world TCP poses of a sample's first state, with the right TCP at `right_tcp`.
-pub fn sample_tcps(s: &Sample, right_tcp: &Vector3<f64>, before: bool) -> (Isometry3<f64>, Isometry3<f64>) {
-    let (rr_, rl, t) = if before { (s.r_right_0, s.r_left_0, s.t_left_0) } else { (s.r_right_1, s.r_left_1, s.t_left_1) };
+pub fn sample_tcps(
+    s: &Sample,
+    right_tcp: &Vector3<f64>,
+    before: bool,
+) -> (Isometry3<f64>, Isometry3<f64>) {
+    let (rr_, rl, t) = if before {
+        (s.r_right_0, s.r_left_0, s.t_left_0)
+    } else {
+        (s.r_right_1, s.r_left_1, s.t_left_1)
+    };
     let iso = |r: nalgebra::Matrix3<f64>, p: Vector3<f64>| {
         Isometry3::from_parts(
             p.into(),
-            nalgebra::UnitQuaternion::from_rotation_matrix(&nalgebra::Rotation3::from_matrix_unchecked(r)),
+            nalgebra::UnitQuaternion::from_rotation_matrix(
+                &nalgebra::Rotation3::from_matrix_unchecked(r),
+            ),
         )
     };
     (iso(rr_, *right_tcp), iso(rl, right_tcp + t))
 }
 
 /// Joint values for a sample's TCP poses by IK (seeded near `seed`), or why not.
-pub fn solve_arms(rig: &Rig, right: &Isometry3<f64>, left: &Isometry3<f64>, seed: &(Joints, Joints)) -> ArmPoses {
-    match (rig.ik_tcp(ArmSide::Right, right, &seed.0), rig.ik_tcp(ArmSide::Left, left, &seed.1)) {
+pub fn solve_arms(
+    rig: &Rig,
+    right: &Isometry3<f64>,
+    left: &Isometry3<f64>,
+    seed: &(Joints, Joints),
+) -> ArmPoses {
+    match (
+        rig.ik_tcp(ArmSide::Right, right, &seed.0),
+        rig.ik_tcp(ArmSide::Left, left, &seed.1),
+    ) {
         (Ok(r), Ok(l)) => ArmPoses::Known { right: r, left: l },
         (Err(e), _) | (_, Err(e)) => ArmPoses::Unreachable(e.to_string()),
     }
@@ -187,7 +254,11 @@ pub fn log_sample(
     match arms {
         ArmPoses::Known { right, left } => log_arms(rec, rig, right, left)?,
         ArmPoses::Unreachable(why) => {
-            rr(rec.log("sample/description", &rerun::TextLog::new(format!("arms not drawn: {why}")).with_level(rerun::TextLogLevel::WARN)))?;
+            rr(rec.log(
+                "sample/description",
+                &rerun::TextLog::new(format!("arms not drawn: {why}"))
+                    .with_level(rerun::TextLogLevel::WARN),
+            ))?;
         }
     }
     log_cable(rec, CableRole::Initial, &s.state_0, right_tcp)?;
@@ -197,21 +268,33 @@ pub fn log_sample(
         log_cable(rec, CableRole::Prediction, p, right_tcp)?;
         let err = crate::geometry::l3(&s.state_1, p);
         rr(rec.log("metrics/l3_cm", &rerun::Scalars::new([100.0 * err])))?;
-        rr(rec.log("metrics/relative_error", &rerun::Scalars::new([err / motion])))?;
+        rr(rec.log(
+            "metrics/relative_error",
+            &rerun::Scalars::new([err / motion]),
+        ))?;
     } else {
         rr(rec.log("metrics/l3_cm", &rerun::Scalars::new([100.0 * motion])))?;
     }
-    rr(rec.log("sample/description", &rerun::TextLog::new(description.to_string())))?;
+    rr(rec.log(
+        "sample/description",
+        &rerun::TextLog::new(description.to_string()),
+    ))?;
     Ok(())
 }
 
 /// Training curves at the current epoch.
-pub fn log_epoch(rec: &RecordingStream, r: &crate::progress::EpochReport) -> Result<(), RecordError> {
+pub fn log_epoch(
+    rec: &RecordingStream,
+    r: &crate::progress::EpochReport,
+) -> Result<(), RecordError> {
     rec.set_time_sequence("epoch", r.epoch as i64);
     rec.set_time_sequence("step", r.step as i64);
     rr(rec.log("train/loss", &rerun::Scalars::new([r.train_loss])))?;
     rr(rec.log("train/val_loss", &rerun::Scalars::new([r.val_loss])))?;
-    rr(rec.log("train/val_median_rel", &rerun::Scalars::new([r.val_median_rel])))?;
+    rr(rec.log(
+        "train/val_median_rel",
+        &rerun::Scalars::new([r.val_median_rel]),
+    ))?;
     Ok(())
 }
 
@@ -227,34 +310,75 @@ pub fn log_cem_iteration(
     right_tcp: &Vector3<f64>,
 ) -> Result<(), RecordError> {
     rec.set_time_sequence("iteration", iteration as i64);
-    let strip = |s: &State| s.iter().map(|p| v3(&(p + right_tcp))).collect::<Vec<[f32; 3]>>();
-    let (lo, hi) = costs.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), c| (a.min(*c), b.max(*c)));
+    let strip = |s: &State| {
+        s.iter()
+            .map(|p| v3(&(p + right_tcp)))
+            .collect::<Vec<[f32; 3]>>()
+    };
+    let (lo, hi) = costs
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), c| {
+            (a.min(*c), b.max(*c))
+        });
     let colors: Vec<rerun::Color> = costs
         .iter()
         .map(|c| {
-            let t = if hi > lo { ((c - lo) / (hi - lo)) as f32 } else { 0.0 };
-            rerun::Color::from_unmultiplied_rgba((40.0 + 200.0 * t) as u8, (200.0 - 160.0 * t) as u8, 60, 110)
+            let t = if hi > lo {
+                ((c - lo) / (hi - lo)) as f32
+            } else {
+                0.0
+            };
+            rerun::Color::from_unmultiplied_rgba(
+                (40.0 + 200.0 * t) as u8,
+                (200.0 - 160.0 * t) as u8,
+                60,
+                110,
+            )
         })
         .collect();
-    rr(rec.log("plan/candidates", &rerun::LineStrips3D::new(candidates.iter().map(strip)).with_colors(colors).with_radii([rerun::Radius::new_scene_units(0.001)])))?;
+    rr(rec.log(
+        "plan/candidates",
+        &rerun::LineStrips3D::new(candidates.iter().map(strip))
+            .with_colors(colors)
+            .with_radii([rerun::Radius::new_scene_units(0.001)]),
+    ))?;
     rr(rec.log(
         "plan/elites",
-        &rerun::LineStrips3D::new(elites.iter().map(|&i| strip(&candidates[i]))).with_colors([rerun::Color::from_rgb(255, 255, 255)]).with_radii([rerun::Radius::new_scene_units(0.0015)]),
+        &rerun::LineStrips3D::new(elites.iter().map(|&i| strip(&candidates[i])))
+            .with_colors([rerun::Color::from_rgb(255, 255, 255)])
+            .with_radii([rerun::Radius::new_scene_units(0.0015)]),
     ))?;
     if let Some(m) = mean {
-        rr(rec.log("plan/mean", &rerun::LineStrips3D::new([strip(m)]).with_colors([rerun::Color::from_rgb(255, 140, 0)]).with_radii([rerun::Radius::new_scene_units(0.002)])))?;
+        rr(rec.log(
+            "plan/mean",
+            &rerun::LineStrips3D::new([strip(m)])
+                .with_colors([rerun::Color::from_rgb(255, 140, 0)])
+                .with_radii([rerun::Radius::new_scene_units(0.002)]),
+        ))?;
     }
     rr(rec.log("plan/best_cost", &rerun::Scalars::new([lo])))?;
     Ok(())
 }
 
 /// The chosen move's predicted cable.
-pub fn log_chosen(rec: &RecordingStream, state: &State, right_tcp: &Vector3<f64>) -> Result<(), RecordError> {
+pub fn log_chosen(
+    rec: &RecordingStream,
+    state: &State,
+    right_tcp: &Vector3<f64>,
+) -> Result<(), RecordError> {
     let pts: Vec<[f32; 3]> = state.iter().map(|p| v3(&(p + right_tcp))).collect();
-    rr(rec.log("plan/chosen", &rerun::LineStrips3D::new([pts]).with_colors([rerun::Color::from_rgb(255, 60, 60)]).with_radii([rerun::Radius::new_scene_units(0.0025)])))
+    rr(rec.log(
+        "plan/chosen",
+        &rerun::LineStrips3D::new([pts])
+            .with_colors([rerun::Color::from_rgb(255, 60, 60)])
+            .with_radii([rerun::Radius::new_scene_units(0.0025)]),
+    ))
 }
 
 /// A bar chart (an experiment figure).
 pub fn log_bar_chart(rec: &RecordingStream, name: &str, values: &[f64]) -> Result<(), RecordError> {
-    rr(rec.log_static(format!("figures/{name}"), &rerun::BarChart::new(values.to_vec())))
+    rr(rec.log_static(
+        format!("figures/{name}"),
+        &rerun::BarChart::new(values.to_vec()),
+    ))
 }

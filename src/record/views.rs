@@ -13,7 +13,14 @@ const SEED: Joints = [0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0];
 
 /// Arms and the right TCP's world position for sample `i`: from the dataset's joint file
 /// when it has one, else by IK with the right TCP at the nominal position.
-fn arms_for(rig: &Rig, ds: &Dataset, joints: &Option<Vec<[f64; 24]>>, split: Split, i: usize, seed: &mut (Joints, Joints)) -> (ArmPoses, Vector3<f64>) {
+fn arms_for(
+    rig: &Rig,
+    ds: &Dataset,
+    joints: &Option<Vec<[f64; 24]>>,
+    split: Split,
+    i: usize,
+    seed: &mut (Joints, Joints),
+) -> (ArmPoses, Vector3<f64>) {
     let s = &ds.split(split)[i];
     if let Some(q) = joints.as_ref().and_then(|j| j.get(i)) {
         let right: Joints = std::array::from_fn(|k| q[k]);
@@ -52,18 +59,36 @@ pub fn record_samples(
             unreachable += 1;
         }
         let s = &ds.split(split)[i];
-        scene::log_sample(&rec.rec, rig, s, &arms, &origin, predictions.map(|p| &p[k]), &label(i))?;
+        scene::log_sample(
+            &rec.rec,
+            rig,
+            s,
+            &arms,
+            &origin,
+            predictions.map(|p| &p[k]),
+            &label(i),
+        )?;
     }
     Ok(unreachable)
 }
 
 /// `dlo record dataset`.
-pub fn record_dataset(rig: &Rig, ds: &Dataset, split: Split, indices: &[usize], path: &Path, connect: Option<&str>) -> Result<(std::path::PathBuf, usize), RecordError> {
+pub fn record_dataset(
+    rig: &Rig,
+    ds: &Dataset,
+    split: Split,
+    indices: &[usize],
+    path: &Path,
+    connect: Option<&str>,
+) -> Result<(std::path::PathBuf, usize), RecordError> {
     let rec = Recorder::create("dlo_dataset", path, connect)?;
     let name = ds.name();
     let n = record_samples(&rec, rig, ds, split, indices, None, &|i| {
         let s = &ds.split(split)[i];
-        format!("{name} {split} sample {i}: the cable moved {:.2} cm (L3)", 100.0 * crate::geometry::l3(&s.state_1, &s.state_0))
+        format!(
+            "{name} {split} sample {i}: the cable moved {:.2} cm (L3)",
+            100.0 * crate::geometry::l3(&s.state_1, &s.state_0)
+        )
     })?;
     Ok((rec.finish()?, n))
 }

@@ -25,12 +25,24 @@ pub const BASE_LINK: &str = "base_link";
 #[derive(Debug, Clone, PartialEq)]
 pub enum VisualShape {
     /// Along the local z axis, centred on the origin (URDF convention).
-    Cylinder { radius: f64, length: f64 },
-    Box { size: [f64; 3] },
-    Sphere { radius: f64 },
+    Cylinder {
+        radius: f64,
+        length: f64,
+    },
+    Box {
+        size: [f64; 3],
+    },
+    Sphere {
+        radius: f64,
+    },
     /// Along the local z axis, centred on the origin.
-    Capsule { radius: f64, length: f64 },
-    Mesh { filename: String },
+    Capsule {
+        radius: f64,
+        length: f64,
+    },
+    Mesh {
+        filename: String,
+    },
 }
 
 /// One visual element of a link: its shape, its pose in the link frame and its colour.
@@ -73,7 +85,9 @@ impl SerialChain {
             let origin = k::urdf::isometry_from(&j.origin);
             let axis = match j.joint_type {
                 urdf_rs::JointType::Fixed => None,
-                urdf_rs::JointType::Revolute | urdf_rs::JointType::Continuous if next < 6 && j.name == JOINT_NAMES[next] => {
+                urdf_rs::JointType::Revolute | urdf_rs::JointType::Continuous
+                    if next < 6 && j.name == JOINT_NAMES[next] =>
+                {
                     next += 1;
                     Some((next - 1, Unit::try_new(Vector3::from(j.axis.xyz.0), 1e-12)?))
                 }
@@ -117,7 +131,10 @@ pub const DH_EXACT: f64 = 1e-12;
 
 impl std::fmt::Debug for ArmModel {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("ArmModel").field("limits", &self.limits).field("links", &self.links).finish()
+        f.debug_struct("ArmModel")
+            .field("limits", &self.limits)
+            .field("links", &self.links)
+            .finish()
     }
 }
 
@@ -139,8 +156,10 @@ impl Clone for ArmModel {
 impl ArmModel {
     /// Loads a UR arm from a URDF file.
     pub fn load(path: &Path) -> Result<ArmModel, RobotError> {
-        let robot = urdf_rs::read_file(path)
-            .map_err(|e| RobotError::File { path: path.to_path_buf(), message: e.to_string() })?;
+        let robot = urdf_rs::read_file(path).map_err(|e| RobotError::File {
+            path: path.to_path_buf(),
+            message: e.to_string(),
+        })?;
         ArmModel::from_urdf(&robot, path)
     }
 
@@ -158,12 +177,21 @@ impl ArmModel {
                 .iter()
                 .find(|j| j.name == *name)
                 .ok_or_else(|| field_err(&format!("joint {name}"), "missing".into()))?;
-            if !matches!(j.joint_type, urdf_rs::JointType::Revolute | urdf_rs::JointType::Continuous) {
-                return Err(field_err(&format!("joint {name}"), "must be revolute".into()));
+            if !matches!(
+                j.joint_type,
+                urdf_rs::JointType::Revolute | urdf_rs::JointType::Continuous
+            ) {
+                return Err(field_err(
+                    &format!("joint {name}"),
+                    "must be revolute".into(),
+                ));
             }
             let (lo, hi) = (j.limit.lower, j.limit.upper);
             if !(lo < hi) {
-                return Err(field_err(&format!("joint {name}.limit"), format!("lower {lo} is not below upper {hi}")));
+                return Err(field_err(
+                    &format!("joint {name}.limit"),
+                    format!("lower {lo} is not below upper {hi}"),
+                ));
             }
             limits[i] = (lo, hi);
         }
@@ -177,14 +205,18 @@ impl ArmModel {
             for v in &link.visual {
                 let shape = match &v.geometry {
                     urdf_rs::Geometry::Box { size } => VisualShape::Box { size: size.0 },
-                    urdf_rs::Geometry::Cylinder { radius, length } => {
-                        VisualShape::Cylinder { radius: *radius, length: *length }
-                    }
-                    urdf_rs::Geometry::Capsule { radius, length } => {
-                        VisualShape::Capsule { radius: *radius, length: *length }
-                    }
+                    urdf_rs::Geometry::Cylinder { radius, length } => VisualShape::Cylinder {
+                        radius: *radius,
+                        length: *length,
+                    },
+                    urdf_rs::Geometry::Capsule { radius, length } => VisualShape::Capsule {
+                        radius: *radius,
+                        length: *length,
+                    },
                     urdf_rs::Geometry::Sphere { radius } => VisualShape::Sphere { radius: *radius },
-                    urdf_rs::Geometry::Mesh { filename, .. } => VisualShape::Mesh { filename: filename.clone() },
+                    urdf_rs::Geometry::Mesh { filename, .. } => VisualShape::Mesh {
+                        filename: filename.clone(),
+                    },
                 };
                 let rgba = material_rgba(robot, v.material.as_ref());
                 visuals.push(LinkVisual {
@@ -198,15 +230,29 @@ impl ArmModel {
         let chain = k::Chain::<f64>::from(robot);
         for name in JOINT_NAMES {
             if chain.find(name).is_none() {
-                return Err(field_err(&format!("joint {name}"), "not reachable from the root".into()));
+                return Err(field_err(
+                    &format!("joint {name}"),
+                    "not reachable from the root".into(),
+                ));
             }
         }
         if chain.find_link(FLANGE_LINK).is_none() {
-            return Err(field_err(&format!("link {FLANGE_LINK}"), "not connected to the chain".into()));
+            return Err(field_err(
+                &format!("link {FLANGE_LINK}"),
+                "not connected to the chain".into(),
+            ));
         }
         let links = robot.links.iter().map(|l| l.name.clone()).collect();
         let serial = SerialChain::from_urdf(robot);
-        let mut arm = ArmModel { robot: robot.clone(), chain: Mutex::new(chain), serial, limits, visuals, links, dh_exact: false };
+        let mut arm = ArmModel {
+            robot: robot.clone(),
+            chain: Mutex::new(chain),
+            serial,
+            limits,
+            visuals,
+            links,
+            dh_exact: false,
+        };
         arm.dh_exact = arm.deviation_from_dh() < DH_EXACT;
         Ok(arm)
     }
@@ -243,7 +289,12 @@ impl ArmModel {
     pub fn check_limits(&self, q: &Joints) -> Result<(), RobotError> {
         for (i, (v, (lo, hi))) in q.iter().zip(self.limits.iter()).enumerate() {
             if !(v >= lo && v <= hi) {
-                return Err(RobotError::OutOfLimit { joint: JOINT_NAMES[i].into(), value: *v, min: *lo, max: *hi });
+                return Err(RobotError::OutOfLimit {
+                    joint: JOINT_NAMES[i].into(),
+                    value: *v,
+                    min: *lo,
+                    max: *hi,
+                });
             }
         }
         Ok(())
@@ -285,7 +336,9 @@ impl ArmModel {
     /// [`ArmModel::fk_flange`] computed by k (the reference the serial chain is tested against).
     pub fn fk_flange_k(&self, q: &Joints) -> Isometry3<f64> {
         self.with_chain(q, |c| {
-            c.find_link(FLANGE_LINK).and_then(|n| n.world_transform()).unwrap_or_else(Isometry3::identity)
+            c.find_link(FLANGE_LINK)
+                .and_then(|n| n.world_transform())
+                .unwrap_or_else(Isometry3::identity)
         })
     }
 
@@ -298,7 +351,9 @@ impl ArmModel {
                     let pose = if name == BASE_LINK {
                         Isometry3::identity()
                     } else {
-                        c.find_link(name).and_then(|n| n.world_transform()).unwrap_or_else(Isometry3::identity)
+                        c.find_link(name)
+                            .and_then(|n| n.world_transform())
+                            .unwrap_or_else(Isometry3::identity)
                     };
                     (name.clone(), pose)
                 })
@@ -311,7 +366,11 @@ impl ArmModel {
     pub fn skeleton(&self, q: &Joints) -> Vec<Point3<f64>> {
         if let Some(s) = &self.serial {
             let (joints, flange) = s.frames(q);
-            return joints.iter().chain([&flange]).map(|t| t.translation.vector.into()).collect();
+            return joints
+                .iter()
+                .chain([&flange])
+                .map(|t| t.translation.vector.into())
+                .collect();
         }
         self.skeleton_k(q)
     }
@@ -357,6 +416,12 @@ impl ArmModel {
 fn material_rgba(robot: &urdf_rs::Robot, m: Option<&urdf_rs::Material>) -> [f32; 4] {
     let default = [0.7, 0.7, 0.7, 1.0];
     let Some(m) = m else { return default };
-    let color = m.color.clone().or_else(|| robot.materials.iter().find(|g| g.name == m.name).and_then(|g| g.color.clone()));
+    let color = m.color.clone().or_else(|| {
+        robot
+            .materials
+            .iter()
+            .find(|g| g.name == m.name)
+            .and_then(|g| g.color.clone())
+    });
     color.map(|c| c.rgba.0.map(|v| v as f32)).unwrap_or(default)
 }

@@ -35,16 +35,30 @@ pub fn dh_link(theta: f64, d: f64, a: f64, alpha: f64) -> Matrix4<f64> {
     let (st, ct) = theta.sin_cos();
     let (sa, ca) = alpha.sin_cos();
     Matrix4::new(
-        ct, -st * ca, st * sa, a * ct, //
-        st, ct * ca, -ct * sa, a * st, //
-        0.0, sa, ca, d, //
-        0.0, 0.0, 0.0, 1.0,
+        ct,
+        -st * ca,
+        st * sa,
+        a * ct, //
+        st,
+        ct * ca,
+        -ct * sa,
+        a * st, //
+        0.0,
+        sa,
+        ca,
+        d, //
+        0.0,
+        0.0,
+        0.0,
+        1.0,
     )
 }
 
 /// Flange pose in the DH base frame by the DH product (4x4 homogeneous).
 pub fn fk_matrix(p: &DhParams, q: &Joints) -> Matrix4<f64> {
-    (0..6).fold(Matrix4::identity(), |t, i| t * dh_link(q[i], p.d[i], p.a[i], p.alpha[i]))
+    (0..6).fold(Matrix4::identity(), |t, i| {
+        t * dh_link(q[i], p.d[i], p.a[i], p.alpha[i])
+    })
 }
 
 /// Analytic IK: up to eight joint solutions for a flange pose in the DH base frame, each in
@@ -76,15 +90,23 @@ pub fn ik_analytic(p: &DhParams, target: &Isometry3<f64>, theta6_hint: f64) -> V
             // z1 seen from frame 6: (sin t5 cos t6, -sin t5 sin t6, cos t5).
             let z1 = Vector3::new(s1, -c1, 0.0);
             let v = r06.transpose() * z1;
-            let theta6 = if s5.abs() < 1e-10 { theta6_hint } else { (-v.y / s5).atan2(v.x / s5) };
+            let theta6 = if s5.abs() < 1e-10 {
+                theta6_hint
+            } else {
+                (-v.y / s5).atan2(v.x / s5)
+            };
             // Frame 4 from the flange: T04 = T06 (T45 T56)^-1, then seen from frame 1.
             let t45 = dh_link(theta5, d5, 0.0, p.alpha[4]);
             let t56 = dh_link(theta6, d6, 0.0, p.alpha[5]);
             let t06 = target.to_homogeneous();
-            let Some(inv456) = (t45 * t56).try_inverse() else { continue };
+            let Some(inv456) = (t45 * t56).try_inverse() else {
+                continue;
+            };
             let t04 = t06 * inv456;
             let t01 = dh_link(theta1, d1, 0.0, p.alpha[0]);
-            let Some(inv01) = t01.try_inverse() else { continue };
+            let Some(inv01) = t01.try_inverse() else {
+                continue;
+            };
             let t14 = inv01 * t04;
             let (px, py) = (t14[(0, 3)], t14[(1, 3)]);
             let c3 = (px * px + py * py - a2 * a2 - a3 * a3) / (2.0 * a2 * a3);
@@ -151,7 +173,11 @@ mod tests {
             let sols = ik_analytic(&UR3, &target, 0.0);
             // A pose well inside the workspace has all eight; others fewer.
             if k == 0 {
-                assert_eq!(sols.len(), 8, "eight branches for a pose inside the workspace");
+                assert_eq!(
+                    sols.len(),
+                    8,
+                    "eight branches for a pose inside the workspace"
+                );
             }
             let mut found = false;
             for s in &sols {

@@ -22,20 +22,32 @@ pub struct IkOptions {
 
 impl Default for IkOptions {
     fn default() -> Self {
-        IkOptions { position_tol: 1e-9, rotation_tol: 1e-9, restarts: 8 }
+        IkOptions {
+            position_tol: 1e-9,
+            rotation_tol: 1e-9,
+            restarts: 8,
+        }
     }
 }
 
 /// Pose error `(position, rotation vector)` of `actual` relative to `target`, in the base frame.
 pub fn pose_error(target: &Isometry3<f64>, actual: &Isometry3<f64>) -> Vector6<f64> {
     let dp = target.translation.vector - actual.translation.vector;
-    let dr = target.rotation.to_rotation_matrix().into_inner() * actual.rotation.to_rotation_matrix().into_inner().transpose();
+    let dr = target.rotation.to_rotation_matrix().into_inner()
+        * actual
+            .rotation
+            .to_rotation_matrix()
+            .into_inner()
+            .transpose();
     let w = AxisAngle::from_matrix(&dr).0;
     Vector6::new(dp.x, dp.y, dp.z, w.x, w.y, w.z)
 }
 
 fn error_norms(e: &Vector6<f64>) -> (f64, f64) {
-    (Vector3::new(e[0], e[1], e[2]).norm(), Vector3::new(e[3], e[4], e[5]).norm())
+    (
+        Vector3::new(e[0], e[1], e[2]).norm(),
+        Vector3::new(e[3], e[4], e[5]).norm(),
+    )
 }
 
 /// Geometric Jacobian of the URDF forward kinematics: in closed form from the joint frames,
@@ -60,7 +72,13 @@ fn jacobian(arm: &ArmModel, q: &Joints) -> Matrix6<f64> {
 }
 
 /// Damped Newton iterations on the pose error. Returns the joints and the final error.
-fn refine(arm: &ArmModel, target: &Isometry3<f64>, q0: Joints, iters: usize, damping: f64) -> (Joints, Vector6<f64>) {
+fn refine(
+    arm: &ArmModel,
+    target: &Isometry3<f64>,
+    q0: Joints,
+    iters: usize,
+    damping: f64,
+) -> (Joints, Vector6<f64>) {
     let mut q = q0;
     let mut e = pose_error(target, &arm.fk_flange(&q));
     for _ in 0..iters {
@@ -71,7 +89,9 @@ fn refine(arm: &ArmModel, target: &Isometry3<f64>, q0: Joints, iters: usize, dam
         let jm = jacobian(arm, &q);
         let jt = jm.transpose();
         let a = jm * jt + Matrix6::identity() * (damping * damping);
-        let Some(step) = a.lu().solve(&e).map(|y| jt * y) else { break };
+        let Some(step) = a.lu().solve(&e).map(|y| jt * y) else {
+            break;
+        };
         let mut qn = q;
         for i in 0..6 {
             qn[i] += step[i];
@@ -99,7 +119,8 @@ fn closest_within_limits(arm: &ArmModel, q: &Joints, seed: &Joints) -> Option<Jo
         let mut best: Option<f64> = None;
         for k in -2..=2 {
             let v = base + k as f64 * two_pi;
-            if v >= lo && v <= hi && best.is_none_or(|b| (v - seed[i]).abs() < (b - seed[i]).abs()) {
+            if v >= lo && v <= hi && best.is_none_or(|b| (v - seed[i]).abs() < (b - seed[i]).abs())
+            {
                 best = Some(v);
             }
         }
@@ -111,7 +132,11 @@ fn closest_within_limits(arm: &ArmModel, q: &Joints, seed: &Joints) -> Option<Jo
 fn joint_distance(a: &Joints, b: &Joints) -> f64 {
     // Wrist joints move cheaply; weight the big joints more, as a motion planner would.
     const W: [f64; 6] = [3.0, 3.0, 2.0, 1.0, 1.0, 1.0];
-    a.iter().zip(b).zip(W).map(|((x, y), w)| w * (x - y) * (x - y)).sum()
+    a.iter()
+        .zip(b)
+        .zip(W)
+        .map(|((x, y), w)| w * (x - y) * (x - y))
+        .sum()
 }
 
 /// IK for the flange pose `target` (DH base frame): the solution within joint limits closest
@@ -148,11 +173,23 @@ pub fn solve_flange(
     // whose closed-form joints lie farther from the seed than the best polished solution by
     // more than polishing moves joints (estimated as twice the largest correction seen so far) cannot win and is
     // not polished: with the UR3 URDF, which matches the DH table, one branch is polished.
-    let mut order: Vec<(f64, Joints)> = branches.iter().map(|q| (closest_within_limits(arm, q, seed).map_or(f64::INFINITY, |ql| joint_distance(&ql, seed)), *q)).collect();
+    let mut order: Vec<(f64, Joints)> = branches
+        .iter()
+        .map(|q| {
+            (
+                closest_within_limits(arm, q, seed)
+                    .map_or(f64::INFINITY, |ql| joint_distance(&ql, seed)),
+                *q,
+            )
+        })
+        .collect();
     order.sort_by(|a, b| a.0.total_cmp(&b.0));
     let mut moved = 0.0f64;
     for (d, q0) in &order {
-        if best.as_ref().is_some_and(|(bd, _)| d.sqrt() > bd.sqrt() + 2.0 * moved + 1e-6) {
+        if best
+            .as_ref()
+            .is_some_and(|(bd, _)| d.sqrt() > bd.sqrt() + 2.0 * moved + 1e-6)
+        {
             break;
         }
         let (q, e) = refine(arm, target, *q0, 4, 0.0);
@@ -196,7 +233,10 @@ pub fn solve_flange(
             } else {
                 "no branch converged to the pose".to_string()
             };
-            Err(RobotError::Unreachable { arm: arm_name.into(), reason })
+            Err(RobotError::Unreachable {
+                arm: arm_name.into(),
+                reason,
+            })
         }
     }
 }

@@ -22,11 +22,23 @@ pub type Joints = [f64; 6];
 #[non_exhaustive]
 pub enum RobotError {
     #[error("{}: {message}", path.display())]
-    File { path: std::path::PathBuf, message: String },
+    File {
+        path: std::path::PathBuf,
+        message: String,
+    },
     #[error("{}: field {field}: {message}", path.display())]
-    Field { path: std::path::PathBuf, field: String, message: String },
+    Field {
+        path: std::path::PathBuf,
+        field: String,
+        message: String,
+    },
     #[error("joint {joint}: {value:.6} rad is outside its limits [{min:.6}, {max:.6}]")]
-    OutOfLimit { joint: String, value: f64, min: f64, max: f64 },
+    OutOfLimit {
+        joint: String,
+        value: f64,
+        min: f64,
+        max: f64,
+    },
     #[error("no inverse kinematics solution for the {arm} arm: {reason}")]
     Unreachable { arm: String, reason: String },
 }

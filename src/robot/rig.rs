@@ -121,7 +121,12 @@ pub enum Infeasible {
     #[error("{0}")]
     Limits(String),
     #[error("{arm} arm point {index} is {height:.3} m above the table (minimum {min:.3} m)")]
-    TooLow { arm: &'static str, index: usize, height: f64, min: f64 },
+    TooLow {
+        arm: &'static str,
+        index: usize,
+        height: f64,
+        min: f64,
+    },
     #[error("the arms come {distance:.3} m close (minimum {min:.3} m)")]
     Collision { distance: f64, min: f64 },
 }
@@ -153,16 +158,22 @@ impl Rig {
     /// The built-in rig (`robots/rig.toml` and `robots/ur3.urdf`, compiled in).
     pub fn builtin() -> Rig {
         let robot = urdf_rs::read_from_string(DEFAULT_UR3_URDF).expect("built-in URDF parses");
-        let arm = ArmModel::from_urdf(&robot, Path::new("robots/ur3.urdf")).expect("built-in URDF is a UR arm");
-        Rig::from_toml(DEFAULT_RIG_TOML, Path::new("robots/rig.toml"), arm).expect("built-in rig is valid")
+        let arm = ArmModel::from_urdf(&robot, Path::new("robots/ur3.urdf"))
+            .expect("built-in URDF is a UR arm");
+        Rig::from_toml(DEFAULT_RIG_TOML, Path::new("robots/rig.toml"), arm)
+            .expect("built-in rig is valid")
     }
 
     /// Reads a rig TOML file; its `urdf` is resolved relative to the file.
     pub fn load(path: &Path) -> Result<Rig, RobotError> {
-        let text = std::fs::read_to_string(path)
-            .map_err(|e| RobotError::File { path: path.to_path_buf(), message: e.to_string() })?;
-        let file: RigFile = toml::from_str(&text)
-            .map_err(|e| RobotError::File { path: path.to_path_buf(), message: e.to_string().replace('\n', " ") })?;
+        let text = std::fs::read_to_string(path).map_err(|e| RobotError::File {
+            path: path.to_path_buf(),
+            message: e.to_string(),
+        })?;
+        let file: RigFile = toml::from_str(&text).map_err(|e| RobotError::File {
+            path: path.to_path_buf(),
+            message: e.to_string().replace('\n', " "),
+        })?;
         let urdf = path.parent().unwrap_or(Path::new(".")).join(&file.urdf);
         let arm = ArmModel::load(&urdf)?;
         let mut rig = Rig::from_toml(&text, path, arm)?;
@@ -171,8 +182,10 @@ impl Rig {
     }
 
     fn from_toml(text: &str, path: &Path, arm: ArmModel) -> Result<Rig, RobotError> {
-        let f: RigFile = toml::from_str(text)
-            .map_err(|e| RobotError::File { path: path.to_path_buf(), message: e.to_string().replace('\n', " ") })?;
+        let f: RigFile = toml::from_str(text).map_err(|e| RobotError::File {
+            path: path.to_path_buf(),
+            message: e.to_string().replace('\n', " "),
+        })?;
         let dir = Vector3::from(f.gripper.cable_direction);
         if !(dir.norm() > 1e-9) {
             return Err(RobotError::Field {
@@ -188,7 +201,10 @@ impl Rig {
             tcp_offset: Vector3::from(f.gripper.tcp_xyz),
             cable_direction: Unit::new_normalize(dir),
             gripper_radius: f.gripper.radius,
-            camera: Camera { position: Vector3::from(f.camera.position), look_at: Vector3::from(f.camera.look_at) },
+            camera: Camera {
+                position: Vector3::from(f.camera.position),
+                look_at: Vector3::from(f.camera.look_at),
+            },
             min_height: f.workspace.min_height,
             min_clearance: f.workspace.min_clearance,
             source: None,
@@ -201,12 +217,18 @@ impl Rig {
             ArmSide::Right => self.right_base,
             ArmSide::Left => self.left_base,
         };
-        Isometry3::from_parts(Translation3::from(p), UnitQuaternion::from_axis_angle(&Vector3::z_axis(), std::f64::consts::PI))
+        Isometry3::from_parts(
+            Translation3::from(p),
+            UnitQuaternion::from_axis_angle(&Vector3::z_axis(), std::f64::consts::PI),
+        )
     }
 
     /// Flange-to-TCP transform.
     pub fn flange_to_tcp(&self) -> Isometry3<f64> {
-        Isometry3::from_parts(Translation3::from(self.tcp_offset), UnitQuaternion::identity())
+        Isometry3::from_parts(
+            Translation3::from(self.tcp_offset),
+            UnitQuaternion::identity(),
+        )
     }
 
     /// TCP pose in the world frame.
@@ -220,9 +242,20 @@ impl Rig {
     }
 
     /// IK for a world TCP pose, closest to `seed` within joint limits.
-    pub fn ik_tcp(&self, side: ArmSide, tcp: &Isometry3<f64>, seed: &Joints) -> Result<Joints, RobotError> {
+    pub fn ik_tcp(
+        &self,
+        side: ArmSide,
+        tcp: &Isometry3<f64>,
+        seed: &Joints,
+    ) -> Result<Joints, RobotError> {
         let flange_dh = self.dh_base(side).inverse() * tcp * self.flange_to_tcp().inverse();
-        solve_flange(&self.arm, &flange_dh, seed, &IkOptions::default(), side.name())
+        solve_flange(
+            &self.arm,
+            &flange_dh,
+            seed,
+            &IkOptions::default(),
+            side.name(),
+        )
     }
 
     /// Joint origins, flange and TCP of one arm in the world frame.
@@ -236,7 +269,9 @@ impl Rig {
     /// Checks joint limits, table clearance and the distance between the two arms.
     pub fn check_feasible(&self, pose: &RigPose) -> Result<(), Infeasible> {
         for q in [&pose.right, &pose.left] {
-            self.arm.check_limits(q).map_err(|e| Infeasible::Limits(e.to_string()))?;
+            self.arm
+                .check_limits(q)
+                .map_err(|e| Infeasible::Limits(e.to_string()))?;
         }
         let right = self.skeleton_world(ArmSide::Right, &pose.right);
         let left = self.skeleton_world(ArmSide::Left, &pose.left);
@@ -244,7 +279,12 @@ impl Rig {
             // Skip the shoulder joint (index 0), which sits on the base.
             for (i, p) in pts.iter().enumerate().skip(1) {
                 if p.z < self.min_height {
-                    return Err(Infeasible::TooLow { arm, index: i, height: p.z, min: self.min_height });
+                    return Err(Infeasible::TooLow {
+                        arm,
+                        index: i,
+                        height: p.z,
+                        min: self.min_height,
+                    });
                 }
             }
         }
@@ -256,7 +296,10 @@ impl Rig {
             }
         }
         if closest < min {
-            return Err(Infeasible::Collision { distance: closest, min });
+            return Err(Infeasible::Collision {
+                distance: closest,
+                min,
+            });
         }
         Ok(())
     }
@@ -270,7 +313,12 @@ pub fn dh_to_dataset_rotation(r_dh: &Matrix3<f64>) -> Matrix3<f64> {
 
 /// Shortest distance between segments `p0-p1` and `q0-q1` (Ericson, Real-Time Collision
 /// Detection, 5.1.9).
-pub fn segment_distance(p0: &Point3<f64>, p1: &Point3<f64>, q0: &Point3<f64>, q1: &Point3<f64>) -> f64 {
+pub fn segment_distance(
+    p0: &Point3<f64>,
+    p1: &Point3<f64>,
+    q0: &Point3<f64>,
+    q1: &Point3<f64>,
+) -> f64 {
     let d1 = p1 - p0;
     let d2 = q1 - q0;
     let r = p0 - q0;
@@ -292,7 +340,11 @@ pub fn segment_distance(p0: &Point3<f64>, p1: &Point3<f64>, q0: &Point3<f64>, q1
         } else {
             let b = d1.dot(&d2);
             let denom = a * e - b * b;
-            let mut s0 = if denom > 1e-18 { ((b * f - c * e) / denom).clamp(0.0, 1.0) } else { 0.0 };
+            let mut s0 = if denom > 1e-18 {
+                ((b * f - c * e) / denom).clamp(0.0, 1.0)
+            } else {
+                0.0
+            };
             let mut t0 = (b * s0 + f) / e;
             if t0 < 0.0 {
                 t0 = 0.0;

@@ -11,7 +11,11 @@ pub struct BandMatrix {
 
 impl BandMatrix {
     pub fn zeros(n: usize, b: usize) -> Self {
-        BandMatrix { n, b, data: vec![0.0; n * (b + 1)] }
+        BandMatrix {
+            n,
+            b,
+            data: vec![0.0; n * (b + 1)],
+        }
     }
 
     pub fn size(&self) -> usize {
@@ -28,14 +32,22 @@ impl BandMatrix {
 
     #[inline]
     fn idx(&self, i: usize, j: usize) -> usize {
-        debug_assert!(j <= i && i - j <= self.b, "({i}, {j}) outside the band {}", self.b);
+        debug_assert!(
+            j <= i && i - j <= self.b,
+            "({i}, {j}) outside the band {}",
+            self.b
+        );
         i * (self.b + 1) + (i - j)
     }
 
     /// Entry `(i, j)` of the symmetric matrix (zero outside the band).
     pub fn get(&self, i: usize, j: usize) -> f64 {
         let (i, j) = if i >= j { (i, j) } else { (j, i) };
-        if i - j > self.b { 0.0 } else { self.data[self.idx(i, j)] }
+        if i - j > self.b {
+            0.0
+        } else {
+            self.data[self.idx(i, j)]
+        }
     }
 
     /// Adds `v` to entry `(i, j)` (and by symmetry `(j, i)`); `i == j` adds once.
@@ -159,7 +171,11 @@ mod tests {
         let dense = DMatrix::from_fn(n, n, |i, j| a.get(i, j));
         let rhs: Vec<f64> = (0..n).map(|i| (i as f64).sin()).collect();
         let x = a.cholesky_shifted(&vec![0.0; n]).expect("pd").solve(&rhs);
-        let want = dense.clone().cholesky().expect("pd").solve(&DVector::from_vec(rhs.clone()));
+        let want = dense
+            .clone()
+            .cholesky()
+            .expect("pd")
+            .solve(&DVector::from_vec(rhs.clone()));
         for i in 0..n {
             assert!((x[i] - want[i]).abs() < 1e-12);
         }

@@ -22,8 +22,15 @@ impl Grip {
     pub fn along(direction: Unit<Vector3<f64>>) -> Grip {
         let d = direction.into_inner();
         let axes = [Vector3::x(), Vector3::y(), Vector3::z()];
-        let a = axes.iter().min_by(|a, b| a.dot(&d).abs().total_cmp(&b.dot(&d).abs())).copied().unwrap_or(Vector3::x());
-        Grip { direction, material: Unit::new_normalize(a - d * d.dot(&a)) }
+        let a = axes
+            .iter()
+            .min_by(|a, b| a.dot(&d).abs().total_cmp(&b.dot(&d).abs()))
+            .copied()
+            .unwrap_or(Vector3::x());
+        Grip {
+            direction,
+            material: Unit::new_normalize(a - d * d.dot(&a)),
+        }
     }
 
     fn end(&self, tcp: &Isometry3<f64>) -> End {
@@ -48,7 +55,11 @@ pub struct Continuation {
 
 impl Default for Continuation {
     fn default() -> Self {
-        Continuation { max_translation: 0.01, max_rotation: 6f64.to_radians(), max_bisections: 6 }
+        Continuation {
+            max_translation: 0.01,
+            max_rotation: 6f64.to_radians(),
+            max_bisections: 6,
+        }
     }
 }
 
@@ -69,7 +80,11 @@ pub const TAUT_STRAIN: f64 = 1e-3;
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum MoveError {
     #[error("sub-step {substep} of the move failed after {bisections} bisections: {source}")]
-    Substep { substep: usize, bisections: usize, source: SolveError },
+    Substep {
+        substep: usize,
+        bisections: usize,
+        source: SolveError,
+    },
     #[error(
         "the grippers are {distance:.3} m apart but the cable is {length:.3} m long: it cannot be held \
          without stretching it (keep the TCPs closer than the cable length)"
@@ -79,7 +94,11 @@ pub enum MoveError {
         "the cable is pulled taut: with the grippers {distance:.3} m apart on a {length:.3} m cable its \
          largest strain is {strain:.2e} (more than {TAUT_STRAIN:.0e}); move the grippers closer"
     )]
-    Taut { distance: f64, length: f64, strain: f64 },
+    Taut {
+        distance: f64,
+        length: f64,
+        strain: f64,
+    },
 }
 
 /// A cable between two grippers at equilibrium.
@@ -99,7 +118,10 @@ pub struct Cable {
 /// `a` moved towards `b` by fraction `s` (translation lerp, rotation slerp).
 pub fn interpolate(a: &Isometry3<f64>, b: &Isometry3<f64>, s: f64) -> Isometry3<f64> {
     let t = a.translation.vector.lerp(&b.translation.vector, s);
-    let r = a.rotation.try_slerp(&b.rotation, s, 1e-12).unwrap_or(if s < 0.5 { a.rotation } else { b.rotation });
+    let r = a
+        .rotation
+        .try_slerp(&b.rotation, s, 1e-12)
+        .unwrap_or(if s < 0.5 { a.rotation } else { b.rotation });
     Isometry3::from_parts(t.into(), r)
 }
 
@@ -111,13 +133,19 @@ impl Cable {
     /// Lays the cable straight out of the right gripper with the left gripper holding its far
     /// end (a rest state), then moves the left gripper to `left` by continuation: the way a
     /// person puts a cable into two grippers.
-    pub fn settle(preset: &CablePreset, grip: Grip, right: Isometry3<f64>, left: Isometry3<f64>) -> Result<Cable, MoveError> {
+    pub fn settle(
+        preset: &CablePreset,
+        grip: Grip,
+        right: Isometry3<f64>,
+        left: Isometry3<f64>,
+    ) -> Result<Cable, MoveError> {
         let params = preset.rod_params();
         let dir = Unit::new_normalize(right.rotation * grip.direction.into_inner());
         let mat = right.rotation * grip.material.into_inner();
         // The clamp holds the middle of the first edge at the TCP: the rod starts half an
         // edge inside the gripper.
-        let behind = right.translation.vector - dir.into_inner() * (0.5 * params.length / params.edges as f64);
+        let behind = right.translation.vector
+            - dir.into_inner() * (0.5 * params.length / params.edges as f64);
         let rod = Rod::straight(params, behind, dir, mat);
         // The left gripper facing the right one along the straight cable with the same
         // material frame: its grip direction is -dir and its material axis is mat.
@@ -137,7 +165,14 @@ impl Cable {
         };
         cable.check_reach(&right, &left)?;
         cable.rod.set_ends(grip.end(&right), grip.end(&left_rest));
-        let rep = cable.rod.solve(&cable.solve).map_err(|source| MoveError::Substep { substep: 0, bisections: 0, source })?;
+        let rep = cable
+            .rod
+            .solve(&cable.solve)
+            .map_err(|source| MoveError::Substep {
+                substep: 0,
+                bisections: 0,
+                source,
+            })?;
         cable.energy = rep.energy;
         cable.max_force = rep.max_force;
         cable.move_to(&right, &left)?;
@@ -175,7 +210,10 @@ impl Cable {
     fn check_reach(&self, right: &Isometry3<f64>, left: &Isometry3<f64>) -> Result<(), MoveError> {
         let distance = (left.translation.vector - right.translation.vector).norm();
         if !(distance < self.preset.length) {
-            return Err(MoveError::TooFarApart { distance, length: self.preset.length });
+            return Err(MoveError::TooFarApart {
+                distance,
+                length: self.preset.length,
+            });
         }
         Ok(())
     }
@@ -186,7 +224,11 @@ impl Cable {
         let strain = self.rod.max_strain();
         if strain > TAUT_STRAIN {
             let distance = (left.translation.vector - right.translation.vector).norm();
-            return Err(MoveError::Taut { distance, length: self.preset.length, strain });
+            return Err(MoveError::Taut {
+                distance,
+                length: self.preset.length,
+                strain,
+            });
         }
         Ok(())
     }
@@ -206,7 +248,8 @@ impl Cable {
         let dt = (right.translation.vector - self.right.translation.vector)
             .norm()
             .max((left.translation.vector - self.left.translation.vector).norm());
-        let dr = rotation_angle(&self.right.rotation, &right.rotation).max(rotation_angle(&self.left.rotation, &left.rotation));
+        let dr = rotation_angle(&self.right.rotation, &right.rotation)
+            .max(rotation_angle(&self.left.rotation, &left.rotation));
         ((dt / c.max_translation).max(dr / c.max_rotation).ceil() as usize).max(1)
     }
 
@@ -216,7 +259,11 @@ impl Cable {
     /// Grippers at least the cable's length apart, or an equilibrium that stretches the cable
     /// beyond [`TAUT_STRAIN`], are errors ([`MoveError::TooFarApart`], [`MoveError::Taut`]);
     /// the cable then stays at the last sub-step it reached.
-    pub fn move_to(&mut self, right: &Isometry3<f64>, left: &Isometry3<f64>) -> Result<MoveStats, MoveError> {
+    pub fn move_to(
+        &mut self,
+        right: &Isometry3<f64>,
+        left: &Isometry3<f64>,
+    ) -> Result<MoveStats, MoveError> {
         self.check_reach(right, left)?;
         let steps = self.substeps_for(right, left);
         let (r0, l0) = (self.right, self.left);
@@ -227,7 +274,12 @@ impl Cable {
             let s = k as f64 / steps as f64;
             let (r, l) = (interpolate(&r0, right, s), interpolate(&l0, left, s));
             let guess = match history.as_slice() {
-                [.., a, b] => Some(b.iter().zip(a).map(|(b, a)| 2.0 * b - a).collect::<Vec<f64>>()),
+                [.., a, b] => Some(
+                    b.iter()
+                        .zip(a)
+                        .map(|(b, a)| 2.0 * b - a)
+                        .collect::<Vec<f64>>(),
+                ),
                 _ => None,
             };
             self.substep(&r, &l, k, 0, guess.as_deref(), &mut stats)?;
@@ -239,12 +291,26 @@ impl Cable {
         // The last plastic update changed the rest shape: settle on it.
         if self.preset.yield_curvature > 0.0 {
             for _ in 0..3 {
-                let rep = self.rod.solve(&self.solve).map_err(|source| MoveError::Substep { substep: steps, bisections: 0, source })?;
+                let rep = self
+                    .rod
+                    .solve(&self.solve)
+                    .map_err(|source| MoveError::Substep {
+                        substep: steps,
+                        bisections: 0,
+                        source,
+                    })?;
                 stats.newton_iterations += rep.iterations;
                 self.energy = rep.energy;
                 self.max_force = rep.max_force;
                 if self.rod.plastic_update() < 1e-3 {
-                    let rep = self.rod.solve(&self.solve).map_err(|source| MoveError::Substep { substep: steps, bisections: 0, source })?;
+                    let rep = self
+                        .rod
+                        .solve(&self.solve)
+                        .map_err(|source| MoveError::Substep {
+                            substep: steps,
+                            bisections: 0,
+                            source,
+                        })?;
                     stats.newton_iterations += rep.iterations;
                     self.energy = rep.energy;
                     self.max_force = rep.max_force;
@@ -291,10 +357,17 @@ impl Cable {
             Err(source) => {
                 self.rod = saved;
                 if depth >= self.continuation.max_bisections {
-                    return Err(MoveError::Substep { substep: index, bisections: depth, source });
+                    return Err(MoveError::Substep {
+                        substep: index,
+                        bisections: depth,
+                        source,
+                    });
                 }
                 stats.bisections += 1;
-                let (rm, lm) = (interpolate(&r_prev, right, 0.5), interpolate(&l_prev, left, 0.5));
+                let (rm, lm) = (
+                    interpolate(&r_prev, right, 0.5),
+                    interpolate(&l_prev, left, 0.5),
+                );
                 self.substep(&rm, &lm, index, depth + 1, None, stats)?;
                 self.substep(right, left, index, depth + 1, None, stats)
             }

@@ -59,7 +59,11 @@ pub struct D2<const N: usize> {
 
 impl<const N: usize> D2<N> {
     pub fn constant(v: f64) -> Self {
-        D2 { v, g: [0.0; N], h: [[0.0; N]; N] }
+        D2 {
+            v,
+            g: [0.0; N],
+            h: [[0.0; N]; N],
+        }
     }
 
     /// The `i`-th independent variable with value `v`.
@@ -147,7 +151,8 @@ impl<const N: usize> Mul for D2<N> {
         for i in 0..N {
             let (ai, bi) = (self.g[i], o.g[i]);
             for j in 0..N {
-                out.h[i][j] = self.h[i][j] * o.v + o.h[i][j] * self.v + ai * o.g[j] + bi * self.g[j];
+                out.h[i][j] =
+                    self.h[i][j] * o.v + o.h[i][j] * self.v + ai * o.g[j] + bi * self.g[j];
             }
         }
         out
@@ -237,7 +242,11 @@ impl<const N: usize> Scalar for D2<N> {
         let r2 = x0 * x0 + y0 * y0;
         let r4 = r2 * r2;
         let (ty, tx) = (x0 / r2, -y0 / r2);
-        let (tyy, txx, txy) = (-2.0 * x0 * y0 / r4, 2.0 * x0 * y0 / r4, (y0 * y0 - x0 * x0) / r4);
+        let (tyy, txx, txy) = (
+            -2.0 * x0 * y0 / r4,
+            2.0 * x0 * y0 / r4,
+            (y0 * y0 - x0 * x0) / r4,
+        );
         let mut out = D2::constant(y0.atan2(x0));
         for i in 0..N {
             out.g[i] = ty * self.g[i] + tx * x.g[i];
@@ -268,7 +277,11 @@ impl<S: Scalar> V3<S> {
     }
     pub fn cross(&self, o: &Self) -> Self {
         let (a, b) = (&self.0, &o.0);
-        V3([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+        V3([
+            a[1] * b[2] - a[2] * b[1],
+            a[2] * b[0] - a[0] * b[2],
+            a[0] * b[1] - a[1] * b[0],
+        ])
     }
     pub fn norm(&self) -> S {
         self.dot(self).sqrt()
@@ -290,12 +303,20 @@ impl<S: Scalar> V3<S> {
 impl<const N: usize> V3<D2<N>> {
     /// [`D2::lift`] of each component.
     pub fn lift<const K: usize>(&self, map: [usize; N]) -> V3<D2<K>> {
-        V3([self.0[0].lift(map), self.0[1].lift(map), self.0[2].lift(map)])
+        V3([
+            self.0[0].lift(map),
+            self.0[1].lift(map),
+            self.0[2].lift(map),
+        ])
     }
 
     /// Independent variables `offset .. offset + 3` with the value `v`.
     pub fn vars(v: &nalgebra::Vector3<f64>, offset: usize) -> Self {
-        V3([D2::var(v.x, offset), D2::var(v.y, offset + 1), D2::var(v.z, offset + 2)])
+        V3([
+            D2::var(v.x, offset),
+            D2::var(v.y, offset + 1),
+            D2::var(v.z, offset + 2),
+        ])
     }
 }
 
@@ -330,7 +351,8 @@ mod tests {
         assert!((d.g[0] - fx).abs() < 1e-8 && (d.g[1] - fy).abs() < 1e-8);
         let fxx = (f(x0 + h, y0) - 2.0 * f(x0, y0) + f(x0 - h, y0)) / (h * h);
         let fyy = (f(x0, y0 + h) - 2.0 * f(x0, y0) + f(x0, y0 - h)) / (h * h);
-        let fxy = (f(x0 + h, y0 + h) - f(x0 + h, y0 - h) - f(x0 - h, y0 + h) + f(x0 - h, y0 - h)) / (4.0 * h * h);
+        let fxy = (f(x0 + h, y0 + h) - f(x0 + h, y0 - h) - f(x0 - h, y0 + h) + f(x0 - h, y0 - h))
+            / (4.0 * h * h);
         assert!((d.h[0][0] - fxx).abs() < 1e-4, "{} {}", d.h[0][0], fxx);
         assert!((d.h[1][1] - fyy).abs() < 1e-4);
         assert!((d.h[0][1] - fxy).abs() < 1e-4 && (d.h[1][0] - fxy).abs() < 1e-4);

@@ -23,8 +23,8 @@ use crate::dataset::{Dataset, DatasetError, Meta, Origin, Sample, Split, State};
 use crate::geometry::polyline_length;
 use crate::progress::Reporter;
 use crate::rng::Rng;
-use crate::robot::rig::{ArmSide, Rig, RigPose};
 use crate::robot::Joints;
+use crate::robot::rig::{ArmSide, Rig, RigPose};
 
 /// How big the random moves are.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -92,7 +92,12 @@ fn first_physics_revision() -> u32 {
 
 impl GeneratorSpec {
     /// The spec for a preset with overrides (`name = value`, names of [`CablePreset`] fields).
-    pub fn new(mut cable: CablePreset, overrides: BTreeMap<String, f64>, scale: f64, seed: u64) -> Result<GeneratorSpec, String> {
+    pub fn new(
+        mut cable: CablePreset,
+        overrides: BTreeMap<String, f64>,
+        scale: f64,
+        seed: u64,
+    ) -> Result<GeneratorSpec, String> {
         for (k, v) in &overrides {
             let slot = match k.as_str() {
                 "length" => &mut cable.length,
@@ -112,7 +117,9 @@ impl GeneratorSpec {
         if !(scale > 0.0 && scale.is_finite()) {
             return Err(format!("scale {scale} must be positive"));
         }
-        let split_sizes = cable.split_sizes.map(|n| ((n as f64 * scale).round() as usize).max(1));
+        let split_sizes = cable
+            .split_sizes
+            .map(|n| ((n as f64 * scale).round() as usize).max(1));
         Ok(GeneratorSpec {
             cable,
             overrides,
@@ -136,7 +143,10 @@ pub enum GenerateError {
     #[error("{}: an interrupted generation with other parameters is there (pass --force to discard it)", path.display())]
     OtherPartial { path: PathBuf },
     #[error("{}: {source}", path.display())]
-    Io { path: PathBuf, source: std::io::Error },
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
     #[error(transparent)]
     Dataset(#[from] DatasetError),
     #[error("sequence {sequence}: {message}")]
@@ -146,7 +156,10 @@ pub enum GenerateError {
 }
 
 fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> GenerateError + '_ {
-    move |source| GenerateError::Io { path: path.to_path_buf(), source }
+    move |source| GenerateError::Io {
+        path: path.to_path_buf(),
+        source,
+    }
 }
 
 /// A pose as `[x, y, z, qx, qy, qz, qw]`.
@@ -192,7 +205,9 @@ pub struct Sequence {
 }
 
 fn rot_from_columns(x: Vector3<f64>, y: Vector3<f64>, z: Vector3<f64>) -> UnitQuaternion<f64> {
-    UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(Matrix3::from_columns(&[x, y, z])))
+    UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(Matrix3::from_columns(
+        &[x, y, z],
+    )))
 }
 
 /// A TCP orientation whose cable direction (`grip`, in the TCP frame) points along `dir`.
@@ -200,10 +215,15 @@ fn facing(dir: &Vector3<f64>, rig: &Rig) -> UnitQuaternion<f64> {
     // Build the frame with z along dir, x as horizontal as possible, then map the rig's
     // cable direction onto z.
     let z = dir.normalize();
-    let x0 = if z.z.abs() < 0.95 { Vector3::z().cross(&z).normalize() } else { Vector3::x() };
+    let x0 = if z.z.abs() < 0.95 {
+        Vector3::z().cross(&z).normalize()
+    } else {
+        Vector3::x()
+    };
     let y = z.cross(&x0);
     let frame = rot_from_columns(x0, y, z);
-    let to_z = UnitQuaternion::rotation_between(&rig.cable_direction.into_inner(), &Vector3::z()).unwrap_or_else(UnitQuaternion::identity);
+    let to_z = UnitQuaternion::rotation_between(&rig.cable_direction.into_inner(), &Vector3::z())
+        .unwrap_or_else(UnitQuaternion::identity);
     frame * to_z
 }
 
@@ -227,21 +247,38 @@ struct SequenceRun<'a> {
 
 impl SequenceRun<'_> {
     /// IK of both arms at `(right, left)`, seeded by `seed`, plus feasibility.
-    fn reach(&self, right: &Isometry3<f64>, left: &Isometry3<f64>, seed: &RigPose) -> Option<RigPose> {
+    fn reach(
+        &self,
+        right: &Isometry3<f64>,
+        left: &Isometry3<f64>,
+        seed: &RigPose,
+    ) -> Option<RigPose> {
         let qr = self.rig.ik_tcp(ArmSide::Right, right, &seed.right).ok()?;
         let ql = self.rig.ik_tcp(ArmSide::Left, left, &seed.left).ok()?;
-        let pose = RigPose { right: qr, left: ql };
+        let pose = RigPose {
+            right: qr,
+            left: ql,
+        };
         self.rig.check_feasible(&pose).ok()?;
         Some(pose)
     }
 
     /// The path from `from` to `to` is reachable at a few intermediate poses (joint values
     /// continuing from `q`): returns the final joints.
-    fn reach_path(&self, from: (&Isometry3<f64>, &Isometry3<f64>), to: (&Isometry3<f64>, &Isometry3<f64>), q: &RigPose) -> Option<RigPose> {
+    fn reach_path(
+        &self,
+        from: (&Isometry3<f64>, &Isometry3<f64>),
+        to: (&Isometry3<f64>, &Isometry3<f64>),
+        q: &RigPose,
+    ) -> Option<RigPose> {
         let mut q = *q;
         for k in 1..=4 {
             let s = k as f64 / 4.0;
-            q = self.reach(&interpolate(from.0, to.0, s), &interpolate(from.1, to.1, s), &q)?;
+            q = self.reach(
+                &interpolate(from.0, to.0, s),
+                &interpolate(from.1, to.1, s),
+                &q,
+            )?;
         }
         Some(q)
     }
@@ -268,7 +305,10 @@ impl SequenceRun<'_> {
             if !self.distance_ok(&right, &left) {
                 continue;
             }
-            let seed = RigPose { right: SEED_JOINTS, left: SEED_JOINTS };
+            let seed = RigPose {
+                right: SEED_JOINTS,
+                left: SEED_JOINTS,
+            };
             if let Some(q) = self.reach(&right, &left, &seed) {
                 return Some((right, left, q));
             }
@@ -277,8 +317,10 @@ impl SequenceRun<'_> {
     }
 
     fn record(&self, cable: &Cable, q: &RigPose, rng: &mut Rng) -> Result<RecordedState, String> {
-        let exact = exact_state(&cable.nodes(), self.spec.sensing.control_points).map_err(|e| e.to_string())?;
-        let sensed = sensed_state(&exact, &self.rig.camera, &self.spec.sensing, rng).map_err(|e| e.to_string())?;
+        let exact = exact_state(&cable.nodes(), self.spec.sensing.control_points)
+            .map_err(|e| e.to_string())?;
+        let sensed = sensed_state(&exact, &self.rig.camera, &self.spec.sensing, rng)
+            .map_err(|e| e.to_string())?;
         Ok(RecordedState {
             q_right: q.right,
             q_left: q.left,
@@ -291,13 +333,19 @@ impl SequenceRun<'_> {
 
     /// Simulates the sequence; with `stop_at = Some(k)`, stops after state `k` and returns
     /// the cable (its full physical state) and the arms' joints there too.
-    fn run(mut self, id: u64, stop_at: Option<usize>) -> Result<(Sequence, Option<(Cable, RigPose)>), String> {
+    fn run(
+        mut self,
+        id: u64,
+        stop_at: Option<usize>,
+    ) -> Result<(Sequence, Option<(Cable, RigPose)>), String> {
         // A start where the settling path crosses a singular configuration (a buckling point
         // Newton cannot pass) is replaced by another random start.
         let mut last_err = String::new();
         let mut start = None;
         for _ in 0..20 {
-            let (cr, cl, q0) = self.centre().ok_or("no reachable start configuration found")?;
+            let (cr, cl, q0) = self
+                .centre()
+                .ok_or("no reachable start configuration found")?;
             match Cable::settle(&self.spec.cable, self.grip, cr, cl) {
                 Ok(c) => {
                     start = Some((cr, cl, q0, c));
@@ -306,12 +354,30 @@ impl SequenceRun<'_> {
                 Err(e) => last_err = e.to_string(),
             }
         }
-        let (cr, cl, q0, mut cable) = start.ok_or_else(|| format!("settling the cable failed from 20 starts; the last: {last_err}"))?;
+        let (cr, cl, q0, mut cable) = start.ok_or_else(|| {
+            format!("settling the cable failed from 20 starts; the last: {last_err}")
+        })?;
         let mut noise = Rng::stream(self.spec.seed ^ 0x5e45, id);
-        let mut seq = Sequence { id, states: vec![], redrawn_moves: 0, failed_moves: 0, substeps: 0, newton_iterations: 0 };
+        let mut seq = Sequence {
+            id,
+            states: vec![],
+            redrawn_moves: 0,
+            failed_moves: 0,
+            substeps: 0,
+            newton_iterations: 0,
+        };
         seq.states.push(self.record(&cable, &q0, &mut noise)?);
         if stop_at == Some(0) {
-            return Ok((seq, Some((cable, RigPose { right: q0.right, left: q0.left }))));
+            return Ok((
+                seq,
+                Some((
+                    cable,
+                    RigPose {
+                        right: q0.right,
+                        left: q0.left,
+                    },
+                )),
+            ));
         }
         let mut q = q0;
         let m = self.spec.moves;
@@ -321,13 +387,22 @@ impl SequenceRun<'_> {
         while made < m.moves_per_sequence && attempts < 20 * m.moves_per_sequence {
             attempts += 1;
             let r = &mut self.rng;
-            let pr = cr.translation.vector + Vector3::new(r.normal(), r.normal(), r.normal()) * (amp * m.right_translation);
-            let pl = cl.translation.vector + Vector3::new(r.normal(), r.normal(), r.normal()) * (amp * m.left_translation);
+            let pr = cr.translation.vector
+                + Vector3::new(r.normal(), r.normal(), r.normal()) * (amp * m.right_translation);
+            let pl = cl.translation.vector
+                + Vector3::new(r.normal(), r.normal(), r.normal()) * (amp * m.left_translation);
             let rr = random_rotation(r, amp * m.rotation) * cr.rotation;
             let rl = random_rotation(r, amp * m.rotation) * cl.rotation;
-            let (right, left) = (Isometry3::from_parts(pr.into(), rr), Isometry3::from_parts(pl.into(), rl));
+            let (right, left) = (
+                Isometry3::from_parts(pr.into(), rr),
+                Isometry3::from_parts(pl.into(), rl),
+            );
             let from = (*cable.right_tcp(), *cable.left_tcp());
-            let Some(q_new) = (if self.distance_ok(&right, &left) { self.reach_path((&from.0, &from.1), (&right, &left), &q) } else { None }) else {
+            let Some(q_new) = (if self.distance_ok(&right, &left) {
+                self.reach_path((&from.0, &from.1), (&right, &left), &q)
+            } else {
+                None
+            }) else {
                 seq.redrawn_moves += 1;
                 continue;
             };
@@ -354,20 +429,48 @@ impl SequenceRun<'_> {
 }
 
 fn sequence_run<'a>(spec: &'a GeneratorSpec, rig: &Rig, id: u64) -> SequenceRun<'a> {
-    SequenceRun { spec, rig: rig.clone(), grip: Grip::along(rig.cable_direction), rng: Rng::stream(spec.seed, id) }
+    SequenceRun {
+        spec,
+        rig: rig.clone(),
+        grip: Grip::along(rig.cable_direction),
+        rng: Rng::stream(spec.seed, id),
+    }
 }
 
 /// Simulates sequence `id` of a dataset.
-pub fn simulate_sequence(spec: &GeneratorSpec, rig: &Rig, id: u64) -> Result<Sequence, GenerateError> {
-    sequence_run(spec, rig, id).run(id, None).map(|r| r.0).map_err(|message| GenerateError::Sequence { sequence: id, message })
+pub fn simulate_sequence(
+    spec: &GeneratorSpec,
+    rig: &Rig,
+    id: u64,
+) -> Result<Sequence, GenerateError> {
+    sequence_run(spec, rig, id)
+        .run(id, None)
+        .map(|r| r.0)
+        .map_err(|message| GenerateError::Sequence {
+            sequence: id,
+            message,
+        })
 }
 
 /// The cable (with its twist and plastic memory) and the joints of state `state` of
 /// sequence `id`, simulated again exactly as the generator did: the physical start of any
 /// sample of a generated dataset (its `provenance/` file names the sequence and states).
-pub fn replay_state(spec: &GeneratorSpec, rig: &Rig, id: u64, state: usize) -> Result<(Cable, RigPose), GenerateError> {
-    let (_, at) = sequence_run(spec, rig, id).run(id, Some(state)).map_err(|message| GenerateError::Sequence { sequence: id, message })?;
-    at.ok_or_else(|| GenerateError::Sequence { sequence: id, message: format!("the sequence has no state {state}") })
+pub fn replay_state(
+    spec: &GeneratorSpec,
+    rig: &Rig,
+    id: u64,
+    state: usize,
+) -> Result<(Cable, RigPose), GenerateError> {
+    let (_, at) = sequence_run(spec, rig, id)
+        .run(id, Some(state))
+        .map_err(|message| GenerateError::Sequence {
+            sequence: id,
+            message,
+        })?;
+    at.ok_or_else(|| GenerateError::Sequence {
+        sequence: id,
+        message: format!("the sequence has no state {state}"),
+    })
 }
 
 fn to_state(points: &[[f64; 3]], origin: &Vector3<f64>) -> State {
@@ -379,7 +482,13 @@ pub fn sample_of(a: &RecordedState, b: &RecordedState, exact: bool) -> Sample {
     let (ra, la) = (pose_from_array(&a.tcp_right), pose_from_array(&a.tcp_left));
     let (rb, lb) = (pose_from_array(&b.tcp_right), pose_from_array(&b.tcp_left));
     let (oa, ob) = (ra.translation.vector, rb.translation.vector);
-    let pick = |s: &RecordedState| if exact { s.exact.clone() } else { s.sensed.clone() };
+    let pick = |s: &RecordedState| {
+        if exact {
+            s.exact.clone()
+        } else {
+            s.sensed.clone()
+        }
+    };
     // The TCP frame is the flange frame moved along its own axes, so the rotations are the
     // flanges', in the arms' (common) dataset base orientation = the world's.
     let m = |p: &Isometry3<f64>| p.rotation.to_rotation_matrix().into_inner();
@@ -402,7 +511,13 @@ pub fn keep_pair(s: &Sample) -> bool {
     let moved = (s.r_left_1 - s.r_left_0).norm() > 1e-2
         || (s.r_right_1 - s.r_right_0).norm() > 1e-2
         || (s.t_left_1 - s.t_left_0).norm() > 1e-3;
-    let diff: f64 = s.state_1.iter().zip(&s.state_0).map(|(a, b)| (a - b).norm_squared()).sum::<f64>().sqrt();
+    let diff: f64 = s
+        .state_1
+        .iter()
+        .zip(&s.state_0)
+        .map(|(a, b)| (a - b).norm_squared())
+        .sum::<f64>()
+        .sqrt();
     let dl = (polyline_length(&s.state_1) - polyline_length(&s.state_0)).abs();
     moved && diff > 0.01 && dl < 0.01
 }
@@ -434,7 +549,10 @@ pub struct GenerateSummary {
 }
 
 fn partial_dir(out: &Path) -> PathBuf {
-    let name = out.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let name = out
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
     out.with_file_name(format!("{name}.partial"))
 }
 
@@ -443,7 +561,12 @@ fn sequence_id(split: usize, k: usize) -> u64 {
 }
 
 /// Loads a cached sequence or simulates and caches it.
-fn sequence_cached(spec: &GeneratorSpec, rig: &Rig, partial: &Path, id: u64) -> Result<Sequence, GenerateError> {
+fn sequence_cached(
+    spec: &GeneratorSpec,
+    rig: &Rig,
+    partial: &Path,
+    id: u64,
+) -> Result<Sequence, GenerateError> {
     let path = partial.join(format!("seq-{id:07}.json"));
     if let Ok(text) = std::fs::read_to_string(&path) {
         if let Ok(seq) = serde_json::from_str::<Sequence>(&text) {
@@ -451,7 +574,10 @@ fn sequence_cached(spec: &GeneratorSpec, rig: &Rig, partial: &Path, id: u64) -> 
         }
     }
     let seq = simulate_sequence(spec, rig, id)?;
-    let text = serde_json::to_string(&seq).map_err(|e| GenerateError::Sequence { sequence: id, message: e.to_string() })?;
+    let text = serde_json::to_string(&seq).map_err(|e| GenerateError::Sequence {
+        sequence: id,
+        message: e.to_string(),
+    })?;
     crate::fsutil::write_atomic_bytes(&path, text.as_bytes()).map_err(io_err(&path))?;
     Ok(seq)
 }
@@ -459,15 +585,29 @@ fn sequence_cached(spec: &GeneratorSpec, rig: &Rig, partial: &Path, id: u64) -> 
 /// Generates a dataset into `out` (atomically: it appears complete or not at all). Finished
 /// sequences are cached next to it, so an interrupted run resumes; `jobs` threads simulate
 /// sequences in parallel; the bytes depend only on the spec.
-pub fn generate(spec: &GeneratorSpec, rig: &Rig, out: &Path, jobs: usize, force: bool, reporter: &Reporter) -> Result<GenerateSummary, GenerateError> {
+pub fn generate(
+    spec: &GeneratorSpec,
+    rig: &Rig,
+    out: &Path,
+    jobs: usize,
+    force: bool,
+    reporter: &Reporter,
+) -> Result<GenerateSummary, GenerateError> {
     if out.exists() && !force {
-        return Err(GenerateError::Exists { path: out.to_path_buf() });
+        return Err(GenerateError::Exists {
+            path: out.to_path_buf(),
+        });
     }
     let partial = partial_dir(out);
     let spec_path = partial.join("spec.json");
-    let spec_text = serde_json::to_string_pretty(spec).map_err(|e| GenerateError::Sequence { sequence: 0, message: e.to_string() })?;
+    let spec_text = serde_json::to_string_pretty(spec).map_err(|e| GenerateError::Sequence {
+        sequence: 0,
+        message: e.to_string(),
+    })?;
     if partial.exists() {
-        let same = std::fs::read_to_string(&spec_path).map(|t| t == spec_text).unwrap_or(false);
+        let same = std::fs::read_to_string(&spec_path)
+            .map(|t| t == spec_text)
+            .unwrap_or(false);
         if !same {
             if !force {
                 return Err(GenerateError::OtherPartial { path: partial });
@@ -476,10 +616,24 @@ pub fn generate(spec: &GeneratorSpec, rig: &Rig, out: &Path, jobs: usize, force:
         }
     }
     std::fs::create_dir_all(&partial).map_err(io_err(&partial))?;
-    crate::fsutil::write_atomic_bytes(&spec_path, spec_text.as_bytes()).map_err(io_err(&spec_path))?;
+    crate::fsutil::write_atomic_bytes(&spec_path, spec_text.as_bytes())
+        .map_err(io_err(&spec_path))?;
 
-    let pool = rayon::ThreadPoolBuilder::new().num_threads(jobs.max(1)).build().map_err(|e| GenerateError::Sequence { sequence: 0, message: e.to_string() })?;
-    let mut summary = GenerateSummary { dir: out.to_path_buf(), sequences: [0; 3], samples: [0; 3], failed_moves: 0, substeps: 0, newton_iterations: 0 };
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(jobs.max(1))
+        .build()
+        .map_err(|e| GenerateError::Sequence {
+            sequence: 0,
+            message: e.to_string(),
+        })?;
+    let mut summary = GenerateSummary {
+        dir: out.to_path_buf(),
+        sequences: [0; 3],
+        samples: [0; 3],
+        failed_moves: 0,
+        substeps: 0,
+        newton_iterations: 0,
+    };
     // Rounds over all three splits at once (so both cores stay busy): from the yield so far,
     // estimate how many sequences each split still needs. Sequence ids depend only on the
     // split and the index within it, so the result does not depend on the rounds.
@@ -493,21 +647,31 @@ pub fn generate(spec: &GeneratorSpec, rig: &Rig, out: &Path, jobs: usize, force:
                 continue;
             }
             let n = per_split[si].len();
-            let per_seq = if n == 0 { 300.0 } else { (have[si] as f64 / n as f64).max(1.0) };
+            let per_seq = if n == 0 {
+                300.0
+            } else {
+                (have[si] as f64 / n as f64).max(1.0)
+            };
             let missing = (((target - have[si]) as f64 / per_seq).ceil() as usize).max(1);
             ids.extend((n..n + missing).map(|k| (si, sequence_id(si, k))));
         }
         if ids.is_empty() {
             break;
         }
-        let label = if round == 1 { format!("{}: sequences", spec.cable.name) } else { format!("{}: more sequences", spec.cable.name) };
+        let label = if round == 1 {
+            format!("{}: sequences", spec.cable.name)
+        } else {
+            format!("{}: more sequences", spec.cable.name)
+        };
         reporter.stage(label, ids.len() as u64);
         let done = std::sync::atomic::AtomicU64::new(0);
         let results: Vec<Result<Sequence, GenerateError>> = pool.install(|| {
             ids.par_iter()
                 .map(|(_, id)| {
                     if reporter.is_cancelled() {
-                        return Err(GenerateError::Cancelled { partial: partial.clone() });
+                        return Err(GenerateError::Cancelled {
+                            partial: partial.clone(),
+                        });
                     }
                     let r = sequence_cached(spec, rig, &partial, *id);
                     let d = done.fetch_add(1, std::sync::atomic::Ordering::SeqCst) + 1;
@@ -527,14 +691,28 @@ pub fn generate(spec: &GeneratorSpec, rig: &Rig, out: &Path, jobs: usize, force:
     // subset, order kept).
     let tmp = out.with_file_name(format!(
         ".{}.tmp-{}",
-        out.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default(),
+        out.file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_default(),
         std::process::id()
     ));
     if tmp.exists() {
         std::fs::remove_dir_all(&tmp).map_err(io_err(&tmp))?;
     }
-    let mut sensed_ds = Dataset { dir: tmp.clone(), meta: None, train: vec![], val: vec![], test: vec![] };
-    let mut exact_ds = Dataset { dir: tmp.join("exact"), meta: None, train: vec![], val: vec![], test: vec![] };
+    let mut sensed_ds = Dataset {
+        dir: tmp.clone(),
+        meta: None,
+        train: vec![],
+        val: vec![],
+        test: vec![],
+    };
+    let mut exact_ds = Dataset {
+        dir: tmp.join("exact"),
+        meta: None,
+        train: vec![],
+        val: vec![],
+        test: vec![],
+    };
     let mut joints: Vec<Vec<Vec<f64>>> = vec![];
     let mut provenance: Vec<Vec<(u64, usize, usize)>> = vec![];
     for (si, seqs) in per_split.iter().enumerate() {
@@ -592,7 +770,9 @@ pub fn generate(spec: &GeneratorSpec, rig: &Rig, out: &Path, jobs: usize, force:
         )),
     };
     exact_ds.meta = Some(Meta {
-        notes: Some("noise-free states of the parent dataset: the same samples in the same order".into()),
+        notes: Some(
+            "noise-free states of the parent dataset: the same samples in the same order".into(),
+        ),
         ..meta.clone()
     });
     sensed_ds.meta = Some(meta);
@@ -602,12 +782,21 @@ pub fn generate(spec: &GeneratorSpec, rig: &Rig, out: &Path, jobs: usize, force:
         let path = tmp.join("joints").join(Split::ALL[si].file_name());
         write_joints(&path, qs)?;
         let path = tmp.join("provenance").join(Split::ALL[si].file_name());
-        let text: String = provenance[si].iter().map(|(id, i, j)| format!("{id}\t{i}\t{j}\n")).collect();
+        let text: String = provenance[si]
+            .iter()
+            .map(|(id, i, j)| format!("{id}\t{i}\t{j}\n"))
+            .collect();
         crate::fsutil::write_atomic_bytes(&path, text.as_bytes()).map_err(io_err(&path))?;
     }
     // Swap in atomically; an old folder (with --force) is removed only once the new one is in.
     if out.exists() {
-        let old = out.with_file_name(format!(".{}.old-{}", out.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default(), std::process::id()));
+        let old = out.with_file_name(format!(
+            ".{}.old-{}",
+            out.file_name()
+                .map(|n| n.to_string_lossy().into_owned())
+                .unwrap_or_default(),
+            std::process::id()
+        ));
         std::fs::rename(out, &old).map_err(io_err(out))?;
         std::fs::rename(&tmp, out).map_err(io_err(out))?;
         std::fs::remove_dir_all(&old).map_err(io_err(&old))?;
@@ -634,7 +823,10 @@ fn write_joints(path: &Path, rows: &[Vec<f64>]) -> Result<(), DatasetError> {
         }
         Ok(())
     })
-    .map_err(|e| DatasetError::Io { path: path.to_path_buf(), source: e })
+    .map_err(|e| DatasetError::Io {
+        path: path.to_path_buf(),
+        source: e,
+    })
 }
 
 /// Default folder name of a generated set.
@@ -651,4 +843,3 @@ pub fn default_name(spec: &GeneratorSpec, preset_name: &str) -> String {
     }
     name
 }
-

@@ -100,7 +100,10 @@ impl CablePreset {
             }
         }
         if !(self.yield_curvature.is_finite() && self.yield_curvature >= 0.0) {
-            return Err(format!("yield_curvature = {} must be >= 0", self.yield_curvature));
+            return Err(format!(
+                "yield_curvature = {} must be >= 0",
+                self.yield_curvature
+            ));
         }
         if !(0.0..=1.0).contains(&self.hardening) {
             return Err(format!("hardening = {} must be in [0, 1]", self.hardening));
@@ -165,10 +168,13 @@ pub fn presets() -> Vec<CablePreset> {
 
 /// A preset by name.
 pub fn preset(name: &str) -> Result<CablePreset, String> {
-    presets().into_iter().find(|p| p.name == name).ok_or_else(|| {
-        let names: Vec<String> = presets().iter().map(|p| p.name.clone()).collect();
-        format!("unknown preset {name:?} (one of {})", names.join(", "))
-    })
+    presets()
+        .into_iter()
+        .find(|p| p.name == name)
+        .ok_or_else(|| {
+            let names: Vec<String> = presets().iter().map(|p| p.name.clone()).collect();
+            format!("unknown preset {name:?} (one of {})", names.join(", "))
+        })
 }
 
 #[cfg(test)]
@@ -180,9 +186,15 @@ mod tests {
         let solar = preset("solar-50").unwrap();
         let braided = preset("braided-50").unwrap();
         let two = preset("two-wire-50").unwrap();
-        assert!(solar.bending_stiffness > two.bending_stiffness && two.bending_stiffness > braided.bending_stiffness);
+        assert!(
+            solar.bending_stiffness > two.bending_stiffness
+                && two.bending_stiffness > braided.bending_stiffness
+        );
         assert!(braided.yield_curvature < two.yield_curvature && braided.hardening < two.hardening);
-        assert!(solar.hardening < two.hardening, "solar keeps deformation more strongly");
+        assert!(
+            solar.hardening < two.hardening,
+            "solar keeps deformation more strongly"
+        );
         for p in presets() {
             p.validate().unwrap();
             let lb = p.bending_length();

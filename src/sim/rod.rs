@@ -62,9 +62,15 @@ pub enum End {
     /// sag of a 50 cm cable at 40 edges was 1.6-2 % off.) The rod's material therefore runs
     /// half an edge beyond each clamp; [`RodParams::length_for_held`] sizes a rod for a given
     /// length between its holds, and [`Rod::held_polyline`] is the cable from clamp to clamp.
-    Clamped { position: Vector3<f64>, direction: Unit<Vector3<f64>>, material: Vector3<f64> },
+    Clamped {
+        position: Vector3<f64>,
+        direction: Unit<Vector3<f64>>,
+        material: Vector3<f64>,
+    },
     /// Only the end node's position is fixed.
-    Pinned { position: Vector3<f64> },
+    Pinned {
+        position: Vector3<f64>,
+    },
     Free,
 }
 
@@ -93,7 +99,11 @@ impl Energy {
         self.stretching + self.bending + self.twisting + self.gravity + self.external
     }
     fn scale(&self) -> f64 {
-        self.stretching.abs() + self.bending.abs() + self.twisting.abs() + self.gravity.abs() + self.external.abs()
+        self.stretching.abs()
+            + self.bending.abs()
+            + self.twisting.abs()
+            + self.gravity.abs()
+            + self.external.abs()
     }
 }
 
@@ -118,7 +128,11 @@ impl RodParams {
 
 impl Default for SolveOptions {
     fn default() -> Self {
-        SolveOptions { force_tolerance: 1e-6, torque_tolerance: 1e-8, max_iterations: 200 }
+        SolveOptions {
+            force_tolerance: 1e-6,
+            torque_tolerance: 1e-8,
+            max_iterations: 200,
+        }
     }
 }
 
@@ -179,7 +193,11 @@ fn transport<S: Scalar>(u: &V3<S>, v: &V3<S>, w: &V3<S>) -> V3<S> {
 
 /// Tangent and reference frame `(t, a1, a2)` of an edge: the frame stored for the edge,
 /// parallel-transported in time from its stored tangent `t0` to the edge's current tangent.
-fn edge_basis<S: Scalar>(e: &V3<S>, t0: &Vector3<f64>, a10: &Vector3<f64>) -> (V3<S>, V3<S>, V3<S>) {
+fn edge_basis<S: Scalar>(
+    e: &V3<S>,
+    t0: &Vector3<f64>,
+    a10: &Vector3<f64>,
+) -> (V3<S>, V3<S>, V3<S>) {
     let t = e.scale(S::cst(1.0) / e.norm());
     let a1 = transport(&V3::cst(t0), &t, &V3::cst(a10));
     let a2 = t.cross(&a1);
@@ -195,7 +213,13 @@ fn edge_material<S: Scalar>(a1: &V3<S>, a2: &V3<S>, th: S) -> (V3<S>, V3<S>) {
 /// Curvature binormal `kb = 2 te x tf / (1 + te . tf)` and reference twist of a node: the
 /// angle from `a1e`, transported along the curve to edge f, to `a1f`, continuing the 2 pi
 /// branch of the stored value `ref_twist0`.
-fn binormal_and_reference_twist<S: Scalar>(te: &V3<S>, tf: &V3<S>, a1e: &V3<S>, a1f: &V3<S>, ref_twist0: f64) -> (V3<S>, S) {
+fn binormal_and_reference_twist<S: Scalar>(
+    te: &V3<S>,
+    tf: &V3<S>,
+    a1e: &V3<S>,
+    a1f: &V3<S>,
+    ref_twist0: f64,
+) -> (V3<S>, S) {
     let kb = te.cross(tf).scale(S::cst(2.0) / (te.dot(tf) + 1.0));
     let u = transport(te, tf, a1e);
     let raw = u.cross(a1f).dot(tf).atan2(u.dot(a1f));
@@ -205,7 +229,13 @@ fn binormal_and_reference_twist<S: Scalar>(te: &V3<S>, tf: &V3<S>, a1e: &V3<S>, 
 }
 
 /// Material curvature `(kappa1, kappa2)`: `kb` in the mean material frame of the two edges.
-fn material_curvature<S: Scalar>(kb: &V3<S>, m1e: &V3<S>, m2e: &V3<S>, m1f: &V3<S>, m2f: &V3<S>) -> (S, S) {
+fn material_curvature<S: Scalar>(
+    kb: &V3<S>,
+    m1e: &V3<S>,
+    m2e: &V3<S>,
+    m1f: &V3<S>,
+    m2f: &V3<S>,
+) -> (S, S) {
     (kb.dot(&m2e.add(m2f)) * 0.5, -(kb.dot(&m1e.add(m1f)) * 0.5))
 }
 
@@ -256,7 +286,13 @@ impl EdgeD2 {
         let (t, a1, a2) = edge_basis(&V3::<D2<3>>::vars(e, 0), t0, a10);
         const M: [usize; 3] = [0, 1, 2];
         let (m1, m2) = edge_material(&a1.lift::<4>(M), &a2.lift::<4>(M), D2::<4>::var(theta, 3));
-        EdgeD2 { theta, t, a1, m1, m2 }
+        EdgeD2 {
+            theta,
+            t,
+            a1,
+            m1,
+            m2,
+        }
     }
 }
 
@@ -301,7 +337,11 @@ pub struct Rod {
 
 /// Any unit vector perpendicular to unit `t`.
 fn perpendicular(t: &Vector3<f64>) -> Vector3<f64> {
-    let trial = if t.x.abs() < 0.9 { Vector3::x() } else { Vector3::y() };
+    let trial = if t.x.abs() < 0.9 {
+        Vector3::x()
+    } else {
+        Vector3::y()
+    };
     (trial - t * t.dot(&trial)).normalize()
 }
 
@@ -315,17 +355,34 @@ impl Rod {
     /// reference frames are space-parallel along the polyline starting from `a1` (projected).
     pub fn from_polyline(params: RodParams, points: Vec<Vector3<f64>>, a1: Vector3<f64>) -> Rod {
         let n = params.edges;
-        assert_eq!(points.len(), n + 1, "a rod of {n} edges needs {} points", n + 1);
+        assert_eq!(
+            points.len(),
+            n + 1,
+            "a rod of {n} edges needs {} points",
+            n + 1
+        );
         let rest_edge = params.length / n as f64;
-        let ref_t: Vec<Vector3<f64>> = points.windows(2).map(|w| (w[1] - w[0]).normalize()).collect();
+        let ref_t: Vec<Vector3<f64>> = points
+            .windows(2)
+            .map(|w| (w[1] - w[0]).normalize())
+            .collect();
         let mut ref_a1 = Vec::with_capacity(n);
         let t0 = ref_t[0];
         let mut a = a1 - t0 * t0.dot(&a1);
-        a = if a.norm() > 1e-9 { a.normalize() } else { perpendicular(&t0) };
+        a = if a.norm() > 1e-9 {
+            a.normalize()
+        } else {
+            perpendicular(&t0)
+        };
         ref_a1.push(a);
         for j in 1..n {
             let prev = ref_a1[j - 1];
-            let moved = transport(&V3::<f64>::cst(&ref_t[j - 1]), &V3::cst(&ref_t[j]), &V3::cst(&prev)).re();
+            let moved = transport(
+                &V3::<f64>::cst(&ref_t[j - 1]),
+                &V3::cst(&ref_t[j]),
+                &V3::cst(&prev),
+            )
+            .re();
             ref_a1.push((moved - ref_t[j] * ref_t[j].dot(&moved)).normalize());
         }
         Rod {
@@ -344,10 +401,17 @@ impl Rod {
     }
 
     /// A straight rod from `origin` along `direction`.
-    pub fn straight(params: RodParams, origin: Vector3<f64>, direction: Unit<Vector3<f64>>, a1: Vector3<f64>) -> Rod {
+    pub fn straight(
+        params: RodParams,
+        origin: Vector3<f64>,
+        direction: Unit<Vector3<f64>>,
+        a1: Vector3<f64>,
+    ) -> Rod {
         let n = params.edges;
         let l = params.length / n as f64;
-        let pts = (0..=n).map(|i| origin + direction.into_inner() * (l * i as f64)).collect();
+        let pts = (0..=n)
+            .map(|i| origin + direction.into_inner() * (l * i as f64))
+            .collect();
         Rod::from_polyline(params, pts, a1)
     }
 
@@ -391,7 +455,13 @@ impl Rod {
     pub fn end_twist_torques(&self) -> (f64, f64) {
         let g = self.gradient();
         let n = self.n();
-        let at = |end: &End, j: usize| if matches!(end, End::Clamped { .. }) { g[4 * j + 3] } else { 0.0 };
+        let at = |end: &End, j: usize| {
+            if matches!(end, End::Clamped { .. }) {
+                g[4 * j + 3]
+            } else {
+                0.0
+            }
+        };
         (at(&self.start, 0), at(&self.end, n - 1))
     }
 
@@ -435,7 +505,11 @@ impl Rod {
     }
 
     fn voronoi(&self, i: usize) -> f64 {
-        if i == 0 || i == self.n() { 0.5 * self.rest_edge } else { self.rest_edge }
+        if i == 0 || i == self.n() {
+            0.5 * self.rest_edge
+        } else {
+            self.rest_edge
+        }
     }
 
     /// Sets the clamped nodes and the clamped edges' frames and twist angles.
@@ -443,7 +517,11 @@ impl Rod {
         let n = self.n();
         let l = self.rest_edge;
         match self.start {
-            End::Clamped { position, direction, material } => {
+            End::Clamped {
+                position,
+                direction,
+                material,
+            } => {
                 self.x[0] = position - direction.into_inner() * (0.5 * l);
                 self.x[1] = position + direction.into_inner() * (0.5 * l);
                 self.clamp_edge_frame(0, direction.into_inner(), material);
@@ -452,7 +530,11 @@ impl Rod {
             End::Free => {}
         }
         match self.end {
-            End::Clamped { position, direction, material } => {
+            End::Clamped {
+                position,
+                direction,
+                material,
+            } => {
                 self.x[n] = position - direction.into_inner() * (0.5 * l);
                 self.x[n - 1] = position + direction.into_inner() * (0.5 * l);
                 self.clamp_edge_frame(n - 1, -direction.into_inner(), material);
@@ -465,7 +547,12 @@ impl Rod {
     /// Transports the reference frame of edge `j` to tangent `t` and sets `theta_j` so that
     /// `m1` points along `material` (projected), continuing from the previous angle.
     fn clamp_edge_frame(&mut self, j: usize, t: Vector3<f64>, material: Vector3<f64>) {
-        let a1 = transport(&V3::<f64>::cst(&self.ref_t[j]), &V3::cst(&t), &V3::cst(&self.ref_a1[j])).re();
+        let a1 = transport(
+            &V3::<f64>::cst(&self.ref_t[j]),
+            &V3::cst(&t),
+            &V3::cst(&self.ref_a1[j]),
+        )
+        .re();
         let a1 = (a1 - t * t.dot(&a1)).normalize();
         self.ref_t[j] = t;
         self.ref_a1[j] = a1;
@@ -493,7 +580,8 @@ impl Rod {
     fn fixed_mask(&self) -> Vec<bool> {
         let n = self.n();
         let mut fixed = vec![false; self.dofs()];
-        let fix_node = |k: usize, fixed: &mut Vec<bool>| (0..3).for_each(|c| fixed[4 * k + c] = true);
+        let fix_node =
+            |k: usize, fixed: &mut Vec<bool>| (0..3).for_each(|c| fixed[4 * k + c] = true);
         match self.start {
             End::Clamped { .. } => {
                 fix_node(0, &mut fixed);
@@ -588,12 +676,17 @@ impl Rod {
                 // d2E/de2 = EA/l t t^T + EA strain / |e| (I - t t^T)
                 let a = p.stretching_stiffness / self.rest_edge;
                 let b = p.stretching_stiffness * strain / len;
-                let b = if hessian == Hessian::Newton { b.max(0.0) } else { b };
+                let b = if hessian == Hessian::Newton {
+                    b.max(0.0)
+                } else {
+                    b
+                };
                 for r in 0..3 {
                     for c in 0..3 {
                         let id = if r == c { 1.0 } else { 0.0 };
                         let v = a * t[r] * t[c] + b * (id - t[r] * t[c]);
-                        let (jr, jc, kr, kc) = (4 * j + r, 4 * j + c, 4 * (j + 1) + r, 4 * (j + 1) + c);
+                        let (jr, jc, kr, kc) =
+                            (4 * j + r, 4 * j + c, 4 * (j + 1) + r, 4 * (j + 1) + c);
                         if jr >= jc {
                             h.add(jr, jc, v);
                         }
@@ -608,7 +701,14 @@ impl Rod {
         // Bending and twisting, per interior node, by automatic differentiation; each edge's
         // frames are differentiated once and shared by its two nodes.
         let edges: Vec<EdgeD2> = (0..n)
-            .map(|j| EdgeD2::new(&(self.x[j + 1] - self.x[j]), self.theta[j], &self.ref_t[j], &self.ref_a1[j]))
+            .map(|j| {
+                EdgeD2::new(
+                    &(self.x[j + 1] - self.x[j]),
+                    self.theta[j],
+                    &self.ref_t[j],
+                    &self.ref_a1[j],
+                )
+            })
             .collect();
         for i in 1..n {
             let c = self.node_consts(i);
@@ -672,7 +772,9 @@ impl Rod {
             let e = V3([D2::<3>::var(ev.x, 0), D2::var(ev.y, 1), D2::var(ev.z, 2)]);
             let t = e.scale(D2::cst(1.0) / e.norm());
             let bref = mo.axis.cross(&mo.reference);
-            let angle = t.dot(&V3::cst(&bref)).atan2(t.dot(&V3::cst(&mo.reference.into_inner())));
+            let angle = t
+                .dot(&V3::cst(&bref))
+                .atan2(t.dot(&V3::cst(&mo.reference.into_inner())));
             let ext = angle * (-mo.magnitude);
             en.external += ext.v;
             let (a, b) = (4 * (n - 1), 4 * n);
@@ -703,8 +805,13 @@ impl Rod {
 
     /// Dense Hessian (for tests).
     pub fn hessian_dense(&self) -> Vec<Vec<f64>> {
-        let h = self.assemble(Hessian::Exact).2.unwrap_or_else(|| BandMatrix::zeros(self.dofs(), 10));
-        (0..self.dofs()).map(|i| (0..self.dofs()).map(|j| h.get(i, j)).collect()).collect()
+        let h = self
+            .assemble(Hessian::Exact)
+            .2
+            .unwrap_or_else(|| BandMatrix::zeros(self.dofs(), 10));
+        (0..self.dofs())
+            .map(|i| (0..self.dofs()).map(|j| h.get(i, j)).collect())
+            .collect()
     }
 
     /// The unknowns as one vector (interleaved `x_k, theta_k`).
@@ -721,7 +828,9 @@ impl Rod {
 
     fn split(&self, q: &[f64]) -> (Vec<Vector3<f64>>, Vec<f64>) {
         let n = self.n();
-        let x = (0..=n).map(|k| Vector3::new(q[4 * k], q[4 * k + 1], q[4 * k + 2])).collect();
+        let x = (0..=n)
+            .map(|k| Vector3::new(q[4 * k], q[4 * k + 1], q[4 * k + 2]))
+            .collect();
         let th = (0..n).map(|j| q[4 * j + 3]).collect();
         (x, th)
     }
@@ -746,7 +855,11 @@ impl Rod {
             if fixed[i] {
                 continue;
             }
-            if i % 4 == 3 { t = t.max(v.abs()) } else { f = f.max(v.abs()) }
+            if i % 4 == 3 {
+                t = t.max(v.abs())
+            } else {
+                f = f.max(v.abs())
+            }
         }
         (f, t)
     }
@@ -775,7 +888,13 @@ impl Rod {
             last = (fmax, tmax, total);
             if fmax <= opts.force_tolerance && tmax <= opts.torque_tolerance {
                 self.rebase();
-                return Ok(SolveReport { iterations: iter, energy: en, max_force: fmax, max_torque: tmax, energy_history: history });
+                return Ok(SolveReport {
+                    iterations: iter,
+                    energy: en,
+                    max_force: fmax,
+                    max_torque: tmax,
+                    energy_history: history,
+                });
             }
             if iter == opts.max_iterations {
                 break;
@@ -791,7 +910,11 @@ impl Rod {
             let slope_scale = en.scale();
             let mut accepted = false;
             for _attempt in 0..40 {
-                let shift: Vec<f64> = diag.iter().zip(&fixed).map(|(d, f)| if *f { 0.0 } else { lambda * d }).collect();
+                let shift: Vec<f64> = diag
+                    .iter()
+                    .zip(&fixed)
+                    .map(|(d, f)| if *f { 0.0 } else { lambda * d })
+                    .collect();
                 let Some(chol) = h.cholesky_shifted(&shift) else {
                     lambda = if lambda == 0.0 { 1e-8 } else { lambda * 10.0 };
                     continue;
@@ -803,7 +926,11 @@ impl Rod {
                 let lengths: Vec<(f64, f64)> = (0..self.n())
                     .map(|j| {
                         let e = self.x[j + 1] - self.x[j];
-                        let de = Vector3::new(d[4 * j + 4] - d[4 * j], d[4 * j + 5] - d[4 * j + 1], d[4 * j + 6] - d[4 * j + 2]);
+                        let de = Vector3::new(
+                            d[4 * j + 4] - d[4 * j],
+                            d[4 * j + 5] - d[4 * j + 1],
+                            d[4 * j + 6] - d[4 * j + 2],
+                        );
                         let len = e.norm();
                         (len, e.dot(&de) / len)
                     })
@@ -817,16 +944,24 @@ impl Rod {
                     let q: Vec<f64> = q0.iter().zip(&d).map(|(a, b)| a + alpha * b).collect();
                     let e = self.energy_at(&q);
                     let mut qp = q.clone();
-                    let target: Vec<f64> = lengths.iter().map(|(len, dl)| len + alpha * dl).collect();
+                    let target: Vec<f64> =
+                        lengths.iter().map(|(len, dl)| len + alpha * dl).collect();
                     self.project_lengths(&mut qp, &target, &fixed);
                     let ep = self.energy_at(&qp);
-                    if ep < e || !e.is_finite() { (qp, ep) } else { (q, e) }
+                    if ep < e || !e.is_finite() {
+                        (qp, ep)
+                    } else {
+                        (q, e)
+                    }
                 };
                 let mut alpha = 1.0;
                 let mut best: Option<(Vec<f64>, f64)> = None;
                 while alpha > 1e-10 {
                     let (q, e_try) = trial(alpha);
-                    if e_try.is_finite() && e_try <= total + 1e-4 * alpha * slope + round_off && e_try <= total + round_off {
+                    if e_try.is_finite()
+                        && e_try <= total + 1e-4 * alpha * slope + round_off
+                        && e_try <= total + round_off
+                    {
                         best = Some((q, e_try));
                         break;
                     }
@@ -888,17 +1023,25 @@ impl Rod {
     /// neighbouring edges only, so each step is one tridiagonal solve.
     fn project_lengths(&self, q: &mut [f64], target: &[f64], fixed: &[bool]) {
         let n = self.n();
-        let free: Vec<f64> = (0..=n).map(|k| if fixed[4 * k] { 0.0 } else { 1.0 }).collect();
+        let free: Vec<f64> = (0..=n)
+            .map(|k| if fixed[4 * k] { 0.0 } else { 1.0 })
+            .collect();
         let node = |q: &[f64], k: usize| Vector3::new(q[4 * k], q[4 * k + 1], q[4 * k + 2]);
         for _ in 0..2 {
-            let t: Vec<Vector3<f64>> = (0..n).map(|j| (node(q, j + 1) - node(q, j)).normalize()).collect();
-            let c: Vec<f64> = (0..n).map(|j| (node(q, j + 1) - node(q, j)).norm() - target[j]).collect();
+            let t: Vec<Vector3<f64>> = (0..n)
+                .map(|j| (node(q, j + 1) - node(q, j)).normalize())
+                .collect();
+            let c: Vec<f64> = (0..n)
+                .map(|j| (node(q, j + 1) - node(q, j)).norm() - target[j])
+                .collect();
             // Tridiagonal J J^T: diag = free_j + free_{j+1}, off(j, j+1) = -t_j . t_{j+1} free_{j+1}.
             // A small ridge keeps it definite when the edges are collinear (a taut rod, where
             // the lengths between two fixed nodes cannot all change).
             let mut diag: Vec<f64> = (0..n).map(|j| free[j] + free[j + 1] + 1e-6).collect();
             let mut rhs = c.clone();
-            let off: Vec<f64> = (0..n.saturating_sub(1)).map(|j| -t[j].dot(&t[j + 1]) * free[j + 1]).collect();
+            let off: Vec<f64> = (0..n.saturating_sub(1))
+                .map(|j| -t[j].dot(&t[j + 1]) * free[j + 1])
+                .collect();
             for j in 0..n {
                 if free[j] + free[j + 1] == 0.0 {
                     diag[j] = 1.0;
@@ -947,7 +1090,12 @@ impl Rod {
         let twists: Vec<f64> = (1..n).map(|i| self.node_state(i).2).collect();
         for j in 0..n {
             let t = (self.x[j + 1] - self.x[j]).normalize();
-            let a1 = transport(&V3::<f64>::cst(&self.ref_t[j]), &V3::cst(&t), &V3::cst(&self.ref_a1[j])).re();
+            let a1 = transport(
+                &V3::<f64>::cst(&self.ref_t[j]),
+                &V3::cst(&t),
+                &V3::cst(&self.ref_a1[j]),
+            )
+            .re();
             self.ref_a1[j] = (a1 - t * t.dot(&a1)).normalize();
             self.ref_t[j] = t;
         }
@@ -969,22 +1117,28 @@ impl Rod {
 
     /// Curvature [1/m] at each interior node (`n - 1` values): |kappa| / Voronoi length.
     pub fn curvatures(&self) -> Vec<f64> {
-        (1..self.n()).map(|i| {
-            let (k, _, _) = self.node_state(i);
-            (k[0] * k[0] + k[1] * k[1]).sqrt() / self.voronoi(i)
-        }).collect()
+        (1..self.n())
+            .map(|i| {
+                let (k, _, _) = self.node_state(i);
+                (k[0] * k[0] + k[1] * k[1]).sqrt() / self.voronoi(i)
+            })
+            .collect()
     }
 
     /// Twist rate [rad/m] at each interior node.
     pub fn twist_rates(&self) -> Vec<f64> {
-        (1..self.n()).map(|i| self.node_state(i).1 / self.voronoi(i)).collect()
+        (1..self.n())
+            .map(|i| self.node_state(i).1 / self.voronoi(i))
+            .collect()
     }
 
     /// Plastic update after an equilibrium: where the elastic curvature `kappa - kappa_bar`
     /// exceeds the yield curvature, the rest curvature moves towards the current one by the
     /// excess times `(1 - hardening)`. Returns the largest change of rest curvature [1/m].
     pub fn plastic_update(&mut self) -> f64 {
-        let Some(ky) = self.params.yield_curvature else { return 0.0 };
+        let Some(ky) = self.params.yield_curvature else {
+            return 0.0;
+        };
         let flow = 1.0 - self.params.hardening.clamp(0.0, 1.0);
         let mut largest = 0.0f64;
         for i in 1..self.n() {
@@ -1011,7 +1165,12 @@ impl Rod {
     /// Material frame `(m1, m2)` of edge `j`.
     pub fn material_frame(&self, j: usize) -> (Vector3<f64>, Vector3<f64>) {
         let t = (self.x[j + 1] - self.x[j]).normalize();
-        let a1 = transport(&V3::<f64>::cst(&self.ref_t[j]), &V3::cst(&t), &V3::cst(&self.ref_a1[j])).re();
+        let a1 = transport(
+            &V3::<f64>::cst(&self.ref_t[j]),
+            &V3::cst(&t),
+            &V3::cst(&self.ref_a1[j]),
+        )
+        .re();
         let a2 = t.cross(&a1);
         let (s, c) = self.theta[j].sin_cos();
         (a1 * c + a2 * s, a2 * c - a1 * s)
@@ -1019,6 +1178,9 @@ impl Rod {
 
     /// Largest strain `|e| / l - 1` over the edges (how taut the rod is).
     pub fn max_strain(&self) -> f64 {
-        self.x.windows(2).map(|w| (w[1] - w[0]).norm() / self.rest_edge - 1.0).fold(f64::MIN, f64::max)
+        self.x
+            .windows(2)
+            .map(|w| (w[1] - w[0]).norm() / self.rest_edge - 1.0)
+            .fold(f64::MIN, f64::max)
     }
 }

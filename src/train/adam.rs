@@ -21,7 +21,13 @@ pub struct AdamParams {
 
 impl Default for AdamParams {
     fn default() -> Self {
-        AdamParams { learning_rate: 5e-4, beta1: 0.9, beta2: 0.999, eps: 1e-7, weight_decay: 0.0 }
+        AdamParams {
+            learning_rate: 5e-4,
+            beta1: 0.9,
+            beta2: 0.999,
+            eps: 1e-7,
+            weight_decay: 0.0,
+        }
     }
 }
 
@@ -30,7 +36,10 @@ impl AdamParams {
     pub fn validate(&self) -> Result<(), String> {
         let a = self;
         if !(a.learning_rate.is_finite() && a.learning_rate > 0.0) {
-            return Err(format!("learning rate {}: must be a positive, finite number", a.learning_rate));
+            return Err(format!(
+                "learning rate {}: must be a positive, finite number",
+                a.learning_rate
+            ));
         }
         for (name, b) in [("beta1", a.beta1), ("beta2", a.beta2)] {
             if !(0.0..1.0).contains(&b) {
@@ -38,10 +47,16 @@ impl AdamParams {
             }
         }
         if !(a.eps.is_finite() && a.eps > 0.0) {
-            return Err(format!("Adam's epsilon {}: must be a positive, finite number", a.eps));
+            return Err(format!(
+                "Adam's epsilon {}: must be a positive, finite number",
+                a.eps
+            ));
         }
         if !(a.weight_decay.is_finite() && a.weight_decay >= 0.0) {
-            return Err(format!("weight decay {}: must be a finite number of at least 0", a.weight_decay));
+            return Err(format!(
+                "weight decay {}: must be a finite number of at least 0",
+                a.weight_decay
+            ));
         }
         Ok(())
     }
@@ -57,7 +72,12 @@ pub struct Adam {
 
 impl Adam {
     pub fn new(like: &FlatParams, params: AdamParams) -> Adam {
-        Adam { params, m: like.zeros_like(), v: like.zeros_like(), step: 0 }
+        Adam {
+            params,
+            m: like.zeros_like(),
+            v: like.zeros_like(),
+            step: 0,
+        }
     }
 
     pub fn steps(&self) -> u64 {
@@ -106,7 +126,13 @@ impl Adam {
             Some(g) => g.values.iter_mut().map(Some).collect(),
             None => first[0].values.iter().map(|_| None).collect(),
         };
-        type Item<'a> = (&'a mut Vec<f32>, &'a mut Vec<f32>, &'a mut Vec<f32>, &'a mut Vec<f32>, Option<&'a mut Vec<f32>>);
+        type Item<'a> = (
+            &'a mut Vec<f32>,
+            &'a mut Vec<f32>,
+            &'a mut Vec<f32>,
+            &'a mut Vec<f32>,
+            Option<&'a mut Vec<f32>>,
+        );
         let work: Vec<Item> = p
             .values
             .iter_mut()
@@ -116,20 +142,29 @@ impl Adam {
             .zip(second)
             .map(|((((pv, mv), vv), g0), g1)| (pv, mv, vv, g0, g1))
             .collect();
-        let run = |(pv, mv, vv, g0, g1): Item| {
-            match g1 {
-                None => {
-                    for (((pi, mi), vi), gi) in pv.iter_mut().zip(mv.iter_mut()).zip(vv.iter_mut()).zip(g0.iter_mut()) {
-                        step(pi, mi, vi, *gi);
-                        *gi = 0.0;
-                    }
+        let run = |(pv, mv, vv, g0, g1): Item| match g1 {
+            None => {
+                for (((pi, mi), vi), gi) in pv
+                    .iter_mut()
+                    .zip(mv.iter_mut())
+                    .zip(vv.iter_mut())
+                    .zip(g0.iter_mut())
+                {
+                    step(pi, mi, vi, *gi);
+                    *gi = 0.0;
                 }
-                Some(g1) => {
-                    for ((((pi, mi), vi), a), b) in pv.iter_mut().zip(mv.iter_mut()).zip(vv.iter_mut()).zip(g0.iter_mut()).zip(g1.iter_mut()) {
-                        step(pi, mi, vi, *a + *b);
-                        *a = 0.0;
-                        *b = 0.0;
-                    }
+            }
+            Some(g1) => {
+                for ((((pi, mi), vi), a), b) in pv
+                    .iter_mut()
+                    .zip(mv.iter_mut())
+                    .zip(vv.iter_mut())
+                    .zip(g0.iter_mut())
+                    .zip(g1.iter_mut())
+                {
+                    step(pi, mi, vi, *a + *b);
+                    *a = 0.0;
+                    *b = 0.0;
                 }
             }
         };
@@ -147,11 +182,26 @@ impl Adam {
     /// Moments and step count as tensors (`<name>.m`, `<name>.v`, `step`), for resuming.
     pub fn state(&self) -> candle_core::Result<HashMap<String, Tensor>> {
         let mut out = HashMap::new();
-        for ((name, shape), (m, v)) in self.m.names.iter().zip(&self.m.shapes).zip(self.m.values.iter().zip(&self.v.values)) {
-            out.insert(format!("{name}.m"), Tensor::from_slice(m, shape.as_slice(), &Device::Cpu)?);
-            out.insert(format!("{name}.v"), Tensor::from_slice(v, shape.as_slice(), &Device::Cpu)?);
+        for ((name, shape), (m, v)) in self
+            .m
+            .names
+            .iter()
+            .zip(&self.m.shapes)
+            .zip(self.m.values.iter().zip(&self.v.values))
+        {
+            out.insert(
+                format!("{name}.m"),
+                Tensor::from_slice(m, shape.as_slice(), &Device::Cpu)?,
+            );
+            out.insert(
+                format!("{name}.v"),
+                Tensor::from_slice(v, shape.as_slice(), &Device::Cpu)?,
+            );
         }
-        out.insert("step".into(), Tensor::from_slice(&[self.step as f64], 1, &Device::Cpu)?);
+        out.insert(
+            "step".into(),
+            Tensor::from_slice(&[self.step as f64], 1, &Device::Cpu)?,
+        );
         Ok(out)
     }
 
@@ -160,16 +210,30 @@ impl Adam {
         for (i, name) in self.m.names.clone().iter().enumerate() {
             for (suffix, dst) in [("m", &mut self.m.values[i]), ("v", &mut self.v.values[i])] {
                 let k = format!("{name}.{suffix}");
-                let t = state.get(&k).ok_or_else(|| format!("optimiser state lacks {k}"))?;
-                let v = t.flatten_all().and_then(|t| t.to_vec1::<f32>()).map_err(|e| e.to_string())?;
+                let t = state
+                    .get(&k)
+                    .ok_or_else(|| format!("optimiser state lacks {k}"))?;
+                let v = t
+                    .flatten_all()
+                    .and_then(|t| t.to_vec1::<f32>())
+                    .map_err(|e| e.to_string())?;
                 if v.len() != dst.len() {
-                    return Err(format!("optimiser state {k} has {} values, the parameter {}", v.len(), dst.len()));
+                    return Err(format!(
+                        "optimiser state {k} has {} values, the parameter {}",
+                        v.len(),
+                        dst.len()
+                    ));
                 }
                 *dst = v;
             }
         }
         let step = state.get("step").ok_or("optimiser state lacks step")?;
-        self.step = step.to_vec1::<f64>().map_err(|e| e.to_string())?.first().copied().unwrap_or(0.0) as u64;
+        self.step = step
+            .to_vec1::<f64>()
+            .map_err(|e| e.to_string())?
+            .first()
+            .copied()
+            .unwrap_or(0.0) as u64;
         Ok(())
     }
 }

@@ -70,7 +70,10 @@ pub struct Manifest {
 #[non_exhaustive]
 pub enum CheckpointError {
     #[error("{}: {source}", path.display())]
-    Io { path: PathBuf, source: std::io::Error },
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
     #[error("{}: not a checkpoint manifest: {message}", path.display())]
     Manifest { path: PathBuf, message: String },
     #[error("{}: not a valid safetensors file ({message}); the checkpoint is corrupt or truncated", path.display())]
@@ -82,22 +85,38 @@ pub enum CheckpointError {
 }
 
 pub fn fnv64(bytes: &[u8]) -> u64 {
-    bytes.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, b| (h ^ *b as u64).wrapping_mul(0x0000_0100_0000_01b3))
+    bytes.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
+        (h ^ *b as u64).wrapping_mul(0x0000_0100_0000_01b3)
+    })
 }
 
 /// Writes named tensors as safetensors atomically; returns the reference to the file.
-pub fn write_tensors(path: &Path, tensors: &HashMap<String, Tensor>) -> Result<WeightsRef, CheckpointError> {
-    let io = |source| CheckpointError::Io { path: path.to_path_buf(), source };
+pub fn write_tensors(
+    path: &Path,
+    tensors: &HashMap<String, Tensor>,
+) -> Result<WeightsRef, CheckpointError> {
+    let io = |source| CheckpointError::Io {
+        path: path.to_path_buf(),
+        source,
+    };
     let tmp = crate::fsutil::temp_sibling(path);
     if let Some(dir) = path.parent() {
         std::fs::create_dir_all(dir).map_err(io)?;
     }
-    candle_core::safetensors::save(tensors, &tmp).map_err(|e| CheckpointError::Weights { path: tmp.clone(), message: e.to_string() })?;
+    candle_core::safetensors::save(tensors, &tmp).map_err(|e| CheckpointError::Weights {
+        path: tmp.clone(),
+        message: e.to_string(),
+    })?;
     let bytes = std::fs::read(&tmp).map_err(io)?;
-    std::fs::File::open(&tmp).and_then(|f| f.sync_all()).map_err(io)?;
+    std::fs::File::open(&tmp)
+        .and_then(|f| f.sync_all())
+        .map_err(io)?;
     std::fs::rename(&tmp, path).map_err(io)?;
     Ok(WeightsRef {
-        file: path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default(),
+        file: path
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_default(),
         bytes: bytes.len() as u64,
         fnv64: format!("{:016x}", fnv64(&bytes)),
         parameters: tensors.values().map(|t| t.elem_count()).sum(),
@@ -105,39 +124,73 @@ pub fn write_tensors(path: &Path, tensors: &HashMap<String, Tensor>) -> Result<W
 }
 
 /// Reads safetensors, checking size and hash against `expect` when given.
-pub fn read_tensors(path: &Path, expect: Option<&WeightsRef>) -> Result<HashMap<String, Tensor>, CheckpointError> {
-    let bytes = std::fs::read(path).map_err(|source| CheckpointError::Io { path: path.to_path_buf(), source })?;
+pub fn read_tensors(
+    path: &Path,
+    expect: Option<&WeightsRef>,
+) -> Result<HashMap<String, Tensor>, CheckpointError> {
+    let bytes = std::fs::read(path).map_err(|source| CheckpointError::Io {
+        path: path.to_path_buf(),
+        source,
+    })?;
     if let Some(w) = expect {
         let hash = format!("{:016x}", fnv64(&bytes));
         if bytes.len() as u64 != w.bytes || hash != w.fnv64 {
             return Err(CheckpointError::Mismatch {
                 path: path.to_path_buf(),
-                message: format!("{} bytes with hash {hash}, the manifest says {} bytes with hash {}", bytes.len(), w.bytes, w.fnv64),
+                message: format!(
+                    "{} bytes with hash {hash}, the manifest says {} bytes with hash {}",
+                    bytes.len(),
+                    w.bytes,
+                    w.fnv64
+                ),
             });
         }
     }
-    candle_core::safetensors::load_buffer(&bytes, &Device::Cpu).map_err(|e| CheckpointError::Weights { path: path.to_path_buf(), message: e.to_string() })
+    candle_core::safetensors::load_buffer(&bytes, &Device::Cpu).map_err(|e| {
+        CheckpointError::Weights {
+            path: path.to_path_buf(),
+            message: e.to_string(),
+        }
+    })
 }
 
 /// Saves a model with its manifest into `dir` (weights first, then the manifest).
-pub fn save(dir: &Path, model: &Model, mut manifest: Manifest) -> Result<Manifest, CheckpointError> {
+pub fn save(
+    dir: &Path,
+    model: &Model,
+    mut manifest: Manifest,
+) -> Result<Manifest, CheckpointError> {
     let tensors: HashMap<String, Tensor> = model.params.tensors().into_iter().collect();
     manifest.weights = write_tensors(&dir.join(WEIGHTS), &tensors)?;
     let path = dir.join(MANIFEST);
-    let text = serde_json::to_string_pretty(&manifest).map_err(|e| CheckpointError::Manifest { path: path.clone(), message: e.to_string() })?;
-    crate::fsutil::write_atomic_bytes(&path, format!("{text}\n").as_bytes()).map_err(|source| CheckpointError::Io { path: path.clone(), source })?;
+    let text = serde_json::to_string_pretty(&manifest).map_err(|e| CheckpointError::Manifest {
+        path: path.clone(),
+        message: e.to_string(),
+    })?;
+    crate::fsutil::write_atomic_bytes(&path, format!("{text}\n").as_bytes()).map_err(|source| {
+        CheckpointError::Io {
+            path: path.clone(),
+            source,
+        }
+    })?;
     Ok(manifest)
 }
 
 pub fn read_manifest(dir: &Path) -> Result<Manifest, CheckpointError> {
     let path = dir.join(MANIFEST);
-    let text = std::fs::read_to_string(&path).map_err(|source| CheckpointError::Io { path: path.clone(), source })?;
+    let text = std::fs::read_to_string(&path).map_err(|source| CheckpointError::Io {
+        path: path.clone(),
+        source,
+    })?;
     let m: Manifest = serde_json::from_str(&text).map_err(|e| CheckpointError::Manifest {
         path: path.clone(),
         message: format!("line {} column {}: {e}", e.line(), e.column()),
     })?;
     if m.format != FORMAT {
-        return Err(CheckpointError::Manifest { path, message: format!("format {:?}, expected {FORMAT:?}", m.format) });
+        return Err(CheckpointError::Manifest {
+            path,
+            message: format!("format {:?}, expected {FORMAT:?}", m.format),
+        });
     }
     Ok(m)
 }
@@ -147,17 +200,32 @@ pub fn load(dir: &Path) -> Result<(Model, Manifest), CheckpointError> {
     let m = read_manifest(dir)?;
     let wpath = dir.join(&m.weights.file);
     let tensors = read_tensors(&wpath, Some(&m.weights))?;
-    let model = Model::new(m.model.clone(), m.features.clone(), 0, &Device::Cpu)
-        .map_err(|e| CheckpointError::Incompatible { path: dir.join(MANIFEST), message: e.to_string() })?;
-    model.params.load(&tensors).map_err(|message| CheckpointError::Incompatible {
-        path: wpath.clone(),
-        message: format!("{message} (the weights are not those of a {} with representation {})", m.model.kind().label(), m.representation),
+    let model = Model::new(m.model.clone(), m.features.clone(), 0, &Device::Cpu).map_err(|e| {
+        CheckpointError::Incompatible {
+            path: dir.join(MANIFEST),
+            message: e.to_string(),
+        }
     })?;
+    model
+        .params
+        .load(&tensors)
+        .map_err(|message| CheckpointError::Incompatible {
+            path: wpath.clone(),
+            message: format!(
+                "{message} (the weights are not those of a {} with representation {})",
+                m.model.kind().label(),
+                m.representation
+            ),
+        })?;
     Ok((model, m))
 }
 
 /// Loads a checkpoint that must have the given architecture and representation.
-pub fn load_expecting(dir: &Path, spec: &ModelSpec, rep: &Representation) -> Result<(Model, Manifest), CheckpointError> {
+pub fn load_expecting(
+    dir: &Path,
+    spec: &ModelSpec,
+    rep: &Representation,
+) -> Result<(Model, Manifest), CheckpointError> {
     let m = read_manifest(dir)?;
     if &m.model != spec {
         return Err(CheckpointError::Incompatible {
@@ -174,7 +242,10 @@ pub fn load_expecting(dir: &Path, spec: &ModelSpec, rep: &Representation) -> Res
     if &m.representation != rep {
         return Err(CheckpointError::Incompatible {
             path: dir.join(MANIFEST),
-            message: format!("uses representation {}, not the requested {rep}", m.representation),
+            message: format!(
+                "uses representation {}, not the requested {rep}",
+                m.representation
+            ),
         });
     }
     load(dir)

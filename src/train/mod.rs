@@ -79,7 +79,12 @@ pub struct TrainSpec {
 
 impl TrainSpec {
     /// The paper's settings for a model on a dataset.
-    pub fn paper(dataset: PathBuf, model: ModelSpec, representation: Representation, augment: Augment) -> TrainSpec {
+    pub fn paper(
+        dataset: PathBuf,
+        model: ModelSpec,
+        representation: Representation,
+        augment: Augment,
+    ) -> TrainSpec {
         TrainSpec {
             dataset,
             model,
@@ -110,14 +115,22 @@ pub enum TrainError {
     #[error("tensor error: {0}")]
     Tensor(#[from] candle_core::Error),
     #[error("{}: {source}", path.display())]
-    Io { path: PathBuf, source: std::io::Error },
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
     #[error("{}: a run with other settings is there ({message}); use another --out or remove it", path.display())]
     OtherRun { path: PathBuf, message: String },
     #[error(
         "training diverged: the loss of epoch {epoch}, {where_} is {loss}; {}",
         match kept { Some(e) => format!("the checkpoint of epoch {e} (the best before it) is kept"), None => "no checkpoint was written".to_string() }
     )]
-    Diverged { epoch: usize, where_: String, loss: f64, kept: Option<usize> },
+    Diverged {
+        epoch: usize,
+        where_: String,
+        loss: f64,
+        kept: Option<usize>,
+    },
     #[error("{0}")]
     Invalid(String),
 }
@@ -127,7 +140,10 @@ impl TrainSpec {
     pub fn validate(&self) -> Result<(), TrainError> {
         let bad = |m: String| Err(TrainError::Invalid(m));
         if !(self.train_fraction > 0.0 && self.train_fraction <= 1.0) {
-            return bad(format!("train fraction {} must be in (0, 1]", self.train_fraction));
+            return bad(format!(
+                "train fraction {} must be in (0, 1]",
+                self.train_fraction
+            ));
         }
         if self.batch_size == 0 {
             return bad("batch size must be positive".into());
@@ -140,7 +156,9 @@ impl TrainSpec {
         }
         if let Some(t) = self.time_limit_s {
             if !(t.is_finite() && t >= 0.0) {
-                return bad(format!("time limit {t} s: must be a finite number of seconds, at least 0"));
+                return bad(format!(
+                    "time limit {t} s: must be a finite number of seconds, at least 0"
+                ));
             }
         }
         self.optimizer.validate().map_err(TrainError::Invalid)
@@ -176,7 +194,13 @@ impl TrainOutcome {
     /// Training samples the last epoch went through (fewer than the set when the time limit
     /// cut it; the whole set for epochs recorded before this was).
     pub fn last_epoch_samples(&self) -> usize {
-        self.history.last().map_or(self.epoch_samples, |r| if r.samples > 0 { r.samples } else { self.epoch_samples })
+        self.history.last().map_or(self.epoch_samples, |r| {
+            if r.samples > 0 {
+                r.samples
+            } else {
+                self.epoch_samples
+            }
+        })
     }
 
     /// Why training stopped, with the share of the last epoch when the time limit cut it.
@@ -211,7 +235,12 @@ pub fn training_samples(spec: &TrainSpec, train: &[Sample]) -> Vec<Sample> {
 }
 
 /// Loss and relative errors of a model on samples (fast path, batches of `batch`).
-pub fn validate(model: &FastModel, features: &Features, samples: &[Sample], batch: usize) -> Result<ValMetrics, TrainError> {
+pub fn validate(
+    model: &FastModel,
+    features: &Features,
+    samples: &[Sample],
+    batch: usize,
+) -> Result<ValMetrics, TrainError> {
     let table = features.table(samples);
     let mut loss_sum = 0.0;
     let mut rel = Vec::with_capacity(samples.len());
@@ -219,11 +248,19 @@ pub fn validate(model: &FastModel, features: &Features, samples: &[Sample], batc
         let idx: Vec<usize> = (start..(start + batch).min(samples.len())).collect();
         let x = Inputs::gather(&table, &idx);
         let d = model.forward(&x);
-        loss_sum += crate::model::fast::l1_and_grad(&d, &x.target, idx.len()).0 as f64 * idx.len() as f64;
+        loss_sum +=
+            crate::model::fast::l1_and_grad(&d, &x.target, idx.len()).0 as f64 * idx.len() as f64;
         for (k, &i) in idx.iter().enumerate() {
             let s = &samples[i];
             let p: Vec<nalgebra::Vector3<f64>> = (0..64)
-                .map(|j| s.state_0[j] + nalgebra::Vector3::new(d[k * 192 + 3 * j] as f64, d[k * 192 + 3 * j + 1] as f64, d[k * 192 + 3 * j + 2] as f64))
+                .map(|j| {
+                    s.state_0[j]
+                        + nalgebra::Vector3::new(
+                            d[k * 192 + 3 * j] as f64,
+                            d[k * 192 + 3 * j + 1] as f64,
+                            d[k * 192 + 3 * j + 2] as f64,
+                        )
+                })
                 .collect();
             rel.push(l3_ratio(&s.state_1, &p, &s.state_0));
         }
@@ -251,7 +288,11 @@ fn read_resume(dir: &Path) -> Option<ResumeState> {
 
 /// Trains a model into the checkpoint folder `out`; a run already there with the same spec
 /// is resumed from its last finished epoch.
-pub fn train(spec: &TrainSpec, out: &Path, reporter: &Reporter) -> Result<TrainOutcome, TrainError> {
+pub fn train(
+    spec: &TrainSpec,
+    out: &Path,
+    reporter: &Reporter,
+) -> Result<TrainOutcome, TrainError> {
     spec.validate()?;
     let ds = Dataset::load(&spec.dataset)?;
     let train_samples = training_samples(spec, &ds.train);
@@ -265,26 +306,58 @@ pub fn train(spec: &TrainSpec, out: &Path, reporter: &Reporter) -> Result<TrainO
     };
     let mut fast = FastModel::of(&model).map_err(TrainError::Invalid)?;
     let mut opt = Adam::new(&fast.params, spec.optimizer);
-    let mut state = ResumeState { spec: spec.clone(), epoch: 0, best: None, since_best: 0, trained_s: 0.0, history: vec![] };
+    let mut state = ResumeState {
+        spec: spec.clone(),
+        epoch: 0,
+        best: None,
+        since_best: 0,
+        trained_s: 0.0,
+        history: vec![],
+    };
     let resume_dir = out.join(RESUME);
     if let Some(prev) = read_resume(out) {
         if prev.spec != *spec {
-            return Err(TrainError::OtherRun { path: out.to_path_buf(), message: "its train spec differs".into() });
+            return Err(TrainError::OtherRun {
+                path: out.to_path_buf(),
+                message: "its train spec differs".into(),
+            });
         }
         let weights = checkpoint::read_tensors(&resume_dir.join("model.safetensors"), None)?;
-        model.params.load(&weights).map_err(|m| TrainError::Invalid(format!("{}: {m}", resume_dir.display())))?;
+        model
+            .params
+            .load(&weights)
+            .map_err(|m| TrainError::Invalid(format!("{}: {m}", resume_dir.display())))?;
         fast = FastModel::of(&model).map_err(TrainError::Invalid)?;
         let ost = checkpoint::read_tensors(&resume_dir.join("optimizer.safetensors"), None)?;
-        opt.load_state(&ost).map_err(|m| TrainError::Invalid(format!("{}: {m}", resume_dir.display())))?;
-        reporter.log(format!("resuming {} after epoch {}", out.display(), prev.epoch));
+        opt.load_state(&ost)
+            .map_err(|m| TrainError::Invalid(format!("{}: {m}", resume_dir.display())))?;
+        reporter.log(format!(
+            "resuming {} after epoch {}",
+            out.display(),
+            prev.epoch
+        ));
         state = prev;
     } else if out.join(checkpoint::MANIFEST).exists() {
-        return Err(TrainError::OtherRun { path: out.to_path_buf(), message: "a finished checkpoint without resume state".into() });
+        return Err(TrainError::OtherRun {
+            path: out.to_path_buf(),
+            message: "a finished checkpoint without resume state".into(),
+        });
     }
-    std::fs::create_dir_all(out).map_err(|source| TrainError::Io { path: out.to_path_buf(), source })?;
+    std::fs::create_dir_all(out).map_err(|source| TrainError::Io {
+        path: out.to_path_buf(),
+        source,
+    })?;
     let spec_path = out.join("train.json");
-    crate::fsutil::write_atomic_bytes(&spec_path, serde_json::to_string_pretty(spec).unwrap_or_default().as_bytes())
-        .map_err(|source| TrainError::Io { path: spec_path.clone(), source })?;
+    crate::fsutil::write_atomic_bytes(
+        &spec_path,
+        serde_json::to_string_pretty(spec)
+            .unwrap_or_default()
+            .as_bytes(),
+    )
+    .map_err(|source| TrainError::Io {
+        path: spec_path.clone(),
+        source,
+    })?;
 
     let table = model.features.table(&train_samples);
     let mut grads: Vec<FlatParams> = Vec::new();
@@ -294,7 +367,10 @@ pub fn train(spec: &TrainSpec, out: &Path, reporter: &Reporter) -> Result<TrainO
     let mut stopped = "epochs";
     let mut samples_seen = 0usize;
     let over_time = |limit: f64| t_offset + started.elapsed().as_secs_f64() >= limit;
-    reporter.stage(format!("training {} on {}", spec.model.kind().label(), ds.name()), spec.epochs as u64);
+    reporter.stage(
+        format!("training {} on {}", spec.model.kind().label(), ds.name()),
+        spec.epochs as u64,
+    );
     while state.epoch < spec.epochs {
         if reporter.is_cancelled() {
             stopped = "cancelled";
@@ -329,7 +405,12 @@ pub fn train(spec: &TrainSpec, out: &Path, reporter: &Reporter) -> Result<TrainO
             if !loss.is_finite() {
                 // Nothing of this epoch is written: the resume state and the best checkpoint
                 // stay those of the last epoch with finite losses.
-                return Err(TrainError::Diverged { epoch, where_: format!("batch {} of {batches}", b + 1), loss: loss as f64, kept });
+                return Err(TrainError::Diverged {
+                    epoch,
+                    where_: format!("batch {} of {batches}", b + 1),
+                    loss: loss as f64,
+                    kept,
+                });
             }
             opt.step_sum(&mut fast.params, &mut grads[..parts]);
             loss_sum += loss as f64 * chunk.len() as f64;
@@ -343,7 +424,12 @@ pub fn train(spec: &TrainSpec, out: &Path, reporter: &Reporter) -> Result<TrainO
         samples_seen += trained;
         let val = validate(&fast, &model.features, &ds.val, 512)?;
         if !val.loss.is_finite() {
-            return Err(TrainError::Diverged { epoch, where_: "on the validation split".into(), loss: val.loss, kept });
+            return Err(TrainError::Diverged {
+                epoch,
+                where_: "on the validation split".into(),
+                loss: val.loss,
+                kept,
+            });
         }
         fast.params.write_to(&model.params)?;
         state.epoch = epoch;
@@ -363,7 +449,12 @@ pub fn train(spec: &TrainSpec, out: &Path, reporter: &Reporter) -> Result<TrainO
                 seed: spec.seed,
                 val: Some(val),
                 train: serde_json::to_value(spec).unwrap_or_default(),
-                weights: checkpoint::WeightsRef { file: checkpoint::WEIGHTS.into(), bytes: 0, fnv64: String::new(), parameters: 0 },
+                weights: checkpoint::WeightsRef {
+                    file: checkpoint::WEIGHTS.into(),
+                    bytes: 0,
+                    fnv64: String::new(),
+                    parameters: 0,
+                },
             };
             checkpoint::save(out, &model, manifest)?;
         } else {
@@ -389,8 +480,14 @@ pub fn train(spec: &TrainSpec, out: &Path, reporter: &Reporter) -> Result<TrainO
         checkpoint::write_tensors(&resume_dir.join("model.safetensors"), &weights)?;
         checkpoint::write_tensors(&resume_dir.join("optimizer.safetensors"), &opt.state()?)?;
         let sp = resume_dir.join("state.json");
-        crate::fsutil::write_atomic_bytes(&sp, serde_json::to_string(&state).unwrap_or_default().as_bytes())
-            .map_err(|source| TrainError::Io { path: sp.clone(), source })?;
+        crate::fsutil::write_atomic_bytes(
+            &sp,
+            serde_json::to_string(&state).unwrap_or_default().as_bytes(),
+        )
+        .map_err(|source| TrainError::Io {
+            path: sp.clone(),
+            source,
+        })?;
         reporter.emit(Event::Epoch(report));
         reporter.progress(epoch as u64, spec.epochs as u64);
         if stopped == "time limit" {
@@ -400,7 +497,9 @@ pub fn train(spec: &TrainSpec, out: &Path, reporter: &Reporter) -> Result<TrainO
     if state.since_best >= spec.patience && stopped == "epochs" && state.epoch < spec.epochs {
         stopped = "early stopping";
     }
-    let (best_epoch, best) = state.best.ok_or_else(|| TrainError::Invalid("stopped before the first epoch finished".into()))?;
+    let (best_epoch, best) = state
+        .best
+        .ok_or_else(|| TrainError::Invalid("stopped before the first epoch finished".into()))?;
     let secs = started.elapsed().as_secs_f64();
     reporter.emit(Event::Finished {
         summary: format!(
@@ -418,15 +517,37 @@ pub fn train(spec: &TrainSpec, out: &Path, reporter: &Reporter) -> Result<TrainO
         best,
         history: state.history,
         stopped,
-        samples_per_s: if secs > 0.0 { samples_seen as f64 / secs } else { 0.0 },
+        samples_per_s: if secs > 0.0 {
+            samples_seen as f64 / secs
+        } else {
+            0.0
+        },
         epoch_samples: n,
     })
 }
 
 /// Default checkpoint folder name.
-pub fn run_name(dataset: &str, model: crate::model::ModelKind, rep: &Representation, augment: Augment, seed: u64) -> String {
-    let ds = std::path::Path::new(dataset).file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| dataset.to_string());
-    let aug = if augment == Augment::ZeroMotion { "-aug" } else { "" };
-    format!("{ds}-{}-{}-{}-{}{aug}-seed{seed}", model.name(), rep.rotation, rep.move_, rep.cable)
+pub fn run_name(
+    dataset: &str,
+    model: crate::model::ModelKind,
+    rep: &Representation,
+    augment: Augment,
+    seed: u64,
+) -> String {
+    let ds = std::path::Path::new(dataset)
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_else(|| dataset.to_string());
+    let aug = if augment == Augment::ZeroMotion {
+        "-aug"
+    } else {
+        ""
+    };
+    format!(
+        "{ds}-{}-{}-{}-{}{aug}-seed{seed}",
+        model.name(),
+        rep.rotation,
+        rep.move_,
+        rep.cable
+    )
 }
-

@@ -41,13 +41,22 @@ impl Tab {
         match self {
             Tab::Datasets => &[("g", "generate"), ("t", "train"), ("r", "refresh")],
             Tab::Checkpoints => &[("e", "evaluate"), ("t", "fine-tune"), ("r", "refresh")],
-            Tab::Experiments => &[("s", "start a sweep"), ("S", "submit to Slurm"), ("r", "refresh")],
+            Tab::Experiments => &[
+                ("s", "start a sweep"),
+                ("S", "submit to Slurm"),
+                ("r", "refresh"),
+            ],
             Tab::Jobs => &[("c", "cancel")],
         }
     }
 }
 
-pub const GLOBAL_KEYS: &[(&str, &str)] = &[("1-4", "views"), ("↑↓", "select"), ("?", "help"), ("q", "quit")];
+pub const GLOBAL_KEYS: &[(&str, &str)] = &[
+    ("1-4", "views"),
+    ("↑↓", "select"),
+    ("?", "help"),
+    ("q", "quit"),
+];
 
 /// A checkpoint folder under `runs/checkpoints/`.
 #[derive(Debug, Clone)]
@@ -93,16 +102,35 @@ pub struct App {
 }
 
 fn dir_size(p: &Path) -> u64 {
-    std::fs::read_dir(p).map(|rd| rd.filter_map(|e| e.ok()).map(|e| e.metadata().map(|m| if m.is_file() { m.len() } else { 0 }).unwrap_or(0)).sum()).unwrap_or(0)
+    std::fs::read_dir(p)
+        .map(|rd| {
+            rd.filter_map(|e| e.ok())
+                .map(|e| {
+                    e.metadata()
+                        .map(|m| if m.is_file() { m.len() } else { 0 })
+                        .unwrap_or(0)
+                })
+                .sum()
+        })
+        .unwrap_or(0)
 }
 
 /// Checkpoints under `runs/checkpoints/`.
 pub fn find_checkpoints(runs: &Path) -> Vec<CheckpointEntry> {
-    let mut dirs: Vec<PathBuf> = std::fs::read_dir(runs.join("checkpoints")).map(|rd| rd.filter_map(|e| e.ok().map(|e| e.path())).filter(|p| p.is_dir()).collect()).unwrap_or_default();
+    let mut dirs: Vec<PathBuf> = std::fs::read_dir(runs.join("checkpoints"))
+        .map(|rd| {
+            rd.filter_map(|e| e.ok().map(|e| e.path()))
+                .filter(|p| p.is_dir())
+                .collect()
+        })
+        .unwrap_or_default();
     dirs.sort();
     dirs.into_iter()
         .map(|d| CheckpointEntry {
-            name: d.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default(),
+            name: d
+                .file_name()
+                .map(|n| n.to_string_lossy().into_owned())
+                .unwrap_or_default(),
             manifest: crate::train::checkpoint::read_manifest(&d).map_err(|e| e.to_string()),
             bytes: dir_size(&d),
             dir: d,
@@ -112,7 +140,13 @@ pub fn find_checkpoints(runs: &Path) -> Vec<CheckpointEntry> {
 
 /// Sweeps under `runs/experiments/`.
 pub fn find_experiments(runs: &Path) -> Vec<ExperimentEntry> {
-    let mut dirs: Vec<PathBuf> = std::fs::read_dir(runs.join("experiments")).map(|rd| rd.filter_map(|e| e.ok().map(|e| e.path())).filter(|p| p.join("spec.json").exists()).collect()).unwrap_or_default();
+    let mut dirs: Vec<PathBuf> = std::fs::read_dir(runs.join("experiments"))
+        .map(|rd| {
+            rd.filter_map(|e| e.ok().map(|e| e.path()))
+                .filter(|p| p.join("spec.json").exists())
+                .collect()
+        })
+        .unwrap_or_default();
     dirs.sort();
     dirs.into_iter()
         .map(|d| {
@@ -124,15 +158,32 @@ pub fn find_experiments(runs: &Path) -> Vec<ExperimentEntry> {
                         .iter()
                         .map(|c| {
                             let st = crate::experiment::cell_state(&d, &c.id);
-                            let m = res.iter().find(|r| r.id == c.id).and_then(|r| r.evals.first()).map(|e| (e.median_rel, e.mean_rel));
+                            let m = res
+                                .iter()
+                                .find(|r| r.id == c.id)
+                                .and_then(|r| r.evals.first())
+                                .map(|e| (e.median_rel, e.mean_rel));
                             (c.id.clone(), st, m)
                         })
                         .collect()
                 }
                 Err(_) => vec![],
             };
-            let slurm = if d.join("slurm/jobs.json").exists() { crate::experiment::slurm::slurm_states(&d) } else { HashMap::new() };
-            ExperimentEntry { name: d.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default(), dir: d, spec, cells, slurm }
+            let slurm = if d.join("slurm/jobs.json").exists() {
+                crate::experiment::slurm::slurm_states(&d)
+            } else {
+                HashMap::new()
+            };
+            ExperimentEntry {
+                name: d
+                    .file_name()
+                    .map(|n| n.to_string_lossy().into_owned())
+                    .unwrap_or_default(),
+                dir: d,
+                spec,
+                cells,
+                slurm,
+            }
         })
         .collect()
 }
@@ -162,7 +213,15 @@ impl App {
         self.datasets = registry::discover(&self.runs, &[]);
         self.checkpoints = find_checkpoints(&self.runs);
         self.experiments = find_experiments(&self.runs);
-        for (i, len) in [self.datasets.len(), self.checkpoints.len(), self.experiments.len(), self.jobs.len()].into_iter().enumerate() {
+        for (i, len) in [
+            self.datasets.len(),
+            self.checkpoints.len(),
+            self.experiments.len(),
+            self.jobs.len(),
+        ]
+        .into_iter()
+        .enumerate()
+        {
             self.selected[i] = self.selected[i].min(len.saturating_sub(1));
         }
         self.request_info();
@@ -187,7 +246,9 @@ impl App {
 
     /// Starts computing the selected dataset's statistics in the background.
     fn request_info(&self) {
-        let Some(d) = self.selected_dataset() else { return };
+        let Some(d) = self.selected_dataset() else {
+            return;
+        };
         let dir = d.dir.clone();
         let cache = self.dataset_info.clone();
         if cache.lock().map(|c| c.contains_key(&dir)).unwrap_or(true) {
@@ -197,7 +258,9 @@ impl App {
             c.insert(dir.clone(), Err("computing...".into()));
         }
         std::thread::spawn(move || {
-            let r = crate::dataset::Dataset::load(&dir).map(|ds| crate::dataset::DatasetInfo::of(&ds).render(ds.meta.as_ref())).map_err(|e| e.to_string());
+            let r = crate::dataset::Dataset::load(&dir)
+                .map(|ds| crate::dataset::DatasetInfo::of(&ds).render(ds.meta.as_ref()))
+                .map_err(|e| e.to_string());
             if let Ok(mut c) = cache.lock() {
                 c.insert(dir, r);
             }
@@ -224,7 +287,10 @@ impl App {
 
     pub fn start_job(&mut self, spec: JobSpec) {
         self.job_counter += 1;
-        let stamp = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_secs()).unwrap_or(0);
+        let stamp = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map(|d| d.as_secs())
+            .unwrap_or(0);
         let id = format!("{stamp}-{}", self.job_counter);
         self.message = format!("started job {id}: {}", spec.label());
         self.jobs.push(Job::start(id, spec, &self.runs));
@@ -278,41 +344,65 @@ impl App {
                 self.request_info();
             }
             KeyCode::Char('r') => self.refresh(),
-            KeyCode::Char('g') if self.tab == Tab::Datasets => self.mode = Mode::Form(Form::generate()),
+            KeyCode::Char('g') if self.tab == Tab::Datasets => {
+                self.mode = Mode::Form(Form::generate())
+            }
             KeyCode::Char('t') if self.tab == Tab::Datasets => match self.selected_dataset() {
                 Some(d) => self.mode = Mode::Form(Form::train(&d.dir, None)),
                 None => self.message = "no dataset selected: generate one first (g)".into(),
             },
-            KeyCode::Char('t') if self.tab == Tab::Checkpoints => match self.checkpoints.get(self.selected[1]) {
+            KeyCode::Char('t') if self.tab == Tab::Checkpoints => match self
+                .checkpoints
+                .get(self.selected[1])
+            {
                 Some(c) => match &c.manifest {
-                    Ok(m) => self.mode = Mode::Form(Form::train(Path::new(&m.dataset.path), Some((&c.dir, m)))),
+                    Ok(m) => {
+                        self.mode =
+                            Mode::Form(Form::train(Path::new(&m.dataset.path), Some((&c.dir, m))))
+                    }
                     Err(e) => self.message = e.clone(),
                 },
                 None => self.message = "no checkpoint selected".into(),
             },
-            KeyCode::Char('e') if self.tab == Tab::Checkpoints => match self.checkpoints.get(self.selected[1]) {
-                Some(c) => {
-                    let names: Vec<String> = self.datasets.iter().map(|d| d.dir.display().to_string()).collect();
-                    self.mode = Mode::Form(Form::eval(&c.dir, names));
-                }
-                None => self.message = "no checkpoint selected".into(),
-            },
-            KeyCode::Char('s') if self.tab == Tab::Experiments => self.mode = Mode::Form(Form::sweep()),
-            KeyCode::Char('S') if self.tab == Tab::Experiments => match self.experiments.get(self.selected[2]) {
-                None => self.message = "no sweep selected".into(),
-                Some(_) if !sbatch_available() => self.message = "sbatch is not on PATH: no Slurm here".into(),
-                Some(e) => match &e.spec {
-                    Ok(spec) => {
-                        let quick = e.dir.join("quick").exists();
-                        self.start_job(JobSpec::SlurmSubmit { spec: spec.clone(), quick });
+            KeyCode::Char('e') if self.tab == Tab::Checkpoints => {
+                match self.checkpoints.get(self.selected[1]) {
+                    Some(c) => {
+                        let names: Vec<String> = self
+                            .datasets
+                            .iter()
+                            .map(|d| d.dir.display().to_string())
+                            .collect();
+                        self.mode = Mode::Form(Form::eval(&c.dir, names));
                     }
-                    Err(err) => self.message = err.clone(),
-                },
-            },
+                    None => self.message = "no checkpoint selected".into(),
+                }
+            }
+            KeyCode::Char('s') if self.tab == Tab::Experiments => {
+                self.mode = Mode::Form(Form::sweep())
+            }
+            KeyCode::Char('S') if self.tab == Tab::Experiments => {
+                match self.experiments.get(self.selected[2]) {
+                    None => self.message = "no sweep selected".into(),
+                    Some(_) if !sbatch_available() => {
+                        self.message = "sbatch is not on PATH: no Slurm here".into()
+                    }
+                    Some(e) => match &e.spec {
+                        Ok(spec) => {
+                            let quick = e.dir.join("quick").exists();
+                            self.start_job(JobSpec::SlurmSubmit {
+                                spec: spec.clone(),
+                                quick,
+                            });
+                        }
+                        Err(err) => self.message = err.clone(),
+                    },
+                }
+            }
             KeyCode::Char('c') if self.tab == Tab::Jobs => match self.jobs.get(self.selected[3]) {
                 Some(j) if j.status == JobStatus::Running => {
                     j.cancel();
-                    self.message = format!("cancelling job {} (it stops after its current step)", j.id);
+                    self.message =
+                        format!("cancelling job {} (it stops after its current step)", j.id);
                 }
                 Some(_) => self.message = "that job is not running".into(),
                 None => {}
@@ -331,5 +421,7 @@ impl App {
 
 /// Whether Slurm's `sbatch` is on PATH.
 pub fn sbatch_available() -> bool {
-    std::env::var_os("PATH").map(|p| std::env::split_paths(&p).any(|d| d.join("sbatch").is_file())).unwrap_or(false)
+    std::env::var_os("PATH")
+        .map(|p| std::env::split_paths(&p).any(|d| d.join("sbatch").is_file()))
+        .unwrap_or(false)
 }

@@ -15,8 +15,13 @@ use crate::train::{Augment, TrainSpec};
 #[derive(Debug, Clone, PartialEq)]
 pub enum FormKind {
     Generate,
-    Train { dataset: PathBuf, init_from: Option<PathBuf> },
-    Eval { checkpoint: PathBuf },
+    Train {
+        dataset: PathBuf,
+        init_from: Option<PathBuf>,
+    },
+    Eval {
+        checkpoint: PathBuf,
+    },
     Sweep,
 }
 
@@ -30,12 +35,24 @@ pub struct Field {
 
 impl Field {
     fn text(label: &'static str, value: &str) -> Field {
-        Field { label, value: value.into(), choices: vec![] }
+        Field {
+            label,
+            value: value.into(),
+            choices: vec![],
+        }
     }
 
     fn choice(label: &'static str, choices: Vec<String>, value: &str) -> Field {
-        let value = if choices.iter().any(|c| c == value) { value.to_string() } else { choices.first().cloned().unwrap_or_default() };
-        Field { label, value, choices }
+        let value = if choices.iter().any(|c| c == value) {
+            value.to_string()
+        } else {
+            choices.first().cloned().unwrap_or_default()
+        };
+        Field {
+            label,
+            value,
+            choices,
+        }
     }
 }
 
@@ -63,35 +80,92 @@ impl Form {
         Form {
             kind: FormKind::Generate,
             title: "Generate a dataset".into(),
-            fields: vec![Field::choice("preset", presets, "two-wire-50"), Field::text("scale", "0.02"), Field::text("seed", "0")],
+            fields: vec![
+                Field::choice("preset", presets, "two-wire-50"),
+                Field::text("scale", "0.02"),
+                Field::text("seed", "0"),
+            ],
             focus: 0,
         }
     }
 
     /// Training on `dataset`; from a checkpoint, its model and representation, starting from
     /// its weights.
-    pub fn train(dataset: &Path, from: Option<(&Path, &crate::train::checkpoint::Manifest)>) -> Form {
-        let models: Vec<String> = ModelKind::LEARNED.iter().map(|m| m.name().to_string()).collect();
+    pub fn train(
+        dataset: &Path,
+        from: Option<(&Path, &crate::train::checkpoint::Manifest)>,
+    ) -> Form {
+        let models: Vec<String> = ModelKind::LEARNED
+            .iter()
+            .map(|m| m.name().to_string())
+            .collect();
         let (model, rot, mv, cable, title, init_from) = match from {
             Some((dir, m)) => (
                 m.model.kind().name().to_string(),
                 m.representation.rotation.to_string(),
                 m.representation.move_.to_string(),
                 m.representation.cable.to_string(),
-                format!("Train from {}", dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default()),
+                format!(
+                    "Train from {}",
+                    dir.file_name()
+                        .map(|n| n.to_string_lossy().into_owned())
+                        .unwrap_or_default()
+                ),
                 Some(dir.to_path_buf()),
             ),
-            None => ("mlp".into(), "paper".into(), "paper".into(), "paper".into(), format!("Train on {}", dataset.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default()), None),
+            None => (
+                "mlp".into(),
+                "paper".into(),
+                "paper".into(),
+                "paper".into(),
+                format!(
+                    "Train on {}",
+                    dataset
+                        .file_name()
+                        .map(|n| n.to_string_lossy().into_owned())
+                        .unwrap_or_default()
+                ),
+                None,
+            ),
         };
-        let fixed = |v: &str, all: &[&str]| if init_from.is_some() { vec![v.to_string()] } else { strings(all) };
+        let fixed = |v: &str, all: &[&str]| {
+            if init_from.is_some() {
+                vec![v.to_string()]
+            } else {
+                strings(all)
+            }
+        };
         Form {
-            kind: FormKind::Train { dataset: dataset.to_path_buf(), init_from: init_from.clone() },
+            kind: FormKind::Train {
+                dataset: dataset.to_path_buf(),
+                init_from: init_from.clone(),
+            },
             title,
             fields: vec![
-                Field::choice("model", if init_from.is_some() { vec![model.clone()] } else { models }, &model),
-                Field::choice("rotation", fixed(&rot, &["paper", "quat", "rotmat", "axis-angle"]), &rot),
-                Field::choice("move", fixed(&mv, &["paper", "end-pose", "difference"]), &mv),
-                Field::choice("cable", fixed(&cable, &["paper", "points", "edges"]), &cable),
+                Field::choice(
+                    "model",
+                    if init_from.is_some() {
+                        vec![model.clone()]
+                    } else {
+                        models
+                    },
+                    &model,
+                ),
+                Field::choice(
+                    "rotation",
+                    fixed(&rot, &["paper", "quat", "rotmat", "axis-angle"]),
+                    &rot,
+                ),
+                Field::choice(
+                    "move",
+                    fixed(&mv, &["paper", "end-pose", "difference"]),
+                    &mv,
+                ),
+                Field::choice(
+                    "cable",
+                    fixed(&cable, &["paper", "points", "edges"]),
+                    &cable,
+                ),
                 Field::choice("augment", strings(&["none", "zero-motion"]), "zero-motion"),
                 Field::text("epochs", "20"),
                 Field::text("time limit [s]", ""),
@@ -104,25 +178,44 @@ impl Form {
     pub fn eval(checkpoint: &Path, datasets: Vec<String>) -> Form {
         let first = datasets.first().cloned().unwrap_or_default();
         Form {
-            kind: FormKind::Eval { checkpoint: checkpoint.to_path_buf() },
-            title: format!("Evaluate {}", checkpoint.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default()),
+            kind: FormKind::Eval {
+                checkpoint: checkpoint.to_path_buf(),
+            },
+            title: format!(
+                "Evaluate {}",
+                checkpoint
+                    .file_name()
+                    .map(|n| n.to_string_lossy().into_owned())
+                    .unwrap_or_default()
+            ),
             fields: vec![Field::choice("dataset", datasets, &first)],
             focus: 0,
         }
     }
 
     pub fn sweep() -> Form {
-        let specs: Vec<String> = crate::experiment::SHIPPED.iter().map(|(n, _)| n.to_string()).collect();
+        let specs: Vec<String> = crate::experiment::SHIPPED
+            .iter()
+            .map(|(n, _)| n.to_string())
+            .collect();
         Form {
             kind: FormKind::Sweep,
             title: "Start a sweep".into(),
-            fields: vec![Field::choice("experiment", specs, "baseline-paper"), Field::choice("quick", strings(&["yes", "no"]), "yes"), Field::text("jobs", "1")],
+            fields: vec![
+                Field::choice("experiment", specs, "baseline-paper"),
+                Field::choice("quick", strings(&["yes", "no"]), "yes"),
+                Field::text("jobs", "1"),
+            ],
             focus: 0,
         }
     }
 
     fn get(&self, label: &str) -> &str {
-        self.fields.iter().find(|f| f.label == label).map(|f| f.value.as_str()).unwrap_or("")
+        self.fields
+            .iter()
+            .find(|f| f.label == label)
+            .map(|f| f.value.as_str())
+            .unwrap_or("")
     }
 
     pub fn on_key(&mut self, k: KeyEvent) -> FormResult {
@@ -137,7 +230,11 @@ impl Form {
                     if !f.choices.is_empty() {
                         let i = f.choices.iter().position(|c| *c == f.value).unwrap_or(0);
                         let m = f.choices.len();
-                        let j = if k.code == KeyCode::Right { (i + 1) % m } else { (i + m - 1) % m };
+                        let j = if k.code == KeyCode::Right {
+                            (i + 1) % m
+                        } else {
+                            (i + m - 1) % m
+                        };
                         f.value = f.choices[j].clone();
                     }
                 }
@@ -163,13 +260,20 @@ impl Form {
 
     /// The job this form describes.
     pub fn to_job(&self, runs: &Path) -> Result<JobSpec, String> {
-        let num = |label: &str| -> Result<f64, String> { self.get(label).trim().parse::<f64>().map_err(|_| format!("{label}: {:?} is not a number", self.get(label))) };
+        let num = |label: &str| -> Result<f64, String> {
+            self.get(label)
+                .trim()
+                .parse::<f64>()
+                .map_err(|_| format!("{label}: {:?} is not a number", self.get(label)))
+        };
         match &self.kind {
             FormKind::Generate => {
                 let p = crate::sim::preset(self.get("preset"))?;
                 let name = p.name.clone();
-                let spec = GeneratorSpec::new(p, BTreeMap::new(), num("scale")?, num("seed")? as u64)?;
-                let out = crate::dataset::registry::datasets_dir(runs).join(default_name(&spec, &name));
+                let spec =
+                    GeneratorSpec::new(p, BTreeMap::new(), num("scale")?, num("seed")? as u64)?;
+                let out =
+                    crate::dataset::registry::datasets_dir(runs).join(default_name(&spec, &name));
                 if out.exists() {
                     return Err(format!("{} exists already", out.display()));
                 }
@@ -178,32 +282,75 @@ impl Form {
             FormKind::Train { dataset, init_from } => {
                 let model: ModelKind = self.get("model").parse()?;
                 let d = model.paper_representation();
-                let pick = |label: &str| -> Option<String> { (self.get(label) != "paper").then(|| self.get(label).to_string()) };
+                let pick = |label: &str| -> Option<String> {
+                    (self.get(label) != "paper").then(|| self.get(label).to_string())
+                };
                 let rep = Representation {
-                    rotation: pick("rotation").map(|s| s.parse()).transpose()?.unwrap_or(d.rotation),
-                    move_: pick("move").map(|s| s.parse()).transpose()?.unwrap_or(d.move_),
-                    cable: pick("cable").map(|s| s.parse()).transpose()?.unwrap_or(d.cable),
+                    rotation: pick("rotation")
+                        .map(|s| s.parse())
+                        .transpose()?
+                        .unwrap_or(d.rotation),
+                    move_: pick("move")
+                        .map(|s| s.parse())
+                        .transpose()?
+                        .unwrap_or(d.move_),
+                    cable: pick("cable")
+                        .map(|s| s.parse())
+                        .transpose()?
+                        .unwrap_or(d.cable),
                 };
                 let augment: Augment = self.get("augment").parse()?;
-                let mut spec = TrainSpec::paper(dataset.clone(), ModelSpec::paper(model), rep, augment);
+                let mut spec =
+                    TrainSpec::paper(dataset.clone(), ModelSpec::paper(model), rep, augment);
                 spec.epochs = num("epochs")? as usize;
                 spec.seed = num("seed")? as u64;
-                spec.time_limit_s = if self.get("time limit [s]").trim().is_empty() { None } else { Some(num("time limit [s]")?) };
+                spec.time_limit_s = if self.get("time limit [s]").trim().is_empty() {
+                    None
+                } else {
+                    Some(num("time limit [s]")?)
+                };
                 spec.init_from = init_from.clone();
-                let mut name = crate::train::run_name(&dataset.display().to_string(), model, &rep, augment, spec.seed);
+                let mut name = crate::train::run_name(
+                    &dataset.display().to_string(),
+                    model,
+                    &rep,
+                    augment,
+                    spec.seed,
+                );
                 if init_from.is_some() {
                     name.push_str("-finetuned");
                 }
-                Ok(JobSpec::Train { spec, out: runs.join("checkpoints").join(name) })
+                Ok(JobSpec::Train {
+                    spec,
+                    out: runs.join("checkpoints").join(name),
+                })
             }
-            FormKind::Eval { checkpoint } => Ok(JobSpec::Eval { checkpoint: checkpoint.clone(), dataset: PathBuf::from(self.get("dataset")) }),
+            FormKind::Eval { checkpoint } => Ok(JobSpec::Eval {
+                checkpoint: checkpoint.clone(),
+                dataset: PathBuf::from(self.get("dataset")),
+            }),
             FormKind::Sweep => {
                 let name = self.get("experiment");
-                let text = crate::experiment::SHIPPED.iter().find(|(n, _)| *n == name).map(|(_, t)| *t).ok_or("unknown experiment")?;
+                let text = crate::experiment::SHIPPED
+                    .iter()
+                    .find(|(n, _)| *n == name)
+                    .map(|(_, t)| *t)
+                    .ok_or("unknown experiment")?;
                 let spec = crate::experiment::ExperimentSpec::parse(text)?;
                 let quick = self.get("quick") == "yes";
-                let spec = if quick { crate::experiment::ExperimentSpec { name: format!("{}-quick", spec.name), ..spec } } else { spec };
-                Ok(JobSpec::Sweep { spec, quick, jobs: num("jobs")?.max(1.0) as usize })
+                let spec = if quick {
+                    crate::experiment::ExperimentSpec {
+                        name: format!("{}-quick", spec.name),
+                        ..spec
+                    }
+                } else {
+                    spec
+                };
+                Ok(JobSpec::Sweep {
+                    spec,
+                    quick,
+                    jobs: num("jobs")?.max(1.0) as usize,
+                })
             }
         }
     }

@@ -16,21 +16,59 @@ use crate::train::TrainSpec;
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "job", rename_all = "kebab-case")]
 pub enum JobSpec {
-    Generate { spec: GeneratorSpec, out: PathBuf },
-    Train { spec: TrainSpec, out: PathBuf },
-    Eval { checkpoint: PathBuf, dataset: PathBuf },
-    Sweep { spec: ExperimentSpec, quick: bool, jobs: usize },
+    Generate {
+        spec: GeneratorSpec,
+        out: PathBuf,
+    },
+    Train {
+        spec: TrainSpec,
+        out: PathBuf,
+    },
+    Eval {
+        checkpoint: PathBuf,
+        dataset: PathBuf,
+    },
+    Sweep {
+        spec: ExperimentSpec,
+        quick: bool,
+        jobs: usize,
+    },
     /// Submit a sweep's missing cells to Slurm.
-    SlurmSubmit { spec: ExperimentSpec, quick: bool },
+    SlurmSubmit {
+        spec: ExperimentSpec,
+        quick: bool,
+    },
 }
 
 impl JobSpec {
     pub fn label(&self) -> String {
         match self {
-            JobSpec::Generate { spec, out } => format!("generate {} -> {}", spec.cable.name, out.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default()),
-            JobSpec::Train { spec, out } => format!("train {} -> {}", spec.model.kind().label(), out.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default()),
-            JobSpec::Eval { checkpoint, .. } => format!("eval {}", checkpoint.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default()),
-            JobSpec::Sweep { spec, quick, .. } => format!("sweep {}{}", spec.name, if *quick { " (quick)" } else { "" }),
+            JobSpec::Generate { spec, out } => format!(
+                "generate {} -> {}",
+                spec.cable.name,
+                out.file_name()
+                    .map(|n| n.to_string_lossy().into_owned())
+                    .unwrap_or_default()
+            ),
+            JobSpec::Train { spec, out } => format!(
+                "train {} -> {}",
+                spec.model.kind().label(),
+                out.file_name()
+                    .map(|n| n.to_string_lossy().into_owned())
+                    .unwrap_or_default()
+            ),
+            JobSpec::Eval { checkpoint, .. } => format!(
+                "eval {}",
+                checkpoint
+                    .file_name()
+                    .map(|n| n.to_string_lossy().into_owned())
+                    .unwrap_or_default()
+            ),
+            JobSpec::Sweep { spec, quick, .. } => format!(
+                "sweep {}{}",
+                spec.name,
+                if *quick { " (quick)" } else { "" }
+            ),
             JobSpec::SlurmSubmit { spec, .. } => format!("submit {} to Slurm", spec.name),
         }
     }
@@ -76,7 +114,12 @@ impl Job {
     pub fn start(id: String, spec: JobSpec, runs: &Path) -> Job {
         let dir = runs.join("jobs").join(&id);
         let _ = std::fs::create_dir_all(&dir);
-        let _ = crate::fsutil::write_atomic_bytes(&dir.join("spec.json"), serde_json::to_string_pretty(&spec).unwrap_or_default().as_bytes());
+        let _ = crate::fsutil::write_atomic_bytes(
+            &dir.join("spec.json"),
+            serde_json::to_string_pretty(&spec)
+                .unwrap_or_default()
+                .as_bytes(),
+        );
         let (reporter, rx) = Reporter::channel();
         let (tx, result) = std::sync::mpsc::channel();
         let worker_rep = reporter.clone();
@@ -86,13 +129,31 @@ impl Job {
             let r = run_job(&worker_spec, &runs, &worker_rep);
             let _ = tx.send(r);
         });
-        Job { id, spec, status: JobStatus::Running, stage: "starting".into(), done: 0, total: 0, epochs: vec![], log: vec![], dir, started: std::time::Instant::now(), reporter, rx, result }
+        Job {
+            id,
+            spec,
+            status: JobStatus::Running,
+            stage: "starting".into(),
+            done: 0,
+            total: 0,
+            epochs: vec![],
+            log: vec![],
+            dir,
+            started: std::time::Instant::now(),
+            reporter,
+            rx,
+            result,
+        }
     }
 
     /// Takes in what the worker reported; true if anything changed.
     pub fn poll(&mut self) -> bool {
         let mut changed = false;
-        let mut file = std::fs::OpenOptions::new().create(true).append(true).open(self.dir.join("log.jsonl")).ok();
+        let mut file = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(self.dir.join("log.jsonl"))
+            .ok();
         while let Ok(ev) = self.rx.try_recv() {
             changed = true;
             if let Some(f) = file.as_mut() {
@@ -109,7 +170,13 @@ impl Job {
                     self.total = total;
                 }
                 Event::Epoch(r) => {
-                    self.log.push(format!("epoch {} train {:.5} val {:.5} val median rel {:.1} %", r.epoch, r.train_loss, r.val_loss, 100.0 * r.val_median_rel));
+                    self.log.push(format!(
+                        "epoch {} train {:.5} val {:.5} val median rel {:.1} %",
+                        r.epoch,
+                        r.train_loss,
+                        r.val_loss,
+                        100.0 * r.val_median_rel
+                    ));
                     self.epochs.push(r);
                 }
                 Event::Log { line } => self.log.push(line),
@@ -122,15 +189,27 @@ impl Job {
                 self.status = match r {
                     Ok(summary) => {
                         self.log.push(summary);
-                        if self.reporter.is_cancelled() { JobStatus::Cancelled } else { JobStatus::Done }
+                        if self.reporter.is_cancelled() {
+                            JobStatus::Cancelled
+                        } else {
+                            JobStatus::Done
+                        }
                     }
                     Err(e) => {
                         self.log.push(format!("error: {e}"));
-                        if self.reporter.is_cancelled() { JobStatus::Cancelled } else { JobStatus::Failed(e) }
+                        if self.reporter.is_cancelled() {
+                            JobStatus::Cancelled
+                        } else {
+                            JobStatus::Failed(e)
+                        }
                     }
                 };
                 if let Some(f) = file.as_mut() {
-                    let _ = writeln!(f, "{}", serde_json::json!({ "event": "status", "status": format!("{:?}", self.status) }));
+                    let _ = writeln!(
+                        f,
+                        "{}",
+                        serde_json::json!({ "event": "status", "status": format!("{:?}", self.status) })
+                    );
                 }
             }
         }
@@ -162,7 +241,8 @@ impl Job {
             return Some(e.eta_s);
         }
         let r = self.ratio();
-        (self.status == JobStatus::Running && r > 0.0).then(|| self.started.elapsed().as_secs_f64() * (1.0 - r) / r)
+        (self.status == JobStatus::Running && r > 0.0)
+            .then(|| self.started.elapsed().as_secs_f64() * (1.0 - r) / r)
     }
 }
 
@@ -171,39 +251,96 @@ pub fn run_job(spec: &JobSpec, runs: &Path, reporter: &Reporter) -> Result<Strin
     match spec {
         JobSpec::Generate { spec, out } => {
             let rig = crate::robot::Rig::builtin();
-            let jobs = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(2);
-            let s = crate::sim::generate::generate(spec, &rig, out, jobs, false, reporter).map_err(|e| e.to_string())?;
-            Ok(format!("generated {}: {} / {} / {} samples", out.display(), s.samples[0], s.samples[1], s.samples[2]))
+            let jobs = std::thread::available_parallelism()
+                .map(|n| n.get())
+                .unwrap_or(2);
+            let s = crate::sim::generate::generate(spec, &rig, out, jobs, false, reporter)
+                .map_err(|e| e.to_string())?;
+            Ok(format!(
+                "generated {}: {} / {} / {} samples",
+                out.display(),
+                s.samples[0],
+                s.samples[1],
+                s.samples[2]
+            ))
         }
         JobSpec::Train { spec, out } => {
             let o = crate::train::train(spec, out, reporter).map_err(|e| e.to_string())?;
             // The curves go into the run's recording once training is over.
-            let rec = crate::record::Recorder::create("dlo_train", &out.join("train.rrd"), None).map_err(|e| e.to_string())?;
+            let rec = crate::record::Recorder::create("dlo_train", &out.join("train.rrd"), None)
+                .map_err(|e| e.to_string())?;
             for r in &o.history {
                 crate::record::scene::log_epoch(&rec.rec, r).map_err(|e| e.to_string())?;
             }
             rec.finish().map_err(|e| e.to_string())?;
-            Ok(format!("trained {}: {} epochs ({}), val median relative error {:.2} %", out.display(), o.epochs, o.stopped_detail(), 100.0 * o.best.median_rel))
+            Ok(format!(
+                "trained {}: {} epochs ({}), val median relative error {:.2} %",
+                out.display(),
+                o.epochs,
+                o.stopped_detail(),
+                100.0 * o.best.median_rel
+            ))
         }
-        JobSpec::Eval { checkpoint, dataset } => {
+        JobSpec::Eval {
+            checkpoint,
+            dataset,
+        } => {
             reporter.stage("evaluating", 1);
-            let (model, _) = crate::train::checkpoint::load(checkpoint).map_err(|e| e.to_string())?;
+            let (model, _) =
+                crate::train::checkpoint::load(checkpoint).map_err(|e| e.to_string())?;
             let ds = crate::dataset::Dataset::load(dataset).map_err(|e| e.to_string())?;
             let preds = crate::eval::predict(&model, &ds.test, None).map_err(|e| e.to_string())?;
             let res = crate::eval::results(&ds.test, &preds);
             let (rel, l3) = crate::eval::summarize(&res);
             reporter.progress(1, 1);
-            Ok(format!("{} on {} test: median relative error {:.2} %, mean {:.2} %, median L3 {:.2} cm", model.kind().label(), ds.name(), 100.0 * rel.median, 100.0 * rel.mean, l3.median))
+            Ok(format!(
+                "{} on {} test: median relative error {:.2} %, mean {:.2} %, median L3 {:.2} cm",
+                model.kind().label(),
+                ds.name(),
+                100.0 * rel.median,
+                100.0 * rel.mean,
+                l3.median
+            ))
         }
         JobSpec::SlurmSubmit { spec, quick } => {
-            let (scripts, subs) = crate::experiment::slurm::submit(spec, runs, *quick, &Default::default(), false, true, reporter).map_err(|e| e.to_string())?;
-            let new: Vec<String> = subs.iter().rev().take(scripts.len()).map(|s| format!("{} ({} cells)", s.job_id, s.cells.len())).collect();
-            Ok(if new.is_empty() { "nothing to submit".into() } else { format!("submitted {}", new.join(", ")) })
+            let (scripts, subs) = crate::experiment::slurm::submit(
+                spec,
+                runs,
+                *quick,
+                &Default::default(),
+                false,
+                true,
+                reporter,
+            )
+            .map_err(|e| e.to_string())?;
+            let new: Vec<String> = subs
+                .iter()
+                .rev()
+                .take(scripts.len())
+                .map(|s| format!("{} ({} cells)", s.job_id, s.cells.len()))
+                .collect();
+            Ok(if new.is_empty() {
+                "nothing to submit".into()
+            } else {
+                format!("submitted {}", new.join(", "))
+            })
         }
         JobSpec::Sweep { spec, quick, jobs } => {
-            let s = crate::experiment::run(spec, runs, &RunOptions { jobs: *jobs, quick: *quick }, reporter).map_err(|e| e.to_string())?;
+            let s = crate::experiment::run(
+                spec,
+                runs,
+                &RunOptions {
+                    jobs: *jobs,
+                    quick: *quick,
+                },
+                reporter,
+            )
+            .map_err(|e| e.to_string())?;
             crate::experiment::report::write(runs, &spec.name)?;
-            Ok(format!("sweep {}: {} done now, {} before, {} failed", spec.name, s.done, s.skipped, s.failed))
+            Ok(format!(
+                "sweep {}: {} done now, {} before, {} failed",
+                spec.name, s.done, s.skipped, s.failed
+            ))
         }
     }
 }

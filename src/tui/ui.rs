@@ -5,7 +5,10 @@ use ratatui::Frame;
 use ratatui::layout::{Constraint, Direction, Layout, Rect};
 use ratatui::style::{Color, Modifier, Style};
 use ratatui::text::{Line, Span};
-use ratatui::widgets::{Axis, Block, Borders, Chart, Clear, Dataset, Gauge, GraphType, List, ListItem, ListState, Paragraph, Tabs, Wrap};
+use ratatui::widgets::{
+    Axis, Block, Borders, Chart, Clear, Dataset, Gauge, GraphType, List, ListItem, ListState,
+    Paragraph, Tabs, Wrap,
+};
 
 use super::app::{App, GLOBAL_KEYS, Mode, Tab};
 use super::jobs::JobStatus;
@@ -16,10 +19,28 @@ pub fn draw(f: &mut Frame, app: &App) {
         f.render_widget(Paragraph::new("dlo: enlarge the terminal"), area);
         return;
     }
-    let rows = Layout::default().direction(Direction::Vertical).constraints([Constraint::Length(1), Constraint::Min(3), Constraint::Length(1), Constraint::Length(1)]).split(area);
-    let titles: Vec<Line> = Tab::ALL.iter().enumerate().map(|(i, t)| Line::from(format!("{} {}", i + 1, t.title()))).collect();
+    let rows = Layout::default()
+        .direction(Direction::Vertical)
+        .constraints([
+            Constraint::Length(1),
+            Constraint::Min(3),
+            Constraint::Length(1),
+            Constraint::Length(1),
+        ])
+        .split(area);
+    let titles: Vec<Line> = Tab::ALL
+        .iter()
+        .enumerate()
+        .map(|(i, t)| Line::from(format!("{} {}", i + 1, t.title())))
+        .collect();
     let idx = Tab::ALL.iter().position(|t| *t == app.tab).unwrap_or(0);
-    f.render_widget(Tabs::new(titles).select(idx).highlight_style(Style::default().add_modifier(Modifier::REVERSED | Modifier::BOLD)).divider("|"), rows[0]);
+    f.render_widget(
+        Tabs::new(titles)
+            .select(idx)
+            .highlight_style(Style::default().add_modifier(Modifier::REVERSED | Modifier::BOLD))
+            .divider("|"),
+        rows[0],
+    );
     let body = rows[1];
     match app.tab {
         Tab::Datasets => datasets(f, app, body),
@@ -28,14 +49,28 @@ pub fn draw(f: &mut Frame, app: &App) {
         Tab::Jobs => jobs(f, app, body),
     }
     f.render_widget(Paragraph::new(app.message.as_str()), rows[2]);
-    let keys: Vec<String> = app.tab.keys().iter().chain(GLOBAL_KEYS).map(|(k, v)| format!("{k} {v}")).collect();
-    f.render_widget(Paragraph::new(keys.join("  ")).style(Style::default().add_modifier(Modifier::DIM)), rows[3]);
+    let keys: Vec<String> = app
+        .tab
+        .keys()
+        .iter()
+        .chain(GLOBAL_KEYS)
+        .map(|(k, v)| format!("{k} {v}"))
+        .collect();
+    f.render_widget(
+        Paragraph::new(keys.join("  ")).style(Style::default().add_modifier(Modifier::DIM)),
+        rows[3],
+    );
     match &app.mode {
         Mode::Help => help(f, app, area),
         Mode::Form(form) => {
             let h = (form.fields.len() as u16 + 4).min(area.height);
             let w = 60.min(area.width);
-            let r = Rect { x: area.x + (area.width - w) / 2, y: area.y + (area.height.saturating_sub(h)) / 2, width: w, height: h };
+            let r = Rect {
+                x: area.x + (area.width - w) / 2,
+                y: area.y + (area.height.saturating_sub(h)) / 2,
+                width: w,
+                height: h,
+            };
             f.render_widget(Clear, r);
             let mut lines: Vec<Line> = form
                 .fields
@@ -43,13 +78,31 @@ pub fn draw(f: &mut Frame, app: &App) {
                 .enumerate()
                 .map(|(i, fl)| {
                     let marker = if i == form.focus { ">" } else { " " };
-                    let value = if fl.choices.is_empty() { format!("{}_", fl.value) } else { format!("< {} >", fl.value) };
-                    let style = if i == form.focus { Style::default().add_modifier(Modifier::REVERSED) } else { Style::default() };
-                    Line::from(vec![Span::raw(format!("{marker} {:<16}", fl.label)), Span::styled(value, style)])
+                    let value = if fl.choices.is_empty() {
+                        format!("{}_", fl.value)
+                    } else {
+                        format!("< {} >", fl.value)
+                    };
+                    let style = if i == form.focus {
+                        Style::default().add_modifier(Modifier::REVERSED)
+                    } else {
+                        Style::default()
+                    };
+                    Line::from(vec![
+                        Span::raw(format!("{marker} {:<16}", fl.label)),
+                        Span::styled(value, style),
+                    ])
                 })
                 .collect();
             lines.push(Line::from("Enter start  Esc cancel  ←→ choose  ↑↓ field"));
-            f.render_widget(Paragraph::new(lines).block(Block::default().borders(Borders::ALL).title(form.title.as_str())), r);
+            f.render_widget(
+                Paragraph::new(lines).block(
+                    Block::default()
+                        .borders(Borders::ALL)
+                        .title(form.title.as_str()),
+                ),
+                r,
+            );
         }
         Mode::Normal => {}
     }
@@ -57,14 +110,25 @@ pub fn draw(f: &mut Frame, app: &App) {
 
 /// The list (left) and detail (right) panes of a view; side by side when wide enough.
 fn split(area: Rect) -> (Rect, Rect) {
-    let dir = if area.width >= 70 { Direction::Horizontal } else { Direction::Vertical };
-    let c = Layout::default().direction(dir).constraints([Constraint::Percentage(42), Constraint::Percentage(58)]).split(area);
+    let dir = if area.width >= 70 {
+        Direction::Horizontal
+    } else {
+        Direction::Vertical
+    };
+    let c = Layout::default()
+        .direction(dir)
+        .constraints([Constraint::Percentage(42), Constraint::Percentage(58)])
+        .split(area);
     (c[0], c[1])
 }
 
 fn list(f: &mut Frame, area: Rect, title: &str, items: Vec<String>, selected: usize) {
     let empty = items.is_empty();
-    let items: Vec<ListItem> = if empty { vec![ListItem::new("(none)")] } else { items.into_iter().map(ListItem::new).collect() };
+    let items: Vec<ListItem> = if empty {
+        vec![ListItem::new("(none)")]
+    } else {
+        items.into_iter().map(ListItem::new).collect()
+    };
     let mut state = ListState::default();
     if !empty {
         state.select(Some(selected));
@@ -77,7 +141,12 @@ fn list(f: &mut Frame, area: Rect, title: &str, items: Vec<String>, selected: us
 }
 
 fn detail(f: &mut Frame, area: Rect, title: &str, text: String) {
-    f.render_widget(Paragraph::new(text).wrap(Wrap { trim: false }).block(Block::default().borders(Borders::ALL).title(title)), area);
+    f.render_widget(
+        Paragraph::new(text)
+            .wrap(Wrap { trim: false })
+            .block(Block::default().borders(Borders::ALL).title(title)),
+        area,
+    );
 }
 
 fn datasets(f: &mut Frame, app: &App, area: Rect) {
@@ -86,7 +155,11 @@ fn datasets(f: &mut Frame, app: &App, area: Rect) {
         .datasets
         .iter()
         .map(|d| {
-            let n = |i: usize| d.lines[i].map(|n| n.to_string()).unwrap_or_else(|| "-".into());
+            let n = |i: usize| {
+                d.lines[i]
+                    .map(|n| n.to_string())
+                    .unwrap_or_else(|| "-".into())
+            };
             format!("{}  {}/{}/{}", d.name, n(0), n(1), n(2))
         })
         .collect();
@@ -120,7 +193,11 @@ fn datasets(f: &mut Frame, app: &App, area: Rect) {
 }
 
 fn human_bytes(b: u64) -> String {
-    if b >= 1 << 20 { format!("{:.1} MB", b as f64 / (1 << 20) as f64) } else { format!("{:.0} kB", b as f64 / 1024.0) }
+    if b >= 1 << 20 {
+        format!("{:.1} MB", b as f64 / (1 << 20) as f64)
+    } else {
+        format!("{:.0} kB", b as f64 / 1024.0)
+    }
 }
 
 fn checkpoints(f: &mut Frame, app: &App, area: Rect) {
@@ -129,13 +206,20 @@ fn checkpoints(f: &mut Frame, app: &App, area: Rect) {
         .checkpoints
         .iter()
         .map(|c| match &c.manifest {
-            Ok(m) => format!("{}  {} {:.1}%", c.name, m.model.kind().label(), 100.0 * m.val.map(|v| v.median_rel).unwrap_or(f64::NAN)),
+            Ok(m) => format!(
+                "{}  {} {:.1}%",
+                c.name,
+                m.model.kind().label(),
+                100.0 * m.val.map(|v| v.median_rel).unwrap_or(f64::NAN)
+            ),
             Err(_) => format!("{}  (unreadable)", c.name),
         })
         .collect();
     list(f, l, "Checkpoints (val median)", items, app.selected[1]);
     let text = match app.checkpoints.get(app.selected[1]) {
-        None => "No checkpoints under runs/checkpoints/.\nTrain one from the Datasets view (t).".into(),
+        None => {
+            "No checkpoints under runs/checkpoints/.\nTrain one from the Datasets view (t).".into()
+        }
         Some(c) => match &c.manifest {
             Err(e) => format!("{}\n{e}", c.dir.display()),
             Ok(m) => format!(
@@ -166,7 +250,11 @@ fn experiments(f: &mut Frame, app: &App, area: Rect) {
         .experiments
         .iter()
         .map(|e| {
-            let done = e.cells.iter().filter(|c| c.1 == crate::experiment::CellState::Done).count();
+            let done = e
+                .cells
+                .iter()
+                .filter(|c| c.1 == crate::experiment::CellState::Done)
+                .count();
             format!("{}  {done}/{}", e.name, e.cells.len())
         })
         .collect();
@@ -214,12 +302,37 @@ fn jobs(f: &mut Frame, app: &App, area: Rect) {
         return;
     };
     let has_chart = j.epochs.len() >= 2 && r.height >= 14;
-    let cons = if has_chart { vec![Constraint::Length(3), Constraint::Min(6), Constraint::Length(8)] } else { vec![Constraint::Length(3), Constraint::Min(3)] };
-    let parts = Layout::default().direction(Direction::Vertical).constraints(cons).split(r);
-    let eta = j.eta_s().map(|s| format!(", eta {s:.0} s")).unwrap_or_default();
+    let cons = if has_chart {
+        vec![
+            Constraint::Length(3),
+            Constraint::Min(6),
+            Constraint::Length(8),
+        ]
+    } else {
+        vec![Constraint::Length(3), Constraint::Min(3)]
+    };
+    let parts = Layout::default()
+        .direction(Direction::Vertical)
+        .constraints(cons)
+        .split(r);
+    let eta = j
+        .eta_s()
+        .map(|s| format!(", eta {s:.0} s"))
+        .unwrap_or_default();
     let label = format!("{}: {}/{}{eta}", j.stage, j.done, j.total);
-    f.render_widget(Gauge::default().block(Block::default().borders(Borders::ALL).title("Progress")).ratio(j.ratio()).label(label).gauge_style(Style::default().fg(Color::Cyan)), parts[0]);
-    let mut text = format!("{:?}\nlog: {}\n", j.status, j.dir.join("log.jsonl").display());
+    f.render_widget(
+        Gauge::default()
+            .block(Block::default().borders(Borders::ALL).title("Progress"))
+            .ratio(j.ratio())
+            .label(label)
+            .gauge_style(Style::default().fg(Color::Cyan)),
+        parts[0],
+    );
+    let mut text = format!(
+        "{:?}\nlog: {}\n",
+        j.status,
+        j.dir.join("log.jsonl").display()
+    );
     if let Some(rrd) = j.spec.rrd() {
         text.push_str(&format!("recording: {}\n", rrd.display()));
     }
@@ -230,18 +343,48 @@ fn jobs(f: &mut Frame, app: &App, area: Rect) {
     }
     detail(f, parts[1], "Log", text);
     if has_chart {
-        let train: Vec<(f64, f64)> = j.epochs.iter().map(|e| (e.epoch as f64, e.train_loss)).collect();
-        let val: Vec<(f64, f64)> = j.epochs.iter().map(|e| (e.epoch as f64, e.val_loss)).collect();
+        let train: Vec<(f64, f64)> = j
+            .epochs
+            .iter()
+            .map(|e| (e.epoch as f64, e.train_loss))
+            .collect();
+        let val: Vec<(f64, f64)> = j
+            .epochs
+            .iter()
+            .map(|e| (e.epoch as f64, e.val_loss))
+            .collect();
         let ymax = train.iter().chain(&val).map(|p| p.1).fold(0.0f64, f64::max) * 1.1;
         let xmax = j.epochs.len().max(2) as f64;
         let ds = vec![
-            Dataset::default().name("train").marker(ratatui::symbols::Marker::Braille).graph_type(GraphType::Line).style(Style::default().fg(Color::Yellow)).data(&train),
-            Dataset::default().name("val").marker(ratatui::symbols::Marker::Dot).graph_type(GraphType::Line).style(Style::default().fg(Color::Green)).data(&val),
+            Dataset::default()
+                .name("train")
+                .marker(ratatui::symbols::Marker::Braille)
+                .graph_type(GraphType::Line)
+                .style(Style::default().fg(Color::Yellow))
+                .data(&train),
+            Dataset::default()
+                .name("val")
+                .marker(ratatui::symbols::Marker::Dot)
+                .graph_type(GraphType::Line)
+                .style(Style::default().fg(Color::Green))
+                .data(&val),
         ];
         let chart = Chart::new(ds)
-            .block(Block::default().borders(Borders::ALL).title("loss (train: line, val: dots)"))
-            .x_axis(Axis::default().bounds([1.0, xmax]).labels(vec![Line::from("1"), Line::from(format!("{xmax:.0}"))]))
-            .y_axis(Axis::default().bounds([0.0, ymax.max(1e-9)]).labels(vec![Line::from("0"), Line::from(format!("{ymax:.3}"))]));
+            .block(
+                Block::default()
+                    .borders(Borders::ALL)
+                    .title("loss (train: line, val: dots)"),
+            )
+            .x_axis(
+                Axis::default()
+                    .bounds([1.0, xmax])
+                    .labels(vec![Line::from("1"), Line::from(format!("{xmax:.0}"))]),
+            )
+            .y_axis(
+                Axis::default()
+                    .bounds([0.0, ymax.max(1e-9)])
+                    .labels(vec![Line::from("0"), Line::from(format!("{ymax:.3}"))]),
+            );
         f.render_widget(chart, parts[2]);
     }
 }
@@ -249,8 +392,16 @@ fn jobs(f: &mut Frame, app: &App, area: Rect) {
 fn help(f: &mut Frame, app: &App, area: Rect) {
     let w = 64.min(area.width);
     let h = 18.min(area.height);
-    let r = Rect { x: area.x + (area.width - w) / 2, y: area.y + (area.height - h) / 2, width: w, height: h };
-    let mut lines = vec![Line::from("dlo: datasets, checkpoints, sweeps and jobs of this runs folder"), Line::from("")];
+    let r = Rect {
+        x: area.x + (area.width - w) / 2,
+        y: area.y + (area.height - h) / 2,
+        width: w,
+        height: h,
+    };
+    let mut lines = vec![
+        Line::from("dlo: datasets, checkpoints, sweeps and jobs of this runs folder"),
+        Line::from(""),
+    ];
     for t in Tab::ALL {
         let keys: Vec<String> = t.keys().iter().map(|(k, v)| format!("{k} {v}")).collect();
         lines.push(Line::from(format!("{:<12} {}", t.title(), keys.join(", "))));
@@ -262,5 +413,8 @@ fn help(f: &mut Frame, app: &App, area: Rect) {
     lines.push(Line::from(format!("runs folder: {}", app.runs.display())));
     lines.push(Line::from("any key closes this help"));
     f.render_widget(Clear, r);
-    f.render_widget(Paragraph::new(lines).block(Block::default().borders(Borders::ALL).title("Help")), r);
+    f.render_widget(
+        Paragraph::new(lines).block(Block::default().borders(Borders::ALL).title("Help")),
+        r,
+    );
 }

@@ -11,16 +11,33 @@ use nalgebra::Vector3;
 
 /// A plausible random sample: a sagging cable between two grippers, moved a little.
 pub fn synthetic_sample(rng: &mut Rng) -> Sample {
-    let rot = |rng: &mut Rng| EulerXyz::new(rng.normal() * 0.3, rng.normal() * 0.3, rng.normal() * 0.3).to_matrix();
-    let t0 = Vector3::new(rng.normal() * 0.02, 0.4 + rng.normal() * 0.02, rng.normal() * 0.02);
+    let rot = |rng: &mut Rng| {
+        EulerXyz::new(rng.normal() * 0.3, rng.normal() * 0.3, rng.normal() * 0.3).to_matrix()
+    };
+    let t0 = Vector3::new(
+        rng.normal() * 0.02,
+        0.4 + rng.normal() * 0.02,
+        rng.normal() * 0.02,
+    );
     let t1 = t0 + Vector3::new(rng.normal(), rng.normal(), rng.normal()) * 0.02;
     let sag0 = 0.1 + rng.normal() * 0.01;
     let sag1 = sag0 + rng.normal() * 0.02;
-    let state = |t: Vector3<f64>, sag: f64| std::array::from_fn(|i| {
-        let s = i as f64 / 63.0;
-        t * s + Vector3::new(0.0, 0.0, -sag * (std::f64::consts::PI * s).sin())
-    });
-    Sample { r_left_0: rot(rng), r_right_0: rot(rng), t_left_0: t0, state_0: state(t0, sag0), r_left_1: rot(rng), r_right_1: rot(rng), t_left_1: t1, state_1: state(t1, sag1) }
+    let state = |t: Vector3<f64>, sag: f64| {
+        std::array::from_fn(|i| {
+            let s = i as f64 / 63.0;
+            t * s + Vector3::new(0.0, 0.0, -sag * (std::f64::consts::PI * s).sin())
+        })
+    };
+    Sample {
+        r_left_0: rot(rng),
+        r_right_0: rot(rng),
+        t_left_0: t0,
+        state_0: state(t0, sag0),
+        r_left_1: rot(rng),
+        r_right_1: rot(rng),
+        t_left_1: t1,
+        state_1: state(t1, sag1),
+    }
 }
 
 pub fn synthetic_samples(n: usize, seed: u64) -> Vec<Sample> {
@@ -34,7 +51,12 @@ pub fn shared_start_samples(n: usize, seed: u64) -> Vec<Sample> {
     let mut samples = synthetic_samples(n, seed);
     let first = samples[0].clone();
     for s in samples.iter_mut() {
-        (s.state_0, s.r_left_0, s.r_right_0, s.t_left_0) = (first.state_0, first.r_left_0, first.r_right_0, first.t_left_0);
+        (s.state_0, s.r_left_0, s.r_right_0, s.t_left_0) = (
+            first.state_0,
+            first.r_left_0,
+            first.r_right_0,
+            first.t_left_0,
+        );
     }
     samples
 }
@@ -43,13 +65,28 @@ pub fn shared_start_samples(n: usize, seed: u64) -> Vec<Sample> {
 pub fn tiny_dataset() -> &'static Dataset {
     static DS: OnceLock<Dataset> = OnceLock::new();
     DS.get_or_init(|| {
-        let dir: PathBuf = std::env::temp_dir().join(format!("dlo-test-tiny-{}", std::process::id()));
-        let mut spec = dlo::sim::generate::GeneratorSpec::new(dlo::sim::preset("two-wire-50").unwrap(), Default::default(), 1.0, 1).unwrap();
+        let dir: PathBuf =
+            std::env::temp_dir().join(format!("dlo-test-tiny-{}", std::process::id()));
+        let mut spec = dlo::sim::generate::GeneratorSpec::new(
+            dlo::sim::preset("two-wire-50").unwrap(),
+            Default::default(),
+            1.0,
+            1,
+        )
+        .unwrap();
         spec.split_sizes = [256, 64, 64];
         spec.moves.moves_per_sequence = 8;
         let rig = dlo::robot::Rig::builtin();
         let _ = std::fs::remove_dir_all(&dir);
-        dlo::sim::generate::generate(&spec, &rig, &dir, 2, true, &dlo::progress::Reporter::silent()).expect("tiny dataset");
+        dlo::sim::generate::generate(
+            &spec,
+            &rig,
+            &dir,
+            2,
+            true,
+            &dlo::progress::Reporter::silent(),
+        )
+        .expect("tiny dataset");
         Dataset::load(&dir).expect("loads")
     })
 }

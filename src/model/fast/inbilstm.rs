@@ -6,8 +6,8 @@ use std::collections::HashMap;
 use super::ops::{matmul, par2};
 use super::transformer::exp_f32;
 use super::{DenseRef, FastNetwork, FlatParams, Inputs, StackCache, StackRef};
-use crate::model::layers::tanh_f32;
 use crate::model::InBiLstmSpec;
+use crate::model::layers::tanh_f32;
 
 const T: usize = 64;
 
@@ -37,7 +37,9 @@ impl Cell<'_> {
                 unsafe { self.step_avx512() };
                 return;
             }
-            if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+            if std::arch::is_x86_feature_detected!("avx2")
+                && std::arch::is_x86_feature_detected!("fma")
+            {
                 // SAFETY: the CPU supports the features the function is compiled for.
                 unsafe { self.step_avx2() };
                 return;
@@ -73,20 +75,38 @@ impl Cell<'_> {
         let (gf, rest) = rest.split_at_mut(u);
         let (gg, go) = rest.split_at_mut(u);
         let go = &mut go[..u];
-        let (tcs, hs, c_prev, h_prev) = (&mut self.tc[..u], &mut self.h[..u], &mut self.c_prev[..u], &mut self.h_prev[..u]);
+        let (tcs, hs, c_prev, h_prev) = (
+            &mut self.tc[..u],
+            &mut self.h[..u],
+            &mut self.c_prev[..u],
+            &mut self.h_prev[..u],
+        );
         let cs = &mut self.c[..u];
-        cell_loop([zi, zf, zg, zo], [gi, gf, gg, go], [cs, tcs, hs, c_prev, h_prev]);
+        cell_loop(
+            [zi, zf, zg, zo],
+            [gi, gf, gg, go],
+            [cs, tcs, hs, c_prev, h_prev],
+        );
     }
 }
 
 /// The cell update over equal-length slices. The slices are arguments (not fields of a
 /// struct) so the compiler knows they do not overlap and vectorises without run-time checks.
 #[inline(always)]
-fn cell_loop([zi, zf, zg, zo]: [&[f32]; 4], [gi, gf, gg, go]: [&mut [f32]; 4], [cs, tcs, hs, c_prev, h_prev]: [&mut [f32]; 5]) {
+fn cell_loop(
+    [zi, zf, zg, zo]: [&[f32]; 4],
+    [gi, gf, gg, go]: [&mut [f32]; 4],
+    [cs, tcs, hs, c_prev, h_prev]: [&mut [f32]; 5],
+) {
     let u = cs.len();
     let (zi, zf, zg, zo) = (&zi[..u], &zf[..u], &zg[..u], &zo[..u]);
     let (gi, gf, gg, go) = (&mut gi[..u], &mut gf[..u], &mut gg[..u], &mut go[..u]);
-    let (tcs, hs, c_prev, h_prev) = (&mut tcs[..u], &mut hs[..u], &mut c_prev[..u], &mut h_prev[..u]);
+    let (tcs, hs, c_prev, h_prev) = (
+        &mut tcs[..u],
+        &mut hs[..u],
+        &mut c_prev[..u],
+        &mut h_prev[..u],
+    );
     {
         for j in 0..u {
             let i = sigmoid(zi[j]);
@@ -130,9 +150,19 @@ struct LstmCache {
 
 impl LstmRef {
     fn new(idx: &HashMap<String, usize>, p: &FlatParams, name: &str) -> Result<LstmRef, String> {
-        let get = |k: &str| idx.get(&format!("{name}.{k}")).copied().ok_or_else(|| format!("no parameter {name}.{k}"));
+        let get = |k: &str| {
+            idx.get(&format!("{name}.{k}"))
+                .copied()
+                .ok_or_else(|| format!("no parameter {name}.{k}"))
+        };
         let kernel = get("kernel")?;
-        Ok(LstmRef { kernel, recurrent: get("recurrent_kernel")?, bias: get("bias")?, input: p.shapes[kernel][0], units: p.shapes[kernel][1] / 4 })
+        Ok(LstmRef {
+            kernel,
+            recurrent: get("recurrent_kernel")?,
+            bias: get("bias")?,
+            input: p.shapes[kernel][0],
+            units: p.shapes[kernel][1] / 4,
+        })
     }
 
     /// `x [B, T, input]` -> cache with outputs `[B, T, u]`. Without `keep` (inference) only
@@ -142,10 +172,20 @@ impl LstmRef {
         let u = self.units;
         let g4 = 4 * u;
         let mut zx = vec![0.0; b * T * g4];
-        let dense = DenseRef { w: self.kernel, b: self.bias, fan_in: self.input, fan_out: g4 };
+        let dense = DenseRef {
+            w: self.kernel,
+            b: self.bias,
+            fan_in: self.input,
+            fan_out: g4,
+        };
         dense.forward(p, x, self.input, b * T, &mut zx, g4);
         let kept = if keep { T } else { 1 };
-        let mut cache = LstmCache { gates: vec![0.0; b * kept * g4], c: vec![0.0; b * kept * u], tc: vec![0.0; b * kept * u], h: vec![0.0; b * T * u] };
+        let mut cache = LstmCache {
+            gates: vec![0.0; b * kept * g4],
+            c: vec![0.0; b * kept * u],
+            tc: vec![0.0; b * kept * u],
+            h: vec![0.0; b * T * u],
+        };
         let mut h_prev = vec![0.0; b * u];
         let mut c_prev = vec![0.0; b * u];
         let mut z = vec![0.0; b * g4];
@@ -153,9 +193,23 @@ impl LstmRef {
             let t = if reverse { T - 1 - step } else { step };
             // z = zx[:, t] + h_prev W_hh
             for s in 0..b {
-                z[s * g4..(s + 1) * g4].copy_from_slice(&zx[(s * T + t) * g4..(s * T + t + 1) * g4]);
+                z[s * g4..(s + 1) * g4]
+                    .copy_from_slice(&zx[(s * T + t) * g4..(s * T + t + 1) * g4]);
             }
-            matmul(b, g4, u, &h_prev, u, false, &p.values[self.recurrent], g4, false, &mut z, g4, true);
+            matmul(
+                b,
+                g4,
+                u,
+                &h_prev,
+                u,
+                false,
+                &p.values[self.recurrent],
+                g4,
+                false,
+                &mut z,
+                g4,
+                true,
+            );
             for s in 0..b {
                 let kt = if keep { s * T + t } else { s };
                 let (base, cb, hb) = (kt * g4, kt * u, (s * T + t) * u);
@@ -175,7 +229,16 @@ impl LstmRef {
     }
 
     /// Back-propagation through time from `dh [B, T, u]`; returns `dx [B, T, input]`.
-    fn backward(&self, p: &FlatParams, g: &mut FlatParams, x: &[f32], b: usize, reverse: bool, c: &LstmCache, dh_out: &[f32]) -> Vec<f32> {
+    fn backward(
+        &self,
+        p: &FlatParams,
+        g: &mut FlatParams,
+        x: &[f32],
+        b: usize,
+        reverse: bool,
+        c: &LstmCache,
+        dh_out: &[f32],
+    ) -> Vec<f32> {
         let u = self.units;
         let g4 = 4 * u;
         let mut dzx = vec![0.0; b * T * g4];
@@ -191,9 +254,18 @@ impl LstmRef {
                 let base = (s * T + t) * g4;
                 let cb = (s * T + t) * u;
                 for j in 0..u {
-                    let (i, f, gg, o) = (c.gates[base + j], c.gates[base + u + j], c.gates[base + 2 * u + j], c.gates[base + 3 * u + j]);
+                    let (i, f, gg, o) = (
+                        c.gates[base + j],
+                        c.gates[base + u + j],
+                        c.gates[base + 2 * u + j],
+                        c.gates[base + 3 * u + j],
+                    );
                     let tc = c.tc[cb + j];
-                    let c_prev = if has_prev { c.c[(s * T + tp) * u + j] } else { 0.0 };
+                    let c_prev = if has_prev {
+                        c.c[(s * T + tp) * u + j]
+                    } else {
+                        0.0
+                    };
                     let dh = dh_out[cb + j] + dh_next[s * u + j];
                     let d_o = dh * tc;
                     let dc = dh * o * (1.0 - tc * tc) + dc_next[s * u + j];
@@ -205,17 +277,62 @@ impl LstmRef {
                     dz[s * g4 + u + j] = df * f * (1.0 - f);
                     dz[s * g4 + 2 * u + j] = dg * (1.0 - gg * gg);
                     dz[s * g4 + 3 * u + j] = d_o * o * (1.0 - o);
-                    h_prev[s * u + j] = if has_prev { c.h[(s * T + tp) * u + j] } else { 0.0 };
+                    h_prev[s * u + j] = if has_prev {
+                        c.h[(s * T + tp) * u + j]
+                    } else {
+                        0.0
+                    };
                 }
-                dzx[(s * T + t) * g4..(s * T + t + 1) * g4].copy_from_slice(&dz[s * g4..(s + 1) * g4]);
+                dzx[(s * T + t) * g4..(s * T + t + 1) * g4]
+                    .copy_from_slice(&dz[s * g4..(s + 1) * g4]);
             }
             // dW_hh += h_prev^T dz; dh_next = dz W_hh^T
-            matmul(u, g4, b, &h_prev, u, true, &dz, g4, false, &mut g.values[self.recurrent], g4, true);
-            matmul(b, u, g4, &dz, g4, false, &p.values[self.recurrent], g4, true, &mut dh_next, u, false);
+            matmul(
+                u,
+                g4,
+                b,
+                &h_prev,
+                u,
+                true,
+                &dz,
+                g4,
+                false,
+                &mut g.values[self.recurrent],
+                g4,
+                true,
+            );
+            matmul(
+                b,
+                u,
+                g4,
+                &dz,
+                g4,
+                false,
+                &p.values[self.recurrent],
+                g4,
+                true,
+                &mut dh_next,
+                u,
+                false,
+            );
         }
-        let dense = DenseRef { w: self.kernel, b: self.bias, fan_in: self.input, fan_out: g4 };
+        let dense = DenseRef {
+            w: self.kernel,
+            b: self.bias,
+            fan_in: self.input,
+            fan_out: g4,
+        };
         let mut dx = vec![0.0; b * T * self.input];
-        dense.backward(p, g, x, self.input, b * T, &dzx, g4, Some((&mut dx, self.input)));
+        dense.backward(
+            p,
+            g,
+            x,
+            self.input,
+            b * T,
+            &dzx,
+            g4,
+            Some((&mut dx, self.input)),
+        );
         dx
     }
 }
@@ -250,9 +367,19 @@ pub struct InBiLstmCache {
 }
 
 impl FastInBiLstm {
-    pub fn new(idx: &HashMap<String, usize>, p: &FlatParams, spec: &InBiLstmSpec, rot_dim: usize) -> Result<FastInBiLstm, String> {
+    pub fn new(
+        idx: &HashMap<String, usize>,
+        p: &FlatParams,
+        spec: &InBiLstmSpec,
+        rot_dim: usize,
+    ) -> Result<FastInBiLstm, String> {
         let lstm = (0..spec.lstm_layers)
-            .map(|i| Ok((LstmRef::new(idx, p, &format!("inbilstm.lstm.{i}.forward"))?, LstmRef::new(idx, p, &format!("inbilstm.lstm.{i}.backward"))?)))
+            .map(|i| {
+                Ok((
+                    LstmRef::new(idx, p, &format!("inbilstm.lstm.{i}.forward"))?,
+                    LstmRef::new(idx, p, &format!("inbilstm.lstm.{i}.backward"))?,
+                ))
+            })
             .collect::<Result<_, String>>()?;
         Ok(FastInBiLstm {
             edge_encoder: StackRef::new(idx, p, "inbilstm.edge_encoder", 4, false)?,
@@ -265,7 +392,6 @@ impl FastInBiLstm {
             latent: spec.latent,
         })
     }
-
 }
 
 impl FastNetwork for FastInBiLstm {
@@ -279,7 +405,14 @@ impl FastNetwork for FastInBiLstm {
         self.run(p, x, false).0
     }
 
-    fn backward(&self, p: &FlatParams, g: &mut FlatParams, x: &Inputs, c: &InBiLstmCache, dout: Vec<f32>) {
+    fn backward(
+        &self,
+        p: &FlatParams,
+        g: &mut FlatParams,
+        x: &Inputs,
+        c: &InBiLstmCache,
+        dout: Vec<f32>,
+    ) {
         self.back(p, g, x, c, dout)
     }
 }
@@ -301,13 +434,22 @@ impl FastInBiLstm {
             right_in.extend_from_slice(&r[rd..2 * rd]);
             right_in.extend_from_slice(&r[3 * rd..4 * rd]);
         }
-        let stack = |s: &StackRef, x: &[f32], ldx: usize, rows: usize| if keep { s.forward(p, x, ldx, rows) } else { s.forward_last(p, x, ldx, rows) };
+        let stack = |s: &StackRef, x: &[f32], ldx: usize, rows: usize| {
+            if keep {
+                s.forward(p, x, ldx, rows)
+            } else {
+                s.forward_last(p, x, ldx, rows)
+            }
+        };
         let left = stack(&self.left_move, &left_in, 2 * rd + 6, b);
         let right = stack(&self.right_move, &right_in, 2 * rd, b);
         let ne = T - 1;
         let neg_edges: Vec<f32> = x.edges.iter().map(|v| -v).collect();
         let (mut e, mut r) = (StackCache::default(), StackCache::default());
-        par2(|| e = stack(&self.edge_encoder, &x.edges, 3, b * ne), || r = stack(&self.edge_encoder, &neg_edges, 3, b * ne));
+        par2(
+            || e = stack(&self.edge_encoder, &x.edges, 3, b * ne),
+            || r = stack(&self.edge_encoder, &neg_edges, 3, b * ne),
+        );
         let (eo, ro, lo, rgo) = (e.last(), r.last(), left.last(), right.last());
         let mut tokens = vec![0.0; b * T * l];
         for s in 0..b {
@@ -316,9 +458,15 @@ impl FastInBiLstm {
                 let (a, bb): (&[f32], &[f32]) = if k == 0 {
                     (&ro[s * ne * l..(s * ne + 1) * l], &rgo[s * l..(s + 1) * l])
                 } else if k == T - 1 {
-                    (&eo[(s * ne + ne - 1) * l..(s * ne + ne) * l], &lo[s * l..(s + 1) * l])
+                    (
+                        &eo[(s * ne + ne - 1) * l..(s * ne + ne) * l],
+                        &lo[s * l..(s + 1) * l],
+                    )
                 } else {
-                    (&ro[(s * ne + k) * l..(s * ne + k + 1) * l], &eo[(s * ne + k - 1) * l..(s * ne + k) * l])
+                    (
+                        &ro[(s * ne + k) * l..(s * ne + k + 1) * l],
+                        &eo[(s * ne + k - 1) * l..(s * ne + k) * l],
+                    )
                 };
                 for ((d, x1), x2) in dst.iter_mut().zip(a).zip(bb) {
                     *d = x1 + x2;
@@ -331,12 +479,17 @@ impl FastInBiLstm {
         for (fw, bw) in &self.lstm {
             // The two directions are independent: at batch 1 the helper thread runs one.
             let (mut cf, mut cb) = (LstmCache::default(), LstmCache::default());
-            par2(|| cf = fw.forward(p, &hcur, b, false, keep), || cb = bw.forward(p, &hcur, b, true, keep));
+            par2(
+                || cf = fw.forward(p, &hcur, b, false, keep),
+                || cb = bw.forward(p, &hcur, b, true, keep),
+            );
             let (uf, ub) = (fw.units, bw.units);
             let mut next = vec![0.0; b * T * (uf + ub)];
             for r in 0..b * T {
-                next[r * (uf + ub)..r * (uf + ub) + uf].copy_from_slice(&cf.h[r * uf..(r + 1) * uf]);
-                next[r * (uf + ub) + uf..(r + 1) * (uf + ub)].copy_from_slice(&cb.h[r * ub..(r + 1) * ub]);
+                next[r * (uf + ub)..r * (uf + ub) + uf]
+                    .copy_from_slice(&cf.h[r * uf..(r + 1) * uf]);
+                next[r * (uf + ub) + uf..(r + 1) * (uf + ub)]
+                    .copy_from_slice(&cb.h[r * ub..(r + 1) * ub]);
             }
             lstm_in.push(hcur);
             lstm.push((cf, cb));
@@ -353,31 +506,60 @@ impl FastInBiLstm {
         }
         let head = stack(&self.head, &head_in, hw, b * T);
         let out = head.outs.last().cloned().unwrap_or_default();
-        (out, InBiLstmCache { left_in, right_in, neg_edges, left, right, e, r, lstm_in, lstm, pts, head_in, head })
+        (
+            out,
+            InBiLstmCache {
+                left_in,
+                right_in,
+                neg_edges,
+                left,
+                right,
+                e,
+                r,
+                lstm_in,
+                lstm,
+                pts,
+                head_in,
+                head,
+            },
+        )
     }
 
-    fn back(&self, p: &FlatParams, g: &mut FlatParams, x: &Inputs, c: &InBiLstmCache, dout: Vec<f32>) {
+    fn back(
+        &self,
+        p: &FlatParams,
+        g: &mut FlatParams,
+        x: &Inputs,
+        c: &InBiLstmCache,
+        dout: Vec<f32>,
+    ) {
         let b = x.batch;
         let rd = self.rot_dim;
         let l = self.latent;
         let ne = T - 1;
         let hw = c.head_in.len() / (b * T);
         let lw = hw - l;
-        let dhead = self.head.backward(p, g, &c.head, &c.head_in, hw, b * T, dout, true).unwrap_or_default();
+        let dhead = self
+            .head
+            .backward(p, g, &c.head, &c.head_in, hw, b * T, dout, true)
+            .unwrap_or_default();
         let mut dl = vec![0.0; b * T * lw];
         let mut dpts = vec![0.0; b * T * l];
         for r in 0..b * T {
             dl[r * lw..(r + 1) * lw].copy_from_slice(&dhead[r * hw..r * hw + lw]);
             dpts[r * l..(r + 1) * l].copy_from_slice(&dhead[r * hw + lw..(r + 1) * hw]);
         }
-        self.point_encoder.backward(p, g, &c.pts, &x.cable, 3, b * T, dpts, false);
-        for ((fw, bw), ((cf, cb), xin)) in self.lstm.iter().zip(c.lstm.iter().zip(&c.lstm_in)).rev() {
+        self.point_encoder
+            .backward(p, g, &c.pts, &x.cable, 3, b * T, dpts, false);
+        for ((fw, bw), ((cf, cb), xin)) in self.lstm.iter().zip(c.lstm.iter().zip(&c.lstm_in)).rev()
+        {
             let (uf, ub) = (fw.units, bw.units);
             let mut dhf = vec![0.0; b * T * uf];
             let mut dhb = vec![0.0; b * T * ub];
             for r in 0..b * T {
                 dhf[r * uf..(r + 1) * uf].copy_from_slice(&dl[r * (uf + ub)..r * (uf + ub) + uf]);
-                dhb[r * ub..(r + 1) * ub].copy_from_slice(&dl[r * (uf + ub) + uf..(r + 1) * (uf + ub)]);
+                dhb[r * ub..(r + 1) * ub]
+                    .copy_from_slice(&dl[r * (uf + ub) + uf..(r + 1) * (uf + ub)]);
             }
             let dxf = fw.backward(p, g, xin, b, false, cf, &dhf);
             let dxb = bw.backward(p, g, xin, b, true, cb, &dhb);
@@ -404,9 +586,13 @@ impl FastInBiLstm {
                 }
             }
         }
-        self.edge_encoder.backward(p, g, &c.e, &x.edges, 3, b * ne, de, false);
-        self.edge_encoder.backward(p, g, &c.r, &c.neg_edges, 3, b * ne, dr, false);
-        self.left_move.backward(p, g, &c.left, &c.left_in, 2 * rd + 6, b, dleft, false);
-        self.right_move.backward(p, g, &c.right, &c.right_in, 2 * rd, b, dright, false);
+        self.edge_encoder
+            .backward(p, g, &c.e, &x.edges, 3, b * ne, de, false);
+        self.edge_encoder
+            .backward(p, g, &c.r, &c.neg_edges, 3, b * ne, dr, false);
+        self.left_move
+            .backward(p, g, &c.left, &c.left_in, 2 * rd + 6, b, dleft, false);
+        self.right_move
+            .backward(p, g, &c.right, &c.right_in, 2 * rd, b, dright, false);
     }
 }

@@ -14,7 +14,11 @@ struct Embeddings {
 }
 
 impl Embeddings {
-    fn new(idx: &HashMap<String, usize>, p: &FlatParams, prefix: &str) -> Result<Embeddings, String> {
+    fn new(
+        idx: &HashMap<String, usize>,
+        p: &FlatParams,
+        prefix: &str,
+    ) -> Result<Embeddings, String> {
         Ok(Embeddings {
             rot: DenseRef::new(idx, p, &format!("{prefix}.rot_embed"))?,
             trans: DenseRef::new(idx, p, &format!("{prefix}.trans_embed"))?,
@@ -41,14 +45,24 @@ impl Embeddings {
     }
 
     /// `dh` is the gradient of the (activated) embeddings; no input gradients are needed.
-    fn backward(&self, p: &FlatParams, g: &mut FlatParams, x: &Inputs, h: &[f32], mut dh: Vec<f32>) {
+    fn backward(
+        &self,
+        p: &FlatParams,
+        g: &mut FlatParams,
+        x: &Inputs,
+        h: &[f32],
+        mut dh: Vec<f32>,
+    ) {
         let b = x.batch;
         let w = self.width();
         tanh_backward(&mut dh, h);
         let (h1, h2) = (self.rot.fan_out, self.rot.fan_out + self.trans.fan_out);
-        self.rot.backward(p, g, &x.rot, x.rot_width, b, &dh, w, None);
-        self.trans.backward(p, g, &x.trans, 6, b, &dh[h1..], w, None);
-        self.cable.backward(p, g, &x.cable, 192, b, &dh[h2..], w, None);
+        self.rot
+            .backward(p, g, &x.rot, x.rot_width, b, &dh, w, None);
+        self.trans
+            .backward(p, g, &x.trans, 6, b, &dh[h1..], w, None);
+        self.cable
+            .backward(p, g, &x.cable, 192, b, &dh[h2..], w, None);
     }
 }
 
@@ -66,8 +80,16 @@ pub struct MlpCache {
 }
 
 impl FastMlp {
-    pub fn new(idx: &HashMap<String, usize>, p: &FlatParams, layers: usize) -> Result<FastMlp, String> {
-        Ok(FastMlp { emb: Embeddings::new(idx, p, "mlp")?, trunk: StackRef::new(idx, p, "mlp.trunk", layers, false)?, head: DenseRef::new(idx, p, "mlp.head")? })
+    pub fn new(
+        idx: &HashMap<String, usize>,
+        p: &FlatParams,
+        layers: usize,
+    ) -> Result<FastMlp, String> {
+        Ok(FastMlp {
+            emb: Embeddings::new(idx, p, "mlp")?,
+            trunk: StackRef::new(idx, p, "mlp.trunk", layers, false)?,
+            head: DenseRef::new(idx, p, "mlp.head")?,
+        })
     }
 
     /// Whether [`FastMlp::shared_part`] gives a part: there is a trunk layer to share.
@@ -80,29 +102,79 @@ impl FastMlp {
     /// without trunk layers.
     pub fn shared_part(&self, p: &FlatParams, x: &Inputs) -> Option<Vec<f32>> {
         let l1 = self.trunk.layers.first()?;
-        let (wrt, wc, n) = (self.emb.rot.fan_out + self.emb.trans.fan_out, self.emb.cable.fan_out, l1.fan_out);
+        let (wrt, wc, n) = (
+            self.emb.rot.fan_out + self.emb.trans.fan_out,
+            self.emb.cable.fan_out,
+            l1.fan_out,
+        );
         let mut e = vec![0.0; wc];
-        self.emb.cable.forward(p, &x.cable[..192], 192, 1, &mut e, wc);
+        self.emb
+            .cable
+            .forward(p, &x.cable[..192], 192, 1, &mut e, wc);
         tanh_inplace(&mut e);
         let mut share = vec![0.0; n];
-        matmul(1, n, wc, &e, wc, false, &p.values[l1.w][wrt * n..], n, false, &mut share, n, false);
+        matmul(
+            1,
+            n,
+            wc,
+            &e,
+            wc,
+            false,
+            &p.values[l1.w][wrt * n..],
+            n,
+            false,
+            &mut share,
+            n,
+            false,
+        );
         add_bias(&mut share, 1, n, n, &p.values[l1.b]);
         Some(share)
     }
 
     /// The forward pass of rows `rows` of a batch whose samples all have the cable `share` was
     /// computed from (the same function as [`FastNetwork::forward`], summed in another order).
-    pub fn forward_shared(&self, p: &FlatParams, x: &Inputs, rows: std::ops::Range<usize>, share: &[f32]) -> Vec<f32> {
+    pub fn forward_shared(
+        &self,
+        p: &FlatParams,
+        x: &Inputs,
+        rows: std::ops::Range<usize>,
+        share: &[f32],
+    ) -> Vec<f32> {
         let b = rows.len();
-        let (wr, w) = (self.emb.rot.fan_out, self.emb.rot.fan_out + self.emb.trans.fan_out);
+        let (wr, w) = (
+            self.emb.rot.fan_out,
+            self.emb.rot.fan_out + self.emb.trans.fan_out,
+        );
         let mut h = vec![0.0; b * w];
-        self.emb.rot.forward(p, &x.rot[rows.start * x.rot_width..], x.rot_width, b, &mut h, w);
-        self.emb.trans.forward(p, &x.trans[rows.start * 6..], 6, b, &mut h[wr..], w);
+        self.emb.rot.forward(
+            p,
+            &x.rot[rows.start * x.rot_width..],
+            x.rot_width,
+            b,
+            &mut h,
+            w,
+        );
+        self.emb
+            .trans
+            .forward(p, &x.trans[rows.start * 6..], 6, b, &mut h[wr..], w);
         tanh_inplace(&mut h);
         let l1 = &self.trunk.layers[0];
         let n = l1.fan_out;
         let mut y = share.repeat(b);
-        matmul(b, n, w, &h, w, false, &p.values[l1.w][..w * n], n, false, &mut y, n, true);
+        matmul(
+            b,
+            n,
+            w,
+            &h,
+            w,
+            false,
+            &p.values[l1.w][..w * n],
+            n,
+            false,
+            &mut y,
+            n,
+            true,
+        );
         tanh_inplace(&mut y);
         for l in &self.trunk.layers[1..] {
             let mut next = vec![0.0; b * l.fan_out];
@@ -125,16 +197,36 @@ impl FastNetwork for FastMlp {
         let trunk = self.trunk.forward(p, &h, self.emb.width(), b);
         let last = trunk.outs.last().map(|v| &v[..]).unwrap_or(&h);
         let mut out = vec![0.0; b * 192];
-        self.head.forward(p, last, self.head.fan_in, b, &mut out, 192);
+        self.head
+            .forward(p, last, self.head.fan_in, b, &mut out, 192);
         (out, MlpCache { h, trunk })
     }
 
-    fn backward(&self, p: &FlatParams, g: &mut FlatParams, x: &Inputs, c: &MlpCache, dout: Vec<f32>) {
+    fn backward(
+        &self,
+        p: &FlatParams,
+        g: &mut FlatParams,
+        x: &Inputs,
+        c: &MlpCache,
+        dout: Vec<f32>,
+    ) {
         let b = x.batch;
         let last = c.trunk.outs.last().map(|v| &v[..]).unwrap_or(&c.h);
         let mut dlast = vec![0.0; b * self.head.fan_in];
-        self.head.backward(p, g, last, self.head.fan_in, b, &dout, 192, Some((&mut dlast, self.head.fan_in)));
-        let dh = self.trunk.backward(p, g, &c.trunk, &c.h, self.emb.width(), b, dlast, true).unwrap_or_default();
+        self.head.backward(
+            p,
+            g,
+            last,
+            self.head.fan_in,
+            b,
+            &dout,
+            192,
+            Some((&mut dlast, self.head.fan_in)),
+        );
+        let dh = self
+            .trunk
+            .backward(p, g, &c.trunk, &c.h, self.emb.width(), b, dlast, true)
+            .unwrap_or_default();
         self.emb.backward(p, g, x, &c.h, dh);
     }
 }
@@ -155,7 +247,12 @@ pub struct JacCache {
 }
 
 impl FastJacMlp {
-    pub fn new(idx: &HashMap<String, usize>, p: &FlatParams, layers: usize, move_dim: usize) -> Result<FastJacMlp, String> {
+    pub fn new(
+        idx: &HashMap<String, usize>,
+        p: &FlatParams,
+        layers: usize,
+        move_dim: usize,
+    ) -> Result<FastJacMlp, String> {
         Ok(FastJacMlp {
             emb: Embeddings::new(idx, p, "jacmlp")?,
             trunk: StackRef::new(idx, p, "jacmlp.trunk", layers, false)?,
@@ -172,7 +269,8 @@ impl FastJacMlp {
         let trunk = self.trunk.forward(p, &h, self.emb.width(), 1);
         let last = trunk.outs.last().map(|v| &v[..]).unwrap_or(&h);
         let mut jac = vec![0.0; 192 * self.move_dim];
-        self.head.forward(p, last, self.head.fan_in, 1, &mut jac, 192 * self.move_dim);
+        self.head
+            .forward(p, last, self.head.fan_in, 1, &mut jac, 192 * self.move_dim);
         jac
     }
 
@@ -180,7 +278,20 @@ impl FastJacMlp {
     pub fn forward_shared(&self, x: &Inputs, jac: &[f32]) -> Vec<f32> {
         let m = self.move_dim;
         let mut out = vec![0.0; x.batch * 192];
-        matmul(x.batch, 192, m, &x.move_vec, m, false, jac, m, true, &mut out, 192, false);
+        matmul(
+            x.batch,
+            192,
+            m,
+            &x.move_vec,
+            m,
+            false,
+            jac,
+            m,
+            true,
+            &mut out,
+            192,
+            false,
+        );
         out
     }
 }
@@ -195,16 +306,37 @@ impl FastNetwork for FastJacMlp {
         let trunk = self.trunk.forward(p, &h, self.emb.width(), b);
         let last = trunk.outs.last().map(|v| &v[..]).unwrap_or(&h);
         let mut jac = vec![0.0; b * 192 * m];
-        self.head.forward(p, last, self.head.fan_in, b, &mut jac, 192 * m);
+        self.head
+            .forward(p, last, self.head.fan_in, b, &mut jac, 192 * m);
         let mut out = vec![0.0; b * 192];
         for s in 0..b {
             // [192 x m] times [m]
-            matmul(192, 1, m, &jac[s * 192 * m..], m, false, &x.move_vec[s * m..], 1, false, &mut out[s * 192..], 1, false);
+            matmul(
+                192,
+                1,
+                m,
+                &jac[s * 192 * m..],
+                m,
+                false,
+                &x.move_vec[s * m..],
+                1,
+                false,
+                &mut out[s * 192..],
+                1,
+                false,
+            );
         }
         (out, JacCache { h, trunk })
     }
 
-    fn backward(&self, p: &FlatParams, g: &mut FlatParams, x: &Inputs, c: &JacCache, dout: Vec<f32>) {
+    fn backward(
+        &self,
+        p: &FlatParams,
+        g: &mut FlatParams,
+        x: &Inputs,
+        c: &JacCache,
+        dout: Vec<f32>,
+    ) {
         let b = x.batch;
         let m = self.move_dim;
         // dJ[s, i, j] = dout[s, i] a[s, j]
@@ -220,8 +352,20 @@ impl FastNetwork for FastJacMlp {
         }
         let last = c.trunk.outs.last().map(|v| &v[..]).unwrap_or(&c.h);
         let mut dlast = vec![0.0; b * self.head.fan_in];
-        self.head.backward(p, g, last, self.head.fan_in, b, &djac, 192 * m, Some((&mut dlast, self.head.fan_in)));
-        let dh = self.trunk.backward(p, g, &c.trunk, &c.h, self.emb.width(), b, dlast, true).unwrap_or_default();
+        self.head.backward(
+            p,
+            g,
+            last,
+            self.head.fan_in,
+            b,
+            &djac,
+            192 * m,
+            Some((&mut dlast, self.head.fan_in)),
+        );
+        let dh = self
+            .trunk
+            .backward(p, g, &c.trunk, &c.h, self.emb.width(), b, dlast, true)
+            .unwrap_or_default();
         self.emb.backward(p, g, x, &c.h, dh);
     }
 }

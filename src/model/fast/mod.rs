@@ -25,26 +25,41 @@ pub struct FlatParams {
 
 impl FlatParams {
     pub fn from_store(store: &ParamStore) -> candle_core::Result<FlatParams> {
-        let mut p = FlatParams { names: vec![], shapes: vec![], values: vec![] };
+        let mut p = FlatParams {
+            names: vec![],
+            shapes: vec![],
+            values: vec![],
+        };
         for (name, var) in &store.vars {
             p.names.push(name.clone());
             p.shapes.push(var.dims().to_vec());
-            p.values.push(var.as_tensor().flatten_all()?.to_vec1::<f32>()?);
+            p.values
+                .push(var.as_tensor().flatten_all()?.to_vec1::<f32>()?);
         }
         Ok(p)
     }
 
     /// Zeros of the same shapes (a gradient buffer).
     pub fn zeros_like(&self) -> FlatParams {
-        FlatParams { names: self.names.clone(), shapes: self.shapes.clone(), values: self.values.iter().map(|v| vec![0.0; v.len()]).collect() }
+        FlatParams {
+            names: self.names.clone(),
+            shapes: self.shapes.clone(),
+            values: self.values.iter().map(|v| vec![0.0; v.len()]).collect(),
+        }
     }
 
     pub fn index(&self) -> HashMap<String, usize> {
-        self.names.iter().enumerate().map(|(i, n)| (n.clone(), i)).collect()
+        self.names
+            .iter()
+            .enumerate()
+            .map(|(i, n)| (n.clone(), i))
+            .collect()
     }
 
     pub fn clear(&mut self) {
-        self.values.iter_mut().for_each(|v| v.iter_mut().for_each(|x| *x = 0.0));
+        self.values
+            .iter_mut()
+            .for_each(|v| v.iter_mut().for_each(|x| *x = 0.0));
     }
 
     /// `self += other`.
@@ -58,7 +73,11 @@ impl FlatParams {
     pub fn write_to(&self, store: &ParamStore) -> candle_core::Result<()> {
         for ((name, shape), v) in self.names.iter().zip(&self.shapes).zip(&self.values) {
             if let Some(var) = store.vars.get(name) {
-                var.set(&candle_core::Tensor::from_slice(v, shape.as_slice(), &candle_core::Device::Cpu)?)?;
+                var.set(&candle_core::Tensor::from_slice(
+                    v,
+                    shape.as_slice(),
+                    &candle_core::Device::Cpu,
+                )?)?;
             }
         }
         Ok(())
@@ -98,7 +117,17 @@ impl Inputs {
 
     /// A whole feature table, without copying.
     pub fn from_table(t: FeatureTable) -> Inputs {
-        Inputs { batch: t.len, rot_width: t.rot_width, move_width: t.move_width, rot: t.rot, trans: t.trans, cable: t.cable, edges: t.edges, move_vec: t.move_vec, target: t.target }
+        Inputs {
+            batch: t.len,
+            rot_width: t.rot_width,
+            move_width: t.move_width,
+            rot: t.rot,
+            trans: t.trans,
+            cable: t.cable,
+            edges: t.edges,
+            move_vec: t.move_vec,
+            target: t.target,
+        }
     }
 
     /// Rows `lo..hi`.
@@ -128,25 +157,95 @@ pub struct DenseRef {
 }
 
 impl DenseRef {
-    pub fn new(idx: &HashMap<String, usize>, p: &FlatParams, name: &str) -> Result<DenseRef, String> {
-        let w = *idx.get(&format!("{name}.kernel")).ok_or_else(|| format!("no parameter {name}.kernel"))?;
-        let b = *idx.get(&format!("{name}.bias")).ok_or_else(|| format!("no parameter {name}.bias"))?;
-        Ok(DenseRef { w, b, fan_in: p.shapes[w][0], fan_out: p.shapes[w][1] })
+    pub fn new(
+        idx: &HashMap<String, usize>,
+        p: &FlatParams,
+        name: &str,
+    ) -> Result<DenseRef, String> {
+        let w = *idx
+            .get(&format!("{name}.kernel"))
+            .ok_or_else(|| format!("no parameter {name}.kernel"))?;
+        let b = *idx
+            .get(&format!("{name}.bias"))
+            .ok_or_else(|| format!("no parameter {name}.bias"))?;
+        Ok(DenseRef {
+            w,
+            b,
+            fan_in: p.shapes[w][0],
+            fan_out: p.shapes[w][1],
+        })
     }
 
     /// `y (rows x fan_out, row stride ldy) = x (rows x fan_in, row stride ldx) W + b`.
-    pub fn forward(&self, p: &FlatParams, x: &[f32], ldx: usize, rows: usize, y: &mut [f32], ldy: usize) {
-        ops::matmul(rows, self.fan_out, self.fan_in, x, ldx, false, &p.values[self.w], self.fan_out, false, y, ldy, false);
+    pub fn forward(
+        &self,
+        p: &FlatParams,
+        x: &[f32],
+        ldx: usize,
+        rows: usize,
+        y: &mut [f32],
+        ldy: usize,
+    ) {
+        ops::matmul(
+            rows,
+            self.fan_out,
+            self.fan_in,
+            x,
+            ldx,
+            false,
+            &p.values[self.w],
+            self.fan_out,
+            false,
+            y,
+            ldy,
+            false,
+        );
         ops::add_bias(y, rows, self.fan_out, ldy, &p.values[self.b]);
     }
 
     /// Accumulates `dW += x^T dy`, `db += sum dy`; writes `dx = dy W^T` when asked.
     #[allow(clippy::too_many_arguments)]
-    pub fn backward(&self, p: &FlatParams, g: &mut FlatParams, x: &[f32], ldx: usize, rows: usize, dy: &[f32], ldy: usize, dx: Option<(&mut [f32], usize)>) {
-        ops::matmul(self.fan_in, self.fan_out, rows, x, ldx, true, dy, ldy, false, &mut g.values[self.w], self.fan_out, true);
+    pub fn backward(
+        &self,
+        p: &FlatParams,
+        g: &mut FlatParams,
+        x: &[f32],
+        ldx: usize,
+        rows: usize,
+        dy: &[f32],
+        ldy: usize,
+        dx: Option<(&mut [f32], usize)>,
+    ) {
+        ops::matmul(
+            self.fan_in,
+            self.fan_out,
+            rows,
+            x,
+            ldx,
+            true,
+            dy,
+            ldy,
+            false,
+            &mut g.values[self.w],
+            self.fan_out,
+            true,
+        );
         ops::bias_grad(dy, rows, self.fan_out, ldy, &mut g.values[self.b]);
         if let Some((dx, lddx)) = dx {
-            ops::matmul(rows, self.fan_in, self.fan_out, dy, ldy, false, &p.values[self.w], self.fan_out, true, dx, lddx, false);
+            ops::matmul(
+                rows,
+                self.fan_in,
+                self.fan_out,
+                dy,
+                ldy,
+                false,
+                &p.values[self.w],
+                self.fan_out,
+                true,
+                dx,
+                lddx,
+                false,
+            );
         }
     }
 }
@@ -172,9 +271,20 @@ impl StackCache {
 }
 
 impl StackRef {
-    pub fn new(idx: &HashMap<String, usize>, p: &FlatParams, name: &str, n: usize, linear_last: bool) -> Result<StackRef, String> {
-        let layers = (0..n).map(|i| DenseRef::new(idx, p, &format!("{name}.{i}"))).collect::<Result<_, _>>()?;
-        Ok(StackRef { layers, linear_last })
+    pub fn new(
+        idx: &HashMap<String, usize>,
+        p: &FlatParams,
+        name: &str,
+        n: usize,
+        linear_last: bool,
+    ) -> Result<StackRef, String> {
+        let layers = (0..n)
+            .map(|i| DenseRef::new(idx, p, &format!("{name}.{i}")))
+            .collect::<Result<_, _>>()?;
+        Ok(StackRef {
+            layers,
+            linear_last,
+        })
     }
 
     pub fn fan_out(&self) -> usize {
@@ -212,7 +322,17 @@ impl StackRef {
 
     /// Backward from `dy` (gradient of the last output); returns `dx` if `want_dx`.
     #[allow(clippy::too_many_arguments)]
-    pub fn backward(&self, p: &FlatParams, g: &mut FlatParams, cache: &StackCache, x: &[f32], ldx: usize, rows: usize, mut dy: Vec<f32>, want_dx: bool) -> Option<Vec<f32>> {
+    pub fn backward(
+        &self,
+        p: &FlatParams,
+        g: &mut FlatParams,
+        cache: &StackCache,
+        x: &[f32],
+        ldx: usize,
+        rows: usize,
+        mut dy: Vec<f32>,
+        want_dx: bool,
+    ) -> Option<Vec<f32>> {
         let n = self.layers.len();
         for i in (0..n).rev() {
             let l = &self.layers[i];
@@ -220,9 +340,30 @@ impl StackRef {
                 ops::tanh_backward(&mut dy, &cache.outs[i]);
             }
             let need_dx = i > 0 || want_dx;
-            let mut dx = if need_dx { vec![0.0; rows * l.fan_in] } else { Vec::new() };
-            let (xin, ld) = if i == 0 { (x, ldx) } else { (&cache.outs[i - 1][..], l.fan_in) };
-            l.backward(p, g, xin, ld, rows, &dy, l.fan_out, if need_dx { Some((&mut dx[..], l.fan_in)) } else { None });
+            let mut dx = if need_dx {
+                vec![0.0; rows * l.fan_in]
+            } else {
+                Vec::new()
+            };
+            let (xin, ld) = if i == 0 {
+                (x, ldx)
+            } else {
+                (&cache.outs[i - 1][..], l.fan_in)
+            };
+            l.backward(
+                p,
+                g,
+                xin,
+                ld,
+                rows,
+                &dy,
+                l.fan_out,
+                if need_dx {
+                    Some((&mut dx[..], l.fan_in))
+                } else {
+                    None
+                },
+            );
             if i == 0 {
                 return want_dx.then_some(dx);
             }
@@ -249,9 +390,15 @@ impl FastNet {
         let rep = model.features.representation;
         Ok(match &model.spec {
             ModelSpec::Mlp(s) => FastNet::Mlp(mlp::FastMlp::new(&idx, p, s.layers)?),
-            ModelSpec::Jacmlp(s) => FastNet::Jacmlp(mlp::FastJacMlp::new(&idx, p, s.layers, rep.move_dim())?),
-            ModelSpec::Transformer(s) => FastNet::Transformer(transformer::FastTransformer::new(&idx, p, s)?),
-            ModelSpec::Inbilstm(s) => FastNet::Inbilstm(inbilstm::FastInBiLstm::new(&idx, p, s, rep.rot_dim())?),
+            ModelSpec::Jacmlp(s) => {
+                FastNet::Jacmlp(mlp::FastJacMlp::new(&idx, p, s.layers, rep.move_dim())?)
+            }
+            ModelSpec::Transformer(s) => {
+                FastNet::Transformer(transformer::FastTransformer::new(&idx, p, s)?)
+            }
+            ModelSpec::Inbilstm(s) => {
+                FastNet::Inbilstm(inbilstm::FastInBiLstm::new(&idx, p, s, rep.rot_dim())?)
+            }
             ModelSpec::NoMotion => FastNet::NoMotion,
         })
     }
@@ -270,7 +417,13 @@ impl FastNet {
     /// The L1 loss of a batch (normalised by `rows` samples, so that the gradients of the
     /// parts of a split batch add up to the whole batch's) with its gradient accumulated
     /// into `g`.
-    pub fn loss_and_grad(&self, p: &FlatParams, g: &mut FlatParams, x: &Inputs, rows: usize) -> f32 {
+    pub fn loss_and_grad(
+        &self,
+        p: &FlatParams,
+        g: &mut FlatParams,
+        x: &Inputs,
+        rows: usize,
+    ) -> f32 {
         match self {
             FastNet::Mlp(m) => train_step(m, p, g, x, rows),
             FastNet::Jacmlp(m) => train_step(m, p, g, x, rows),
@@ -292,11 +445,24 @@ pub trait FastNetwork {
         self.forward(p, x).0
     }
     /// Accumulates the parameter gradients of `dout` (the loss gradient of the outputs).
-    fn backward(&self, p: &FlatParams, g: &mut FlatParams, x: &Inputs, c: &Self::Cache, dout: Vec<f32>);
+    fn backward(
+        &self,
+        p: &FlatParams,
+        g: &mut FlatParams,
+        x: &Inputs,
+        c: &Self::Cache,
+        dout: Vec<f32>,
+    );
 }
 
 /// Forward, L1 loss, backward: the loss, with the gradient accumulated into `g`.
-fn train_step<N: FastNetwork>(m: &N, p: &FlatParams, g: &mut FlatParams, x: &Inputs, rows: usize) -> f32 {
+fn train_step<N: FastNetwork>(
+    m: &N,
+    p: &FlatParams,
+    g: &mut FlatParams,
+    x: &Inputs,
+    rows: usize,
+) -> f32 {
     let (out, cache) = m.forward(p, x);
     let (loss, dout) = l1_and_grad(&out, &x.target, rows);
     m.backward(p, g, x, &cache, dout);
@@ -314,7 +480,13 @@ pub fn l1_and_grad(pred: &[f32], target: &[f32], rows: usize) -> (f32, Vec<f32>)
         .map(|(p, t)| {
             let d = p - t;
             loss += d.abs() as f64;
-            if d > 0.0 { scale } else if d < 0.0 { -scale } else { 0.0 }
+            if d > 0.0 {
+                scale
+            } else if d < 0.0 {
+                -scale
+            } else {
+                0.0
+            }
         })
         .collect();
     ((loss * scale as f64) as f32, grad)
@@ -379,7 +551,11 @@ impl FastModel {
     pub fn shared_part(&self, x: &Inputs) -> Option<SharedPart> {
         match &self.net {
             FastNet::Mlp(m) if x.batch > 0 => m.shared_part(&self.params, x).map(SharedPart::Mlp),
-            FastNet::Jacmlp(m) if x.batch > 0 => Some(SharedPart::Jacmlp(ops::with_column_split(|| m.shared_part(&self.params, x)))),
+            FastNet::Jacmlp(m) if x.batch > 0 => {
+                Some(SharedPart::Jacmlp(ops::with_column_split(|| {
+                    m.shared_part(&self.params, x)
+                })))
+            }
             _ => None,
         }
     }
@@ -388,30 +564,46 @@ impl FastModel {
     /// computed from: the same function, summed in another order (equal to rounding).
     pub fn forward_shared(&self, x: &Inputs, shared: &SharedPart, threads: usize) -> Vec<f32> {
         match (&self.net, shared) {
-            (FastNet::Mlp(m), SharedPart::Mlp(share)) if x.batch == 1 => ops::with_column_split(|| m.forward_shared(&self.params, x, 0..1, share)),
+            (FastNet::Mlp(m), SharedPart::Mlp(share)) if x.batch == 1 => {
+                ops::with_column_split(|| m.forward_shared(&self.params, x, 0..1, share))
+            }
             (FastNet::Mlp(m), SharedPart::Mlp(share)) if threads >= 2 => {
                 // Two halves, the second on the helper thread (it spins between CEM's calls,
                 // which rayon's pool does not).
                 let half = x.batch / 2;
                 let (mut a, mut b) = (Vec::new(), Vec::new());
-                ops::with_column_split(|| ops::par2(|| a = m.forward_shared(&self.params, x, 0..half, share), || b = m.forward_shared(&self.params, x, half..x.batch, share)));
+                ops::with_column_split(|| {
+                    ops::par2(
+                        || a = m.forward_shared(&self.params, x, 0..half, share),
+                        || b = m.forward_shared(&self.params, x, half..x.batch, share),
+                    )
+                });
                 a.extend(b);
                 a
             }
-            (FastNet::Mlp(m), SharedPart::Mlp(share)) => m.forward_shared(&self.params, x, 0..x.batch, share),
+            (FastNet::Mlp(m), SharedPart::Mlp(share)) => {
+                m.forward_shared(&self.params, x, 0..x.batch, share)
+            }
             (FastNet::Jacmlp(m), SharedPart::Jacmlp(jac)) => m.forward_shared(x, jac),
             _ => self.forward_parallel(x, threads),
         }
     }
 
     /// `f` over the batch split into `threads` row blocks (rayon), outputs concatenated.
-    fn split_rows(&self, x: &Inputs, threads: usize, f: impl Fn(&Inputs) -> Vec<f32> + Sync + Send) -> Vec<f32> {
+    fn split_rows(
+        &self,
+        x: &Inputs,
+        threads: usize,
+        f: impl Fn(&Inputs) -> Vec<f32> + Sync + Send,
+    ) -> Vec<f32> {
         let threads = threads.clamp(1, x.batch.max(1));
         if threads == 1 {
             return f(x);
         }
         let per = x.batch.div_ceil(threads);
-        let parts: Vec<Inputs> = (0..threads).map(|t| x.slice((t * per).min(x.batch), ((t + 1) * per).min(x.batch))).collect();
+        let parts: Vec<Inputs> = (0..threads)
+            .map(|t| x.slice((t * per).min(x.batch), ((t + 1) * per).min(x.batch)))
+            .collect();
         use rayon::prelude::*;
         let outs: Vec<Vec<f32>> = parts.par_iter().map(f).collect();
         outs.concat()
@@ -420,22 +612,39 @@ impl FastModel {
     /// L1 loss and gradient of a batch, the batch split over `threads` threads: each part's
     /// gradient lands in `grads[t]`; their sum is the whole batch's (the optimiser adds them).
     /// Returns the loss and the number of parts used.
-    pub fn loss_and_grad(&self, x: &Inputs, threads: usize, grads: &mut Vec<FlatParams>) -> (f32, usize) {
+    pub fn loss_and_grad(
+        &self,
+        x: &Inputs,
+        threads: usize,
+        grads: &mut Vec<FlatParams>,
+    ) -> (f32, usize) {
         let threads = threads.clamp(1, x.batch.max(1));
         // The buffers arrive zeroed: new, or zeroed by the optimiser that consumed them.
         while grads.len() < threads {
             grads.push(self.params.zeros_like());
         }
         if threads == 1 {
-            return (self.net.loss_and_grad(&self.params, &mut grads[0], x, x.batch), 1);
+            return (
+                self.net
+                    .loss_and_grad(&self.params, &mut grads[0], x, x.batch),
+                1,
+            );
         }
         let per = x.batch.div_ceil(threads);
-        let parts: Vec<Inputs> = (0..threads).map(|t| x.slice((t * per).min(x.batch), ((t + 1) * per).min(x.batch))).collect();
+        let parts: Vec<Inputs> = (0..threads)
+            .map(|t| x.slice((t * per).min(x.batch), ((t + 1) * per).min(x.batch)))
+            .collect();
         use rayon::prelude::*;
         let losses: Vec<f32> = parts
             .par_iter()
             .zip(grads.par_iter_mut())
-            .map(|(part, g)| if part.batch == 0 { 0.0 } else { self.net.loss_and_grad(&self.params, g, part, x.batch) })
+            .map(|(part, g)| {
+                if part.batch == 0 {
+                    0.0
+                } else {
+                    self.net.loss_and_grad(&self.params, g, part, x.batch)
+                }
+            })
             .collect();
         (losses.iter().sum(), threads)
     }

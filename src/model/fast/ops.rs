@@ -19,7 +19,20 @@ pub fn set_matmul_threads(n: usize) {
 /// `c (m x n, row stride ldc) = [c +] op(a) op(b)` where `op(a)` is `m x k` and `op(b)` is
 /// `k x n`; `a` is stored `m x k` with row stride `lda` (or `k x m` if `ta`), `b` likewise.
 #[allow(clippy::too_many_arguments)]
-pub fn matmul(m: usize, n: usize, k: usize, a: &[f32], lda: usize, ta: bool, b: &[f32], ldb: usize, tb: bool, c: &mut [f32], ldc: usize, acc: bool) {
+pub fn matmul(
+    m: usize,
+    n: usize,
+    k: usize,
+    a: &[f32],
+    lda: usize,
+    ta: bool,
+    b: &[f32],
+    ldb: usize,
+    tb: bool,
+    c: &mut [f32],
+    ldc: usize,
+    acc: bool,
+) {
     if m == 0 || n == 0 {
         return;
     }
@@ -43,7 +56,22 @@ pub fn matmul(m: usize, n: usize, k: usize, a: &[f32], lda: usize, ta: bool, b: 
         let a_bottom = if ta { &a[top..] } else { &a[top * lda..] };
         par2(
             || matmul_local(top, n, k, a, lda, ta, b, ldb, tb, c_top, ldc, acc),
-            || matmul_local(m - top, n, k, a_bottom, lda, ta, b, ldb, tb, c_bottom, ldc, acc),
+            || {
+                matmul_local(
+                    m - top,
+                    n,
+                    k,
+                    a_bottom,
+                    lda,
+                    ta,
+                    b,
+                    ldb,
+                    tb,
+                    c_bottom,
+                    ldc,
+                    acc,
+                )
+            },
         );
         return;
     }
@@ -55,17 +83,49 @@ const SPLIT_MIN_ROW_MACS: usize = 1 << 18;
 
 /// [`matmul`] on this thread (gemm, or the few-row kernel).
 #[allow(clippy::too_many_arguments)]
-fn matmul_local(m: usize, n: usize, k: usize, a: &[f32], lda: usize, ta: bool, b: &[f32], ldb: usize, tb: bool, c: &mut [f32], ldc: usize, acc: bool) {
+fn matmul_local(
+    m: usize,
+    n: usize,
+    k: usize,
+    a: &[f32],
+    lda: usize,
+    ta: bool,
+    b: &[f32],
+    ldb: usize,
+    tb: bool,
+    c: &mut [f32],
+    ldc: usize,
+    acc: bool,
+) {
     if m <= 4 && !ta && !tb {
         small_rows_local(m, n, k, a, lda, b, ldb, c, ldc, acc);
         return;
     }
-    let (a_rs, a_cs) = if ta { (1isize, lda as isize) } else { (lda as isize, 1isize) };
-    let (b_rs, b_cs) = if tb { (1isize, ldb as isize) } else { (ldb as isize, 1isize) };
+    let (a_rs, a_cs) = if ta {
+        (1isize, lda as isize)
+    } else {
+        (lda as isize, 1isize)
+    };
+    let (b_rs, b_cs) = if tb {
+        (1isize, ldb as isize)
+    } else {
+        (ldb as isize, 1isize)
+    };
     // Bounds the pointers will touch (checked here so the unsafe call cannot read out of range).
-    let a_need = if ta { (k - 1) * lda + m } else { (m - 1) * lda + k };
-    let b_need = if tb { (n - 1) * ldb + k } else { (k - 1) * ldb + n };
-    assert!(a.len() >= a_need && b.len() >= b_need && c.len() >= (m - 1) * ldc + n, "matmul operands too short");
+    let a_need = if ta {
+        (k - 1) * lda + m
+    } else {
+        (m - 1) * lda + k
+    };
+    let b_need = if tb {
+        (n - 1) * ldb + k
+    } else {
+        (k - 1) * ldb + n
+    };
+    assert!(
+        a.len() >= a_need && b.len() >= b_need && c.len() >= (m - 1) * ldc + n,
+        "matmul operands too short"
+    );
     // SAFETY: the strides and sizes above keep every access inside the three slices.
     unsafe {
         gemm::gemm(
@@ -94,13 +154,28 @@ fn matmul_local(m: usize, n: usize, k: usize, a: &[f32], lda: usize, ta: bool, b
 
 fn parallelism(macs: usize) -> Parallelism {
     let t = MATMUL_THREADS.load(Ordering::Relaxed);
-    if t > 1 && macs >= PARALLEL_MIN_MACS { Parallelism::Rayon(t) } else { Parallelism::None }
+    if t > 1 && macs >= PARALLEL_MIN_MACS {
+        Parallelism::Rayon(t)
+    } else {
+        Parallelism::None
+    }
 }
 
 /// Few-row product: each output row accumulates scaled rows of `b` (vectorised by the
 /// compiler; with AVX2 + FMA where the CPU has them).
 #[allow(clippy::too_many_arguments)]
-fn small_rows(m: usize, n: usize, k: usize, a: &[f32], lda: usize, b: &[f32], ldb: usize, c: &mut [f32], ldc: usize, acc: bool) {
+fn small_rows(
+    m: usize,
+    n: usize,
+    k: usize,
+    a: &[f32],
+    lda: usize,
+    b: &[f32],
+    ldb: usize,
+    c: &mut [f32],
+    ldc: usize,
+    acc: bool,
+) {
     // Batch-1 latency: with column splitting on (see [`with_column_split`]) a large product
     // gives the right half of its columns to the helper thread, so each core streams half the
     // weights (from its own L2).
@@ -108,7 +183,10 @@ fn small_rows(m: usize, n: usize, k: usize, a: &[f32], lda: usize, b: &[f32], ld
     if m == 1 && n * k >= SPLIT_MIN_MACS && n >= 128 && SPLIT.with(|s| s.get()) {
         let half = (n / 2).div_ceil(64) * 64;
         let (left, right) = c[..n].split_at_mut(half);
-        par2(|| small_rows_local(1, half, k, a, lda, b, ldb, left, ldc, acc), || small_rows_local(1, n - half, k, a, lda, &b[half..], ldb, right, ldc, acc));
+        par2(
+            || small_rows_local(1, half, k, a, lda, b, ldb, left, ldc, acc),
+            || small_rows_local(1, n - half, k, a, lda, &b[half..], ldb, right, ldc, acc),
+        );
         return;
     }
     small_rows_local(m, n, k, a, lda, b, ldb, c, ldc, acc);
@@ -148,7 +226,8 @@ pub fn par2(a: impl FnOnce() + Send, b: impl FnOnce() + Send) {
     let dynb: &mut (dyn FnMut() + Send) = &mut call;
     // SAFETY: the closure outlives the job: `wait` returns only once the helper has run it
     // (or it was taken back and run here), and `call` lives until the end of this function.
-    let ptr: *mut (dyn FnMut() + Send + 'static) = unsafe { std::mem::transmute(dynb as *mut (dyn FnMut() + Send)) };
+    let ptr: *mut (dyn FnMut() + Send + 'static) =
+        unsafe { std::mem::transmute(dynb as *mut (dyn FnMut() + Send)) };
     match helper().post(Work(ptr)) {
         Some(ticket) => {
             // The helper may be running `b` on this frame's data: wait for it even if `a`
@@ -234,7 +313,10 @@ fn helper() -> &'static Helper {
             busy: std::sync::atomic::AtomicBool::new(false),
             failed: std::sync::atomic::AtomicBool::new(false),
         }));
-        std::thread::Builder::new().name("dlo-matmul-helper".into()).spawn(move || h.run()).expect("spawning the matmul helper thread");
+        std::thread::Builder::new()
+            .name("dlo-matmul-helper".into())
+            .spawn(move || h.run())
+            .expect("spawning the matmul helper thread");
         h
     })
 }
@@ -266,7 +348,11 @@ impl Helper {
     fn wait(&self, ticket: u64) {
         let untaken = {
             let mut slot = self.slot.lock().unwrap_or_else(|e| e.into_inner());
-            if slot.0 == ticket { slot.1.take() } else { None }
+            if slot.0 == ticket {
+                slot.1.take()
+            } else {
+                None
+            }
         };
         if let Some(j) = untaken {
             // SAFETY: as in `run`: the caller still holds the borrows.
@@ -277,7 +363,11 @@ impl Helper {
         let mut spins = 0u32;
         while self.done.load(Ordering::Acquire) < ticket {
             spins = spins.saturating_add(1);
-            if spins < Self::SPIN { std::hint::spin_loop() } else { std::thread::yield_now() }
+            if spins < Self::SPIN {
+                std::hint::spin_loop()
+            } else {
+                std::thread::yield_now()
+            }
         }
         let failed = self.failed.swap(false, Ordering::AcqRel);
         self.busy.store(false, Ordering::Release);
@@ -326,15 +416,32 @@ impl Helper {
 }
 
 #[allow(clippy::too_many_arguments)]
-fn small_rows_local(m: usize, n: usize, k: usize, a: &[f32], lda: usize, b: &[f32], ldb: usize, c: &mut [f32], ldc: usize, acc: bool) {
+fn small_rows_local(
+    m: usize,
+    n: usize,
+    k: usize,
+    a: &[f32],
+    lda: usize,
+    b: &[f32],
+    ldb: usize,
+    c: &mut [f32],
+    ldc: usize,
+    acc: bool,
+) {
     #[cfg(target_arch = "x86_64")]
     {
-        if m == 1 && n * k >= ONE_ROW_WIDE_MIN && std::arch::is_x86_feature_detected!("avx512f") && std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+        if m == 1
+            && n * k >= ONE_ROW_WIDE_MIN
+            && std::arch::is_x86_feature_detected!("avx512f")
+            && std::arch::is_x86_feature_detected!("avx2")
+            && std::arch::is_x86_feature_detected!("fma")
+        {
             // SAFETY: the CPU supports the features the function is compiled for.
             unsafe { one_row_avx512(n, k, a, b, ldb, c, acc) };
             return;
         }
-        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+        {
             // SAFETY: the CPU supports the features the function is compiled for.
             unsafe { small_rows_avx2(m, n, k, a, lda, b, ldb, c, ldc, acc) };
             return;
@@ -345,7 +452,18 @@ fn small_rows_local(m: usize, n: usize, k: usize, a: &[f32], lda: usize, b: &[f3
 
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
-fn small_rows_generic(m: usize, n: usize, k: usize, a: &[f32], lda: usize, b: &[f32], ldb: usize, c: &mut [f32], ldc: usize, acc: bool) {
+fn small_rows_generic(
+    m: usize,
+    n: usize,
+    k: usize,
+    a: &[f32],
+    lda: usize,
+    b: &[f32],
+    ldb: usize,
+    c: &mut [f32],
+    ldc: usize,
+    acc: bool,
+) {
     for r in 0..m {
         let row = &mut c[r * ldc..r * ldc + n];
         if !acc {
@@ -373,7 +491,15 @@ const ONE_ROW_WIDE_MIN: usize = 1 << 18;
 /// in order with fused multiply-adds, so the numbers are those of [`small_rows_avx2`].
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,avx2,fma")]
-unsafe fn one_row_avx512(n: usize, k: usize, a: &[f32], b: &[f32], ldb: usize, c: &mut [f32], acc: bool) {
+unsafe fn one_row_avx512(
+    n: usize,
+    k: usize,
+    a: &[f32],
+    b: &[f32],
+    ldb: usize,
+    c: &mut [f32],
+    acc: bool,
+) {
     use std::arch::x86_64::*;
     assert!(a.len() >= k && b.len() >= (k - 1) * ldb + n && c.len() >= n);
     let (ap, bp, cp) = (a.as_ptr(), b.as_ptr(), c.as_mut_ptr());
@@ -387,7 +513,16 @@ unsafe fn one_row_avx512(n: usize, k: usize, a: &[f32], b: &[f32], ldb: usize, c
                     *x = _mm512_loadu_ps(cp.add(j + 16 * q));
                 }
             }
-            let [mut c0, mut c1, mut c2, mut c3, mut c4, mut c5, mut c6, mut c7] = v;
+            let [
+                mut c0,
+                mut c1,
+                mut c2,
+                mut c3,
+                mut c4,
+                mut c5,
+                mut c6,
+                mut c7,
+            ] = v;
             for i in 0..k {
                 let x = _mm512_set1_ps(*ap.add(i));
                 let br = bp.add(i * ldb + j);
@@ -418,11 +553,26 @@ unsafe fn one_row_avx512(n: usize, k: usize, a: &[f32], b: &[f32], ldb: usize, c
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 #[allow(clippy::too_many_arguments)]
-unsafe fn small_rows_avx2(m: usize, n: usize, k: usize, a: &[f32], lda: usize, b: &[f32], ldb: usize, c: &mut [f32], ldc: usize, acc: bool) {
+unsafe fn small_rows_avx2(
+    m: usize,
+    n: usize,
+    k: usize,
+    a: &[f32],
+    lda: usize,
+    b: &[f32],
+    ldb: usize,
+    c: &mut [f32],
+    ldc: usize,
+    acc: bool,
+) {
     // SAFETY: the bounds are asserted first; see the loop comments.
     unsafe {
         use std::arch::x86_64::*;
-        assert!(a.len() >= (m - 1) * lda + k && b.len() >= (k - 1) * ldb + n && c.len() >= (m - 1) * ldc + n);
+        assert!(
+            a.len() >= (m - 1) * lda + k
+                && b.len() >= (k - 1) * ldb + n
+                && c.len() >= (m - 1) * ldc + n
+        );
         for r in 0..m {
             let ar = a.as_ptr().add(r * lda);
             let cr = c.as_mut_ptr().add(r * ldc);
@@ -438,7 +588,16 @@ unsafe fn small_rows_avx2(m: usize, n: usize, k: usize, a: &[f32], lda: usize, b
                         *v = _mm256_loadu_ps(cr.add(j + 8 * q));
                     }
                 }
-                let [mut c0, mut c1, mut c2, mut c3, mut c4, mut c5, mut c6, mut c7] = acc8;
+                let [
+                    mut c0,
+                    mut c1,
+                    mut c2,
+                    mut c3,
+                    mut c4,
+                    mut c5,
+                    mut c6,
+                    mut c7,
+                ] = acc8;
                 for i in 0..k {
                     let x = _mm256_set1_ps(*ar.add(i));
                     let br = b.as_ptr().add(i * ldb + j);
@@ -459,9 +618,19 @@ unsafe fn small_rows_avx2(m: usize, n: usize, k: usize, a: &[f32], lda: usize, b
             // SAFETY: j + 32 <= n keeps every load and store inside row r of c and rows of b.
             while j + 32 <= n {
                 let (mut c0, mut c1, mut c2, mut c3) = if acc {
-                    (_mm256_loadu_ps(cr.add(j)), _mm256_loadu_ps(cr.add(j + 8)), _mm256_loadu_ps(cr.add(j + 16)), _mm256_loadu_ps(cr.add(j + 24)))
+                    (
+                        _mm256_loadu_ps(cr.add(j)),
+                        _mm256_loadu_ps(cr.add(j + 8)),
+                        _mm256_loadu_ps(cr.add(j + 16)),
+                        _mm256_loadu_ps(cr.add(j + 24)),
+                    )
                 } else {
-                    (_mm256_setzero_ps(), _mm256_setzero_ps(), _mm256_setzero_ps(), _mm256_setzero_ps())
+                    (
+                        _mm256_setzero_ps(),
+                        _mm256_setzero_ps(),
+                        _mm256_setzero_ps(),
+                        _mm256_setzero_ps(),
+                    )
                 };
                 for i in 0..k {
                     let x = _mm256_set1_ps(*ar.add(i));
@@ -478,9 +647,17 @@ unsafe fn small_rows_avx2(m: usize, n: usize, k: usize, a: &[f32], lda: usize, b
                 j += 32;
             }
             while j + 8 <= n {
-                let mut c0 = if acc { _mm256_loadu_ps(cr.add(j)) } else { _mm256_setzero_ps() };
+                let mut c0 = if acc {
+                    _mm256_loadu_ps(cr.add(j))
+                } else {
+                    _mm256_setzero_ps()
+                };
                 for i in 0..k {
-                    c0 = _mm256_fmadd_ps(_mm256_set1_ps(*ar.add(i)), _mm256_loadu_ps(b.as_ptr().add(i * ldb + j)), c0);
+                    c0 = _mm256_fmadd_ps(
+                        _mm256_set1_ps(*ar.add(i)),
+                        _mm256_loadu_ps(b.as_ptr().add(i * ldb + j)),
+                        c0,
+                    );
                 }
                 _mm256_storeu_ps(cr.add(j), c0);
                 j += 8;
@@ -522,7 +699,8 @@ pub fn tanh_inplace(v: &mut [f32]) {
             unsafe { tanh_avx512(v) };
             return;
         }
-        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+        {
             // SAFETY: the CPU supports the features the function is compiled for.
             unsafe { tanh_avx2(v) };
             return;
@@ -561,8 +739,22 @@ pub fn sigmoid(x: f32) -> f32 {
 
 /// Layer norm over rows of width `n`: `y = (x - mean) / sqrt(var + eps) * gamma + beta`;
 /// keeps the normalised values and the inverse deviations for the backward pass.
-pub fn layer_norm(x: &[f32], n: usize, gamma: &[f32], beta: &[f32], eps: f32, y: &mut [f32], xhat: &mut [f32], inv: &mut [f32]) {
-    for (r, ((xr, yr), hr)) in x.chunks(n).zip(y.chunks_mut(n)).zip(xhat.chunks_mut(n)).enumerate() {
+pub fn layer_norm(
+    x: &[f32],
+    n: usize,
+    gamma: &[f32],
+    beta: &[f32],
+    eps: f32,
+    y: &mut [f32],
+    xhat: &mut [f32],
+    inv: &mut [f32],
+) {
+    for (r, ((xr, yr), hr)) in x
+        .chunks(n)
+        .zip(y.chunks_mut(n))
+        .zip(xhat.chunks_mut(n))
+        .enumerate()
+    {
         let mean = xr.iter().sum::<f32>() / n as f32;
         let var = xr.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / n as f32;
         let s = 1.0 / (var + eps).sqrt();
@@ -575,8 +767,22 @@ pub fn layer_norm(x: &[f32], n: usize, gamma: &[f32], beta: &[f32], eps: f32, y:
 }
 
 /// Backward of [`layer_norm`]: `dx` from `dy`; accumulates `dgamma`, `dbeta`.
-pub fn layer_norm_backward(dy: &[f32], xhat: &[f32], inv: &[f32], n: usize, gamma: &[f32], dx: &mut [f32], dgamma: &mut [f32], dbeta: &mut [f32]) {
-    for (r, ((dyr, hr), dxr)) in dy.chunks(n).zip(xhat.chunks(n)).zip(dx.chunks_mut(n)).enumerate() {
+pub fn layer_norm_backward(
+    dy: &[f32],
+    xhat: &[f32],
+    inv: &[f32],
+    n: usize,
+    gamma: &[f32],
+    dx: &mut [f32],
+    dgamma: &mut [f32],
+    dbeta: &mut [f32],
+) {
+    for (r, ((dyr, hr), dxr)) in dy
+        .chunks(n)
+        .zip(xhat.chunks(n))
+        .zip(dx.chunks_mut(n))
+        .enumerate()
+    {
         let mut sum_g = 0.0f32;
         let mut sum_gh = 0.0f32;
         for i in 0..n {
@@ -623,13 +829,20 @@ mod tests {
             let bt: Vec<f32> = (0..n * k).map(|i| b[(i % k) * n + i / k]).collect();
             let mut c2 = vec![1.0; m * n];
             matmul(m, n, k, &at, m, true, &bt, k, true, &mut c2, n, true);
-            assert!(c2.iter().zip(&want).all(|(x, y)| (x - 1.0 - y).abs() < 1e-4));
+            assert!(
+                c2.iter()
+                    .zip(&want)
+                    .all(|(x, y)| (x - 1.0 - y).abs() < 1e-4)
+            );
         }
     }
 
     #[test]
     fn the_wide_one_row_kernel_gives_the_numbers_of_the_few_row_kernel() {
-        if !(std::arch::is_x86_feature_detected!("avx512f") && std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")) {
+        if !(std::arch::is_x86_feature_detected!("avx512f")
+            && std::arch::is_x86_feature_detected!("avx2")
+            && std::arch::is_x86_feature_detected!("fma"))
+        {
             eprintln!("skipped: needs AVX-512 and AVX2 + FMA");
             return;
         }
@@ -646,10 +859,28 @@ mod tests {
                 one_row_avx512(n, k, &a, &b, ldb, &mut wide, acc);
                 small_rows_avx2(1, n, k, &a, k, &b, ldb, &mut few, n, acc);
             }
-            assert!(wide.iter().zip(&few).all(|(x, y)| x.to_bits() == y.to_bits()), "acc = {acc}");
-            let want = naive(1, n, k, &a, &b.chunks(ldb).flat_map(|r| r[..n].to_vec()).collect::<Vec<_>>());
+            assert!(
+                wide.iter()
+                    .zip(&few)
+                    .all(|(x, y)| x.to_bits() == y.to_bits()),
+                "acc = {acc}"
+            );
+            let want = naive(
+                1,
+                n,
+                k,
+                &a,
+                &b.chunks(ldb)
+                    .flat_map(|r| r[..n].to_vec())
+                    .collect::<Vec<_>>(),
+            );
             let base = if acc { start.clone() } else { vec![0.0; n] };
-            assert!(wide.iter().zip(&want).zip(&base).all(|((x, y), s)| (x - s - y).abs() < 1e-3));
+            assert!(
+                wide.iter()
+                    .zip(&want)
+                    .zip(&base)
+                    .all(|((x, y), s)| (x - s - y).abs() < 1e-3)
+            );
         }
     }
 
@@ -663,7 +894,11 @@ mod tests {
         let f = |x: &[f32]| {
             let (mut y, mut h, mut inv) = (vec![0.0; 2 * n], vec![0.0; 2 * n], vec![0.0; 2]);
             layer_norm(x, n, &gamma, &beta, 1e-3, &mut y, &mut h, &mut inv);
-            (y.iter().zip(&w).map(|(a, b)| (a * b) as f64).sum::<f64>(), h, inv)
+            (
+                y.iter().zip(&w).map(|(a, b)| (a * b) as f64).sum::<f64>(),
+                h,
+                inv,
+            )
         };
         let (_, h, inv) = f(&x);
         let mut dx = vec![0.0; 2 * n];

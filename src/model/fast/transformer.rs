@@ -4,9 +4,9 @@ use std::collections::HashMap;
 
 use super::ops::{layer_norm, layer_norm_backward, matmul, par2};
 use super::{DenseRef, FastNetwork, FlatParams, Inputs};
+use crate::model::TransformerSpec;
 use crate::model::layers::LAYER_NORM_EPS;
 use crate::model::transformer::positional_encoding;
-use crate::model::TransformerSpec;
 
 const T: usize = 64;
 
@@ -18,8 +18,15 @@ struct NormRef {
 
 impl NormRef {
     fn new(idx: &HashMap<String, usize>, name: &str) -> Result<NormRef, String> {
-        let get = |k: &str| idx.get(&format!("{name}.{k}")).copied().ok_or_else(|| format!("no parameter {name}.{k}"));
-        Ok(NormRef { gamma: get("gamma")?, beta: get("beta")? })
+        let get = |k: &str| {
+            idx.get(&format!("{name}.{k}"))
+                .copied()
+                .ok_or_else(|| format!("no parameter {name}.{k}"))
+        };
+        Ok(NormRef {
+            gamma: get("gamma")?,
+            beta: get("beta")?,
+        })
     }
 }
 
@@ -107,7 +114,17 @@ pub fn exp_f32(x: f32) -> f32 {
 /// `o = pm v` (`m x dk`, row stride `ldo`); `q`, `k`, `v` start at the head's columns, with
 /// row stride `ld`.
 #[allow(clippy::too_many_arguments)]
-fn attend(m: usize, dk: usize, q: &[f32], k: &[f32], v: &[f32], ld: usize, pm: &mut [f32], o: &mut [f32], ldo: usize) {
+fn attend(
+    m: usize,
+    dk: usize,
+    q: &[f32],
+    k: &[f32],
+    v: &[f32],
+    ld: usize,
+    pm: &mut [f32],
+    o: &mut [f32],
+    ldo: usize,
+) {
     let inv_sqrt_dk = 1.0 / (dk as f32).sqrt();
     matmul(m, T, dk, q, ld, false, k, ld, true, pm, T, false);
     pm.iter_mut().for_each(|v| *v *= inv_sqrt_dk);
@@ -124,7 +141,8 @@ fn softmax_rows(s: &mut [f32], n: usize) {
             unsafe { softmax_rows_avx512(s, n) };
             return;
         }
-        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+        {
             // SAFETY: the CPU supports the features the function is compiled for.
             unsafe { softmax_rows_avx2(s, n) };
             return;
@@ -182,20 +200,29 @@ fn softmax_rows_scalar(s: &mut [f32], n: usize) {
                 acc[i] += c[i];
             }
         }
-        let sum = tail.iter().fold(fold_lanes(acc, |a, b| a + b), |a, v| a + v);
+        let sum = tail
+            .iter()
+            .fold(fold_lanes(acc, |a, b| a + b), |a, v| a + v);
         let inv = 1.0 / sum;
         row.iter_mut().for_each(|v| *v *= inv);
     }
 }
 
 impl FastTransformer {
-    pub fn new(idx: &HashMap<String, usize>, p: &FlatParams, spec: &TransformerSpec) -> Result<FastTransformer, String> {
+    pub fn new(
+        idx: &HashMap<String, usize>,
+        p: &FlatParams,
+        spec: &TransformerSpec,
+    ) -> Result<FastTransformer, String> {
         let layers = (0..spec.layers)
             .map(|i| {
                 let n = format!("transformer.decoder.{i}");
                 Ok(LayerRef {
                     q: DenseRef::new(idx, p, &format!("{n}.self_attention.query"))?,
-                    k: idx.get(&format!("{n}.self_attention.key.kernel")).copied().ok_or("no key kernel")?,
+                    k: idx
+                        .get(&format!("{n}.self_attention.key.kernel"))
+                        .copied()
+                        .ok_or("no key kernel")?,
                     v: DenseRef::new(idx, p, &format!("{n}.self_attention.value"))?,
                     o: DenseRef::new(idx, p, &format!("{n}.self_attention.output"))?,
                     norm1: NormRef::new(idx, &format!("{n}.norm1"))?,
@@ -228,8 +255,10 @@ impl FastTransformer {
         let cw = x.rot_width + 6;
         let mut ctx_in = vec![0.0; b * cw];
         for s in 0..b {
-            ctx_in[s * cw..s * cw + x.rot_width].copy_from_slice(&x.rot[s * x.rot_width..(s + 1) * x.rot_width]);
-            ctx_in[s * cw + x.rot_width..(s + 1) * cw].copy_from_slice(&x.trans[s * 6..(s + 1) * 6]);
+            ctx_in[s * cw..s * cw + x.rot_width]
+                .copy_from_slice(&x.rot[s * x.rot_width..(s + 1) * x.rot_width]);
+            ctx_in[s * cw + x.rot_width..(s + 1) * cw]
+                .copy_from_slice(&x.trans[s * 6..(s + 1) * 6]);
         }
         let mut c1 = vec![0.0; b * d];
         self.c1.forward(p, &ctx_in, cw, b, &mut c1, d);
@@ -260,18 +289,39 @@ impl FastTransformer {
         let (_, _, ctx, mut xs) = self.embed(p, x);
         let half = T / 2;
         for l in &self.layers {
-            let (mut q, mut k, mut v) = (vec![0.0; T * inner], vec![0.0; T * inner], vec![0.0; T * inner]);
+            let (mut q, mut k, mut v) = (
+                vec![0.0; T * inner],
+                vec![0.0; T * inner],
+                vec![0.0; T * inner],
+            );
             {
                 let (q_a, q_b) = q.split_at_mut(half * inner);
                 let (k_a, k_b) = k.split_at_mut(half * inner);
                 let (v_a, v_b) = v.split_at_mut(half * inner);
                 let (x_a, x_b) = xs.split_at(half * d);
-                let project = |xr: &[f32], rows: usize, q: &mut [f32], k: &mut [f32], v: &mut [f32]| {
-                    l.q.forward(p, xr, d, rows, q, inner);
-                    matmul(rows, inner, d, xr, d, false, &p.values[l.k], inner, false, k, inner, false);
-                    l.v.forward(p, xr, d, rows, v, inner);
-                };
-                par2(|| project(x_a, half, q_a, k_a, v_a), || project(x_b, T - half, q_b, k_b, v_b));
+                let project =
+                    |xr: &[f32], rows: usize, q: &mut [f32], k: &mut [f32], v: &mut [f32]| {
+                        l.q.forward(p, xr, d, rows, q, inner);
+                        matmul(
+                            rows,
+                            inner,
+                            d,
+                            xr,
+                            d,
+                            false,
+                            &p.values[l.k],
+                            inner,
+                            false,
+                            k,
+                            inner,
+                            false,
+                        );
+                        l.v.forward(p, xr, d, rows, v, inner);
+                    };
+                par2(
+                    || project(x_a, half, q_a, k_a, v_a),
+                    || project(x_b, T - half, q_b, k_b, v_b),
+                );
             }
             // Cross-attention to the one context token: the same row for every token.
             let mut cv = vec![0.0; inner];
@@ -282,7 +332,10 @@ impl FastTransformer {
             {
                 let (n_a, n_b) = next.split_at_mut(half * d);
                 let (xs, q, k, v, co) = (&xs[..], &q[..], &k[..], &v[..], &co[..]);
-                par2(|| self.layer_rows(l, p, 0, half, xs, q, k, v, co, n_a), || self.layer_rows(l, p, half, T, xs, q, k, v, co, n_b));
+                par2(
+                    || self.layer_rows(l, p, 0, half, xs, q, k, v, co, n_a),
+                    || self.layer_rows(l, p, half, T, xs, q, k, v, co, n_b),
+                );
             }
             xs = next;
         }
@@ -294,7 +347,19 @@ impl FastTransformer {
     /// Tokens `r0..r1` of one sample through a decoder layer after the projections (see
     /// [`FastTransformer::forward_one`]); writes their outputs to `out`.
     #[allow(clippy::too_many_arguments)]
-    fn layer_rows(&self, l: &LayerRef, p: &FlatParams, r0: usize, r1: usize, xs: &[f32], q: &[f32], k: &[f32], v: &[f32], co: &[f32], out: &mut [f32]) {
+    fn layer_rows(
+        &self,
+        l: &LayerRef,
+        p: &FlatParams,
+        r0: usize,
+        r1: usize,
+        xs: &[f32],
+        q: &[f32],
+        k: &[f32],
+        v: &[f32],
+        co: &[f32],
+        out: &mut [f32],
+    ) {
         let (d, h, dk) = (self.d, self.heads, self.dk);
         let inner = h * dk;
         let m = r1 - r0;
@@ -303,7 +368,17 @@ impl FastTransformer {
         let mut pm = vec![0.0; m * T];
         for hh in 0..h {
             let off = hh * dk;
-            attend(m, dk, &q[r0 * inner + off..], &k[off..], &v[off..], inner, &mut pm, &mut o[off..], inner);
+            attend(
+                m,
+                dk,
+                &q[r0 * inner + off..],
+                &k[off..],
+                &v[off..],
+                inner,
+                &mut pm,
+                &mut o[off..],
+                inner,
+            );
         }
         let xr = &xs[r0 * d..r1 * d];
         let mut r = vec![0.0; m * d];
@@ -311,19 +386,46 @@ impl FastTransformer {
         r.iter_mut().zip(xr).for_each(|(a, x)| *a += x);
         let (mut hn, mut inv) = (vec![0.0; m * d], vec![0.0; m]);
         let mut x1 = vec![0.0; m * d];
-        layer_norm(&r, d, &p.values[l.norm1.gamma], &p.values[l.norm1.beta], eps, &mut x1, &mut hn, &mut inv);
+        layer_norm(
+            &r,
+            d,
+            &p.values[l.norm1.gamma],
+            &p.values[l.norm1.beta],
+            eps,
+            &mut x1,
+            &mut hn,
+            &mut inv,
+        );
         for row in x1.chunks_mut(d) {
             row.iter_mut().zip(co).for_each(|(a, v)| *a += v);
         }
         let mut x2 = vec![0.0; m * d];
-        layer_norm(&x1, d, &p.values[l.norm2.gamma], &p.values[l.norm2.beta], eps, &mut x2, &mut hn, &mut inv);
+        layer_norm(
+            &x1,
+            d,
+            &p.values[l.norm2.gamma],
+            &p.values[l.norm2.beta],
+            eps,
+            &mut x2,
+            &mut hn,
+            &mut inv,
+        );
         let ff = l.ff1.fan_out;
         let mut f1 = vec![0.0; m * ff];
         l.ff1.forward(p, &x2, d, m, &mut f1, ff);
         f1.iter_mut().for_each(|v| *v = v.max(0.0));
         l.ff2.forward(p, &f1, ff, m, &mut r, d);
         r.iter_mut().zip(&x2).for_each(|(a, x)| *a += x);
-        layer_norm(&r, d, &p.values[l.norm3.gamma], &p.values[l.norm3.beta], eps, out, &mut hn, &mut inv);
+        layer_norm(
+            &r,
+            d,
+            &p.values[l.norm3.gamma],
+            &p.values[l.norm3.beta],
+            eps,
+            out,
+            &mut hn,
+            &mut inv,
+        );
     }
 }
 
@@ -333,7 +435,11 @@ impl FastNetwork for FastTransformer {
     /// One sample: [`FastTransformer::forward_one`] (its two halves run on two threads when
     /// splitting is on); a batch: the training forward.
     fn infer(&self, p: &FlatParams, x: &Inputs) -> Vec<f32> {
-        if x.batch == 1 { self.forward_one(p, x) } else { self.forward(p, x).0 }
+        if x.batch == 1 {
+            self.forward_one(p, x)
+        } else {
+            self.forward(p, x).0
+        }
     }
 
     fn forward(&self, p: &FlatParams, x: &Inputs) -> (Vec<f32>, TransformerCache) {
@@ -345,12 +451,28 @@ impl FastNetwork for FastTransformer {
         let eps = LAYER_NORM_EPS as f32;
         let mut caches = Vec::with_capacity(self.layers.len());
         for l in &self.layers {
-            let mut c = LayerCache { x: xs.clone(), ..Default::default() };
+            let mut c = LayerCache {
+                x: xs.clone(),
+                ..Default::default()
+            };
             c.q = vec![0.0; rows * inner];
             c.k = vec![0.0; rows * inner];
             c.v = vec![0.0; rows * inner];
             l.q.forward(p, &xs, d, rows, &mut c.q, inner);
-            matmul(rows, inner, d, &xs, d, false, &p.values[l.k], inner, false, &mut c.k, inner, false);
+            matmul(
+                rows,
+                inner,
+                d,
+                &xs,
+                d,
+                false,
+                &p.values[l.k],
+                inner,
+                false,
+                &mut c.k,
+                inner,
+                false,
+            );
             l.v.forward(p, &xs, d, rows, &mut c.v, inner);
             c.p = vec![0.0; b * h * T * T];
             c.o = vec![0.0; rows * inner];
@@ -358,7 +480,17 @@ impl FastNetwork for FastTransformer {
                 for hh in 0..h {
                     let off = s * T * inner + hh * dk;
                     let pm = &mut c.p[(s * h + hh) * T * T..(s * h + hh + 1) * T * T];
-                    attend(T, dk, &c.q[off..], &c.k[off..], &c.v[off..], inner, pm, &mut c.o[off..], inner);
+                    attend(
+                        T,
+                        dk,
+                        &c.q[off..],
+                        &c.k[off..],
+                        &c.v[off..],
+                        inner,
+                        pm,
+                        &mut c.o[off..],
+                        inner,
+                    );
                 }
             }
             let mut r1 = vec![0.0; rows * d];
@@ -367,7 +499,16 @@ impl FastNetwork for FastTransformer {
             c.h1 = vec![0.0; rows * d];
             c.inv1 = vec![0.0; rows];
             c.x1 = vec![0.0; rows * d];
-            layer_norm(&r1, d, &p.values[l.norm1.gamma], &p.values[l.norm1.beta], eps, &mut c.x1, &mut c.h1, &mut c.inv1);
+            layer_norm(
+                &r1,
+                d,
+                &p.values[l.norm1.gamma],
+                &p.values[l.norm1.beta],
+                eps,
+                &mut c.x1,
+                &mut c.h1,
+                &mut c.inv1,
+            );
             // Cross-attention to the one context token: output(value(ctx)), per sample.
             c.cv = vec![0.0; b * inner];
             l.cv.forward(p, &ctx, d, b, &mut c.cv, inner);
@@ -375,12 +516,23 @@ impl FastNetwork for FastTransformer {
             l.co.forward(p, &c.cv, inner, b, &mut co, d);
             let mut r2 = c.x1.clone();
             for (r, row) in r2.chunks_mut(d).enumerate() {
-                row.iter_mut().zip(&co[(r / T) * d..(r / T + 1) * d]).for_each(|(a, v)| *a += v);
+                row.iter_mut()
+                    .zip(&co[(r / T) * d..(r / T + 1) * d])
+                    .for_each(|(a, v)| *a += v);
             }
             c.h2 = vec![0.0; rows * d];
             c.inv2 = vec![0.0; rows];
             c.x2 = vec![0.0; rows * d];
-            layer_norm(&r2, d, &p.values[l.norm2.gamma], &p.values[l.norm2.beta], eps, &mut c.x2, &mut c.h2, &mut c.inv2);
+            layer_norm(
+                &r2,
+                d,
+                &p.values[l.norm2.gamma],
+                &p.values[l.norm2.beta],
+                eps,
+                &mut c.x2,
+                &mut c.h2,
+                &mut c.inv2,
+            );
             let ff = l.ff1.fan_out;
             c.f1 = vec![0.0; rows * ff];
             l.ff1.forward(p, &c.x2, d, rows, &mut c.f1, ff);
@@ -391,47 +543,100 @@ impl FastNetwork for FastTransformer {
             c.h3 = vec![0.0; rows * d];
             c.inv3 = vec![0.0; rows];
             let mut x3 = vec![0.0; rows * d];
-            layer_norm(&r3, d, &p.values[l.norm3.gamma], &p.values[l.norm3.beta], eps, &mut x3, &mut c.h3, &mut c.inv3);
+            layer_norm(
+                &r3,
+                d,
+                &p.values[l.norm3.gamma],
+                &p.values[l.norm3.beta],
+                eps,
+                &mut x3,
+                &mut c.h3,
+                &mut c.inv3,
+            );
             xs = x3;
             caches.push(c);
         }
         let mut out = vec![0.0; rows * 3];
         self.head.forward(p, &xs, d, rows, &mut out, 3);
-        (out, TransformerCache { ctx_in, c1, ctx, layers: caches, last: xs })
+        (
+            out,
+            TransformerCache {
+                ctx_in,
+                c1,
+                ctx,
+                layers: caches,
+                last: xs,
+            },
+        )
     }
 
-    fn backward(&self, p: &FlatParams, g: &mut FlatParams, x: &Inputs, c: &TransformerCache, dout: Vec<f32>) {
+    fn backward(
+        &self,
+        p: &FlatParams,
+        g: &mut FlatParams,
+        x: &Inputs,
+        c: &TransformerCache,
+        dout: Vec<f32>,
+    ) {
         let b = x.batch;
         let (d, h, dk) = (self.d, self.heads, self.dk);
         let inner = h * dk;
         let rows = b * T;
         let inv_sqrt_dk = 1.0 / (dk as f32).sqrt();
         let mut dx = vec![0.0; rows * d];
-        self.head.backward(p, g, &c.last, d, rows, &dout, 3, Some((&mut dx, d)));
+        self.head
+            .backward(p, g, &c.last, d, rows, &dout, 3, Some((&mut dx, d)));
         let mut dctx = vec![0.0; b * d];
         for (l, lc) in self.layers.iter().zip(&c.layers).rev() {
             // LN3 and the feed-forward block.
             let mut dr3 = vec![0.0; rows * d];
             {
                 let (gg, gb) = two_mut(&mut g.values, l.norm3.gamma, l.norm3.beta);
-                layer_norm_backward(&dx, &lc.h3, &lc.inv3, d, &p.values[l.norm3.gamma], &mut dr3, gg, gb);
+                layer_norm_backward(
+                    &dx,
+                    &lc.h3,
+                    &lc.inv3,
+                    d,
+                    &p.values[l.norm3.gamma],
+                    &mut dr3,
+                    gg,
+                    gb,
+                );
             }
             let ff = l.ff1.fan_out;
             let mut df1 = vec![0.0; rows * ff];
-            l.ff2.backward(p, g, &lc.f1, ff, rows, &dr3, d, Some((&mut df1, ff)));
-            df1.iter_mut().zip(&lc.f1).for_each(|(g, f)| if *f <= 0.0 { *g = 0.0 });
+            l.ff2
+                .backward(p, g, &lc.f1, ff, rows, &dr3, d, Some((&mut df1, ff)));
+            df1.iter_mut().zip(&lc.f1).for_each(|(g, f)| {
+                if *f <= 0.0 {
+                    *g = 0.0
+                }
+            });
             let mut dx2 = vec![0.0; rows * d];
-            l.ff1.backward(p, g, &lc.x2, d, rows, &df1, ff, Some((&mut dx2, d)));
+            l.ff1
+                .backward(p, g, &lc.x2, d, rows, &df1, ff, Some((&mut dx2, d)));
             dx2.iter_mut().zip(&dr3).for_each(|(a, r)| *a += r);
             // LN2 and the cross-attention to the context.
             let mut dr2 = vec![0.0; rows * d];
             {
                 let (gg, gb) = two_mut(&mut g.values, l.norm2.gamma, l.norm2.beta);
-                layer_norm_backward(&dx2, &lc.h2, &lc.inv2, d, &p.values[l.norm2.gamma], &mut dr2, gg, gb);
+                layer_norm_backward(
+                    &dx2,
+                    &lc.h2,
+                    &lc.inv2,
+                    d,
+                    &p.values[l.norm2.gamma],
+                    &mut dr2,
+                    gg,
+                    gb,
+                );
             }
             let mut dco = vec![0.0; b * d];
             for (r, row) in dr2.chunks(d).enumerate() {
-                dco[(r / T) * d..(r / T + 1) * d].iter_mut().zip(row).for_each(|(a, v)| *a += v);
+                dco[(r / T) * d..(r / T + 1) * d]
+                    .iter_mut()
+                    .zip(row)
+                    .for_each(|(a, v)| *a += v);
             }
             let mut dcv = vec![0.0; b * inner];
             l.co.backward(p, g, &lc.cv, inner, b, &dco, d, Some((&mut dcv, inner)));
@@ -442,7 +647,16 @@ impl FastNetwork for FastTransformer {
             let mut dr1 = vec![0.0; rows * d];
             {
                 let (gg, gb) = two_mut(&mut g.values, l.norm1.gamma, l.norm1.beta);
-                layer_norm_backward(&dr2, &lc.h1, &lc.inv1, d, &p.values[l.norm1.gamma], &mut dr1, gg, gb);
+                layer_norm_backward(
+                    &dr2,
+                    &lc.h1,
+                    &lc.inv1,
+                    d,
+                    &p.values[l.norm1.gamma],
+                    &mut dr1,
+                    gg,
+                    gb,
+                );
             }
             let mut d_o = vec![0.0; rows * inner];
             l.o.backward(p, g, &lc.o, inner, rows, &dr1, d, Some((&mut d_o, inner)));
@@ -455,16 +669,70 @@ impl FastNetwork for FastTransformer {
                     let off = s * T * inner + hh * dk;
                     let pm = &lc.p[(s * h + hh) * T * T..(s * h + hh + 1) * T * T];
                     // dP = dO V^T, dV = P^T dO
-                    matmul(T, T, dk, &d_o[off..], inner, false, &lc.v[off..], inner, true, &mut dp, T, false);
-                    matmul(T, dk, T, pm, T, true, &d_o[off..], inner, false, &mut dv[off..], inner, false);
+                    matmul(
+                        T,
+                        T,
+                        dk,
+                        &d_o[off..],
+                        inner,
+                        false,
+                        &lc.v[off..],
+                        inner,
+                        true,
+                        &mut dp,
+                        T,
+                        false,
+                    );
+                    matmul(
+                        T,
+                        dk,
+                        T,
+                        pm,
+                        T,
+                        true,
+                        &d_o[off..],
+                        inner,
+                        false,
+                        &mut dv[off..],
+                        inner,
+                        false,
+                    );
                     // dS = P (dP - rowsum(dP P)) / sqrt(dk)
                     for (dr, pr) in dp.chunks_mut(T).zip(pm.chunks(T)) {
                         let dot: f32 = dr.iter().zip(pr).map(|(a, b)| a * b).sum();
-                        dr.iter_mut().zip(pr).for_each(|(a, b)| *a = b * (*a - dot) * inv_sqrt_dk);
+                        dr.iter_mut()
+                            .zip(pr)
+                            .for_each(|(a, b)| *a = b * (*a - dot) * inv_sqrt_dk);
                     }
                     // dQ = dS K, dK = dS^T Q
-                    matmul(T, dk, T, &dp, T, false, &lc.k[off..], inner, false, &mut dq[off..], inner, false);
-                    matmul(T, dk, T, &dp, T, true, &lc.q[off..], inner, false, &mut dkk[off..], inner, false);
+                    matmul(
+                        T,
+                        dk,
+                        T,
+                        &dp,
+                        T,
+                        false,
+                        &lc.k[off..],
+                        inner,
+                        false,
+                        &mut dq[off..],
+                        inner,
+                        false,
+                    );
+                    matmul(
+                        T,
+                        dk,
+                        T,
+                        &dp,
+                        T,
+                        true,
+                        &lc.q[off..],
+                        inner,
+                        false,
+                        &mut dkk[off..],
+                        inner,
+                        false,
+                    );
                 }
             }
             let mut dxin = dr1;
@@ -474,8 +742,34 @@ impl FastNetwork for FastTransformer {
                 dxin.iter_mut().zip(&tmp).for_each(|(a, t)| *a += t);
             }
             // Keys: dW_k += x^T dK, dx += dK W_k^T.
-            matmul(d, inner, rows, &lc.x, d, true, &dkk, inner, false, &mut g.values[l.k], inner, true);
-            matmul(rows, d, inner, &dkk, inner, false, &p.values[l.k], inner, true, &mut dxin, d, true);
+            matmul(
+                d,
+                inner,
+                rows,
+                &lc.x,
+                d,
+                true,
+                &dkk,
+                inner,
+                false,
+                &mut g.values[l.k],
+                inner,
+                true,
+            );
+            matmul(
+                rows,
+                d,
+                inner,
+                &dkk,
+                inner,
+                false,
+                &p.values[l.k],
+                inner,
+                true,
+                &mut dxin,
+                d,
+                true,
+            );
             dx = dxin;
         }
         // Embedding: x0 = (cable W + b) sqrt(d) + pe.
@@ -484,8 +778,10 @@ impl FastNetwork for FastTransformer {
         self.embed.backward(p, g, &x.cable, 3, rows, &dx, d, None);
         // Context: ctx = (ctx_in W1 + b1) W2 + b2.
         let mut dc1 = vec![0.0; b * d];
-        self.c2.backward(p, g, &c.c1, d, b, &dctx, d, Some((&mut dc1, d)));
-        self.c1.backward(p, g, &c.ctx_in, x.rot_width + 6, b, &dc1, d, None);
+        self.c2
+            .backward(p, g, &c.c1, d, b, &dctx, d, Some((&mut dc1, d)));
+        self.c1
+            .backward(p, g, &c.ctx_in, x.rot_width + 6, b, &dc1, d, None);
     }
 }
 
