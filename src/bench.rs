@@ -283,8 +283,8 @@ pub fn inference(kinds: &[crate::model::ModelKind], threads: usize) -> anyhow::R
     );
     let _ = writeln!(
         out,
-        "{:<12} {:>6} {:>10} {:>10} {:>8}   {}",
-        "model", "batch", "fast", "candle", "ratio", "target (batch 1 / batch 512)"
+        "{:<12} {:>6} {:>10} {:>10} {:>8}   target (batch 1 / batch 512)",
+        "model", "batch", "fast", "candle", "ratio"
     );
     for &kind in kinds {
         let f = Features::fit(kind.paper_representation(), &samples);
@@ -424,7 +424,7 @@ pub fn plan_time(plans: usize, checkpoint: Option<&std::path::Path>) -> anyhow::
     use crate::robot::{ArmSide, Rig};
     let rig = Rig::builtin();
     let (right, left) = standard_poses(&rig, 0.4);
-    let seed = [0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0];
+    let seed = crate::robot::HOME_JOINTS;
     let joints = RigPose {
         right: rig.ik_tcp(ArmSide::Right, &right, &seed)?,
         left: rig.ik_tcp(ArmSide::Left, &left, &seed)?,

@@ -380,6 +380,8 @@ struct EvalCli {
     rrd: RrdArgs,
 }
 
+// Parsed once per run: the size of the largest variant does not matter.
+#[allow(clippy::large_enum_variant)]
 #[derive(Subcommand)]
 enum DatasetCmd {
     /// Validate every split of a dataset folder; exits non-zero at the first bad file.
@@ -426,6 +428,8 @@ enum DatasetCmd {
     },
 }
 
+// Parsed once per run: the size of the largest variant does not matter.
+#[allow(clippy::large_enum_variant)]
 #[derive(Subcommand)]
 enum SimCmd {
     /// The cable presets and their physical parameters.

@@ -296,7 +296,7 @@ fn an_interrupted_generation_resumes_from_its_cached_sequences() {
         s.failed_moves >= 777,
         "the cached sequence was used, not simulated again"
     );
-    assert!(pairs(&seq).len() > 0);
+    assert!(!pairs(&seq).is_empty());
     // A partial run of other parameters is not mixed in.
     let other = tiny_spec(10);
     std::fs::create_dir_all(dir.path().join("x.partial")).unwrap();

@@ -27,10 +27,10 @@ fn sample(k: usize) -> Sample {
     };
     Sample {
         r_left_0: EulerXyz::new(f(1), f(2), f(3) * 6.0).to_matrix(),
-        r_right_0: EulerXyz::new(f(4), f(5), 3.1415).to_matrix(),
+        r_right_0: EulerXyz::new(f(4), f(5), std::f64::consts::PI - 1e-4).to_matrix(),
         t_left_0: Vector3::new(0.3 + f(6), f(7), f(8) * 1e-300),
         state_0: state(10, 1.0),
-        r_left_1: EulerXyz::new(-f(11), 1.5707, f(12)).to_matrix(),
+        r_left_1: EulerXyz::new(-f(11), std::f64::consts::FRAC_PI_2 - 1e-4, f(12)).to_matrix(),
         r_right_1: EulerXyz::new(f(13), f(14), f(15)).to_matrix(),
         t_left_1: Vector3::new(0.3 - f(16), -0.0, f(18) * 1e20),
         state_1: state(500, 0.33),
@@ -156,7 +156,7 @@ fn wrong_column_count_names_file_and_line() {
     let p = dir.path().join("train.tsv");
     let content = std::fs::read_to_string(&p).unwrap();
     let mut lines: Vec<&str> = content.lines().collect();
-    let short: String = lines[2].rsplitn(2, '\t').nth(1).unwrap().to_string();
+    let short: String = lines[2].rsplit_once('\t').unwrap().0.to_string();
     lines[2] = &short;
     std::fs::write(&p, lines.join("\n")).unwrap();
     let (e, msg) = error_of(&p);
@@ -203,7 +203,7 @@ fn comma_or_space_separated_rows_are_named_as_such() {
     assert!(msg.contains("train.tsv:2: expected 426 columns, found 1 (the row holds commas: the format separates its numbers by tabs"), "{msg}");
     // Spaces with a field missing: the count is wrong and the message says what separates them.
     let mut lines: Vec<String> = content.lines().map(String::from).collect();
-    let short = lines[3].rsplitn(2, '\t').nth(1).unwrap().replace('\t', " ");
+    let short = lines[3].rsplit_once('\t').unwrap().0.replace('\t', " ");
     lines[3] = short;
     std::fs::write(&p, lines.join("\n")).unwrap();
     let (_, msg) = error_of(&p);
@@ -333,7 +333,7 @@ fn non_orthonormal_and_reflected_rotations_are_rejected() {
         .next()
         .unwrap()
         .split('\t')
-        .nth(0)
+        .next()
         .unwrap()
         .parse()
         .unwrap();

@@ -158,25 +158,15 @@ fn fast_path_equals_candle_in_outputs_and_gradients_on_one_and_two_threads() {
 #[test]
 fn the_comparison_sees_a_single_parameter_left_at_its_initial_value() {
     let samples = common::synthetic_samples(6, 4);
-    let cases: [(ModelKind, fn(&str) -> bool, f32); 4] = [
-        (
-            ModelKind::Transformer,
-            |n| n.contains("norm2") && n.ends_with("beta"),
-            0.0,
-        ),
-        (
-            ModelKind::Transformer,
-            |n| n.contains("norm1") && n.ends_with("gamma"),
-            1.0,
-        ),
-        (
-            ModelKind::Inbilstm,
-            |n| n.contains("lstm") && n.ends_with(".bias"),
-            0.0,
-        ),
-        (ModelKind::Mlp, |n| n.ends_with(".bias"), 0.0),
+    // (model, a part of the parameter's name, how it ends, its initial value)
+    let cases = [
+        (ModelKind::Transformer, "norm2", "beta", 0.0),
+        (ModelKind::Transformer, "norm1", "gamma", 1.0),
+        (ModelKind::Inbilstm, "lstm", ".bias", 0.0),
+        (ModelKind::Mlp, "", ".bias", 0.0),
     ];
-    for (kind, pick, initial) in cases {
+    for (kind, part, end, initial) in cases {
+        let pick = |n: &str| n.contains(part) && n.ends_with(end);
         let features = Features::fit(kind.paper_representation(), &samples);
         let model = perturbed_model(kind, &features, 7);
         let table = features.table(&samples);

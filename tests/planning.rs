@@ -13,7 +13,7 @@ use dlo::sim::{Cable, Grip, preset};
 /// The benchmarks' start: TCPs 40 cm apart, and the joints that reach them.
 fn start_pose(rig: &Rig) -> (nalgebra::Isometry3<f64>, nalgebra::Isometry3<f64>, RigPose) {
     let (right, left) = dlo::bench::standard_poses(rig, 0.4);
-    let seed = [0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0];
+    let seed = dlo::robot::HOME_JOINTS;
     (
         right,
         left,

@@ -174,7 +174,7 @@ fn ik_answers_the_branch_nearest_the_seed() {
         };
         let nearest = ik_analytic(&UR3, &target, seed[5])
             .iter()
-            .map(|b| dist(b))
+            .map(&dist)
             .fold(f64::INFINITY, f64::min);
         assert!(
             dist(&q) <= nearest + 1e-6,
@@ -262,7 +262,7 @@ fn unreachable_poses_are_reported_not_guessed() {
 fn feasibility_rejects_collisions_and_the_table() {
     let rig = Rig::builtin();
     let (right, left) = dlo::bench::standard_poses(&rig, 0.4);
-    let seed = [0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0];
+    let seed = dlo::robot::HOME_JOINTS;
     let qr = rig.ik_tcp(ArmSide::Right, &right, &seed).unwrap();
     let ql = rig.ik_tcp(ArmSide::Left, &left, &seed).unwrap();
     rig.check_feasible(&RigPose {

@@ -1,6 +1,6 @@
 //! `dlo train`, `dlo eval`, `dlo predict`.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 
@@ -224,10 +224,10 @@ pub fn eval_cmd(g: &Globals, a: &EvalArgs) -> Result<EvalSummary> {
             connect.clone(),
             true,
         );
-        if let Err(e) = recorded {
-            if !quiet {
-                eprintln!("warning: no recording: {e:#}");
-            }
+        if let Err(e) = recorded
+            && !quiet
+        {
+            eprintln!("warning: no recording: {e:#}");
         }
     }
     if a.json {
@@ -248,7 +248,7 @@ pub fn eval_cmd(g: &Globals, a: &EvalArgs) -> Result<EvalSummary> {
 
 pub fn predict_cmd(
     g: &Globals,
-    checkpoint_dir: &PathBuf,
+    checkpoint_dir: &Path,
     dataset: &str,
     split: Split,
     index: usize,

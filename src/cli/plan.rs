@@ -93,9 +93,7 @@ pub fn run(g: &Globals, a: &PlanArgs) -> Result<PlanSummary> {
                     );
                 }
             };
-        let observe: Option<
-            &mut dyn FnMut(usize, &crate::plan::cem::Iteration, &crate::plan::Problem),
-        > = if rec.is_some() {
+        let observe: Option<&mut crate::plan::ShapeObserver> = if rec.is_some() {
             Some(&mut observe)
         } else {
             None

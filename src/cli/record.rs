@@ -62,6 +62,7 @@ pub fn record_dataset_cmd(
 
 /// Records the 5th / 50th / 95th percentile samples of an evaluation (the paper's figure of
 /// examples) plus chosen indices, with predictions.
+#[allow(clippy::too_many_arguments)]
 pub fn record_eval_cmd(
     g: &Globals,
     checkpoint: &Path,

@@ -124,7 +124,7 @@ pub fn ik(
         Some(s) => s
             .try_into()
             .map_err(|_| anyhow::anyhow!("--seed needs 6 values, got {}", s.len()))?,
-        None => [0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0],
+        None => crate::robot::HOME_JOINTS,
     };
     let q = crate::robot::ik::solve_flange(
         &rig.arm,

@@ -38,18 +38,8 @@ pub fn list_presets(rig: &Rig, json: bool, sag: bool) -> Result<()> {
         return Ok(());
     }
     println!(
-        "{:<12} {:>6} {:>6} {:>8} {:>9} {:>9} {:>7} {:>7} {:>6} {:>6}  {}",
-        "preset",
-        "L [m]",
-        "d [mm]",
-        "rho",
-        "EI",
-        "GJ",
-        "EA [N]",
-        "yield",
-        "hard.",
-        "Lb [m]",
-        "train/val/test"
+        "{:<12} {:>6} {:>6} {:>8} {:>9} {:>9} {:>7} {:>7} {:>6} {:>6}  train/val/test",
+        "preset", "L [m]", "d [mm]", "rho", "EI", "GJ", "EA [N]", "yield", "hard.", "Lb [m]"
     );
     println!(
         "{:<12} {:>6} {:>6} {:>8} {:>9} {:>9} {:>7} {:>7} {:>6} {:>6}",

@@ -149,10 +149,10 @@ pub fn status(g: &Globals, name: &str) -> Result<()> {
             }
             _ => String::new(),
         };
-        if label.starts_with("failed") || slurm.contains_key(&c.id) && st != CellState::Done {
-            if let Some(log) = crate::experiment::slurm::task_log(&dir, &c.id) {
-                extra.push_str(&format!(" (log {})", log.display()));
-            }
+        if (label.starts_with("failed") || slurm.contains_key(&c.id) && st != CellState::Done)
+            && let Some(log) = crate::experiment::slurm::task_log(&dir, &c.id)
+        {
+            extra.push_str(&format!(" (log {})", log.display()));
         }
         println!("  {label:<18} {}{extra}", c.id);
     }

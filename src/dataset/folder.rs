@@ -209,8 +209,11 @@ pub fn load_split(dir: &Path, split: Split) -> Result<Vec<Sample>, DatasetError>
     tsv::read_split(&path)
 }
 
+/// The metadata and the sample count of each split of a validated dataset.
+pub type CheckedDataset = (Option<Meta>, Vec<(Split, usize)>);
+
 /// Sample counts of a validated dataset, split by split. Stops at the first bad file.
-pub fn check(dir: &Path) -> Result<(Option<Meta>, Vec<(Split, usize)>), DatasetError> {
+pub fn check(dir: &Path) -> Result<CheckedDataset, DatasetError> {
     check_folder(dir)?;
     for split in Split::ALL {
         if !dir.join(split.file_name()).exists() {

@@ -254,7 +254,7 @@ mod tests {
                 Vector3::new(
                     0.0,
                     0.4 * i as f64 / 63.0,
-                    -0.1 * (i as f64 / 63.0 * 3.14).sin(),
+                    -0.1 * (i as f64 / 63.0 * std::f64::consts::PI).sin(),
                 )
             }),
             r_left_1: EulerXyz::new(0.3, 0.2, 0.1).to_matrix(),
@@ -264,7 +264,7 @@ mod tests {
                 Vector3::new(
                     0.01,
                     0.38 * i as f64 / 63.0,
-                    -0.09 * (i as f64 / 63.0 * 3.14).sin(),
+                    -0.09 * (i as f64 / 63.0 * std::f64::consts::PI).sin(),
                 )
             }),
         }

@@ -2,8 +2,8 @@
 //! translations concatenated — passes two Dense(64) layers without activation and becomes a
 //! single context token. Cable tokens: Dense(64) per point, times sqrt(64), plus a sinusoidal
 //! positional encoding. Two decoder layers, each: self-attention over the cable tokens (8
-//! heads, key dim 64) + residual + LayerNorm, cross-attention to the context token + residual
-//! + LayerNorm, feed-forward Dense(256, relu) -> Dense(64) + residual + LayerNorm. No masking,
+//! heads, key dim 64) + residual + LayerNorm, cross-attention to the context token, residual
+//! and LayerNorm, feed-forward Dense(256, relu) -> Dense(64) + residual + LayerNorm. No masking,
 //! no dropout. A final Dense(3) per point gives the displacement.
 //!
 //! Attention to a single context token gives that token weight 1 whatever the query, so the

@@ -185,6 +185,10 @@ pub struct Scenario {
     pub sample: Sample,
 }
 
+/// What watches a closed-loop shaping run: called with the round, each CEM iteration and the
+/// problem of that round.
+pub type ShapeObserver<'a> = dyn FnMut(usize, &cem::Iteration, &Problem) + 'a;
+
 /// Builds the scenario of sample `index` of `split`.
 pub fn scenario(rig: &Rig, ds: &Dataset, split: Split, index: usize) -> Result<Scenario, String> {
     let s = ds
@@ -234,7 +238,7 @@ pub fn scenario(rig: &Rig, ds: &Dataset, split: Split, index: usize) -> Result<S
     }
     let origin = Vector3::from(crate::record::scene::NOMINAL_RIGHT_TCP);
     let (right, left) = crate::record::scene::sample_tcps(&s, &origin, true);
-    let seed = [0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0];
+    let seed = crate::robot::HOME_JOINTS;
     let qr = rig
         .ik_tcp(ArmSide::Right, &right, &seed)
         .map_err(|e| e.to_string())?;
@@ -298,7 +302,7 @@ pub fn shape(
     rounds: usize,
     threshold: f64,
     sensing: &SensingParams,
-    mut observe: Option<&mut dyn FnMut(usize, &cem::Iteration, &Problem)>,
+    mut observe: Option<&mut ShapeObserver>,
     executed: &mut dyn FnMut(usize, &Plan, Option<&State>),
 ) -> Result<ShapeOutcome, String> {
     let mut problem = sc.problem.clone();
@@ -329,7 +333,6 @@ pub fn shape(
             seen.as_mut().map(|o| o as &mut dyn FnMut(&cem::Iteration)),
         )
         .ok_or("no executable move was found")?;
-        drop(seen);
         out.plan_seconds.push(p.seconds);
         out.rejected += p.rejected;
         let predicted: State = std::array::from_fn(|i| Vector3::from(p.predicted[i]));

@@ -144,7 +144,7 @@ pub fn plan_targets(
 ) -> Result<PlanSummary, String> {
     let rig = crate::robot::Rig::builtin();
     let mut predictor = model_predictor(checkpoint, None)?;
-    let sensing = super::sensing_of(&ds);
+    let sensing = super::sensing_of(ds);
     let mut outcomes = Vec::new();
     for &i in indices {
         let sc = scenario(&rig, ds, split, i)?;

@@ -9,7 +9,7 @@ use super::{RecordError, Recorder};
 use crate::dataset::{Dataset, Split, State};
 use crate::robot::{ArmSide, Joints, Rig};
 
-const SEED: Joints = [0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0];
+const SEED: Joints = crate::robot::HOME_JOINTS;
 
 /// Arms and the right TCP's world position for sample `i`: from the dataset's joint file
 /// when it has one, else by IK with the right TCP at the nominal position.

@@ -57,11 +57,15 @@ pub struct LinkVisual {
 /// The URDF's path from `base_link` to the flange as a flat list of steps: what k computes
 /// for the flange and the joint origins, without its locking and name lookups (the planner's
 /// IK calls forward kinematics thousands of times per plan).
+/// A joint's fixed origin in its parent link, and for an arm joint its index into the joint
+/// vector and its rotation axis (`None` for a fixed joint).
+type ChainStep = (Isometry3<f64>, Option<(usize, Unit<Vector3<f64>>)>);
+
 #[derive(Debug, Clone)]
 struct SerialChain {
     /// Each joint on the path, base first: its fixed origin in the parent link and, for the six
     /// arm joints, the index into the joint vector and the rotation axis (fixed joints: `None`).
-    steps: Vec<(Isometry3<f64>, Option<(usize, Unit<Vector3<f64>>)>)>,
+    steps: Vec<ChainStep>,
 }
 
 impl SerialChain {

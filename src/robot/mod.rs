@@ -17,6 +17,12 @@ pub use rig::{ArmSide, Rig, RigPose};
 /// Joint values of one arm [rad], base to wrist 3.
 pub type Joints = [f64; 6];
 
+/// The joint values IK starts near when nothing better is known: the UR "home" pose as the
+/// controller displays it, to four decimals (not exactly +-pi/2; kept as written so that
+/// every IK result, and everything generated from it, stays the same).
+#[allow(clippy::approx_constant)]
+pub const HOME_JOINTS: Joints = [0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0];
+
 /// Errors of robot models and kinematics.
 #[derive(Debug, thiserror::Error)]
 #[non_exhaustive]

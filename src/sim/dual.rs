@@ -162,6 +162,7 @@ impl<const N: usize> Mul for D2<N> {
 impl<const N: usize> Div for D2<N> {
     type Output = Self;
     #[inline]
+    #[allow(clippy::suspicious_arithmetic_impl)] // a / b = a * (1 / b), with the derivatives of 1 / b
     fn div(self, o: Self) -> Self {
         self * o.recip()
     }

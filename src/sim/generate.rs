@@ -235,7 +235,7 @@ fn state_points(s: &State) -> Vec<[f64; 3]> {
     s.iter().map(|p| [p.x, p.y, p.z]).collect()
 }
 
-const SEED_JOINTS: Joints = [0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0];
+const SEED_JOINTS: Joints = crate::robot::HOME_JOINTS;
 
 /// Generator of one sequence.
 struct SequenceRun<'a> {
@@ -506,7 +506,7 @@ pub fn sample_of(a: &RecordedState, b: &RecordedState, exact: bool) -> Sample {
 
 /// The paper's filter on a pair: the grippers moved (rotation change with Frobenius norm
 /// > 1e-2 for either arm, or left translation change > 1 mm), the cable changed (norm of the
-/// 192-vector difference > 0.01 m), and the measured length changed by less than 1 cm.
+/// > 192-vector difference > 0.01 m), and the measured length changed by less than 1 cm.
 pub fn keep_pair(s: &Sample) -> bool {
     let moved = (s.r_left_1 - s.r_left_0).norm() > 1e-2
         || (s.r_right_1 - s.r_right_0).norm() > 1e-2
@@ -568,10 +568,10 @@ fn sequence_cached(
     id: u64,
 ) -> Result<Sequence, GenerateError> {
     let path = partial.join(format!("seq-{id:07}.json"));
-    if let Ok(text) = std::fs::read_to_string(&path) {
-        if let Ok(seq) = serde_json::from_str::<Sequence>(&text) {
-            return Ok(seq);
-        }
+    if let Ok(text) = std::fs::read_to_string(&path)
+        && let Ok(seq) = serde_json::from_str::<Sequence>(&text)
+    {
+        return Ok(seq);
     }
     let seq = simulate_sequence(spec, rig, id)?;
     let text = serde_json::to_string(&seq).map_err(|e| GenerateError::Sequence {

@@ -969,20 +969,20 @@ impl Rod {
                 }
                 // Along a soft mode the energy falls faster than the quadratic model says
                 // (a full step gives more than half the predicted decrease): try longer steps.
-                if alpha == 1.0 {
-                    if let Some((_, e1)) = &best {
-                        let mut e_best = *e1;
-                        if e_best - total < 0.75 * slope {
-                            let mut a = 2.0;
-                            while a <= 8.0 {
-                                let (q, e) = trial(a);
-                                if !(e.is_finite() && e < e_best) {
-                                    break;
-                                }
-                                e_best = e;
-                                best = Some((q, e));
-                                a *= 2.0;
+                if alpha == 1.0
+                    && let Some((_, e1)) = &best
+                {
+                    let mut e_best = *e1;
+                    if e_best - total < 0.75 * slope {
+                        let mut a = 2.0;
+                        while a <= 8.0 {
+                            let (q, e) = trial(a);
+                            if !(e.is_finite() && e < e_best) {
+                                break;
                             }
+                            e_best = e;
+                            best = Some((q, e));
+                            a *= 2.0;
                         }
                     }
                 }

@@ -154,12 +154,12 @@ impl TrainSpec {
         if self.threads == 0 {
             return bad("threads must be at least 1".into());
         }
-        if let Some(t) = self.time_limit_s {
-            if !(t.is_finite() && t >= 0.0) {
-                return bad(format!(
-                    "time limit {t} s: must be a finite number of seconds, at least 0"
-                ));
-            }
+        if let Some(t) = self.time_limit_s
+            && !(t.is_finite() && t >= 0.0)
+        {
+            return bad(format!(
+                "time limit {t} s: must be a finite number of seconds, at least 0"
+            ));
         }
         self.optimizer.validate().map_err(TrainError::Invalid)
     }

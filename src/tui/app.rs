@@ -67,13 +67,17 @@ pub struct CheckpointEntry {
     pub bytes: u64,
 }
 
+/// A sweep cell as listed: its name, state and (median, mean) relative error when done.
+pub type CellRow = (String, CellState, Option<(f64, f64)>);
+
 /// A sweep under `runs/experiments/`.
 #[derive(Debug, Clone)]
 pub struct ExperimentEntry {
     pub name: String,
     pub dir: PathBuf,
     pub spec: Result<ExperimentSpec, String>,
-    pub cells: Vec<(String, CellState, Option<(f64, f64)>)>,
+    /// Each cell's name, state and (median, mean) relative error when done.
+    pub cells: Vec<CellRow>,
     /// The scheduler's state of submitted cells (when the sweep went to Slurm).
     pub slurm: HashMap<String, String>,
 }

@@ -226,31 +226,31 @@ impl Form {
             KeyCode::Down | KeyCode::Tab => self.focus = (self.focus + 1) % n.max(1),
             KeyCode::Up | KeyCode::BackTab => self.focus = (self.focus + n.max(1) - 1) % n.max(1),
             KeyCode::Left | KeyCode::Right => {
-                if let Some(f) = self.fields.get_mut(self.focus) {
-                    if !f.choices.is_empty() {
-                        let i = f.choices.iter().position(|c| *c == f.value).unwrap_or(0);
-                        let m = f.choices.len();
-                        let j = if k.code == KeyCode::Right {
-                            (i + 1) % m
-                        } else {
-                            (i + m - 1) % m
-                        };
-                        f.value = f.choices[j].clone();
-                    }
+                if let Some(f) = self.fields.get_mut(self.focus)
+                    && !f.choices.is_empty()
+                {
+                    let i = f.choices.iter().position(|c| *c == f.value).unwrap_or(0);
+                    let m = f.choices.len();
+                    let j = if k.code == KeyCode::Right {
+                        (i + 1) % m
+                    } else {
+                        (i + m - 1) % m
+                    };
+                    f.value = f.choices[j].clone();
                 }
             }
             KeyCode::Backspace => {
-                if let Some(f) = self.fields.get_mut(self.focus) {
-                    if f.choices.is_empty() {
-                        f.value.pop();
-                    }
+                if let Some(f) = self.fields.get_mut(self.focus)
+                    && f.choices.is_empty()
+                {
+                    f.value.pop();
                 }
             }
             KeyCode::Char(c) => {
-                if let Some(f) = self.fields.get_mut(self.focus) {
-                    if f.choices.is_empty() {
-                        f.value.push(c);
-                    }
+                if let Some(f) = self.fields.get_mut(self.focus)
+                    && f.choices.is_empty()
+                {
+                    f.value.push(c);
                 }
             }
             _ => {}

@@ -183,34 +183,34 @@ impl Job {
                 Event::Finished { summary } => self.log.push(summary),
             }
         }
-        if self.status == JobStatus::Running {
-            if let Ok(r) = self.result.try_recv() {
-                changed = true;
-                self.status = match r {
-                    Ok(summary) => {
-                        self.log.push(summary);
-                        if self.reporter.is_cancelled() {
-                            JobStatus::Cancelled
-                        } else {
-                            JobStatus::Done
-                        }
+        if self.status == JobStatus::Running
+            && let Ok(r) = self.result.try_recv()
+        {
+            changed = true;
+            self.status = match r {
+                Ok(summary) => {
+                    self.log.push(summary);
+                    if self.reporter.is_cancelled() {
+                        JobStatus::Cancelled
+                    } else {
+                        JobStatus::Done
                     }
-                    Err(e) => {
-                        self.log.push(format!("error: {e}"));
-                        if self.reporter.is_cancelled() {
-                            JobStatus::Cancelled
-                        } else {
-                            JobStatus::Failed(e)
-                        }
-                    }
-                };
-                if let Some(f) = file.as_mut() {
-                    let _ = writeln!(
-                        f,
-                        "{}",
-                        serde_json::json!({ "event": "status", "status": format!("{:?}", self.status) })
-                    );
                 }
+                Err(e) => {
+                    self.log.push(format!("error: {e}"));
+                    if self.reporter.is_cancelled() {
+                        JobStatus::Cancelled
+                    } else {
+                        JobStatus::Failed(e)
+                    }
+                }
+            };
+            if let Some(f) = file.as_mut() {
+                let _ = writeln!(
+                    f,
+                    "{}",
+                    serde_json::json!({ "event": "status", "status": format!("{:?}", self.status) })
+                );
             }
         }
         if self.log.len() > LOG_LINES {

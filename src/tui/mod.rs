@@ -24,12 +24,11 @@ pub fn run(runs: &Path) -> anyhow::Result<()> {
         let mut last_refresh = Instant::now();
         loop {
             terminal.draw(|f| ui::draw(f, &app))?;
-            if event::poll(tick)? {
-                if let Event::Key(k) = event::read()? {
-                    if k.kind == KeyEventKind::Press {
-                        app.on_key(k);
-                    }
-                }
+            if event::poll(tick)?
+                && let Event::Key(k) = event::read()?
+                && k.kind == KeyEventKind::Press
+            {
+                app.on_key(k);
             }
             app.tick();
             if last_refresh.elapsed() > Duration::from_secs(5) {

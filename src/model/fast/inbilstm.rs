@@ -229,6 +229,7 @@ impl LstmRef {
     }
 
     /// Back-propagation through time from `dh [B, T, u]`; returns `dx [B, T, input]`.
+    #[allow(clippy::too_many_arguments)]
     fn backward(
         &self,
         p: &FlatParams,

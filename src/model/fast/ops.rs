@@ -382,7 +382,7 @@ impl Helper {
             while self.posted.load(Ordering::Acquire) == seen {
                 std::hint::spin_loop();
                 spins = spins.wrapping_add(1);
-                if spins % 64 == 0 && start.elapsed() > Self::IDLE_SPIN {
+                if spins.is_multiple_of(64) && start.elapsed() > Self::IDLE_SPIN {
                     if HELD.load(Ordering::Acquire) == 0 {
                         break;
                     }
@@ -739,6 +739,7 @@ pub fn sigmoid(x: f32) -> f32 {
 
 /// Layer norm over rows of width `n`: `y = (x - mean) / sqrt(var + eps) * gamma + beta`;
 /// keeps the normalised values and the inverse deviations for the backward pass.
+#[allow(clippy::too_many_arguments)]
 pub fn layer_norm(
     x: &[f32],
     n: usize,
@@ -767,6 +768,7 @@ pub fn layer_norm(
 }
 
 /// Backward of [`layer_norm`]: `dx` from `dy`; accumulates `dgamma`, `dbeta`.
+#[allow(clippy::too_many_arguments)]
 pub fn layer_norm_backward(
     dy: &[f32],
     xhat: &[f32],

@@ -98,10 +98,10 @@ pub fn exp_f32(x: f32) -> f32 {
     let r = x - n * 0.693_359_4 + n * 2.121_944_4e-4;
     let p = 1.987_569_1e-4f32;
     let p = p * r + 1.398_199_9e-3;
-    let p = p * r + 8.333_451_9e-3;
+    let p = p * r + 8.333_452e-3;
     let p = p * r + 4.166_579_6e-2;
     let p = p * r + 1.666_666_5e-1;
-    let p = p * r + 5.000_000_1e-1;
+    let p = p * r + 5e-1;
     let y = p * r * r + r + 1.0;
     // 2^n from the bits: n + 127 lies in [1, 254] (x is clamped), so adding 2^23 puts it
     // exactly in the low mantissa bits. The same number as `((n as i32 + 127) as u32) << 23`,
