@@ -357,5 +357,11 @@ fn overrides_change_the_cable_and_are_recorded() {
         dir.path().join("bad").to_str().unwrap(),
     ]);
     assert!(!o.status.success());
-    assert!(String::from_utf8_lossy(&o.stderr).contains("hardening = 2 must be in [0, 1]"));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("invalid value '2' for '--hardening <HARDENING>': must be in [0, 1]"), "{err}");
+    // The library refuses it too (a spec from a sweep file or the TUI does not pass clap).
+    let mut overrides = BTreeMap::new();
+    overrides.insert("hardening".to_string(), 2.0);
+    let e = GeneratorSpec::new(preset("two-wire-50").unwrap(), overrides, 1.0, 0).unwrap_err();
+    assert!(e.contains("hardening = 2 must be in [0, 1]"), "{e}");
 }
