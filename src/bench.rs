@@ -184,14 +184,16 @@ pub fn synthetic_samples(n: usize, seed: u64) -> Vec<Sample> {
         .collect()
 }
 
-/// Training throughput of a model (batch 128, Adam, L1, the batch split over `threads`) on
-/// synthetic data, with the time split into gradient and optimiser.
+/// Training throughput (samples/s) of a model at batch 128 in `precision`; with bf16, the
+/// f32 run in the same process first, the ratio between them, and the path that ran.
 pub fn train_throughput(
     kind: crate::model::ModelKind,
     steps: usize,
     threads: usize,
+    precision: crate::model::fast::bf16::Precision,
 ) -> anyhow::Result<String> {
     use crate::features::Features;
+    use crate::model::fast::bf16::{self, Precision};
     use crate::model::fast::{FastModel, Inputs};
     use crate::model::{Model, ModelSpec};
     use crate::train::adam::{Adam, AdamParams};
@@ -200,30 +202,84 @@ pub fn train_throughput(
     let f = Features::fit(kind.paper_representation(), &samples);
     let table = f.table(&samples);
     let model = Model::new(ModelSpec::paper(kind), f, 0, &Device::Cpu)?;
-    let mut fast = FastModel::of(&model).map_err(anyhow::Error::msg)?;
-    let mut opt = Adam::new(&fast.params, AdamParams::default());
-    let mut grads = Vec::new();
-    let (mut tg, mut to) = (0.0, 0.0);
-    let start = Instant::now();
-    for s in 0..steps {
-        let idx: Vec<usize> = (0..128).map(|i| (s * 128 + i) % table.len).collect();
-        let x = Inputs::gather(&table, &idx);
-        let t = Instant::now();
-        let (_, parts) = fast.loss_and_grad(&x, threads, &mut grads);
-        tg += t.elapsed().as_secs_f64();
-        let t = Instant::now();
-        opt.step_sum(&mut fast.params, &mut grads[..parts]);
-        to += t.elapsed().as_secs_f64();
+    let run = |p: Precision| -> anyhow::Result<(f64, String)> {
+        let mut fast = FastModel::of(&model).map_err(anyhow::Error::msg)?;
+        let mut opt = Adam::new(&fast.params, AdamParams::default());
+        let mut grads = Vec::new();
+        let (mut tg, mut to) = (0.0, 0.0);
+        // One step before the clock starts: buffers, and the bf16 path's primitives.
+        bf16::with_precision(p, || {
+            let x = Inputs::gather(&table, &(0..128).collect::<Vec<_>>());
+            let (_, parts) = fast.loss_and_grad(&x, threads, &mut grads);
+            grads[..parts].iter_mut().for_each(|g| g.clear());
+        });
+        let start = Instant::now();
+        for s in 0..steps {
+            let idx: Vec<usize> = (0..128).map(|i| (s * 128 + i) % table.len).collect();
+            let x = Inputs::gather(&table, &idx);
+            let t = Instant::now();
+            let (_, parts) =
+                bf16::with_precision(p, || fast.loss_and_grad(&x, threads, &mut grads));
+            tg += t.elapsed().as_secs_f64();
+            let t = Instant::now();
+            opt.step_sum(&mut fast.params, &mut grads[..parts]);
+            to += t.elapsed().as_secs_f64();
+        }
+        let total = start.elapsed().as_secs_f64();
+        let per = |x: f64| 1e3 * x / steps as f64;
+        let rate = (steps * 128) as f64 / total;
+        let line = format!(
+            "train {} ({p}): {rate:.0} samples/s (batch 128, {threads} threads, {steps} steps; per step: forward+backward {:.2} ms, Adam {:.2} ms)\n",
+            kind.label(),
+            per(tg),
+            per(to)
+        );
+        Ok((rate, line))
+    };
+    let mut out = String::new();
+    if precision == Precision::Bf16 {
+        out.push_str(&format!("{}\n", bf16::describe(Precision::Bf16)));
+        let (f32_rate, f32_line) = run(Precision::F32)?;
+        let (bf_rate, bf_line) = run(Precision::Bf16)?;
+        out.push_str(&f32_line);
+        out.push_str(&bf_line);
+        out.push_str(&format!(
+            "bf16 / f32, same process: {:.2}x\n",
+            bf_rate / f32_rate
+        ));
+        out.push_str(&square_product_rates());
+    } else {
+        out.push_str(&run(Precision::F32)?.1);
     }
-    let total = start.elapsed().as_secs_f64();
-    let per = |x: f64| 1e3 * x / steps as f64;
-    Ok(format!(
-        "train {}: {:.0} samples/s (batch 128, {threads} threads, {steps} steps; per step: forward+backward {:.2} ms, Adam {:.2} ms)\n",
-        kind.label(),
-        (steps * 128) as f64 / total,
-        per(tg),
-        per(to)
-    ))
+    Ok(out)
+}
+
+/// The rate of one large square product (1024^3) on one core in f32 and in bf16: what the
+/// units give on a shape that suits them, next to the networks' own products.
+pub fn square_product_rates() -> String {
+    use crate::model::fast::bf16::{self, Precision};
+    use crate::model::fast::ops;
+    let n = 1024;
+    let a: Vec<f32> = (0..n * n)
+        .map(|i| ((i * 7919) % 1000) as f32 * 1e-3 - 0.5)
+        .collect();
+    let mut c = vec![0.0f32; n * n];
+    let mut line = String::from("one 1024^3 product on one core:");
+    for p in [Precision::F32, Precision::Bf16] {
+        let mut times = Vec::new();
+        for _ in 0..6 {
+            let t = Instant::now();
+            bf16::with_precision(p, || {
+                ops::matmul(n, n, n, &a, n, false, &a, n, false, &mut c, n, false)
+            });
+            times.push(t.elapsed().as_secs_f64());
+        }
+        times.sort_by(f64::total_cmp);
+        let rate = 2.0 * (n * n * n) as f64 / times[times.len() / 2] * 1e-9;
+        line.push_str(&format!(" {p} {rate:.0} GFLOP/s"));
+    }
+    line.push_str(" (bf16 includes converting both operands)\n");
+    line
 }
 
 /// Median time per call [ms] of a model (the paper's size, untrained) on the fast path at

@@ -350,6 +350,10 @@ struct TrainCli {
     out: Option<PathBuf>,
     #[arg(long)]
     quiet: bool,
+    /// The arithmetic of the matrix products: f32, or bf16 (bf16 inputs, f32 accumulation,
+    /// on the AMX tiles or AVX-512 BF16 where the CPU has them; f32 elsewhere, with a note).
+    #[arg(long, default_value = "f32")]
+    precision: dlo::model::fast::bf16::Precision,
     /// Validation samples (with predictions) drawn into the recording after training.
     #[arg(long, default_value_t = 8, value_parser = dlo::cli::values::count)]
     record_samples: usize,
@@ -511,6 +515,9 @@ enum BenchCmd {
         steps: usize,
         #[arg(long, default_value_t = 2, value_parser = dlo::cli::values::at_least_one)]
         threads: usize,
+        /// f32, or bf16 (which also runs f32 in the same process and prints the ratio).
+        #[arg(long, default_value = "f32")]
+        precision: dlo::model::fast::bf16::Precision,
     },
     /// Inference time per call of each model at batch 1, 16, 128, 512.
     Infer {
@@ -636,6 +643,7 @@ fn run(args: Args) -> anyhow::Result<()> {
                 init_from: t.init_from,
                 out: t.out,
                 quiet: t.quiet,
+                precision: t.precision,
                 record_samples: t.record_samples,
                 rrd: (!t.rrd.no_rrd)
                     .then(|| (t.rrd.rrd.clone(), cli::record::connect_url(&t.rrd.connect))),
@@ -748,8 +756,12 @@ fn run(args: Args) -> anyhow::Result<()> {
             model,
             steps,
             threads,
+            precision,
         }) => {
-            print!("{}", dlo::bench::train_throughput(model, steps, threads)?);
+            print!(
+                "{}",
+                dlo::bench::train_throughput(model, steps, threads, precision)?
+            );
             Ok(())
         }
         Command::Bench(BenchCmd::Infer { model, threads }) => {

@@ -358,7 +358,10 @@ fn overrides_change_the_cable_and_are_recorded() {
     ]);
     assert!(!o.status.success());
     let err = String::from_utf8_lossy(&o.stderr);
-    assert!(err.contains("invalid value '2' for '--hardening <HARDENING>': must be in [0, 1]"), "{err}");
+    assert!(
+        err.contains("invalid value '2' for '--hardening <HARDENING>': must be in [0, 1]"),
+        "{err}"
+    );
     // The library refuses it too (a spec from a sweep file or the TUI does not pass clap).
     let mut overrides = BTreeMap::new();
     overrides.insert("hardening".to_string(), 2.0);

@@ -9,7 +9,6 @@ use dlo::features::{Features, Representation};
 use dlo::model::fast::FastModel;
 use dlo::model::fast::{FastNet, FlatParams, Inputs};
 use dlo::model::{Model, ModelKind, ModelSpec, l1_loss};
-use dlo::rng::Rng;
 
 fn max_rel(a: &[f32], b: &[f32]) -> f32 {
     let scale = b.iter().map(|v| v.abs()).fold(0.0f32, f32::max).max(1e-6);
@@ -36,28 +35,6 @@ fn worst_ratio(a: &[f32], b: &[f32], atol: f32, rtol: f32) -> f32 {
         .zip(b)
         .map(|(x, y)| (x - y).abs() / (atol + rtol * y.abs()))
         .fold(0.0, f32::max)
-}
-
-/// A model whose every parameter is moved off its initial value: kernels by 30 % of their
-/// spread, and biases, layer-norm scales and shifts and LSTM biases (which start at 0 or 1)
-/// by about 0.1, so that a fast path that ignored or mis-indexed any of them would differ.
-fn perturbed_model(kind: ModelKind, features: &Features, seed: u64) -> Model {
-    let model = Model::new(ModelSpec::paper(kind), features.clone(), seed, &Device::Cpu).unwrap();
-    let mut p = FlatParams::from_store(&model.params).unwrap();
-    let mut rng = Rng::new(seed ^ 0x5eed);
-    for v in p.values.iter_mut() {
-        let rms = (v.iter().map(|x| (x * x) as f64).sum::<f64>() / v.len() as f64).sqrt();
-        let is_unit_scale = v.iter().all(|x| *x == 1.0);
-        let spread = if is_unit_scale || rms == 0.0 {
-            0.1
-        } else {
-            0.3 * rms
-        };
-        v.iter_mut()
-            .for_each(|x| *x += (spread * rng.normal()) as f32);
-    }
-    p.write_to(&model.params).unwrap();
-    model
 }
 
 /// The representations the comparison covers: every model's paper representation, and all
@@ -97,7 +74,7 @@ fn fast_path_equals_candle_in_outputs_and_gradients_on_one_and_two_threads() {
     let samples = common::synthetic_samples(6, 4);
     for (kind, rep) in covered() {
         let features = Features::fit(rep, &samples);
-        let model = perturbed_model(kind, &features, 7);
+        let model = common::perturbed_model(kind, &features, 7);
         let table = features.table(&samples);
         let idx: Vec<usize> = (0..samples.len()).collect();
         let batch = table.batch(&idx, &Device::Cpu).unwrap();
@@ -168,7 +145,7 @@ fn the_comparison_sees_a_single_parameter_left_at_its_initial_value() {
     for (kind, part, end, initial) in cases {
         let pick = |n: &str| n.contains(part) && n.ends_with(end);
         let features = Features::fit(kind.paper_representation(), &samples);
-        let model = perturbed_model(kind, &features, 7);
+        let model = common::perturbed_model(kind, &features, 7);
         let table = features.table(&samples);
         let idx: Vec<usize> = (0..samples.len()).collect();
         let want = model

@@ -80,6 +80,7 @@ pub fn demo(g: &Globals, rig: &Rig) -> Result<()> {
                 init_from: None,
                 out: Some(ckpt.clone()),
                 quiet: false,
+                precision: Default::default(),
                 record_samples: 0,
                 rrd: None,
             },

@@ -30,6 +30,8 @@ pub struct TrainArgs {
     pub init_from: Option<PathBuf>,
     pub out: Option<PathBuf>,
     pub quiet: bool,
+    /// The arithmetic of the matrix products.
+    pub precision: crate::model::fast::bf16::Precision,
     /// Validation samples drawn into the recording after training.
     pub record_samples: usize,
     /// `(path, viewer)` of the recording, if any (path default `<checkpoint>/train.rrd`).
@@ -68,6 +70,10 @@ pub fn train_cmd(g: &Globals, a: &TrainArgs) -> Result<()> {
     spec.train_fraction = a.train_fraction;
     spec.time_limit_s = a.time_limit_s;
     spec.init_from = a.init_from.clone();
+    spec.precision = a.precision;
+    if !a.quiet {
+        println!("{}", crate::model::fast::bf16::describe(a.precision));
+    }
     let out = a.out.clone().unwrap_or_else(|| {
         g.runs.join("checkpoints").join(crate::train::run_name(
             &dir.display().to_string(),

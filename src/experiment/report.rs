@@ -154,19 +154,21 @@ pub fn write(runs: &Path, name: &str) -> Result<ReportFiles, String> {
     // Cell list with their training budgets.
     let _ = writeln!(
         md,
-        "\n## Cells\n\n| cell | state | epochs (best) | stopped | train samples | seconds |\n|---|---|---|---|---|---|"
+        "\n## Cells\n\n| cell | state | epochs (best) | stopped | precision | train samples | seconds |\n|---|---|---|---|---|---|---|"
     );
     for (c, s) in cells.iter().zip(&states) {
         let r = res.iter().find(|r| r.id == c.id);
         let t = r.and_then(|r| r.train.as_ref());
         let _ = writeln!(
             md,
-            "| `{}` | {:?} | {} | {} | {} | {} |",
+            "| `{}` | {:?} | {} | {} | {} | {} | {} |",
             c.id,
             s,
             t.map(|t| format!("{} ({})", t.epochs, t.best_epoch))
                 .unwrap_or_else(|| "-".into()),
             t.map(|t| t.stopped.clone()).unwrap_or_else(|| "-".into()),
+            t.map(|t| t.precision.to_string())
+                .unwrap_or_else(|| "-".into()),
             t.map(|t| t.train_samples.to_string())
                 .unwrap_or_else(|| "-".into()),
             r.map(|r| format!("{:.0}", r.seconds))
@@ -204,7 +206,7 @@ pub fn write(runs: &Path, name: &str) -> Result<ReportFiles, String> {
 
 fn csv(res: &[CellResult]) -> String {
     let mut s = String::from(
-        "cell,kind,model,representation,augment,train_dataset,fraction,pretrained,seed,eval_dataset,scaled,samples,median_rel,mean_rel,p25_rel,p75_rel,median_l3_cm,epochs,best_epoch,train_seconds,batch,ms_per_call\n",
+        "cell,kind,model,representation,augment,train_dataset,fraction,pretrained,seed,eval_dataset,scaled,samples,median_rel,mean_rel,p25_rel,p75_rel,median_l3_cm,epochs,best_epoch,train_seconds,batch,ms_per_call,stopped,precision\n",
     );
     for r in res {
         match &r.work {
@@ -222,7 +224,7 @@ fn csv(res: &[CellResult]) -> String {
                     let t = r.train.as_ref();
                     let _ = writeln!(
                         s,
-                        "{},train,{},{},{},{},{},{},{},{},{},{},{:.6},{:.6},{:.6},{:.6},{:.4},{},{},{:.1},,",
+                        "{},train,{},{},{},{},{},{},{},{},{},{},{:.6},{:.6},{:.6},{:.6},{:.4},{},{},{:.1},,,{},{}",
                         r.id,
                         model,
                         representation,
@@ -241,13 +243,19 @@ fn csv(res: &[CellResult]) -> String {
                         e.median_l3_cm,
                         t.map(|t| t.epochs).unwrap_or(0),
                         t.map(|t| t.best_epoch).unwrap_or(0),
-                        t.map(|t| t.seconds).unwrap_or(0.0)
+                        t.map(|t| t.seconds).unwrap_or(0.0),
+                        t.map(|t| t.stopped.replace(',', ";")).unwrap_or_default(),
+                        t.map(|t| t.precision).unwrap_or_default()
                     );
                 }
             }
             CellWork::Timing { model } => {
                 for (b, ms) in &r.timing {
-                    let _ = writeln!(s, "{},timing,{},,,,,,,,,,,,,,,,,,{b},{ms:.5}", r.id, model);
+                    let _ = writeln!(
+                        s,
+                        "{},timing,{},,,,,,,,,,,,,,,,,,{b},{ms:.5},,",
+                        r.id, model
+                    );
                 }
             }
             CellWork::Planning {
@@ -259,7 +267,7 @@ fn csv(res: &[CellResult]) -> String {
                 let p = r.planning.clone().unwrap_or_default();
                 let _ = writeln!(
                     s,
-                    "{},planning,{},,,{},,,{},{},,{},,,,,{},,,,,",
+                    "{},planning,{},,,{},,,{},{},,{},,,,,{},,,,,,,",
                     r.id,
                     model,
                     dataset,

@@ -50,6 +50,9 @@ pub struct TrainInfo {
     pub val_median_rel: f64,
     pub train_samples: usize,
     pub seconds: f64,
+    /// The precision of its matrix products (cells run before it was recorded: f32).
+    #[serde(default)]
+    pub precision: crate::model::fast::bf16::Precision,
 }
 
 /// What a done cell produced.
@@ -279,6 +282,7 @@ pub fn train_spec(
     t.subset_seed = *seed;
     t.train_fraction = *fraction;
     t.threads = cell_threads(opts.jobs);
+    t.precision = spec.budget.precision;
     t.init_from = init_from
         .as_ref()
         .map(|c| cell_dir(sweep, c).join("checkpoint"));
@@ -371,6 +375,7 @@ fn run_cell(
                 val_median_rel: o.best.median_rel,
                 train_samples,
                 seconds: t0.elapsed().as_secs_f64(),
+                precision: ts.precision,
             });
             for e in evals {
                 result.evals.push(evaluate(&ck, e, data, &dir)?);

@@ -43,6 +43,9 @@ pub struct Budget {
     pub time_limit_s: Option<f64>,
     #[serde(default = "batch")]
     pub batch_size: usize,
+    /// The arithmetic of the cells' matrix products: `f32` (the default) or `bf16`.
+    #[serde(default)]
+    pub precision: crate::model::fast::bf16::Precision,
 }
 
 fn epochs() -> usize {
@@ -62,6 +65,7 @@ impl Default for Budget {
             patience: patience(),
             time_limit_s: None,
             batch_size: batch(),
+            precision: Default::default(),
         }
     }
 }

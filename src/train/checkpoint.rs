@@ -62,6 +62,9 @@ pub struct Manifest {
     pub val: Option<ValMetrics>,
     /// The full training spec (with budget and optimiser settings).
     pub train: serde_json::Value,
+    /// The precision of the products it was trained in (older checkpoints: f32).
+    #[serde(default)]
+    pub precision: crate::model::fast::bf16::Precision,
     pub weights: WeightsRef,
 }
 

@@ -75,6 +75,10 @@ pub struct TrainSpec {
     /// Threads each batch is split over (part of the spec: the summation order of the
     /// gradient parts changes the last bits of the result).
     pub threads: usize,
+    /// The arithmetic of the matrix products (f32, or bf16 with f32 accumulation); specs
+    /// written before it was recorded are f32.
+    #[serde(default)]
+    pub precision: crate::model::fast::bf16::Precision,
 }
 
 impl TrainSpec {
@@ -100,6 +104,7 @@ impl TrainSpec {
             time_limit_s: None,
             init_from: None,
             threads: 2,
+            precision: crate::model::fast::bf16::Precision::F32,
         }
     }
 }
@@ -294,6 +299,20 @@ pub fn train(
     reporter: &Reporter,
 ) -> Result<TrainOutcome, TrainError> {
     spec.validate()?;
+    if spec.precision != crate::model::fast::bf16::Precision::F32 {
+        reporter.log(crate::model::fast::bf16::describe(spec.precision));
+    }
+    crate::model::fast::bf16::with_precision(spec.precision, || {
+        train_in_precision(spec, out, reporter)
+    })
+}
+
+/// [`train`] in this thread's precision.
+fn train_in_precision(
+    spec: &TrainSpec,
+    out: &Path,
+    reporter: &Reporter,
+) -> Result<TrainOutcome, TrainError> {
     let ds = Dataset::load(&spec.dataset)?;
     let train_samples = training_samples(spec, &ds.train);
     // A pretrained start keeps the pretrained model's whitening: its weights expect it.
@@ -449,6 +468,7 @@ pub fn train(
                 seed: spec.seed,
                 val: Some(val),
                 train: serde_json::to_value(spec).unwrap_or_default(),
+                precision: spec.precision,
                 weights: checkpoint::WeightsRef {
                     file: checkpoint::WEIGHTS.into(),
                     bytes: 0,

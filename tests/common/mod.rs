@@ -90,3 +90,35 @@ pub fn tiny_dataset() -> &'static Dataset {
         Dataset::load(&dir).expect("loads")
     })
 }
+
+/// A model whose every parameter is moved off its initial value: kernels by 30 % of their
+/// spread, and biases, layer-norm scales and shifts and LSTM biases (which start at 0 or 1)
+/// by about 0.1, so that a fast path that ignored or mis-indexed any of them would differ.
+pub fn perturbed_model(
+    kind: dlo::model::ModelKind,
+    features: &dlo::features::Features,
+    seed: u64,
+) -> dlo::model::Model {
+    let model = dlo::model::Model::new(
+        dlo::model::ModelSpec::paper(kind),
+        features.clone(),
+        seed,
+        &candle_core::Device::Cpu,
+    )
+    .unwrap();
+    let mut p = dlo::model::fast::FlatParams::from_store(&model.params).unwrap();
+    let mut rng = Rng::new(seed ^ 0x5eed);
+    for v in p.values.iter_mut() {
+        let rms = (v.iter().map(|x| (x * x) as f64).sum::<f64>() / v.len() as f64).sqrt();
+        let is_unit_scale = v.iter().all(|x| *x == 1.0);
+        let spread = if is_unit_scale || rms == 0.0 {
+            0.1
+        } else {
+            0.3 * rms
+        };
+        v.iter_mut()
+            .for_each(|x| *x += (spread * rng.normal()) as f32);
+    }
+    p.write_to(&model.params).unwrap();
+    model
+}

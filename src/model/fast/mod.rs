@@ -4,6 +4,8 @@
 //! parameters, so checkpoints are shared; `tests/fast_path.rs` checks that its outputs and
 //! gradients equal the candle models' (which stay the readable reference).
 
+pub mod bf16;
+mod dnnl;
 pub mod inbilstm;
 pub mod mlp;
 pub mod ops;
@@ -605,7 +607,12 @@ impl FastModel {
             .map(|t| x.slice((t * per).min(x.batch), ((t + 1) * per).min(x.batch)))
             .collect();
         use rayon::prelude::*;
-        let outs: Vec<Vec<f32>> = parts.par_iter().map(f).collect();
+        // The workers compute in the caller's precision.
+        let precision = bf16::current();
+        let outs: Vec<Vec<f32>> = parts
+            .par_iter()
+            .map(|part| bf16::with_precision(precision, || f(part)))
+            .collect();
         outs.concat()
     }
 
@@ -635,6 +642,7 @@ impl FastModel {
             .map(|t| x.slice((t * per).min(x.batch), ((t + 1) * per).min(x.batch)))
             .collect();
         use rayon::prelude::*;
+        let precision = bf16::current();
         let losses: Vec<f32> = parts
             .par_iter()
             .zip(grads.par_iter_mut())
@@ -642,7 +650,9 @@ impl FastModel {
                 if part.batch == 0 {
                     0.0
                 } else {
-                    self.net.loss_and_grad(&self.params, g, part, x.batch)
+                    bf16::with_precision(precision, || {
+                        self.net.loss_and_grad(&self.params, g, part, x.batch)
+                    })
                 }
             })
             .collect();

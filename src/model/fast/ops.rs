@@ -18,8 +18,38 @@ pub fn set_matmul_threads(n: usize) {
 
 /// `c (m x n, row stride ldc) = [c +] op(a) op(b)` where `op(a)` is `m x k` and `op(b)` is
 /// `k x n`; `a` is stored `m x k` with row stride `lda` (or `k x m` if `ta`), `b` likewise.
+///
+/// In this thread's precision ([`super::bf16::current`]): with bf16, products of at least
+/// [`super::bf16::MIN_BF16_MACS`] multiply-adds and more than four rows take bf16 inputs.
 #[allow(clippy::too_many_arguments)]
 pub fn matmul(
+    m: usize,
+    n: usize,
+    k: usize,
+    a: &[f32],
+    lda: usize,
+    ta: bool,
+    b: &[f32],
+    ldb: usize,
+    tb: bool,
+    c: &mut [f32],
+    ldc: usize,
+    acc: bool,
+) {
+    if m > 4
+        && n > 0
+        && k > 0
+        && m * n * k >= super::bf16::MIN_BF16_MACS
+        && super::bf16::current() == super::bf16::Precision::Bf16
+    {
+        return super::bf16::matmul(m, n, k, a, lda, ta, b, ldb, tb, c, ldc, acc);
+    }
+    matmul_f32(m, n, k, a, lda, ta, b, ldb, tb, c, ldc, acc)
+}
+
+/// [`matmul`] in f32, whatever the thread's precision.
+#[allow(clippy::too_many_arguments)]
+pub fn matmul_f32(
     m: usize,
     n: usize,
     k: usize,
@@ -218,9 +248,11 @@ pub fn par2(a: impl FnOnce() + Send, b: impl FnOnce() + Send) {
         return;
     }
     let mut b = Some(b);
+    // The helper computes in the caller's precision.
+    let precision = super::bf16::current();
     let mut call = || {
         if let Some(f) = b.take() {
-            f();
+            super::bf16::with_precision(precision, f);
         }
     };
     let dynb: &mut (dyn FnMut() + Send) = &mut call;

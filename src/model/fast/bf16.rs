@@ -1,0 +1,509 @@
+//! Mixed precision: matrix products with bf16 inputs and f32 accumulation, on the CPU's
+//! matrix unit where it has one.
+//!
+//! [`Precision::Bf16`] turns the fast path's products (`ops::matmul`) of at least
+//! [`MIN_BF16_MACS`] multiply-adds into bf16 products: both operands are rounded to bf16
+//! (round to nearest even) and multiplied with f32 accumulation. Everything else stays f32:
+//! master weights, Adam, the loss, tanh, softmax, layer norm, the LSTM gates, residual sums,
+//! and the few-row products of batch-1 inference, which read their weights once and are bound
+//! by memory, not arithmetic.
+//!
+//! The path is chosen at run time, in this order ([`Bf16Path`]):
+//! 1. AMX tiles (TDPBF16PS), through oneDNN's `brg:avx512_core_amx_bf16` kernel, when the CPU
+//!    reports amx-bf16 and amx-tile, Linux grants the tile state (`arch_prctl`
+//!    `ARCH_REQ_XCOMP_PERM`) and `libdnnl.so.2` (Debian's `libdnnl2`) can be loaded;
+//! 2. AVX-512 BF16 (VDPBF16PS), a kernel of our own, when the CPU reports avx512bf16;
+//! 3. f32: the products stay the f32 ones, and [`describe`] says why.
+//!
+//! `DLO_BF16_PATH=amx|avx512-bf16|f32` forces a path (a forced path the machine lacks falls
+//! to the next one), so that the paths other machines take run here too; [`with_path`] does
+//! the same for one thread (tests).
+
+use std::cell::Cell;
+use std::sync::OnceLock;
+
+use serde::{Deserialize, Serialize};
+
+/// The arithmetic of the matrix products.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Precision {
+    /// f32 throughout (the exact path, bit for bit the candle reference's arithmetic order
+    /// aside).
+    #[default]
+    F32,
+    /// bf16 products with f32 accumulation; everything else f32.
+    Bf16,
+}
+
+impl std::str::FromStr for Precision {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "f32" => Ok(Precision::F32),
+            "bf16" => Ok(Precision::Bf16),
+            _ => Err(format!("unknown precision {s:?} (f32, bf16)")),
+        }
+    }
+}
+
+impl std::fmt::Display for Precision {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Precision::F32 => "f32",
+            Precision::Bf16 => "bf16",
+        })
+    }
+}
+
+/// Which unit runs the bf16 products.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Bf16Path {
+    /// AMX tiles through oneDNN.
+    Amx,
+    /// AVX-512 BF16 dot products (our kernel).
+    Avx512Bf16,
+    /// No bf16 unit: the f32 products.
+    F32,
+}
+
+impl Bf16Path {
+    pub fn name(self) -> &'static str {
+        match self {
+            Bf16Path::Amx => "amx",
+            Bf16Path::Avx512Bf16 => "avx512-bf16",
+            Bf16Path::F32 => "f32",
+        }
+    }
+}
+
+/// Products smaller than this many multiply-adds stay f32 in bf16 mode: converting their
+/// operands costs more than the unit saves.
+pub const MIN_BF16_MACS: usize = 1 << 19;
+
+thread_local! {
+    static PRECISION: Cell<Precision> = const { Cell::new(Precision::F32) };
+    static FORCED: Cell<Option<Bf16Path>> = const { Cell::new(None) };
+}
+
+/// The precision of this thread's products.
+pub fn current() -> Precision {
+    PRECISION.with(|p| p.get())
+}
+
+/// Runs `f` with this thread's products in precision `p` (restored afterwards). Worker
+/// threads that a product's caller starts take the caller's precision ([`current`] is passed
+/// on by the fast path's row splits).
+pub fn with_precision<R>(p: Precision, f: impl FnOnce() -> R) -> R {
+    let before = PRECISION.with(|c| c.replace(p));
+    let out = f();
+    PRECISION.with(|c| c.set(before));
+    out
+}
+
+/// Runs `f` with this thread's bf16 products on `path` (or the next one the machine has).
+pub fn with_path<R>(path: Bf16Path, f: impl FnOnce() -> R) -> R {
+    let before = FORCED.with(|c| c.replace(Some(path)));
+    let out = f();
+    FORCED.with(|c| c.set(before));
+    out
+}
+
+/// What the machine offers, detected once.
+struct Capabilities {
+    amx: Result<(), String>,
+    avx512_bf16: bool,
+    forced: Option<Bf16Path>,
+}
+
+fn capabilities() -> &'static Capabilities {
+    static CAPS: OnceLock<Capabilities> = OnceLock::new();
+    CAPS.get_or_init(|| {
+        let forced = match std::env::var("DLO_BF16_PATH").as_deref() {
+            Ok("amx") => Some(Bf16Path::Amx),
+            Ok("avx512-bf16") => Some(Bf16Path::Avx512Bf16),
+            Ok("f32") => Some(Bf16Path::F32),
+            _ => None,
+        };
+        Capabilities {
+            amx: amx_available(),
+            avx512_bf16: cpu::avx512_bf16(),
+            forced,
+        }
+    })
+}
+
+fn amx_available() -> Result<(), String> {
+    if !cpu::amx_bf16() {
+        return Err("the CPU reports no amx-bf16 / amx-tile".into());
+    }
+    cpu::request_tile_permission()?;
+    super::dnnl::library().map(|_| ())
+}
+
+/// The path this thread's bf16 products take.
+pub fn path() -> Bf16Path {
+    let caps = capabilities();
+    let wanted = FORCED
+        .with(|f| f.get())
+        .or(caps.forced)
+        .unwrap_or(Bf16Path::Amx);
+    let order = [Bf16Path::Amx, Bf16Path::Avx512Bf16, Bf16Path::F32];
+    let start = order.iter().position(|p| *p == wanted).unwrap_or(0);
+    for p in &order[start..] {
+        match p {
+            Bf16Path::Amx if caps.amx.is_ok() => return Bf16Path::Amx,
+            Bf16Path::Avx512Bf16 if caps.avx512_bf16 => return Bf16Path::Avx512Bf16,
+            Bf16Path::F32 => return Bf16Path::F32,
+            _ => {}
+        }
+    }
+    Bf16Path::F32
+}
+
+/// One line on what runs the products in `precision`, with the reason for any fallback.
+pub fn describe(precision: Precision) -> String {
+    if precision == Precision::F32 {
+        return "precision f32: f32 products (gemm, AVX-512 FMA)".into();
+    }
+    let caps = capabilities();
+    let why_not_amx = caps
+        .amx
+        .as_ref()
+        .err()
+        .map(|e| format!(" (no AMX: {e})"))
+        .unwrap_or_default();
+    match path() {
+        Bf16Path::Amx => format!(
+            "precision bf16: bf16 products with f32 accumulation on the AMX tiles (oneDNN {})",
+            super::dnnl::library()
+                .map(|l| l.version.clone())
+                .unwrap_or_default()
+        ),
+        Bf16Path::Avx512Bf16 => format!(
+            "precision bf16: bf16 products with f32 accumulation on AVX-512 BF16 (VDPBF16PS){why_not_amx}"
+        ),
+        Bf16Path::F32 => format!(
+            "precision bf16 requested, but this machine has no bf16 unit{why_not_amx}{}: f32 products",
+            if caps.avx512_bf16 {
+                ""
+            } else {
+                ", no avx512bf16"
+            }
+        ),
+    }
+}
+
+/// `x` rounded to the nearest bf16 (ties to even), as its 16 bits. NaN stays NaN.
+#[inline]
+pub fn to_bf16(x: f32) -> u16 {
+    let b = x.to_bits();
+    if x.is_nan() {
+        return ((b >> 16) | 0x40) as u16;
+    }
+    let round = 0x7fff + ((b >> 16) & 1);
+    (b.wrapping_add(round) >> 16) as u16
+}
+
+/// The f32 value of a bf16.
+#[inline]
+pub fn from_bf16(h: u16) -> f32 {
+    f32::from_bits((h as u32) << 16)
+}
+
+/// `op(x)` (`rows x cols`, stored with row stride `ld`, transposed when `t`) as a dense
+/// row-major bf16 matrix whose rows are padded with zeros to `width` (>= cols).
+pub(crate) fn pack(
+    rows: usize,
+    cols: usize,
+    x: &[f32],
+    ld: usize,
+    t: bool,
+    width: usize,
+) -> Vec<u16> {
+    let mut out = vec![0u16; rows * width];
+    if t {
+        // x is stored cols x rows: element (r, c) at x[c * ld + r].
+        for c in 0..cols {
+            let src = &x[c * ld..c * ld + rows];
+            for (r, v) in src.iter().enumerate() {
+                out[r * width + c] = to_bf16(*v);
+            }
+        }
+    } else {
+        for r in 0..rows {
+            let src = &x[r * ld..r * ld + cols];
+            let dst = &mut out[r * width..r * width + cols];
+            convert_row(src, dst);
+        }
+    }
+    out
+}
+
+thread_local! {
+    /// Conversion buffers of this thread's products (grown, never shrunk).
+    static SCRATCH: std::cell::RefCell<(Vec<u16>, Vec<u16>)> = const { std::cell::RefCell::new((Vec::new(), Vec::new())) };
+}
+
+/// The `rows x cols` block of `x` (row stride `ld`) as dense bf16 rows in `buf[..rows * cols]`.
+fn convert_block(rows: usize, cols: usize, x: &[f32], ld: usize, buf: &mut Vec<u16>) {
+    if buf.len() < rows * cols {
+        buf.resize(rows * cols, 0);
+    }
+    if ld == cols {
+        convert_row(&x[..rows * cols], &mut buf[..rows * cols]);
+        return;
+    }
+    for r in 0..rows {
+        convert_row(
+            &x[r * ld..r * ld + cols],
+            &mut buf[r * cols..(r + 1) * cols],
+        );
+    }
+}
+
+fn convert_row(src: &[f32], dst: &mut [u16]) {
+    #[cfg(target_arch = "x86_64")]
+    if cpu::avx512_bf16() {
+        // SAFETY: the CPU has AVX-512 BF16 (checked above); the kernel stays within both
+        // slices, which have the same length.
+        unsafe { avx512::convert(src, dst) };
+        return;
+    }
+    for (d, s) in dst.iter_mut().zip(src) {
+        *d = to_bf16(*s);
+    }
+}
+
+/// `c (m x n, row stride ldc) = [c +] op(a) op(b)` with bf16 inputs and f32 accumulation on
+/// this thread's [`path`] (the f32 product where it is [`Bf16Path::F32`]).
+#[allow(clippy::too_many_arguments)]
+pub fn matmul(
+    m: usize,
+    n: usize,
+    k: usize,
+    a: &[f32],
+    lda: usize,
+    ta: bool,
+    b: &[f32],
+    ldb: usize,
+    tb: bool,
+    c: &mut [f32],
+    ldc: usize,
+    acc: bool,
+) {
+    assert!(c.len() >= (m - 1) * ldc + n, "matmul output too short");
+    match path() {
+        Bf16Path::Amx => SCRATCH.with(|scratch| {
+            // Each operand converted as it is stored (rows of contiguous values, vectorised);
+            // oneDNN reads a transposed one through its strides.
+            let (sa, sb) = &mut *scratch.borrow_mut();
+            let (ar, ac) = if ta { (k, m) } else { (m, k) };
+            let (br, bc) = if tb { (n, k) } else { (k, n) };
+            convert_block(ar, ac, a, lda, sa);
+            convert_block(br, bc, b, ldb, sb);
+            if let Err(e) = super::dnnl::matmul_bf16(
+                m,
+                n,
+                k,
+                &sa[..ar * ac],
+                ta,
+                &sb[..br * bc],
+                tb,
+                c,
+                ldc,
+                acc,
+            ) {
+                panic!("oneDNN's bf16 product {m}x{k}x{n} failed: {e}");
+            }
+        }),
+        Bf16Path::Avx512Bf16 => {
+            let k2 = k.div_ceil(2) * 2;
+            let ap = pack(m, k, a, lda, ta, k2);
+            let bp = pack(k, n, b, ldb, tb, n);
+            let bv = vnni_pairs(k, n, &bp);
+            // SAFETY: the path is only chosen when the CPU has AVX-512 BF16; the operands
+            // were packed to the sizes the kernel reads.
+            unsafe { avx512::matmul(m, n, k2 / 2, &ap, &bv, c, ldc, acc) };
+        }
+        Bf16Path::F32 => super::ops::matmul_f32(m, n, k, a, lda, ta, b, ldb, tb, c, ldc, acc),
+    }
+}
+
+/// A row-major `k x n` bf16 matrix in the pair layout of VDPBF16PS and TDPBF16PS: element
+/// `(2p + i, j)` at `(p * n + j) * 2 + i`, with a zero row appended when `k` is odd.
+pub(crate) fn vnni_pairs(k: usize, n: usize, b: &[u16]) -> Vec<u16> {
+    let pairs = k.div_ceil(2);
+    let mut out = vec![0u16; pairs * n * 2];
+    for p in 0..pairs {
+        for i in 0..2 {
+            let row = 2 * p + i;
+            if row >= k {
+                continue;
+            }
+            for j in 0..n {
+                out[(p * n + j) * 2 + i] = b[row * n + j];
+            }
+        }
+    }
+    out
+}
+
+/// CPU feature detection (CPUID) and the Linux permission for AMX tile data.
+pub(crate) mod cpu {
+    #[cfg(target_arch = "x86_64")]
+    fn leaf7(sub: u32) -> (u32, u32, u32, u32) {
+        // CPUID is safe on every x86_64 CPU; leaf 7 is checked against the highest leaf.
+        use std::arch::x86_64::__cpuid_count;
+        if __cpuid_count(0, 0).eax < 7 {
+            return (0, 0, 0, 0);
+        }
+        let r = __cpuid_count(7, sub);
+        (r.eax, r.ebx, r.ecx, r.edx)
+    }
+
+    /// amx-bf16 and amx-tile (CPUID.(7,0):EDX bits 22 and 24).
+    pub fn amx_bf16() -> bool {
+        #[cfg(target_arch = "x86_64")]
+        {
+            let (_, _, _, edx) = leaf7(0);
+            edx & (1 << 22) != 0 && edx & (1 << 24) != 0
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        false
+    }
+
+    /// avx512bf16 (CPUID.(7,1):EAX bit 5), with avx512f and avx512bw; asked once (CPUID
+    /// traps to the hypervisor in a virtual machine: microseconds a call).
+    pub fn avx512_bf16() -> bool {
+        static HAS: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+        *HAS.get_or_init(|| {
+            #[cfg(target_arch = "x86_64")]
+            {
+                let (eax, _, _, _) = leaf7(1);
+                eax & (1 << 5) != 0
+                    && std::arch::is_x86_feature_detected!("avx512f")
+                    && std::arch::is_x86_feature_detected!("avx512bw")
+            }
+            #[cfg(not(target_arch = "x86_64"))]
+            false
+        })
+    }
+
+    /// Asks Linux for the AMX tile state (`arch_prctl(ARCH_REQ_XCOMP_PERM,
+    /// XFEATURE_XTILEDATA)`); without it the first tile instruction faults.
+    pub fn request_tile_permission() -> Result<(), String> {
+        #[cfg(all(target_arch = "x86_64", target_os = "linux"))]
+        {
+            const ARCH_REQ_XCOMP_PERM: libc::c_long = 0x1023;
+            const XFEATURE_XTILEDATA: libc::c_long = 18;
+            // SAFETY: arch_prctl with these arguments only changes this process's permitted
+            // extended state.
+            let r = unsafe {
+                libc::syscall(
+                    libc::SYS_arch_prctl,
+                    ARCH_REQ_XCOMP_PERM,
+                    XFEATURE_XTILEDATA,
+                )
+            };
+            if r == 0 {
+                Ok(())
+            } else {
+                Err(format!(
+                    "Linux refused the AMX tile state ({})",
+                    std::io::Error::last_os_error()
+                ))
+            }
+        }
+        #[cfg(not(all(target_arch = "x86_64", target_os = "linux")))]
+        Err("AMX needs Linux on x86_64".into())
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+mod avx512 {
+    use std::arch::x86_64::*;
+
+    /// f32 to bf16, round to nearest even (VCVTNE2PS2BF16), 32 values a step.
+    #[target_feature(enable = "avx512f,avx512bf16,avx512bw")]
+    pub unsafe fn convert(src: &[f32], dst: &mut [u16]) {
+        let n = src.len().min(dst.len());
+        let mut i = 0;
+        while i + 32 <= n {
+            // SAFETY: i + 32 <= n keeps both loads and the store inside the slices.
+            let lo = unsafe { _mm512_loadu_ps(src.as_ptr().add(i)) };
+            let hi = unsafe { _mm512_loadu_ps(src.as_ptr().add(i + 16)) };
+            let v = _mm512_cvtne2ps_pbh(hi, lo);
+            // SAFETY: as above; __m512bh and __m512i are both 512 bits.
+            unsafe {
+                _mm512_storeu_si512(
+                    dst.as_mut_ptr().add(i) as *mut __m512i,
+                    std::mem::transmute::<__m512bh, __m512i>(v),
+                )
+            };
+            i += 32;
+        }
+        for j in i..n {
+            dst[j] = super::to_bf16(src[j]);
+        }
+    }
+
+    /// `c = [c +] a b` with `a` row-major `m x 2 pairs` bf16 (rows of `pairs` u32 pairs) and
+    /// `b` in pair layout (`pairs x n` u32 pairs): VDPBF16PS, four rows by 32 columns a block.
+    #[allow(clippy::too_many_arguments)]
+    #[target_feature(enable = "avx512f,avx512bf16,avx512bw")]
+    pub unsafe fn matmul(
+        m: usize,
+        n: usize,
+        pairs: usize,
+        a: &[u16],
+        b: &[u16],
+        c: &mut [f32],
+        ldc: usize,
+        acc: bool,
+    ) {
+        assert!(
+            a.len() >= m * pairs * 2 && b.len() >= pairs * n * 2 && c.len() >= (m - 1) * ldc + n
+        );
+        let a32 = a.as_ptr() as *const u32;
+        let b32 = b.as_ptr() as *const i32;
+        let mut j = 0;
+        while j < n {
+            let w = (n - j).min(16);
+            let mask: __mmask16 = if w == 16 { 0xffff } else { (1u16 << w) - 1 };
+            let mut i = 0;
+            while i < m {
+                let rows = (m - i).min(4);
+                let mut s = [_mm512_setzero_ps(); 4];
+                for p in 0..pairs {
+                    // SAFETY: p < pairs and j + w <= n keep the masked load in b; the rows
+                    // read from a are below m.
+                    unsafe {
+                        let vb: __m512bh =
+                            std::mem::transmute(_mm512_maskz_loadu_epi32(mask, b32.add(p * n + j)));
+                        for r in 0..rows {
+                            let va: __m512bh = std::mem::transmute(_mm512_set1_epi32(
+                                *a32.add((i + r) * pairs + p) as i32,
+                            ));
+                            s[r] = _mm512_dpbf16_ps(s[r], va, vb);
+                        }
+                    }
+                }
+                for (r, sr) in s.iter().enumerate().take(rows) {
+                    // SAFETY: the row is below m and the masked columns below n.
+                    unsafe {
+                        let out = c.as_mut_ptr().add((i + r) * ldc + j);
+                        let v = if acc {
+                            _mm512_add_ps(*sr, _mm512_maskz_loadu_ps(mask, out))
+                        } else {
+                            *sr
+                        };
+                        _mm512_mask_storeu_ps(out, mask, v);
+                    }
+                }
+                i += rows;
+            }
+            j += w;
+        }
+    }
+}

@@ -1,0 +1,223 @@
+//! bf16 products (AMX through oneDNN, AVX-512 BF16, and the f32 fallback) against an f64
+//! reference within the bound that bf16 rounding of the inputs gives, and every network's
+//! bf16 outputs and gradients against its f32 fast path.
+
+mod common;
+
+use candle_core::Device;
+use dlo::features::Features;
+use dlo::model::fast::bf16::{self, Bf16Path, Precision};
+use dlo::model::fast::{FastModel, Inputs, ops};
+use dlo::model::{Model, ModelKind, ModelSpec};
+use dlo::rng::Rng;
+
+/// The paths this machine has (forcing one it lacks falls to the next, which is then
+/// compared twice).
+fn paths() -> Vec<Bf16Path> {
+    let mut v = Vec::new();
+    for p in [Bf16Path::Amx, Bf16Path::Avx512Bf16, Bf16Path::F32] {
+        let got = bf16::with_path(p, bf16::path);
+        if !v.contains(&got) {
+            v.push(got);
+        }
+    }
+    v
+}
+
+fn random(n: usize, rng: &mut Rng) -> Vec<f32> {
+    (0..n).map(|_| rng.normal() as f32).collect()
+}
+
+#[test]
+fn bf16_rounding_is_to_nearest_even() {
+    assert_eq!(bf16::from_bf16(bf16::to_bf16(1.0)), 1.0);
+    // 1 + 2^-8 is halfway between 1 and 1 + 2^-7: ties go to the even 1.
+    assert_eq!(bf16::from_bf16(bf16::to_bf16(1.0 + 1.0 / 256.0)), 1.0);
+    assert_eq!(
+        bf16::from_bf16(bf16::to_bf16(1.0 + 3.0 / 256.0)),
+        1.0 + 4.0 / 256.0
+    );
+    for x in [3.1f32, -7.7e-5, 1234.5, 0.333] {
+        let r = bf16::from_bf16(bf16::to_bf16(x));
+        assert!(((r - x) / x).abs() <= 1.0 / 256.0, "{x} -> {r}");
+    }
+    assert!(bf16::from_bf16(bf16::to_bf16(f32::NAN)).is_nan());
+}
+
+#[test]
+fn every_bf16_path_is_within_the_rounding_bound_of_an_f64_product() {
+    let mut rng = Rng::new(5);
+    // (m, n, k, transposed a, transposed b, accumulate): odd sizes, both transposes, the
+    // backward pass's shapes (x^T dy, dy W^T) and row strides wider than the matrix.
+    let cases = [
+        (64, 64, 64, false, false, false),
+        (37, 129, 61, false, false, true),
+        (96, 40, 257, true, false, true),
+        (200, 33, 48, false, true, false),
+        (65, 300, 7, true, true, false),
+        (512, 192, 256, false, false, false),
+    ];
+    for path in paths() {
+        for &(m, n, k, ta, tb, acc) in &cases {
+            let (lda, ldb, ldc) = (
+                if ta { m + 3 } else { k + 5 },
+                if tb { k + 1 } else { n + 2 },
+                n + 4,
+            );
+            let a = random(if ta { k * lda } else { m * lda }, &mut rng);
+            let b = random(if tb { n * ldb } else { k * ldb }, &mut rng);
+            let c0 = random(m * ldc, &mut rng);
+            let mut c = c0.clone();
+            bf16::with_path(path, || {
+                bf16::with_precision(Precision::Bf16, || {
+                    ops::matmul(m, n, k, &a, lda, ta, &b, ldb, tb, &mut c, ldc, acc)
+                })
+            });
+            let at = |i: usize, p: usize| if ta { a[p * lda + i] } else { a[i * lda + p] } as f64;
+            let bt = |p: usize, j: usize| if tb { b[j * ldb + p] } else { b[p * ldb + j] } as f64;
+            let mut worst = 0.0f64;
+            for i in 0..m {
+                for j in 0..n {
+                    let (mut want, mut mag) = (if acc { c0[i * ldc + j] as f64 } else { 0.0 }, 0.0);
+                    for p in 0..k {
+                        want += at(i, p) * bt(p, j);
+                        mag += (at(i, p) * bt(p, j)).abs();
+                    }
+                    // Each input rounded to bf16 (relative 2^-8, so 2^-7 per product), the
+                    // sum in f32 (k 2^-24 of the magnitude), and the accumulated value's own
+                    // rounding.
+                    let rounding = if path == Bf16Path::F32 {
+                        0.0
+                    } else {
+                        2f64.powi(-7)
+                    };
+                    let bound = (rounding + (k as f64 + 2.0) * 2f64.powi(-24))
+                        * (mag + (c0[i * ldc + j] as f64).abs());
+                    let err = (c[i * ldc + j] as f64 - want).abs();
+                    worst = worst.max(err / bound.max(1e-30));
+                    assert!(
+                        err <= bound,
+                        "{path:?} {m}x{k}x{n} ta {ta} tb {tb} acc {acc}: ({i}, {j}) is {} against {want} (bound {bound:.3e})",
+                        c[i * ldc + j]
+                    );
+                }
+                // Columns past n are left alone.
+                for j in n..ldc {
+                    assert_eq!(
+                        c[i * ldc + j],
+                        c0[i * ldc + j],
+                        "{path:?}: column {j} of the stride was written"
+                    );
+                }
+            }
+            println!("{path:?} {m}x{k}x{n}: largest error {worst:.3} of the bound");
+        }
+    }
+}
+
+#[test]
+fn products_below_the_threshold_and_f32_precision_stay_exactly_f32() {
+    let mut rng = Rng::new(6);
+    let (m, n, k) = (64, 64, 64);
+    let (a, b) = (random(m * k, &mut rng), random(k * n, &mut rng));
+    let mut exact = vec![0.0; m * n];
+    ops::matmul(m, n, k, &a, k, false, &b, n, false, &mut exact, n, false);
+    let mut again = vec![0.0; m * n];
+    bf16::with_precision(Precision::F32, || {
+        ops::matmul(m, n, k, &a, k, false, &b, n, false, &mut again, n, false)
+    });
+    assert_eq!(exact, again);
+    // Four rows (batch-1 inference's products) stay f32 in bf16 mode.
+    let mut few = vec![0.0; 4 * n];
+    let mut few_bf16 = vec![0.0; 4 * n];
+    ops::matmul(4, n, k, &a, k, false, &b, n, false, &mut few, n, false);
+    bf16::with_precision(Precision::Bf16, || {
+        ops::matmul(4, n, k, &a, k, false, &b, n, false, &mut few_bf16, n, false)
+    });
+    assert_eq!(few, few_bf16);
+}
+
+/// `|| a - b || / || b ||` over a whole vector.
+fn rel_norm(a: &[f32], b: &[f32]) -> f64 {
+    let d: f64 = a.iter().zip(b).map(|(x, y)| ((x - y) as f64).powi(2)).sum();
+    let n: f64 = b.iter().map(|y| (*y as f64).powi(2)).sum();
+    (d / n.max(1e-300)).sqrt()
+}
+
+/// bf16 outputs within 0.2 % and gradients within 4 % (relative norms) of the f32 fast path's
+/// on one thread and on two, for each path this machine has.
+const OUT_TOL: f64 = 2e-3;
+const GRAD_TOL: f64 = 4e-2;
+
+#[test]
+fn every_network_in_bf16_is_close_to_its_f32_fast_path() {
+    let samples = common::synthetic_samples(48, 8);
+    for path in paths().into_iter().filter(|p| *p != Bf16Path::F32) {
+        for kind in ModelKind::LEARNED {
+            let features = Features::fit(kind.paper_representation(), &samples);
+            let model = common::perturbed_model(kind, &features, 3);
+            let fast = FastModel::of(&model).unwrap();
+            let table = features.table(&samples);
+            let x = Inputs::gather(&table, &(0..samples.len()).collect::<Vec<_>>());
+            let want = fast.forward(&x);
+            let mut wg = Vec::new();
+            let (want_loss, _) = fast.loss_and_grad(&x, 1, &mut wg);
+            for threads in [1, 2] {
+                let (out, loss, grads) = bf16::with_path(path, || {
+                    bf16::with_precision(Precision::Bf16, || {
+                        let out = fast.forward_parallel(&x, threads);
+                        let mut g = Vec::new();
+                        let (loss, parts) = fast.loss_and_grad(&x, threads, &mut g);
+                        let mut sum = g[0].clone();
+                        for part in &g[1..parts] {
+                            sum.add(part);
+                        }
+                        (out, loss, sum)
+                    })
+                });
+                let e = rel_norm(&out, &want);
+                assert!(
+                    e < OUT_TOL && e > 0.0,
+                    "{kind} {path:?} {threads} threads: outputs {e:.2e} from f32 (0 would mean bf16 did not run)"
+                );
+                assert!(
+                    ((loss - want_loss) / want_loss).abs() < OUT_TOL as f32,
+                    "{kind}: loss {loss} against {want_loss}"
+                );
+                let mut worst = 0.0f64;
+                for ((name, g), w) in grads.names.iter().zip(&grads.values).zip(&wg[0].values) {
+                    let e = rel_norm(g, w);
+                    worst = worst.max(e);
+                    assert!(
+                        e < GRAD_TOL,
+                        "{kind} {path:?} {threads} threads: gradient of {name} {e:.2e} from f32"
+                    );
+                }
+                println!(
+                    "{kind} {path:?} {threads} threads: outputs {e:.2e}, largest gradient {worst:.2e} from f32"
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn the_path_that_runs_is_described() {
+    let d = bf16::describe(Precision::Bf16);
+    match bf16::path() {
+        Bf16Path::Amx => assert!(d.contains("AMX") && d.contains("amx"), "{d}"),
+        Bf16Path::Avx512Bf16 => assert!(d.contains("AVX-512 BF16"), "{d}"),
+        Bf16Path::F32 => assert!(d.contains("no bf16 unit"), "{d}"),
+    }
+    assert!(bf16::describe(Precision::F32).starts_with("precision f32"));
+    let _ = Model::new(
+        ModelSpec::paper(ModelKind::Mlp),
+        Features::fit(
+            ModelKind::Mlp.paper_representation(),
+            &common::synthetic_samples(4, 1),
+        ),
+        0,
+        &Device::Cpu,
+    )
+    .unwrap();
+}
