@@ -30,7 +30,7 @@ struct Args {
 enum Command {
     /// The terminal workbench (also what `dlo` without a command opens).
     Tui,
-    /// The main job: simulate a small two-wire 50 cm dataset, train an MLP on it, evaluate it against no motion (each step once).
+    /// The main job: simulate the two-wire 50 cm dataset, train the paper's MLP on it, evaluate it against no motion and the paper (each step once).
     Demo,
     /// Dataset files in the paper's format.
     #[command(subcommand)]

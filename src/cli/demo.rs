@@ -1,6 +1,7 @@
-//! `dlo demo`: the README's main job. Simulates a small two-wire 50 cm dataset (once), trains
-//! the paper's MLP with zero-motion augmentation on it (once), evaluates it against the
-//! no-motion baseline on the test split and writes a recording of the evaluation.
+//! `dlo demo`: the README's main job. Simulates the two-wire 50 cm dataset at the paper's size
+//! (once), trains the paper's MLP with zero-motion augmentation on it (once, to early stopping
+//! or at most [`TRAIN_SECONDS`]), evaluates it against the no-motion baseline on the test split
+//! next to the paper's number, and writes a recording of the evaluation.
 
 use std::collections::BTreeMap;
 
@@ -16,8 +17,13 @@ use crate::sim::generate::{GeneratorSpec, default_name};
 use crate::sim::preset;
 use crate::train::{Augment, checkpoint};
 
-/// Fraction of the paper's dataset size the demo simulates.
-const SCALE: f64 = 0.1;
+/// Fraction of the paper's dataset size the demo simulates: all of it (54 080 samples, about
+/// 75-100 s on two cores), so that its result is comparable with the paper's.
+const SCALE: f64 = 1.0;
+
+/// The most seconds the demo trains (the MLP reaches early stopping in about 100 s on two
+/// free cores).
+pub const TRAIN_SECONDS: f64 = 150.0;
 
 pub fn demo(g: &Globals, rig: &Rig) -> Result<()> {
     let jobs = std::thread::available_parallelism()
@@ -76,7 +82,7 @@ pub fn demo(g: &Globals, rig: &Rig) -> Result<()> {
                 learning_rate: 5e-4,
                 seed: 0,
                 train_fraction: 1.0,
-                time_limit_s: Some(120.0),
+                time_limit_s: Some(TRAIN_SECONDS),
                 init_from: None,
                 out: Some(ckpt.clone()),
                 quiet: false,
@@ -107,13 +113,19 @@ pub fn demo(g: &Globals, rig: &Rig) -> Result<()> {
     };
     let mlp = eval(Some(ckpt.clone()))?;
     let none = eval(None)?;
+    let paper = crate::experiment::paper::baseline(ModelKind::Mlp).map(|(_, aug)| aug.0);
     println!(
-        "\nThe MLP's median L3 error is {:.2} cm against {:.2} cm for predicting no motion (relative error {:.1} %).",
+        "\nThe MLP's median L3 error is {:.2} cm against {:.2} cm for predicting no motion: a median relative error of {:.2} % (the paper's MLP with zero-motion augmentation on the real two-wire 50 cable: {} %).",
         mlp.l3_cm.median,
         none.l3_cm.median,
-        100.0 * mlp.rel.median
+        100.0 * mlp.rel.median,
+        paper
+            .map(|p| format!("{p:.2}"))
+            .unwrap_or_else(|| "-".into())
     );
-    println!("This is a 10 % dataset; `dlo dataset generate` makes the full-size ones. Next:");
+    println!(
+        "The paper's other experiments are sweeps (`dlo sweep run baseline-paper`, `length`, `transfer`). Next:"
+    );
     println!(
         "  cargo run --release                      the terminal workbench (datasets, checkpoints, sweeps)"
     );

@@ -178,8 +178,17 @@ pub fn box_plot(
     groups: &[String],
     series: &[(String, Vec<Vec<f64>>)],
 ) -> String {
-    let all = series.iter().flat_map(|(_, g)| g.iter().flatten().copied());
-    let ax = Axis::new(all.map(|v| v.min(2.0)), false, true);
+    // The axis spans the whiskers (5th to 95th percentile) of every box, in the values' own
+    // unit: a hard cap (it was 2, for fractions) flattened boxes of percentages to the top.
+    let whiskers: Vec<f64> = series
+        .iter()
+        .flat_map(|(_, g)| g.iter().filter(|v| !v.is_empty()))
+        .flat_map(|v| {
+            let st = crate::stats::Summary::of(v);
+            [st.p5, st.p95]
+        })
+        .collect();
+    let ax = Axis::new(whiskers.into_iter(), false, true);
     let mut s = header(title, ylabel, "");
     y_axis(&mut s, &ax);
     let gw = (W - L - R) / groups.len().max(1) as f64;
@@ -374,6 +383,35 @@ mod tests {
         assert!(b.starts_with("<svg") && b.trim_end().ends_with("</svg>"));
         assert_eq!(b.matches(r#"class="series""#).count(), 2);
         assert_eq!(b.matches(r#"class="box""#).count(), 3);
+        // Percentages: the median line of a box of 17 % sits where the axis puts 17 (the
+        // 0-based y of a tick labelled 17 on the same axis), not clamped to the top.
+        let pct: Vec<f64> = (0..101).map(|i| 12.0 + 0.1 * i as f64).collect(); // median 17
+        let b = box_plot(
+            "t",
+            "relative error [%]",
+            &["MLP".into()],
+            &[("none".into(), vec![pct.clone()])],
+        );
+        let ax = Axis::new(
+            [
+                crate::stats::Summary::of(&pct).p5,
+                crate::stats::Summary::of(&pct).p95,
+            ]
+            .into_iter(),
+            false,
+            true,
+        );
+        let y17 = ax.y(17.0);
+        assert!(
+            b.contains(&format!(r#"y1="{y17}" x2="#)),
+            "no median line at y = {y17} for 17 %"
+        );
+        assert!(
+            ax.hi > 21.0 && ax.hi < 23.0,
+            "the axis ends just above the largest whisker: {}",
+            ax.hi
+        );
+        assert!(y17 > T && y17 < H - B, "17 % is inside the plot");
         let l = lines(
             "t",
             "x",
