@@ -15,15 +15,17 @@ use super::spec::{CellWork, ExperimentSpec, Kind, fraction_tag};
 use crate::model::ModelKind;
 use crate::train::Augment;
 
-/// A number over seeds: mean and (with more than one seed) standard deviation.
+/// A number over seeds: mean and (with more than one seed) standard deviation, then each
+/// seed's value in brackets.
 fn over_seeds(v: &[f64]) -> String {
     match v.len() {
         0 => "-".into(),
         1 => format!("{:.2}", v[0]),
         _ => format!(
-            "{:.2} ± {:.2}",
+            "{:.2} ± {:.2} [{}]",
             crate::stats::mean(v),
-            crate::stats::std_dev(v)
+            crate::stats::std_dev(v),
+            v.iter().map(|x| format!("{x:.2}")).collect::<Vec<_>>().join(" / ")
         ),
     }
 }
