@@ -177,6 +177,9 @@ struct PlanCli {
     out: Option<PathBuf>,
     #[arg(long)]
     json: bool,
+    /// The arithmetic of the model's products: f32, or bf16 (bf16 inputs, f32 accumulation).
+    #[arg(long, default_value = "f32")]
+    precision: dlo::model::fast::bf16::Precision,
     #[command(flatten)]
     rrd: RrdArgs,
 }
@@ -206,6 +209,7 @@ impl PlanCli {
                 )
             }),
             json: self.json,
+            precision: self.precision,
         }
     }
 }
@@ -380,6 +384,9 @@ struct EvalCli {
     out: Option<PathBuf>,
     #[arg(long)]
     json: bool,
+    /// The arithmetic of the model's products: f32, or bf16 (bf16 inputs, f32 accumulation).
+    #[arg(long, default_value = "f32")]
+    precision: dlo::model::fast::bf16::Precision,
     #[command(flatten)]
     rrd: RrdArgs,
 }
@@ -659,6 +666,7 @@ fn run(args: Args) -> anyhow::Result<()> {
                 scale_to_length: e.scale_to_length,
                 out: e.out,
                 json: e.json,
+                precision: e.precision,
                 rrd: (!e.rrd.no_rrd)
                     .then(|| (e.rrd.rrd.clone(), cli::record::connect_url(&e.rrd.connect))),
             },

@@ -221,3 +221,59 @@ fn the_path_that_runs_is_described() {
     )
     .unwrap();
 }
+
+#[test]
+fn training_and_evaluation_record_their_precision_and_bf16_evaluates_like_f32() {
+    use dlo::progress::Reporter;
+    use dlo::train::{Augment, TrainSpec, train};
+    let ds = common::tiny_dataset();
+    let out = tempfile::tempdir().unwrap();
+    let mut spec = TrainSpec::paper(
+        ds.dir.clone(),
+        ModelSpec::paper(ModelKind::Mlp),
+        ModelKind::Mlp.paper_representation(),
+        Augment::None,
+    );
+    spec.epochs = 2;
+    spec.batch_size = 32;
+    spec.precision = Precision::Bf16;
+    let ck = out.path().join("mlp-bf16");
+    train(&spec, &ck, &Reporter::silent()).unwrap();
+    let manifest: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(ck.join("manifest.json")).unwrap()).unwrap();
+    assert_eq!(manifest["precision"], "bf16");
+    assert_eq!(manifest["train"]["precision"], "bf16");
+    let eval = |precision: &str| -> serde_json::Value {
+        let o = std::process::Command::new(env!("CARGO_BIN_EXE_dlo"))
+            .args([
+                "eval",
+                "--checkpoint",
+                ck.to_str().unwrap(),
+                "--dataset",
+                ds.dir.to_str().unwrap(),
+                "--json",
+                "--no-rrd",
+                "--precision",
+                precision,
+            ])
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        serde_json::from_slice(&o.stdout).unwrap()
+    };
+    let (a, b) = (eval("f32"), eval("bf16"));
+    assert_eq!(
+        (a["precision"].as_str(), b["precision"].as_str()),
+        (Some("f32"), Some("bf16"))
+    );
+    let (ma, mb) = (
+        a["rel"]["median"].as_f64().unwrap(),
+        b["rel"]["median"].as_f64().unwrap(),
+    );
+    assert!(
+        (ma - mb).abs() < 0.01 * ma,
+        "median relative error {ma} in f32, {mb} in bf16"
+    );
+    // The two evaluations went to their own folders.
+    assert!(ck.join("eval").read_dir().unwrap().count() >= 2);
+}

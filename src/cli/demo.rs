@@ -107,6 +107,7 @@ pub fn demo(g: &Globals, rig: &Rig) -> Result<()> {
                 scale_to_length: None,
                 out: None,
                 json: false,
+                precision: Default::default(),
                 rrd,
             },
         )

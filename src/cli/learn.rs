@@ -159,6 +159,8 @@ pub struct EvalArgs {
     pub scale_to_length: Option<f64>,
     pub out: Option<PathBuf>,
     pub json: bool,
+    /// The arithmetic of the model's products.
+    pub precision: crate::model::fast::bf16::Precision,
     /// `(path, viewer)` of a recording of the 5th / 50th / 95th percentile samples.
     pub rrd: Option<(Option<PathBuf>, Option<String>)>,
 }
@@ -188,7 +190,11 @@ pub fn eval_cmd(g: &Globals, a: &EvalArgs) -> Result<EvalSummary> {
         .map(|l| crate::features::length_scale(train_length, l))
         .transpose()
         .map_err(|e| anyhow::anyhow!("--scale-to-length: {e}"))?;
-    let preds = predict(&model, samples, scale)?;
+    if a.precision != crate::model::fast::bf16::Precision::F32 && !a.json {
+        println!("{}", crate::model::fast::bf16::describe(a.precision));
+    }
+    let preds =
+        crate::model::fast::bf16::with_precision(a.precision, || predict(&model, samples, scale))?;
     let res = results(samples, &preds);
     let (rel, l3_cm) = summarize(&res);
     let summary = EvalSummary {
@@ -201,6 +207,7 @@ pub fn eval_cmd(g: &Globals, a: &EvalArgs) -> Result<EvalSummary> {
         scale,
         rel,
         l3_cm,
+        precision: a.precision,
     };
     let out = a.out.clone().unwrap_or_else(|| {
         let base = a
@@ -208,12 +215,17 @@ pub fn eval_cmd(g: &Globals, a: &EvalArgs) -> Result<EvalSummary> {
             .clone()
             .unwrap_or_else(|| g.runs.join("no-motion"));
         base.join("eval").join(format!(
-            "{}-{}{}",
+            "{}-{}{}{}",
             ds.name(),
             a.split,
             a.scale_to_length
                 .map(|l| format!("-scaled-to-{l}"))
-                .unwrap_or_default()
+                .unwrap_or_default(),
+            if a.precision == crate::model::fast::bf16::Precision::F32 {
+                String::new()
+            } else {
+                format!("-{}", a.precision)
+            }
         ))
     });
     let files = write_outputs(&out, &summary, &res, samples, &preds)?;

@@ -23,6 +23,8 @@ pub struct PlanArgs {
     pub out: Option<PathBuf>,
     pub rrd: Option<(Option<PathBuf>, Option<String>)>,
     pub json: bool,
+    /// The arithmetic of the model's products.
+    pub precision: crate::model::fast::bf16::Precision,
 }
 
 fn pts(v: &[[f64; 3]]) -> State {
@@ -32,6 +34,13 @@ fn pts(v: &[[f64; 3]]) -> State {
 /// Plans (and with `rounds > 1` shapes in closed loop) for the targets; writes the summary
 /// and a recording.
 pub fn run(g: &Globals, a: &PlanArgs) -> Result<PlanSummary> {
+    if a.precision != crate::model::fast::bf16::Precision::F32 && !a.json {
+        println!("{}", crate::model::fast::bf16::describe(a.precision));
+    }
+    crate::model::fast::bf16::with_precision(a.precision, || run_in_precision(g, a))
+}
+
+fn run_in_precision(g: &Globals, a: &PlanArgs) -> Result<PlanSummary> {
     let dir = registry::resolve(&a.dataset, &g.runs);
     let ds = Dataset::load(&dir)?;
     let rig = g.rig()?;

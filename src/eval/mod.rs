@@ -40,6 +40,9 @@ pub struct EvalSummary {
     pub rel: Summary,
     /// L3 [cm].
     pub l3_cm: Summary,
+    /// The precision of the model's products (summaries written before it was: f32).
+    #[serde(default)]
+    pub precision: crate::model::fast::bf16::Precision,
 }
 
 impl EvalSummary {

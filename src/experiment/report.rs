@@ -25,7 +25,10 @@ fn over_seeds(v: &[f64]) -> String {
             "{:.2} ± {:.2} [{}]",
             crate::stats::mean(v),
             crate::stats::std_dev(v),
-            v.iter().map(|x| format!("{x:.2}")).collect::<Vec<_>>().join(" / ")
+            v.iter()
+                .map(|x| format!("{x:.2}"))
+                .collect::<Vec<_>>()
+                .join(" / ")
         ),
     }
 }
