@@ -72,6 +72,12 @@ fn views_render_their_rows_and_keys_work() {
     let runs = dir.path();
     fixture(runs);
     let mut app = App::new(runs);
+    // The sweeps arrive from a worker thread.
+    while app.scanning() {
+        app.take_scan();
+        std::thread::sleep(std::time::Duration::from_millis(10));
+    }
+    assert_eq!(app.experiments.len(), 1, "the fixture's sweep is listed");
     let s = screen(&app, 80, 24);
     assert!(s.contains("1 Datasets") && s.contains("4 Jobs"), "{s}");
     assert!(s.contains("tiny-set") && s.contains("256/64/64"), "{s}");

@@ -103,7 +103,15 @@ pub struct App {
     pub message: String,
     pub quit: bool,
     job_counter: usize,
+    /// The sweep list being read off the UI thread (it asks Slurm, which may be slow).
+    scan: Option<std::sync::mpsc::Receiver<Vec<ExperimentEntry>>>,
+    /// When the last sweep scan was started.
+    last_scan: std::time::Instant,
 }
+
+/// How often the Experiments list is read again while the workbench runs (other processes,
+/// a sweep in another shell or on Slurm, change it).
+pub const SCAN_EVERY: std::time::Duration = std::time::Duration::from_secs(5);
 
 fn dir_size(p: &Path) -> u64 {
     std::fs::read_dir(p)
@@ -207,16 +215,62 @@ impl App {
             message: String::new(),
             quit: false,
             job_counter: 0,
+            scan: None,
+            last_scan: std::time::Instant::now(),
         };
         app.refresh();
         app
     }
 
-    /// Reads the runs folder again.
+    /// Starts reading the sweeps (and asking Slurm for their states) on a worker thread,
+    /// unless a scan is under way; [`App::take_scan`] takes the result in.
+    pub fn scan_experiments(&mut self) {
+        if self.scan.is_some() {
+            return;
+        }
+        let (tx, rx) = std::sync::mpsc::channel();
+        let runs = self.runs.clone();
+        std::thread::spawn(move || {
+            let _ = tx.send(find_experiments(&runs));
+        });
+        self.scan = Some(rx);
+        self.last_scan = std::time::Instant::now();
+    }
+
+    /// Takes in a finished sweep scan (never waits for one); starts the next every
+    /// [`SCAN_EVERY`]. Returns whether the list changed.
+    pub fn take_scan(&mut self) -> bool {
+        let mut changed = false;
+        if let Some(rx) = &self.scan {
+            match rx.try_recv() {
+                Ok(list) => {
+                    self.experiments = list;
+                    self.selected[2] =
+                        self.selected[2].min(self.experiments.len().saturating_sub(1));
+                    self.scan = None;
+                    changed = true;
+                }
+                Err(std::sync::mpsc::TryRecvError::Empty) => {}
+                Err(std::sync::mpsc::TryRecvError::Disconnected) => self.scan = None,
+            }
+        }
+        if self.scan.is_none() && self.last_scan.elapsed() >= SCAN_EVERY {
+            self.scan_experiments();
+        }
+        changed
+    }
+
+    /// Whether a sweep scan is under way.
+    pub fn scanning(&self) -> bool {
+        self.scan.is_some()
+    }
+
+    /// Reads the runs folder again: datasets and checkpoints at once, the sweeps (which ask
+    /// Slurm) on a worker thread.
     pub fn refresh(&mut self) {
         self.datasets = registry::discover(&self.runs, &[]);
         self.checkpoints = find_checkpoints(&self.runs);
-        self.experiments = find_experiments(&self.runs);
+        self.scan_experiments();
         for (i, len) in [
             self.datasets.len(),
             self.checkpoints.len(),

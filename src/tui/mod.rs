@@ -8,7 +8,7 @@ pub mod jobs;
 pub mod ui;
 
 use std::path::Path;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use ratatui::crossterm::event::{self, Event, KeyEventKind};
 
@@ -21,7 +21,6 @@ pub fn run(runs: &Path) -> anyhow::Result<()> {
     let mut app = App::new(runs);
     let result = (|| -> anyhow::Result<()> {
         let tick = Duration::from_millis(50);
-        let mut last_refresh = Instant::now();
         loop {
             terminal.draw(|f| ui::draw(f, &app))?;
             if event::poll(tick)?
@@ -31,11 +30,9 @@ pub fn run(runs: &Path) -> anyhow::Result<()> {
                 app.on_key(k);
             }
             app.tick();
-            if last_refresh.elapsed() > Duration::from_secs(5) {
-                // Other processes (a sweep in another shell) change the runs folder too.
-                app.experiments = app::find_experiments(&app.runs);
-                last_refresh = Instant::now();
-            }
+            // Other processes (a sweep in another shell, on Slurm) change the runs folder
+            // too: its sweeps are read again off this thread.
+            app.take_scan();
             if app.quit {
                 break;
             }
