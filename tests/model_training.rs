@@ -11,7 +11,7 @@ use dlo::model::{Model, ModelKind, ModelSpec};
 use dlo::progress::{Event, Reporter};
 use dlo::train::adam::{Adam, AdamParams};
 use dlo::train::checkpoint::{self, CheckpointError};
-use dlo::train::{Augment, TrainSpec, train, training_samples, validate};
+use dlo::train::{Augment, Stopped, TrainSpec, train, training_samples, validate};
 
 /// Full-batch Adam steps on `samples`; returns the training median relative error.
 fn overfit(kind: ModelKind, samples: &[dlo::dataset::Sample], steps: usize, lr: f64) -> f64 {
@@ -202,7 +202,7 @@ fn a_killed_run_resumes_and_ends_exactly_where_an_uninterrupted_one_does() {
     drop(rep);
     let _ = watcher.join();
     assert_eq!(first.epochs, 1);
-    assert_eq!(first.stopped, "cancelled");
+    assert_eq!(first.stopped, Stopped::Cancelled);
     let resumed = train(&s, &dir, &Reporter::silent()).unwrap();
     assert_eq!(resumed.epochs, 3);
     assert_eq!(resumed.history.len(), 3);
@@ -236,7 +236,10 @@ fn the_time_limit_cuts_an_epoch_after_the_batch_under_way() {
     assert!(n > s.batch_size, "the tiny set has more than one batch");
     let dir = out.path().join("cut");
     let o = train(&s, &dir, &Reporter::silent()).unwrap();
-    assert_eq!((o.epochs, o.best_epoch, o.stopped), (1, 1, "time limit"));
+    assert_eq!(
+        (o.epochs, o.best_epoch, o.stopped),
+        (1, 1, Stopped::TimeLimit)
+    );
     assert_eq!(o.history.len(), 1);
     assert_eq!(
         (o.history[0].step, o.history[0].samples),
@@ -258,7 +261,7 @@ fn the_time_limit_cuts_an_epoch_after_the_batch_under_way() {
     let again = train(&s, &dir, &Reporter::silent()).unwrap();
     assert_eq!(
         (again.epochs, again.history.len(), again.stopped),
-        (1, 1, "time limit")
+        (1, 1, Stopped::TimeLimit)
     );
     assert_eq!(again.last_epoch_samples(), s.batch_size);
 }

@@ -181,6 +181,31 @@ struct ResumeState {
     history: Vec<EpochReport>,
 }
 
+/// Why a training run stopped.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Stopped {
+    /// It trained all its epochs (the cap).
+    Epochs,
+    /// Validation did not improve for `patience` epochs.
+    EarlyStopping,
+    /// The time limit ran out.
+    TimeLimit,
+    /// It was cancelled (and can resume).
+    Cancelled,
+}
+
+impl std::fmt::Display for Stopped {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Stopped::Epochs => "epochs",
+            Stopped::EarlyStopping => "early stopping",
+            Stopped::TimeLimit => "time limit",
+            Stopped::Cancelled => "cancelled",
+        })
+    }
+}
+
 /// What a training run ended with.
 #[derive(Debug, Clone)]
 pub struct TrainOutcome {
@@ -189,7 +214,7 @@ pub struct TrainOutcome {
     pub best_epoch: usize,
     pub best: ValMetrics,
     pub history: Vec<EpochReport>,
-    pub stopped: &'static str,
+    pub stopped: Stopped,
     pub samples_per_s: f64,
     /// Training samples per epoch.
     pub epoch_samples: usize,
@@ -383,7 +408,7 @@ fn train_in_precision(
     let n = train_samples.len();
     let started = Instant::now();
     let t_offset = state.trained_s;
-    let mut stopped = "epochs";
+    let mut stopped = Stopped::Epochs;
     let mut samples_seen = 0usize;
     let over_time = |limit: f64| t_offset + started.elapsed().as_secs_f64() >= limit;
     reporter.stage(
@@ -392,15 +417,15 @@ fn train_in_precision(
     );
     while state.epoch < spec.epochs {
         if reporter.is_cancelled() {
-            stopped = "cancelled";
+            stopped = Stopped::Cancelled;
             break;
         }
         if spec.time_limit_s.is_some_and(over_time) && state.best.is_some() {
-            stopped = "time limit";
+            stopped = Stopped::TimeLimit;
             break;
         }
         if state.since_best >= spec.patience && state.best.is_some() {
-            stopped = "early stopping";
+            stopped = Stopped::EarlyStopping;
             break;
         }
         let epoch = state.epoch + 1;
@@ -416,7 +441,7 @@ fn train_in_precision(
                 break;
             }
             if trained > 0 && spec.time_limit_s.is_some_and(over_time) {
-                stopped = "time limit";
+                stopped = Stopped::TimeLimit;
                 break;
             }
             let x = Inputs::gather(&table, chunk);
@@ -436,7 +461,7 @@ fn train_in_precision(
             trained += chunk.len();
         }
         if reporter.is_cancelled() {
-            stopped = "cancelled";
+            stopped = Stopped::Cancelled;
             break;
         }
         let train_s = t_epoch.elapsed().as_secs_f64();
@@ -510,12 +535,13 @@ fn train_in_precision(
         })?;
         reporter.emit(Event::Epoch(report));
         reporter.progress(epoch as u64, spec.epochs as u64);
-        if stopped == "time limit" {
+        if stopped == Stopped::TimeLimit {
             break;
         }
     }
-    if state.since_best >= spec.patience && stopped == "epochs" && state.epoch < spec.epochs {
-        stopped = "early stopping";
+    if state.since_best >= spec.patience && stopped == Stopped::Epochs && state.epoch < spec.epochs
+    {
+        stopped = Stopped::EarlyStopping;
     }
     let (best_epoch, best) = state
         .best
