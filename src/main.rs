@@ -76,55 +76,59 @@ enum Command {
     Bench(BenchCmd),
 }
 
-/// Cable parameters that override a preset's (SI units).
-#[derive(ClapArgs, Clone, Default)]
-struct CableOverrides {
-    /// Cable length [m].
-    #[arg(long, value_parser = dlo::cli::values::positive)]
-    length: Option<f64>,
-    /// Cable diameter [m].
-    #[arg(long, value_parser = dlo::cli::values::positive)]
-    diameter: Option<f64>,
-    /// Mass per length [kg/m].
-    #[arg(long, value_parser = dlo::cli::values::positive)]
-    linear_density: Option<f64>,
-    /// Bending stiffness EI [N m^2].
-    #[arg(long, value_parser = dlo::cli::values::positive)]
-    bending_stiffness: Option<f64>,
-    /// Twisting stiffness GJ [N m^2].
-    #[arg(long, value_parser = dlo::cli::values::positive)]
-    twisting_stiffness: Option<f64>,
-    /// Stretching stiffness EA [N].
-    #[arg(long, value_parser = dlo::cli::values::positive)]
-    stretching_stiffness: Option<f64>,
-    /// Largest elastic curvature [1/m] (0: no plasticity).
-    #[arg(long, value_parser = dlo::cli::values::non_negative)]
-    yield_curvature: Option<f64>,
-    /// Share of curvature beyond yield that stays elastic, [0, 1].
-    #[arg(long, value_parser = dlo::cli::values::unit_interval)]
-    hardening: Option<f64>,
-    /// Edges per metre of cable.
-    #[arg(long, value_parser = dlo::cli::values::positive)]
-    edges_per_metre: Option<f64>,
-}
+/// Cable parameters that override a preset's (SI units): one option per
+/// [`dlo::sim::presets::PARAMETERS`] entry (`--bending-stiffness 4e-3`), checked against its
+/// range.
+#[derive(Clone, Default)]
+struct CableOverrides(BTreeMap<String, f64>);
 
 impl CableOverrides {
     fn map(&self) -> BTreeMap<String, f64> {
-        let pairs = [
-            ("length", self.length),
-            ("diameter", self.diameter),
-            ("linear_density", self.linear_density),
-            ("bending_stiffness", self.bending_stiffness),
-            ("twisting_stiffness", self.twisting_stiffness),
-            ("stretching_stiffness", self.stretching_stiffness),
-            ("yield_curvature", self.yield_curvature),
-            ("hardening", self.hardening),
-            ("edges_per_metre", self.edges_per_metre),
-        ];
-        pairs
-            .into_iter()
-            .filter_map(|(k, v)| v.map(|v| (k.to_string(), v)))
-            .collect()
+        self.0.clone()
+    }
+
+    fn parser(range: dlo::sim::presets::Range) -> fn(&str) -> Result<f64, String> {
+        use dlo::sim::presets::Range;
+        match range {
+            Range::Positive => dlo::cli::values::positive,
+            Range::NonNegative => dlo::cli::values::non_negative,
+            Range::UnitInterval => dlo::cli::values::unit_interval,
+        }
+    }
+}
+
+impl clap::FromArgMatches for CableOverrides {
+    fn from_arg_matches(m: &clap::ArgMatches) -> Result<Self, clap::Error> {
+        let mut o = CableOverrides::default();
+        o.update_from_arg_matches(m)?;
+        Ok(o)
+    }
+
+    fn update_from_arg_matches(&mut self, m: &clap::ArgMatches) -> Result<(), clap::Error> {
+        for p in dlo::sim::presets::PARAMETERS {
+            if let Some(v) = m.get_one::<f64>(p.name) {
+                self.0.insert(p.name.to_string(), *v);
+            }
+        }
+        Ok(())
+    }
+}
+
+impl ClapArgs for CableOverrides {
+    fn augment_args(cmd: clap::Command) -> clap::Command {
+        dlo::sim::presets::PARAMETERS.iter().fold(cmd, |cmd, p| {
+            cmd.arg(
+                clap::Arg::new(p.name)
+                    .long(p.flag())
+                    .value_name(p.name.to_uppercase())
+                    .help(p.doc)
+                    .value_parser(clap::builder::ValueParser::new(Self::parser(p.range))),
+            )
+        })
+    }
+
+    fn augment_args_for_update(cmd: clap::Command) -> clap::Command {
+        Self::augment_args(cmd)
     }
 }
 

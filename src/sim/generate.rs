@@ -99,19 +99,7 @@ impl GeneratorSpec {
         seed: u64,
     ) -> Result<GeneratorSpec, String> {
         for (k, v) in &overrides {
-            let slot = match k.as_str() {
-                "length" => &mut cable.length,
-                "diameter" => &mut cable.diameter,
-                "linear_density" => &mut cable.linear_density,
-                "bending_stiffness" => &mut cable.bending_stiffness,
-                "twisting_stiffness" => &mut cable.twisting_stiffness,
-                "stretching_stiffness" => &mut cable.stretching_stiffness,
-                "yield_curvature" => &mut cable.yield_curvature,
-                "hardening" => &mut cable.hardening,
-                "edges_per_metre" => &mut cable.edges_per_metre,
-                _ => return Err(format!("unknown cable parameter {k:?}")),
-            };
-            *slot = *v;
+            cable.set(k, *v)?;
         }
         cable.validate()?;
         if !(scale > 0.0 && scale.is_finite()) {

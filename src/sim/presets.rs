@@ -85,31 +85,137 @@ impl CablePreset {
 
     /// Checks that every parameter is physical; names the first one that is not.
     pub fn validate(&self) -> Result<(), String> {
-        let positive = [
-            ("length", self.length),
-            ("diameter", self.diameter),
-            ("linear_density", self.linear_density),
-            ("bending_stiffness", self.bending_stiffness),
-            ("twisting_stiffness", self.twisting_stiffness),
-            ("stretching_stiffness", self.stretching_stiffness),
-            ("edges_per_metre", self.edges_per_metre),
-        ];
-        for (name, v) in positive {
-            if !(v.is_finite() && v > 0.0) {
-                return Err(format!("{name} = {v} must be a positive number"));
-            }
-        }
-        if !(self.yield_curvature.is_finite() && self.yield_curvature >= 0.0) {
-            return Err(format!(
-                "yield_curvature = {} must be >= 0",
-                self.yield_curvature
-            ));
-        }
-        if !(0.0..=1.0).contains(&self.hardening) {
-            return Err(format!("hardening = {} must be in [0, 1]", self.hardening));
+        let mut p = self.clone();
+        for param in PARAMETERS {
+            param.check(*(param.field)(&mut p))?;
         }
         Ok(())
     }
+
+    /// Sets the parameter called `name` (a [`PARAMETERS`] name) to `value`.
+    pub fn set(&mut self, name: &str, value: f64) -> Result<(), String> {
+        let param = parameter(name).ok_or_else(|| {
+            let names: Vec<&str> = PARAMETERS.iter().map(|p| p.name).collect();
+            format!(
+                "unknown cable parameter {name:?} (one of {})",
+                names.join(", ")
+            )
+        })?;
+        *(param.field)(self) = value;
+        Ok(())
+    }
+}
+
+/// The range a cable parameter must lie in.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Range {
+    /// A finite number greater than 0.
+    Positive,
+    /// A finite number of at least 0.
+    NonNegative,
+    /// A number in [0, 1].
+    UnitInterval,
+}
+
+/// One physical parameter of a cable: the one description that the command line's
+/// overrides (`--bending-stiffness 4e-3`), the generator's overrides (`bending_stiffness`)
+/// and the validation are all built from.
+#[derive(Debug, Clone, Copy)]
+pub struct Parameter {
+    /// The field's name, as overrides and `meta.json` write it.
+    pub name: &'static str,
+    /// What it is, with its unit (the command line's help).
+    pub doc: &'static str,
+    pub range: Range,
+    /// The field in a preset.
+    pub field: fn(&mut CablePreset) -> &mut f64,
+}
+
+impl Parameter {
+    /// The command-line option: the name in kebab case (`--bending-stiffness`).
+    pub fn flag(&self) -> String {
+        self.name.replace('_', "-")
+    }
+
+    /// An error naming the parameter when `v` is outside its range.
+    pub fn check(&self, v: f64) -> Result<(), String> {
+        let ok = match self.range {
+            Range::Positive => v.is_finite() && v > 0.0,
+            Range::NonNegative => v.is_finite() && v >= 0.0,
+            Range::UnitInterval => (0.0..=1.0).contains(&v),
+        };
+        if ok {
+            return Ok(());
+        }
+        Err(match self.range {
+            Range::Positive => format!("{} = {v} must be a positive number", self.name),
+            Range::NonNegative => format!("{} = {v} must be >= 0", self.name),
+            Range::UnitInterval => format!("{} = {v} must be in [0, 1]", self.name),
+        })
+    }
+}
+
+/// Every physical parameter of a cable preset.
+pub const PARAMETERS: &[Parameter] = &[
+    Parameter {
+        name: "length",
+        doc: "Cable length [m].",
+        range: Range::Positive,
+        field: |p| &mut p.length,
+    },
+    Parameter {
+        name: "diameter",
+        doc: "Cable diameter [m].",
+        range: Range::Positive,
+        field: |p| &mut p.diameter,
+    },
+    Parameter {
+        name: "linear_density",
+        doc: "Mass per length [kg/m].",
+        range: Range::Positive,
+        field: |p| &mut p.linear_density,
+    },
+    Parameter {
+        name: "bending_stiffness",
+        doc: "Bending stiffness EI [N m^2].",
+        range: Range::Positive,
+        field: |p| &mut p.bending_stiffness,
+    },
+    Parameter {
+        name: "twisting_stiffness",
+        doc: "Twisting stiffness GJ [N m^2].",
+        range: Range::Positive,
+        field: |p| &mut p.twisting_stiffness,
+    },
+    Parameter {
+        name: "stretching_stiffness",
+        doc: "Stretching stiffness EA [N].",
+        range: Range::Positive,
+        field: |p| &mut p.stretching_stiffness,
+    },
+    Parameter {
+        name: "yield_curvature",
+        doc: "Largest elastic curvature [1/m] (0: no plasticity).",
+        range: Range::NonNegative,
+        field: |p| &mut p.yield_curvature,
+    },
+    Parameter {
+        name: "hardening",
+        doc: "Share of curvature beyond yield that stays elastic, [0, 1].",
+        range: Range::UnitInterval,
+        field: |p| &mut p.hardening,
+    },
+    Parameter {
+        name: "edges_per_metre",
+        doc: "Edges per metre of cable.",
+        range: Range::Positive,
+        field: |p| &mut p.edges_per_metre,
+    },
+];
+
+/// The parameter called `name`.
+pub fn parameter(name: &str) -> Option<&'static Parameter> {
+    PARAMETERS.iter().find(|p| p.name == name)
 }
 
 fn two_wire(length_cm: u32, split_sizes: [usize; 3]) -> CablePreset {
@@ -180,6 +286,48 @@ pub fn preset(name: &str) -> Result<CablePreset, String> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_parameter_table_names_each_field_once_as_serde_names_it() {
+        let base = preset("two-wire-50").unwrap();
+        let json = serde_json::to_value(&base).unwrap();
+        let mut seen = std::collections::HashSet::new();
+        for p in PARAMETERS {
+            assert!(seen.insert(p.name), "{} twice", p.name);
+            // The field the accessor reaches is the one serde writes under that name.
+            let mut c = base.clone();
+            c.set(p.name, 123.25).unwrap();
+            let v = serde_json::to_value(&c).unwrap();
+            assert_eq!(v[p.name], 123.25, "{}", p.name);
+            let changed: Vec<_> = v
+                .as_object()
+                .unwrap()
+                .iter()
+                .filter(|(k, x)| json[k.as_str()] != **x)
+                .map(|(k, _)| k.clone())
+                .collect();
+            assert_eq!(
+                changed,
+                vec![p.name.to_string()],
+                "setting {} changed {changed:?}",
+                p.name
+            );
+        }
+        // Every f64 field of a preset is in the table.
+        let floats = json
+            .as_object()
+            .unwrap()
+            .values()
+            .filter(|v| v.is_f64())
+            .count();
+        assert_eq!(floats, PARAMETERS.len());
+        assert!(
+            base.clone()
+                .set("stiffness", 1.0)
+                .unwrap_err()
+                .contains("one of length, diameter")
+        );
+    }
 
     #[test]
     fn presets_are_ordered_as_the_paper_describes() {
