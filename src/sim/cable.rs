@@ -291,34 +291,31 @@ impl Cable {
         // The last plastic update changed the rest shape: settle on it.
         if self.preset.yield_curvature > 0.0 {
             for _ in 0..3 {
-                let rep = self
-                    .rod
-                    .solve(&self.solve)
-                    .map_err(|source| MoveError::Substep {
-                        substep: steps,
-                        bisections: 0,
-                        source,
-                    })?;
-                stats.newton_iterations += rep.iterations;
-                self.energy = rep.energy;
-                self.max_force = rep.max_force;
+                self.settle_here(steps, &mut stats)?;
                 if self.rod.plastic_update() < 1e-3 {
-                    let rep = self
-                        .rod
-                        .solve(&self.solve)
-                        .map_err(|source| MoveError::Substep {
-                            substep: steps,
-                            bisections: 0,
-                            source,
-                        })?;
-                    stats.newton_iterations += rep.iterations;
-                    self.energy = rep.energy;
-                    self.max_force = rep.max_force;
+                    self.settle_here(steps, &mut stats)?;
                     break;
                 }
             }
         }
         Ok(stats)
+    }
+
+    /// Solves for the equilibrium at the current grippers (after sub-step `substep`), keeping
+    /// its energy and residual.
+    fn settle_here(&mut self, substep: usize, stats: &mut MoveStats) -> Result<(), MoveError> {
+        let rep = self
+            .rod
+            .solve(&self.solve)
+            .map_err(|source| MoveError::Substep {
+                substep,
+                bisections: 0,
+                source,
+            })?;
+        stats.newton_iterations += rep.iterations;
+        self.energy = rep.energy;
+        self.max_force = rep.max_force;
+        Ok(())
     }
 
     /// One sub-step to `(right, left)` from the current equilibrium, starting Newton from
