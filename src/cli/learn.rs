@@ -71,9 +71,6 @@ pub fn train_cmd(g: &Globals, a: &TrainArgs) -> Result<()> {
     spec.time_limit_s = a.time_limit_s;
     spec.init_from = a.init_from.clone();
     spec.precision = a.precision;
-    if !a.quiet {
-        println!("{}", crate::model::fast::bf16::describe(a.precision));
-    }
     let out = a.out.clone().unwrap_or_else(|| {
         g.runs.join("checkpoints").join(crate::train::run_name(
             &dir.display().to_string(),

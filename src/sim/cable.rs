@@ -125,6 +125,11 @@ pub fn interpolate(a: &Isometry3<f64>, b: &Isometry3<f64>, s: f64) -> Isometry3<
     Isometry3::from_parts(t.into(), r)
 }
 
+/// Distance between two TCPs [m].
+fn tcp_distance(right: &Isometry3<f64>, left: &Isometry3<f64>) -> f64 {
+    (left.translation.vector - right.translation.vector).norm()
+}
+
 fn rotation_angle(a: &UnitQuaternion<f64>, b: &UnitQuaternion<f64>) -> f64 {
     a.angle_to(b)
 }
@@ -201,14 +206,9 @@ impl Cable {
         self.rod.held_polyline()
     }
 
-    /// Distance between the two TCPs [m].
-    pub fn tcp_distance(&self) -> f64 {
-        (self.left.translation.vector - self.right.translation.vector).norm()
-    }
-
     /// An error when grippers at `(right, left)` are at least the cable's length apart.
     fn check_reach(&self, right: &Isometry3<f64>, left: &Isometry3<f64>) -> Result<(), MoveError> {
-        let distance = (left.translation.vector - right.translation.vector).norm();
+        let distance = tcp_distance(right, left);
         if !(distance < self.preset.length) {
             return Err(MoveError::TooFarApart {
                 distance,
@@ -223,9 +223,8 @@ impl Cable {
     fn check_slack(&self, right: &Isometry3<f64>, left: &Isometry3<f64>) -> Result<(), MoveError> {
         let strain = self.rod.max_strain();
         if strain > TAUT_STRAIN {
-            let distance = (left.translation.vector - right.translation.vector).norm();
             return Err(MoveError::Taut {
-                distance,
+                distance: tcp_distance(right, left),
                 length: self.preset.length,
                 strain,
             });

@@ -324,9 +324,7 @@ pub fn train(
     reporter: &Reporter,
 ) -> Result<TrainOutcome, TrainError> {
     spec.validate()?;
-    if spec.precision != crate::model::fast::bf16::Precision::F32 {
-        reporter.log(crate::model::fast::bf16::describe(spec.precision));
-    }
+    reporter.log(crate::model::fast::bf16::describe(spec.precision));
     crate::model::fast::bf16::with_precision(spec.precision, || {
         train_in_precision(spec, out, reporter)
     })
