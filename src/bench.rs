@@ -405,7 +405,7 @@ pub fn inference(kinds: &[crate::model::ModelKind], threads: usize) -> anyhow::R
             let hx: Vec<f32> = (0..k).map(|i| (i as f32 * 0.37).sin()).collect();
             let mut hy = vec![0.0f32; n];
             let product = median_time(20, 300, || {
-                crate::model::fast::ops::with_column_split(|| {
+                crate::par::with_column_split(|| {
                     crate::model::fast::ops::matmul(
                         1, n, k, &hx, k, false, head[0], n, false, &mut hy, n, false,
                     )
@@ -456,7 +456,7 @@ fn read_time(tensors: &[&[f32]]) -> f64 {
         }
         sum_generic(v)
     }
-    use crate::model::fast::ops::{par2, with_column_split};
+    use crate::par::{par2, with_column_split};
     median_time(20, 300, || {
         let (mut first, mut second) = (0.0f32, 0.0f32);
         with_column_split(|| {
@@ -584,7 +584,7 @@ fn forward_of_a_population(
     let x = Inputs::from_table(model.features.move_table(&candidates));
     let shared = fast.shared_part(&x);
     let seconds = {
-        let _awake = crate::model::fast::ops::HelperAwake::hold();
+        let _awake = crate::par::HelperAwake::hold();
         median_time(20, 300, || {
             std::hint::black_box(match &shared {
                 Some(s) => fast.forward_shared(&x, s, 2),

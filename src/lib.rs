@@ -14,6 +14,7 @@ pub mod features;
 pub mod fsutil;
 pub mod geometry;
 pub mod model;
+pub mod par;
 pub mod plan;
 pub mod progress;
 pub mod record;

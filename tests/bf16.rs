@@ -153,7 +153,7 @@ const GRAD_TOL: f64 = 4e-2;
 fn every_network_in_bf16_is_close_to_its_f32_fast_path() {
     let samples = common::synthetic_samples(48, 8);
     for path in paths().into_iter().filter(|p| *p != Bf16Path::F32) {
-        for kind in ModelKind::LEARNED {
+        for kind in ModelKind::learned() {
             let features = Features::fit(kind.paper_representation(), &samples);
             let model = common::perturbed_model(kind, &features, 3);
             let fast = FastModel::of(&model).unwrap();

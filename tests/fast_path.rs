@@ -176,7 +176,7 @@ fn the_comparison_sees_a_single_parameter_left_at_its_initial_value() {
 #[test]
 fn parallel_inference_gives_the_same_numbers_as_one_thread() {
     let samples = common::synthetic_samples(40, 9);
-    for kind in ModelKind::LEARNED {
+    for kind in ModelKind::learned() {
         let features = Features::fit(kind.paper_representation(), &samples);
         let model = Model::new(ModelSpec::paper(kind), features.clone(), 3, &Device::Cpu).unwrap();
         let fast = FastModel::of(&model).unwrap();
@@ -200,7 +200,7 @@ fn parallel_inference_gives_the_same_numbers_as_one_thread() {
 fn shared_start_path_equals_the_full_forward() {
     // CEM's candidates: one current state (cable and grippers), many moves.
     let samples = common::shared_start_samples(40, 10);
-    for kind in ModelKind::LEARNED {
+    for kind in ModelKind::learned() {
         for rep in [kind.paper_representation(), Representation::all()[5]] {
             let features = Features::fit(rep, &common::synthetic_samples(40, 11));
             let table = features.table(&samples);
@@ -270,9 +270,8 @@ fn shared_start_path_equals_the_full_forward() {
 
 #[test]
 fn inference_without_kept_activations_equals_the_training_forward() {
-    use dlo::model::fast::FastNetwork;
     let samples = common::synthetic_samples(9, 12);
-    for kind in ModelKind::LEARNED {
+    for kind in ModelKind::learned() {
         let features = Features::fit(kind.paper_representation(), &samples);
         let model = Model::new(ModelSpec::paper(kind), features.clone(), 5, &Device::Cpu).unwrap();
         let p = FlatParams::from_store(&model.params).unwrap();
@@ -280,14 +279,12 @@ fn inference_without_kept_activations_equals_the_training_forward() {
         // Batch 1 too: the Transformer infers one sample on its own path.
         for batch in [samples.len(), 1] {
             let x = Inputs::gather(&features.table(&samples), &(0..batch).collect::<Vec<_>>());
-            let training = match &net {
-                FastNet::Mlp(m) => m.forward(&p, &x).0,
-                FastNet::Jacmlp(m) => m.forward(&p, &x).0,
-                FastNet::Transformer(m) => m.forward(&p, &x).0,
-                FastNet::Inbilstm(m) => m.forward(&p, &x).0,
-                FastNet::NoMotion => unreachable!("not a learned model"),
-            };
-            assert_eq!(net.forward(&p, &x), training, "{kind:?} at batch {batch}");
+            let training = net.as_dyn().training_forward(&p, &x);
+            assert_eq!(
+                net.as_dyn().infer(&p, &x),
+                training,
+                "{kind:?} at batch {batch}"
+            );
         }
     }
 }

@@ -10,7 +10,7 @@ use dlo::model::{Model, ModelKind, ModelSpec, l1_loss};
 #[test]
 fn every_parameter_of_every_model_gets_a_gradient() {
     let samples = common::synthetic_samples(8, 1);
-    for kind in ModelKind::LEARNED {
+    for kind in ModelKind::learned() {
         for rep in Representation::all() {
             let features = Features::fit(rep, &samples);
             let model =
@@ -43,7 +43,13 @@ fn no_motion_predicts_zero_and_shapes_are_right() {
     let samples = common::synthetic_samples(5, 2);
     let features = Features::fit(ModelKind::Mlp.paper_representation(), &samples);
     let batch = features.batch(&samples, &Device::Cpu).unwrap();
-    let m = Model::new(ModelSpec::NoMotion, features.clone(), 0, &Device::Cpu).unwrap();
+    let m = Model::new(
+        ModelSpec::paper(ModelKind::NoMotion),
+        features.clone(),
+        0,
+        &Device::Cpu,
+    )
+    .unwrap();
     assert_eq!(
         m.forward(&batch)
             .unwrap()
@@ -55,7 +61,7 @@ fn no_motion_predicts_zero_and_shapes_are_right() {
             .unwrap(),
         0.0
     );
-    for kind in ModelKind::LEARNED {
+    for kind in ModelKind::learned() {
         let f = Features::fit(kind.paper_representation(), &samples);
         let b = f.batch(&samples, &Device::Cpu).unwrap();
         let m = Model::new(ModelSpec::paper(kind), f, 0, &Device::Cpu).unwrap();

@@ -39,7 +39,7 @@ fn overfit(kind: ModelKind, samples: &[dlo::dataset::Sample], steps: usize, lr: 
 fn each_architecture_overfits_a_small_generated_set() {
     let ds = common::tiny_dataset();
     let small = &ds.train[..16];
-    for kind in ModelKind::LEARNED {
+    for kind in ModelKind::learned() {
         let steps = 250;
         let rel = overfit(kind, small, steps, 1e-3);
         eprintln!(

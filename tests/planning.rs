@@ -292,3 +292,86 @@ fn the_planners_two_half_populations_give_the_numbers_of_one_batch() {
         }
     }
 }
+
+/// A predictor that promises the target the further apart the grippers end up, so CEM plans
+/// a move that pulls the cable taut: the simulator refuses it, and the target ends there
+/// with the error of where it stands instead of failing the whole run.
+#[test]
+fn a_plan_the_cable_cannot_follow_ends_its_target_instead_of_the_run() {
+    struct Apart;
+    impl dlo::plan::Predictor for Apart {
+        fn predict(&mut self, samples: &[dlo::dataset::Sample]) -> Vec<dlo::dataset::State> {
+            samples
+                .iter()
+                .map(|s| {
+                    let shift = nalgebra::Vector3::new(10.0 * s.t_left_1.norm(), 0.0, 0.0);
+                    s.state_0.map(|p| p + shift)
+                })
+                .collect()
+        }
+    }
+    let rig = Rig::builtin();
+    let (right, left, joints) = start_pose(&rig);
+    let cable = Cable::settle(
+        &preset("two-wire-50").unwrap(),
+        Grip::along(rig.cable_direction),
+        right,
+        left,
+    )
+    .unwrap();
+    let state = relative_exact(&cable);
+    let desired = state.map(|p| p + nalgebra::Vector3::new(10.0, 0.0, 0.0));
+    let problem = Problem {
+        right,
+        left,
+        joints,
+        state,
+        desired,
+        cable_length: 0.5,
+    };
+    let sample = dlo::dataset::Sample {
+        r_left_0: nalgebra::Matrix3::identity(),
+        r_right_0: nalgebra::Matrix3::identity(),
+        t_left_0: nalgebra::Vector3::zeros(),
+        state_0: state,
+        r_left_1: nalgebra::Matrix3::identity(),
+        r_right_1: nalgebra::Matrix3::identity(),
+        t_left_1: nalgebra::Vector3::zeros(),
+        state_1: desired,
+    };
+    let sc = dlo::plan::Scenario {
+        index: 7,
+        problem,
+        cable: Some(cable),
+        sample,
+    };
+    let spec = CemSpec {
+        max_distance: 0.999,
+        ..Default::default()
+    };
+    let no_motion = dlo::geometry::l3(&sc.problem.desired, &sc.problem.state);
+    let o = dlo::plan::shape(
+        &mut Apart,
+        &rig,
+        &sc,
+        &spec,
+        3,
+        0.01,
+        &Default::default(),
+        None,
+        &mut |_, _, _| {},
+    )
+    .expect("a refused plan ends the target, not the run");
+    let why = o.refused.as_deref().expect("the taut plan is refused");
+    assert!(
+        why.starts_with("round 1: ") && why.contains("taut"),
+        "{why}"
+    );
+    assert_eq!(o.executed_l3, vec![no_motion]);
+    let s = dlo::plan::summary::summarize("c", "d", dlo::dataset::Split::Test, 3, spec, vec![o]);
+    assert_eq!(s.refused, 1);
+    assert!(
+        s.render()
+            .contains("1 targets ended on a plan the simulator refused")
+    );
+}

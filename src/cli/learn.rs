@@ -175,7 +175,12 @@ pub fn eval_cmd(g: &Globals, a: &EvalArgs) -> Result<EvalSummary> {
             let rep = ModelKind::NoMotion.paper_representation();
             let f = crate::features::Features::fit(rep, &samples[..samples.len().min(16)]);
             (
-                crate::model::Model::new(ModelSpec::NoMotion, f, 0, &candle_core::Device::Cpu)?,
+                crate::model::Model::new(
+                    ModelSpec::paper(ModelKind::NoMotion),
+                    f,
+                    0,
+                    &candle_core::Device::Cpu,
+                )?,
                 ds.cable_length(),
                 "no-motion".into(),
             )

@@ -135,11 +135,7 @@ pub fn write_outputs(
     let json = dir.join("summary.json");
     crate::fsutil::write_atomic_bytes(
         &json,
-        format!(
-            "{}\n",
-            serde_json::to_string_pretty(summary).unwrap_or_default()
-        )
-        .as_bytes(),
+        format!("{}\n", serde_json::to_string_pretty(summary)?).as_bytes(),
     )?;
     let tsv = dir.join("predictions.tsv");
     let rows = samples.iter().zip(predictions).map(|(s, p)| {

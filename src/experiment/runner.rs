@@ -443,7 +443,10 @@ pub fn prepare(
     let sweep = sweep_dir(runs, &spec.name);
     std::fs::create_dir_all(&sweep).map_err(io(&sweep))?;
     let spec_path = sweep.join("spec.json");
-    let text = serde_json::to_string_pretty(spec).unwrap_or_default();
+    let text = serde_json::to_string_pretty(spec).map_err(|e| SweepError::Spec {
+        path: spec_path.clone(),
+        message: e.to_string(),
+    })?;
     match std::fs::read_to_string(&spec_path) {
         Ok(old) if old != text => {
             return Err(SweepError::Spec { path: spec_path, message: "a sweep of this name with another spec is here; rename the new one or remove the old folder".into() });

@@ -238,10 +238,12 @@ pub fn submit(
         });
     }
     if !dry_run {
-        write(
-            &slurm_dir(&sweep).join("jobs.json"),
-            &serde_json::to_string_pretty(&subs).unwrap_or_default(),
-        )?;
+        let path = slurm_dir(&sweep).join("jobs.json");
+        let text = serde_json::to_string_pretty(&subs).map_err(|e| SlurmError::File {
+            path: path.clone(),
+            message: e.to_string(),
+        })?;
+        write(&path, &text)?;
     }
     Ok((scripts, subs))
 }

@@ -126,7 +126,7 @@ pub struct ExperimentSpec {
 }
 
 fn all_models() -> Vec<ModelKind> {
-    ModelKind::LEARNED.to_vec()
+    ModelKind::learned()
 }
 fn both_augments() -> Vec<Augment> {
     vec![Augment::None, Augment::ZeroMotion]
@@ -286,10 +286,11 @@ impl ExperimentSpec {
         };
         match self.kind {
             Kind::Baseline => {
-                for &m in &self.models {
-                    for r in self.reps(m) {
-                        for &a in &self.augment {
-                            for &seed in &self.seeds {
+                // Seed outermost: a sweep cut short has the first seed of every cell.
+                for &seed in &self.seeds {
+                    for &m in &self.models {
+                        for r in self.reps(m) {
+                            for &a in &self.augment {
                                 let id =
                                     format!("{}-{}-{}-s{seed}", m.name(), rep_tag(&r), aug_tag(a));
                                 let evals = vec![EvalSpec {

@@ -10,8 +10,11 @@
 use candle_core::{Module, Result, Tensor};
 use serde::{Deserialize, Serialize};
 
-use super::layers::{Activation, Lstm, ParamStore, Stack};
-use crate::features::{Batch, Representation};
+use super::Architecture;
+use super::fast::FlatParams;
+use super::fast::inbilstm::FastInBiLstm;
+use super::layers::{Activation, Lstm, Scope, Stack};
+use crate::features::{Batch, Cable, Move, Representation, Rotation};
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -57,61 +60,44 @@ pub struct InBiLstm {
 }
 
 impl InBiLstm {
-    pub fn new(spec: &InBiLstmSpec, rep: &Representation, p: &mut ParamStore) -> Result<InBiLstm> {
+    /// The network with its parameters in the scope `p` (`inbilstm`).
+    pub fn new(spec: &InBiLstmSpec, rep: &Representation, mut p: Scope) -> Result<InBiLstm> {
         let l = spec.latent;
         let rd = rep.rot_dim();
         let mut lstm = Vec::new();
         let mut input = l;
         for i in 0..spec.lstm_layers {
+            let mut layers = p.pp("lstm");
+            let mut layer = layers.pp(i);
             lstm.push((
-                Lstm::new(
-                    p,
-                    &format!("inbilstm.lstm.{i}.forward"),
-                    input,
-                    spec.lstm_units,
-                )?,
-                Lstm::new(
-                    p,
-                    &format!("inbilstm.lstm.{i}.backward"),
-                    input,
-                    spec.lstm_units,
-                )?,
+                Lstm::new(layer.pp("forward"), input, spec.lstm_units)?,
+                Lstm::new(layer.pp("backward"), input, spec.lstm_units)?,
             ));
             input = 2 * spec.lstm_units;
         }
         Ok(InBiLstm {
             edge_encoder: Stack::new(
-                p,
-                "inbilstm.edge_encoder",
+                p.pp("edge_encoder"),
                 &[3, l, l, l, l],
                 Activation::Tanh,
                 false,
             )?,
             left_move: Stack::new(
-                p,
-                "inbilstm.left_move",
+                p.pp("left_move"),
                 &[2 * rd + 6, l, l],
                 Activation::Tanh,
                 false,
             )?,
-            right_move: Stack::new(
-                p,
-                "inbilstm.right_move",
-                &[2 * rd, l, l],
-                Activation::Tanh,
-                false,
-            )?,
+            right_move: Stack::new(p.pp("right_move"), &[2 * rd, l, l], Activation::Tanh, false)?,
             lstm,
             point_encoder: Stack::new(
-                p,
-                "inbilstm.point_encoder",
+                p.pp("point_encoder"),
                 &[3, l, l, l, l],
                 Activation::Tanh,
                 false,
             )?,
             head: Stack::with_output(
-                p,
-                "inbilstm.head",
+                p.pp("head"),
                 &[input + l, l, l, l, 3],
                 Activation::Tanh,
                 false,
@@ -152,5 +138,37 @@ impl InBiLstm {
         }
         let pts = self.point_encoder.forward(&b.cable)?;
         self.head.forward(&Tensor::cat(&[h, pts], 2)?)
+    }
+}
+
+impl Architecture for InBiLstm {
+    type Spec = InBiLstmSpec;
+    type Fast = FastInBiLstm;
+    const NAME: &'static str = "inbilstm";
+    const LABEL: &'static str = "IN-biLSTM";
+    const ALIASES: &'static [&'static str] = &["in-bilstm"];
+
+    fn paper_representation() -> Representation {
+        Representation {
+            rotation: Rotation::AxisAngle,
+            move_: Move::EndPose,
+            cable: Cable::Points,
+        }
+    }
+
+    fn new(spec: &InBiLstmSpec, rep: &Representation, p: Scope) -> Result<InBiLstm> {
+        InBiLstm::new(spec, rep, p)
+    }
+
+    fn forward(&self, b: &Batch) -> Result<Tensor> {
+        InBiLstm::forward(self, b)
+    }
+
+    fn fast(
+        &self,
+        spec: &InBiLstmSpec,
+        p: &FlatParams,
+    ) -> std::result::Result<FastInBiLstm, String> {
+        FastInBiLstm::of(&p.index(), p, self, spec)
     }
 }

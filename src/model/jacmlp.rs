@@ -7,8 +7,11 @@
 use candle_core::{Module, Result, Tensor};
 use serde::{Deserialize, Serialize};
 
-use super::layers::{Activation, Dense, ParamStore, Stack, tanh};
-use crate::features::{Batch, Representation};
+use super::Architecture;
+use super::fast::FlatParams;
+use super::fast::mlp::FastJacMlp;
+use super::layers::{Activation, Dense, Scope, Stack, tanh};
+use crate::features::{Batch, Cable, Move, Representation, Rotation};
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -48,22 +51,21 @@ pub struct JacMlp {
 }
 
 impl JacMlp {
-    pub fn new(spec: &JacMlpSpec, rep: &Representation, p: &mut ParamStore) -> Result<JacMlp> {
+    /// The network with its parameters in the scope `p` (`jacmlp`).
+    pub fn new(spec: &JacMlpSpec, rep: &Representation, mut p: Scope) -> Result<JacMlp> {
         let h = spec.hidden;
         Ok(JacMlp {
-            rot: Dense::new(p, "jacmlp.rot_embed", 2 * rep.rot_dim(), h)?,
-            trans: Dense::new(p, "jacmlp.trans_embed", 3, h)?,
-            cable: Dense::new(p, "jacmlp.cable_embed", Representation::CABLE_FEATURES, h)?,
+            rot: Dense::new(p.pp("rot_embed"), 2 * rep.rot_dim(), h)?,
+            trans: Dense::new(p.pp("trans_embed"), 3, h)?,
+            cable: Dense::new(p.pp("cable_embed"), Representation::CABLE_FEATURES, h)?,
             trunk: Stack::new(
-                p,
-                "jacmlp.trunk",
+                p.pp("trunk"),
                 &[vec![3 * h], vec![h; spec.layers]].concat(),
                 Activation::Tanh,
                 false,
             )?,
             head: Dense::output(
-                p,
-                "jacmlp.head",
+                p.pp("head"),
                 h,
                 Representation::CABLE_FEATURES * rep.move_dim(),
             )?,
@@ -87,5 +89,32 @@ impl JacMlp {
         let n = b.move_vec.dim(0)?;
         let j = self.jacobian(b)?;
         j.matmul(&b.move_vec.unsqueeze(2)?)?.reshape((n, 64, 3))
+    }
+}
+
+impl Architecture for JacMlp {
+    type Spec = JacMlpSpec;
+    type Fast = FastJacMlp;
+    const NAME: &'static str = "jacmlp";
+    const LABEL: &'static str = "JacMLP";
+
+    fn paper_representation() -> Representation {
+        Representation {
+            rotation: Rotation::Rotmat,
+            move_: Move::Difference,
+            cable: Cable::Edges,
+        }
+    }
+
+    fn new(spec: &JacMlpSpec, rep: &Representation, p: Scope) -> Result<JacMlp> {
+        JacMlp::new(spec, rep, p)
+    }
+
+    fn forward(&self, b: &Batch) -> Result<Tensor> {
+        JacMlp::forward(self, b)
+    }
+
+    fn fast(&self, _spec: &JacMlpSpec, p: &FlatParams) -> std::result::Result<FastJacMlp, String> {
+        FastJacMlp::of(&p.index(), p, self)
     }
 }

@@ -17,6 +17,11 @@ use crate::rng::Rng;
 /// Named trainable parameters, created with seeded Glorot-uniform (kernels), zeros (biases),
 /// ones (norm scales) or orthogonal (recurrent kernels) initialisation. The names are the
 /// safetensors keys of a checkpoint: a file format, so keep them stable.
+///
+/// Layers take a [`Scope`] (`store.pp("mlp").pp("trunk")`, as candle's `VarBuilder::pp`) and
+/// add their own leaf names to it; each layer keeps its scope's path, from which the fast
+/// path finds its parameters ([`Dense::kernel_name`] and the like), so that every name is
+/// written once.
 #[derive(Debug, Clone)]
 pub struct ParamStore {
     pub vars: BTreeMap<String, Var>,
@@ -94,6 +99,14 @@ impl ParamStore {
         Ok(t)
     }
 
+    /// The scope `name` (parameters named `name.…`).
+    pub fn pp(&mut self, name: impl std::fmt::Display) -> Scope<'_> {
+        Scope {
+            path: name.to_string(),
+            store: self,
+        }
+    }
+
     pub fn all_vars(&self) -> Vec<Var> {
         self.vars.values().cloned().collect()
     }
@@ -138,6 +151,50 @@ impl ParamStore {
     }
 }
 
+/// A prefix of parameter names in a [`ParamStore`]: `pp` goes one level down, `get` creates
+/// the parameter `path.leaf`.
+#[derive(Debug)]
+pub struct Scope<'a> {
+    store: &'a mut ParamStore,
+    path: String,
+}
+
+impl Scope<'_> {
+    /// The scope `self.path.name`.
+    pub fn pp(&mut self, name: impl std::fmt::Display) -> Scope<'_> {
+        Scope {
+            path: format!("{}.{name}", self.path),
+            store: self.store,
+        }
+    }
+
+    /// This scope's prefix (`"mlp.trunk"`).
+    pub fn path(&self) -> &str {
+        &self.path
+    }
+
+    /// The full name of the leaf `leaf` here.
+    pub fn name(&self, leaf: &str) -> String {
+        format!("{}.{leaf}", self.path)
+    }
+
+    pub fn device(&self) -> &Device {
+        self.store.device()
+    }
+
+    /// A new parameter `path.leaf` (see [`ParamStore::get`]).
+    pub fn get(&mut self, leaf: &str, shape: &[usize], init: Init) -> Result<Tensor> {
+        let name = self.name(leaf);
+        self.store.get(&name, shape, init)
+    }
+
+    /// A new parameter `path.leaf` with given values.
+    pub fn get_data(&mut self, leaf: &str, shape: &[usize], data: Vec<f32>) -> Result<Tensor> {
+        let name = self.name(leaf);
+        self.store.get_data(&name, shape, data)
+    }
+}
+
 /// `rows x cols` with orthonormal rows or columns (QR of a Gaussian matrix).
 fn orthogonal(rows: usize, cols: usize, rng: &mut Rng) -> Vec<f32> {
     let (m, n) = (rows.max(cols), rows.min(cols));
@@ -160,29 +217,40 @@ pub const OUTPUT_INIT_SCALE: f64 = 0.01;
 pub struct Dense {
     pub kernel: Tensor,
     pub bias: Tensor,
+    /// The scope's path: the parameters are `name.kernel` and `name.bias`.
+    pub name: String,
 }
 
 impl Dense {
-    pub fn new(p: &mut ParamStore, name: &str, fan_in: usize, fan_out: usize) -> Result<Dense> {
+    const KERNEL: &str = "kernel";
+    const BIAS: &str = "bias";
+
+    pub fn new(s: Scope, fan_in: usize, fan_out: usize) -> Result<Dense> {
+        Dense::with_init(s, fan_in, fan_out, Init::Glorot)
+    }
+
+    fn with_init(mut s: Scope, fan_in: usize, fan_out: usize, init: Init) -> Result<Dense> {
         Ok(Dense {
-            kernel: p.get(&format!("{name}.kernel"), &[fan_in, fan_out], Init::Glorot)?,
-            bias: p.get(&format!("{name}.bias"), &[fan_out], Init::Zeros)?,
+            kernel: s.get(Dense::KERNEL, &[fan_in, fan_out], init)?,
+            bias: s.get(Dense::BIAS, &[fan_out], Init::Zeros)?,
+            name: s.path,
         })
+    }
+
+    pub fn kernel_name(&self) -> String {
+        format!("{}.{}", self.name, Dense::KERNEL)
+    }
+
+    pub fn bias_name(&self) -> String {
+        format!("{}.{}", self.name, Dense::BIAS)
     }
 
     /// An output layer: Glorot at 1/100 scale, so that a fresh network predicts almost no
     /// motion. (With Keras' plain Glorot a fresh network predicts displacements of about a
     /// metre, two orders of magnitude above the data, and spends its first hundreds of steps
     /// shrinking them; measured in `tests/model_training.rs`.)
-    pub fn output(p: &mut ParamStore, name: &str, fan_in: usize, fan_out: usize) -> Result<Dense> {
-        Ok(Dense {
-            kernel: p.get(
-                &format!("{name}.kernel"),
-                &[fan_in, fan_out],
-                Init::GlorotScaled(OUTPUT_INIT_SCALE),
-            )?,
-            bias: p.get(&format!("{name}.bias"), &[fan_out], Init::Zeros)?,
-        })
+    pub fn output(s: Scope, fan_in: usize, fan_out: usize) -> Result<Dense> {
+        Dense::with_init(s, fan_in, fan_out, Init::GlorotScaled(OUTPUT_INIT_SCALE))
     }
 
     pub fn fan_in(&self) -> usize {
@@ -237,42 +305,37 @@ impl Activation {
 }
 
 impl Stack {
-    pub fn new(
-        p: &mut ParamStore,
-        name: &str,
-        sizes: &[usize],
-        act: Activation,
-        linear_last: bool,
-    ) -> Result<Stack> {
-        let layers = sizes
-            .windows(2)
-            .enumerate()
-            .map(|(i, w)| Dense::new(p, &format!("{name}.{i}"), w[0], w[1]))
-            .collect::<Result<_>>()?;
-        Ok(Stack {
-            layers,
-            act,
-            linear_last,
-        })
+    /// Layers `name.0`, `name.1`, … of the widths `sizes` (in, hidden…, out).
+    pub fn new(s: Scope, sizes: &[usize], act: Activation, linear_last: bool) -> Result<Stack> {
+        Stack::build(s, sizes, act, linear_last, false)
     }
 
     /// A stack whose last layer is an output layer ([`Dense::output`]).
     pub fn with_output(
-        p: &mut ParamStore,
-        name: &str,
+        s: Scope,
         sizes: &[usize],
         act: Activation,
         linear_last: bool,
+    ) -> Result<Stack> {
+        Stack::build(s, sizes, act, linear_last, true)
+    }
+
+    fn build(
+        mut s: Scope,
+        sizes: &[usize],
+        act: Activation,
+        linear_last: bool,
+        output_last: bool,
     ) -> Result<Stack> {
         let n = sizes.len() - 1;
         let layers = sizes
             .windows(2)
             .enumerate()
             .map(|(i, w)| {
-                if i + 1 == n {
-                    Dense::output(p, &format!("{name}.{i}"), w[0], w[1])
+                if output_last && i + 1 == n {
+                    Dense::output(s.pp(i), w[0], w[1])
                 } else {
-                    Dense::new(p, &format!("{name}.{i}"), w[0], w[1])
+                    Dense::new(s.pp(i), w[0], w[1])
                 }
             })
             .collect::<Result<_>>()?;
@@ -304,16 +367,30 @@ impl Module for Stack {
 pub struct LayerNorm {
     pub gamma: Tensor,
     pub beta: Tensor,
+    /// The scope's path: the parameters are `name.gamma` and `name.beta`.
+    pub name: String,
 }
 
 pub const LAYER_NORM_EPS: f64 = 1e-3;
 
 impl LayerNorm {
-    pub fn new(p: &mut ParamStore, name: &str, dim: usize) -> Result<LayerNorm> {
+    const GAMMA: &str = "gamma";
+    const BETA: &str = "beta";
+
+    pub fn new(mut s: Scope, dim: usize) -> Result<LayerNorm> {
         Ok(LayerNorm {
-            gamma: p.get(&format!("{name}.gamma"), &[dim], Init::Ones)?,
-            beta: p.get(&format!("{name}.beta"), &[dim], Init::Zeros)?,
+            gamma: s.get(LayerNorm::GAMMA, &[dim], Init::Ones)?,
+            beta: s.get(LayerNorm::BETA, &[dim], Init::Zeros)?,
+            name: s.path,
         })
+    }
+
+    pub fn gamma_name(&self) -> String {
+        format!("{}.{}", self.name, LayerNorm::GAMMA)
+    }
+
+    pub fn beta_name(&self) -> String {
+        format!("{}.{}", self.name, LayerNorm::BETA)
     }
 }
 
@@ -335,6 +412,8 @@ impl Module for LayerNorm {
 pub struct Attention {
     pub q: Dense,
     pub k: Tensor,
+    /// The name of `k`.
+    pub k_name: String,
     pub v: Dense,
     pub o: Dense,
     pub heads: usize,
@@ -342,23 +421,17 @@ pub struct Attention {
 }
 
 impl Attention {
-    pub fn new(
-        p: &mut ParamStore,
-        name: &str,
-        model_dim: usize,
-        heads: usize,
-        key_dim: usize,
-    ) -> Result<Attention> {
+    pub fn new(mut s: Scope, model_dim: usize, heads: usize, key_dim: usize) -> Result<Attention> {
         let inner = heads * key_dim;
+        let mut key = s.pp("key");
+        let k = key.get(Dense::KERNEL, &[model_dim, inner], Init::Glorot)?;
+        let k_name = key.name(Dense::KERNEL);
         Ok(Attention {
-            q: Dense::new(p, &format!("{name}.query"), model_dim, inner)?,
-            k: p.get(
-                &format!("{name}.key.kernel"),
-                &[model_dim, inner],
-                Init::Glorot,
-            )?,
-            v: Dense::new(p, &format!("{name}.value"), model_dim, inner)?,
-            o: Dense::new(p, &format!("{name}.output"), inner, model_dim)?,
+            q: Dense::new(s.pp("query"), model_dim, inner)?,
+            k,
+            k_name,
+            v: Dense::new(s.pp("value"), model_dim, inner)?,
+            o: Dense::new(s.pp("output"), inner, model_dim)?,
             heads,
             key_dim,
         })
@@ -396,25 +469,39 @@ pub struct Lstm {
     pub recurrent: Tensor,
     pub bias: Tensor,
     pub units: usize,
+    /// The scope's path: the parameters are `name.kernel`, `name.recurrent_kernel` and
+    /// `name.bias`.
+    pub name: String,
 }
 
 impl Lstm {
-    pub fn new(p: &mut ParamStore, name: &str, input: usize, units: usize) -> Result<Lstm> {
-        let kernel = p.get(&format!("{name}.kernel"), &[input, 4 * units], Init::Glorot)?;
-        let recurrent = p.get(
-            &format!("{name}.recurrent_kernel"),
-            &[units, 4 * units],
-            Init::Orthogonal,
-        )?;
+    const RECURRENT: &str = "recurrent_kernel";
+
+    pub fn new(mut s: Scope, input: usize, units: usize) -> Result<Lstm> {
+        let kernel = s.get(Dense::KERNEL, &[input, 4 * units], Init::Glorot)?;
+        let recurrent = s.get(Lstm::RECURRENT, &[units, 4 * units], Init::Orthogonal)?;
         let mut b = vec![0.0f32; 4 * units];
         b[units..2 * units].iter_mut().for_each(|v| *v = 1.0);
-        let bias = p.get_data(&format!("{name}.bias"), &[4 * units], b)?;
+        let bias = s.get_data(Dense::BIAS, &[4 * units], b)?;
         Ok(Lstm {
             kernel,
             recurrent,
             bias,
             units,
+            name: s.path,
         })
+    }
+
+    pub fn kernel_name(&self) -> String {
+        format!("{}.{}", self.name, Dense::KERNEL)
+    }
+
+    pub fn recurrent_name(&self) -> String {
+        format!("{}.{}", self.name, Lstm::RECURRENT)
+    }
+
+    pub fn bias_name(&self) -> String {
+        format!("{}.{}", self.name, Dense::BIAS)
     }
 
     /// `x [B, T, in]` -> hidden states `[B, T, units]`, running over time forwards or
@@ -426,6 +513,7 @@ impl Lstm {
         let xw = Dense {
             kernel: self.kernel.clone(),
             bias: self.bias.clone(),
+            name: self.name.clone(),
         }
         .forward(x)?;
         let mut h = Tensor::zeros((b, u), DType::F32, x.device())?;

@@ -5,8 +5,11 @@
 use candle_core::{Module, Result, Tensor};
 use serde::{Deserialize, Serialize};
 
-use super::layers::{Activation, Dense, ParamStore, Stack, tanh};
-use crate::features::{Batch, Representation};
+use super::Architecture;
+use super::fast::FlatParams;
+use super::fast::mlp::FastMlp;
+use super::layers::{Activation, Dense, Scope, Stack, tanh};
+use crate::features::{Batch, Cable, Move, Representation, Rotation};
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -45,20 +48,20 @@ pub struct Mlp {
 }
 
 impl Mlp {
-    pub fn new(spec: &MlpSpec, rep: &Representation, p: &mut ParamStore) -> Result<Mlp> {
+    /// The network with its parameters in the scope `p` (`mlp`).
+    pub fn new(spec: &MlpSpec, rep: &Representation, mut p: Scope) -> Result<Mlp> {
         let h = spec.hidden;
         Ok(Mlp {
-            rot: Dense::new(p, "mlp.rot_embed", rep.rot_features(), h)?,
-            trans: Dense::new(p, "mlp.trans_embed", Representation::TRANS_FEATURES, h)?,
-            cable: Dense::new(p, "mlp.cable_embed", Representation::CABLE_FEATURES, h)?,
+            rot: Dense::new(p.pp("rot_embed"), rep.rot_features(), h)?,
+            trans: Dense::new(p.pp("trans_embed"), Representation::TRANS_FEATURES, h)?,
+            cable: Dense::new(p.pp("cable_embed"), Representation::CABLE_FEATURES, h)?,
             trunk: Stack::new(
-                p,
-                "mlp.trunk",
+                p.pp("trunk"),
                 &[vec![3 * h], vec![h; spec.layers]].concat(),
                 Activation::Tanh,
                 false,
             )?,
-            head: Dense::output(p, "mlp.head", h, Representation::CABLE_FEATURES)?,
+            head: Dense::output(p.pp("head"), h, Representation::CABLE_FEATURES)?,
         })
     }
 
@@ -70,5 +73,32 @@ impl Mlp {
         let c = tanh(&self.cable.forward(&b.cable.reshape((n, 192))?)?)?;
         let h = self.trunk.forward(&Tensor::cat(&[r, t, c], 1)?)?;
         self.head.forward(&h)?.reshape((n, 64, 3))
+    }
+}
+
+impl Architecture for Mlp {
+    type Spec = MlpSpec;
+    type Fast = FastMlp;
+    const NAME: &'static str = "mlp";
+    const LABEL: &'static str = "MLP";
+
+    fn paper_representation() -> Representation {
+        Representation {
+            rotation: Rotation::Rotmat,
+            move_: Move::EndPose,
+            cable: Cable::Points,
+        }
+    }
+
+    fn new(spec: &MlpSpec, rep: &Representation, p: Scope) -> Result<Mlp> {
+        Mlp::new(spec, rep, p)
+    }
+
+    fn forward(&self, b: &Batch) -> Result<Tensor> {
+        Mlp::forward(self, b)
+    }
+
+    fn fast(&self, _spec: &MlpSpec, p: &FlatParams) -> std::result::Result<FastMlp, String> {
+        FastMlp::of(&p.index(), p, self)
     }
 }

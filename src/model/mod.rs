@@ -7,90 +7,197 @@ pub mod inbilstm;
 pub mod jacmlp;
 pub mod layers;
 pub mod mlp;
+pub mod no_motion;
 pub mod transformer;
 
-use candle_core::{DType, Device, Result, Tensor};
+use candle_core::{Device, Result, Tensor};
+use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 
 use crate::dataset::{Sample, State};
-use crate::features::{Batch, Cable, Features, Move, Representation, Rotation};
-use layers::ParamStore;
+use crate::features::{Batch, Features, Representation};
+use fast::{FastArchitecture, FlatParams};
+use layers::{ParamStore, Scope};
 
 pub use inbilstm::{InBiLstm, InBiLstmSpec};
 pub use jacmlp::{JacMlp, JacMlpSpec};
 pub use mlp::{Mlp, MlpSpec};
+pub use no_motion::{NoMotion, NoMotionSpec};
 pub use transformer::{Transformer, TransformerSpec};
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum ModelKind {
-    Mlp,
-    Transformer,
-    Jacmlp,
-    Inbilstm,
-    NoMotion,
+/// One network architecture: everything the workbench needs of it, written once in its own
+/// file (the reference model here, its fast twin under `fast/`) and registered with one line
+/// in [`registry!`]'s list below.
+pub trait Architecture: Sized + Clone + std::fmt::Debug + Send + Sync {
+    /// Its layer sizes; `Default` is the paper's. Stored in checkpoint manifests and sweep
+    /// specs under `kind = NAME`.
+    type Spec: Clone + std::fmt::Debug + Default + PartialEq + Serialize + DeserializeOwned;
+    /// The hand-written forward and backward passes that train and run it.
+    type Fast: FastArchitecture;
+    /// Its name on the command line, in files and as the prefix of its parameters. The
+    /// registry's variant name must be this in kebab-case (`tests::names_are_the_file_format`).
+    const NAME: &'static str;
+    /// The paper's display name.
+    const LABEL: &'static str;
+    /// Other spellings the command line takes.
+    const ALIASES: &'static [&'static str] = &[];
+    /// Whether it has parameters to train (the "no motion" floor has none).
+    const LEARNED: bool = true;
+
+    /// The best representation the paper found for it (section V-A).
+    fn paper_representation() -> Representation;
+    /// A fresh network with its parameters created in `p` (the scope `NAME`).
+    fn new(spec: &Self::Spec, rep: &Representation, p: Scope) -> Result<Self>;
+    /// The reference forward pass (candle): the displacement `[B, 64, 3]`.
+    fn forward(&self, b: &Batch) -> Result<Tensor>;
+    /// Its fast twin, reading the parameters `p` (a snapshot of this network's own).
+    fn fast(&self, spec: &Self::Spec, p: &FlatParams) -> std::result::Result<Self::Fast, String>;
+}
+
+/// The registry: one line per architecture, `Variant => Type`. It makes [`ModelKind`],
+/// [`ModelSpec`], the reference network behind [`Model`] and the fast twin behind
+/// [`fast::FastNet`], with every `match` over them.
+macro_rules! registry {
+    ($($variant:ident => $arch:ty),* $(,)?) => {
+        /// Which architecture.
+        #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+        #[serde(rename_all = "kebab-case")]
+        pub enum ModelKind {
+            $($variant,)*
+        }
+
+        impl ModelKind {
+            /// Every registered architecture, in the registry's order.
+            pub const ALL: &'static [ModelKind] = &[$(ModelKind::$variant,)*];
+
+            pub fn name(self) -> &'static str {
+                match self {
+                    $(ModelKind::$variant => <$arch as Architecture>::NAME,)*
+                }
+            }
+
+            /// The paper's display name.
+            pub fn label(self) -> &'static str {
+                match self {
+                    $(ModelKind::$variant => <$arch as Architecture>::LABEL,)*
+                }
+            }
+
+            fn aliases(self) -> &'static [&'static str] {
+                match self {
+                    $(ModelKind::$variant => <$arch as Architecture>::ALIASES,)*
+                }
+            }
+
+            /// Whether it has parameters to train.
+            pub fn is_learned(self) -> bool {
+                match self {
+                    $(ModelKind::$variant => <$arch as Architecture>::LEARNED,)*
+                }
+            }
+
+            /// The best representation the paper found for each model (section V-A).
+            pub fn paper_representation(self) -> Representation {
+                match self {
+                    $(ModelKind::$variant => <$arch as Architecture>::paper_representation(),)*
+                }
+            }
+        }
+
+        /// A network's architecture; layer sizes default to the paper's (reference facts,
+        /// section 3).
+        #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+        #[serde(tag = "kind", rename_all = "kebab-case")]
+        pub enum ModelSpec {
+            $($variant(<$arch as Architecture>::Spec),)*
+        }
+
+        impl ModelSpec {
+            pub fn paper(kind: ModelKind) -> ModelSpec {
+                match kind {
+                    $(ModelKind::$variant => ModelSpec::$variant(Default::default()),)*
+                }
+            }
+
+            pub fn kind(&self) -> ModelKind {
+                match self {
+                    $(ModelSpec::$variant(_) => ModelKind::$variant,)*
+                }
+            }
+        }
+
+        #[derive(Debug, Clone)]
+        enum Net {
+            $($variant($arch),)*
+        }
+
+        impl Net {
+            fn new(spec: &ModelSpec, rep: &Representation, p: &mut ParamStore) -> Result<Net> {
+                Ok(match spec {
+                    $(ModelSpec::$variant(s) => Net::$variant(<$arch as Architecture>::new(
+                        s,
+                        rep,
+                        p.pp(<$arch as Architecture>::NAME),
+                    )?),)*
+                })
+            }
+
+            fn forward(&self, b: &Batch) -> Result<Tensor> {
+                match self {
+                    $(Net::$variant(m) => m.forward(b),)*
+                }
+            }
+
+            fn fast(
+                &self,
+                spec: &ModelSpec,
+                p: &FlatParams,
+            ) -> std::result::Result<fast::FastNet, String> {
+                match (self, spec) {
+                    $((Net::$variant(m), ModelSpec::$variant(s)) => {
+                        Ok(fast::FastNet::$variant(m.fast(s, p)?))
+                    })*
+                    #[allow(unreachable_patterns)]
+                    _ => Err("the network and its spec are of different kinds".into()),
+                }
+            }
+        }
+
+        fast::fast_net!($($variant => <$arch as Architecture>::Fast),*);
+    };
+}
+
+registry! {
+    Mlp => Mlp,
+    Transformer => Transformer,
+    Jacmlp => JacMlp,
+    Inbilstm => InBiLstm,
+    NoMotion => NoMotion,
 }
 
 impl ModelKind {
-    pub const LEARNED: [ModelKind; 4] = [
-        ModelKind::Mlp,
-        ModelKind::Transformer,
-        ModelKind::Jacmlp,
-        ModelKind::Inbilstm,
-    ];
-
-    pub fn name(self) -> &'static str {
-        match self {
-            ModelKind::Mlp => "mlp",
-            ModelKind::Transformer => "transformer",
-            ModelKind::Jacmlp => "jacmlp",
-            ModelKind::Inbilstm => "inbilstm",
-            ModelKind::NoMotion => "no-motion",
-        }
-    }
-
-    /// The paper's display name.
-    pub fn label(self) -> &'static str {
-        match self {
-            ModelKind::Mlp => "MLP",
-            ModelKind::Transformer => "Transformer",
-            ModelKind::Jacmlp => "JacMLP",
-            ModelKind::Inbilstm => "IN-biLSTM",
-            ModelKind::NoMotion => "no motion",
-        }
-    }
-
-    /// The best representation the paper found for each model (section V-A).
-    pub fn paper_representation(self) -> Representation {
-        let (rotation, move_, cable) = match self {
-            ModelKind::Transformer => (Rotation::AxisAngle, Move::Difference, Cable::Edges),
-            ModelKind::Inbilstm => (Rotation::AxisAngle, Move::EndPose, Cable::Points),
-            ModelKind::Mlp | ModelKind::NoMotion => {
-                (Rotation::Rotmat, Move::EndPose, Cable::Points)
-            }
-            ModelKind::Jacmlp => (Rotation::Rotmat, Move::Difference, Cable::Edges),
-        };
-        Representation {
-            rotation,
-            move_,
-            cable,
-        }
+    /// The architectures with parameters to train, in the registry's order.
+    pub fn learned() -> Vec<ModelKind> {
+        ModelKind::ALL
+            .iter()
+            .copied()
+            .filter(|k| k.is_learned())
+            .collect()
     }
 }
 
 impl std::str::FromStr for ModelKind {
     type Err = String;
     fn from_str(s: &str) -> std::result::Result<Self, String> {
-        match s.to_ascii_lowercase().as_str() {
-            "mlp" => Ok(ModelKind::Mlp),
-            "transformer" => Ok(ModelKind::Transformer),
-            "jacmlp" => Ok(ModelKind::Jacmlp),
-            "inbilstm" | "in-bilstm" => Ok(ModelKind::Inbilstm),
-            "no-motion" | "nomotion" => Ok(ModelKind::NoMotion),
-            _ => Err(format!(
-                "unknown model {s:?} (mlp, transformer, jacmlp, inbilstm, no-motion)"
-            )),
-        }
+        let s = s.to_ascii_lowercase();
+        ModelKind::ALL
+            .iter()
+            .copied()
+            .find(|k| k.name() == s || k.aliases().contains(&s.as_str()))
+            .ok_or_else(|| {
+                let names: Vec<&str> = ModelKind::ALL.iter().map(|k| k.name()).collect();
+                format!("unknown model {s:?} ({})", names.join(", "))
+            })
     }
 }
 
@@ -98,48 +205,6 @@ impl std::fmt::Display for ModelKind {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.write_str(self.name())
     }
-}
-
-/// A network's architecture; layer sizes default to the paper's (reference facts, section 3).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(tag = "kind", rename_all = "kebab-case")]
-pub enum ModelSpec {
-    Mlp(MlpSpec),
-    Transformer(TransformerSpec),
-    Jacmlp(JacMlpSpec),
-    Inbilstm(InBiLstmSpec),
-    NoMotion,
-}
-
-impl ModelSpec {
-    pub fn paper(kind: ModelKind) -> ModelSpec {
-        match kind {
-            ModelKind::Mlp => ModelSpec::Mlp(MlpSpec::default()),
-            ModelKind::Transformer => ModelSpec::Transformer(TransformerSpec::default()),
-            ModelKind::Jacmlp => ModelSpec::Jacmlp(JacMlpSpec::default()),
-            ModelKind::Inbilstm => ModelSpec::Inbilstm(InBiLstmSpec::default()),
-            ModelKind::NoMotion => ModelSpec::NoMotion,
-        }
-    }
-
-    pub fn kind(&self) -> ModelKind {
-        match self {
-            ModelSpec::Mlp(_) => ModelKind::Mlp,
-            ModelSpec::Transformer(_) => ModelKind::Transformer,
-            ModelSpec::Jacmlp(_) => ModelKind::Jacmlp,
-            ModelSpec::Inbilstm(_) => ModelKind::Inbilstm,
-            ModelSpec::NoMotion => ModelKind::NoMotion,
-        }
-    }
-}
-
-#[derive(Debug, Clone)]
-enum Net {
-    Mlp(Mlp),
-    Transformer(Transformer),
-    Jacmlp(JacMlp),
-    Inbilstm(InBiLstm),
-    NoMotion,
 }
 
 /// A network with its representation, whitening and parameters.
@@ -155,14 +220,7 @@ impl Model {
     /// A freshly initialised model (parameters drawn from `seed`).
     pub fn new(spec: ModelSpec, features: Features, seed: u64, device: &Device) -> Result<Model> {
         let mut params = ParamStore::new(seed, device);
-        let rep = features.representation;
-        let net = match &spec {
-            ModelSpec::Mlp(s) => Net::Mlp(Mlp::new(s, &rep, &mut params)?),
-            ModelSpec::Transformer(s) => Net::Transformer(Transformer::new(s, &rep, &mut params)?),
-            ModelSpec::Jacmlp(s) => Net::Jacmlp(JacMlp::new(s, &rep, &mut params)?),
-            ModelSpec::Inbilstm(s) => Net::Inbilstm(InBiLstm::new(s, &rep, &mut params)?),
-            ModelSpec::NoMotion => Net::NoMotion,
-        };
+        let net = Net::new(&spec, &features.representation, &mut params)?;
         Ok(Model {
             spec,
             features,
@@ -177,13 +235,12 @@ impl Model {
 
     /// Predicted displacement `[B, 64, 3]` [m].
     pub fn forward(&self, b: &Batch) -> Result<Tensor> {
-        match &self.net {
-            Net::Mlp(m) => m.forward(b),
-            Net::Transformer(m) => m.forward(b),
-            Net::Jacmlp(m) => m.forward(b),
-            Net::Inbilstm(m) => m.forward(b),
-            Net::NoMotion => Tensor::zeros(b.target.dims(), DType::F32, b.target.device()),
-        }
+        self.net.forward(b)
+    }
+
+    /// The fast twin of this network, reading the parameters `p` (a snapshot of its own).
+    pub fn fast_net(&self, p: &FlatParams) -> std::result::Result<fast::FastNet, String> {
+        self.net.fast(&self.spec, p)
     }
 
     /// Predicted next states of samples (their `state_0` plus the predicted displacement), in
@@ -229,4 +286,33 @@ pub fn l1_loss(pred: &Tensor, target: &Tensor) -> Result<Tensor> {
         .abs()?
         .sum(candle_core::D::Minus1)?
         .mean_all()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The registry's variant names are the file format's names (serde's kebab-case of the
+    /// variant) and parse back.
+    #[test]
+    fn names_are_the_file_format() {
+        for &k in ModelKind::ALL {
+            assert_eq!(
+                serde_json::to_string(&k).unwrap(),
+                format!("\"{}\"", k.name())
+            );
+            assert_eq!(k.name().parse::<ModelKind>().unwrap(), k);
+            let spec = serde_json::to_value(ModelSpec::paper(k)).unwrap();
+            assert_eq!(spec["kind"], k.name());
+        }
+        assert_eq!(
+            "in-bilstm".parse::<ModelKind>().unwrap(),
+            ModelKind::Inbilstm
+        );
+        assert_eq!(
+            "nomotion".parse::<ModelKind>().unwrap(),
+            ModelKind::NoMotion
+        );
+        assert!("lstm".parse::<ModelKind>().is_err());
+    }
 }

@@ -14,9 +14,12 @@
 use candle_core::{Module, Result, Tensor};
 use serde::{Deserialize, Serialize};
 
-use super::layers::{Attention, Dense, LayerNorm, ParamStore};
+use super::Architecture;
+use super::fast::FlatParams;
+use super::fast::transformer::FastTransformer;
+use super::layers::{Attention, Dense, LayerNorm, Scope};
 use crate::dataset::N_POINTS;
-use crate::features::{Batch, Representation};
+use crate::features::{Batch, Cable, Move, Representation, Rotation};
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -98,55 +101,48 @@ pub fn positional_encoding(n: usize, d: usize) -> Vec<f32> {
 }
 
 impl Transformer {
-    pub fn new(
-        spec: &TransformerSpec,
-        rep: &Representation,
-        p: &mut ParamStore,
-    ) -> Result<Transformer> {
+    /// The network with its parameters in the scope `p` (`transformer`).
+    pub fn new(spec: &TransformerSpec, rep: &Representation, mut p: Scope) -> Result<Transformer> {
         let d = spec.model_dim;
+        let inner = spec.heads * spec.key_dim;
         let ctx_in = rep.rot_features() + Representation::TRANS_FEATURES;
         let layers = (0..spec.layers)
             .map(|i| {
-                let n = format!("transformer.decoder.{i}");
+                let mut n = p.pp("decoder");
+                let mut n = n.pp(i);
+                let mut cross = n.pp("cross_attention");
+                let (cross_value, cross_output) = (
+                    Dense::new(cross.pp("value"), d, inner)?,
+                    Dense::new(cross.pp("output"), inner, d)?,
+                );
                 Ok(DecoderLayer {
-                    self_attn: Attention::new(
-                        p,
-                        &format!("{n}.self_attention"),
-                        d,
-                        spec.heads,
-                        spec.key_dim,
-                    )?,
-                    norm1: LayerNorm::new(p, &format!("{n}.norm1"), d)?,
-                    cross_value: Dense::new(
-                        p,
-                        &format!("{n}.cross_attention.value"),
-                        d,
-                        spec.heads * spec.key_dim,
-                    )?,
-                    cross_output: Dense::new(
-                        p,
-                        &format!("{n}.cross_attention.output"),
-                        spec.heads * spec.key_dim,
-                        d,
-                    )?,
-                    norm2: LayerNorm::new(p, &format!("{n}.norm2"), d)?,
-                    ff1: Dense::new(p, &format!("{n}.ff1"), d, spec.feed_forward)?,
-                    ff2: Dense::new(p, &format!("{n}.ff2"), spec.feed_forward, d)?,
-                    norm3: LayerNorm::new(p, &format!("{n}.norm3"), d)?,
+                    self_attn: Attention::new(n.pp("self_attention"), d, spec.heads, spec.key_dim)?,
+                    norm1: LayerNorm::new(n.pp("norm1"), d)?,
+                    cross_value,
+                    cross_output,
+                    norm2: LayerNorm::new(n.pp("norm2"), d)?,
+                    ff1: Dense::new(n.pp("ff1"), d, spec.feed_forward)?,
+                    ff2: Dense::new(n.pp("ff2"), spec.feed_forward, d)?,
+                    norm3: LayerNorm::new(n.pp("norm3"), d)?,
                 })
             })
             .collect::<Result<_>>()?;
+        let mut context = p.pp("context");
+        let (context1, context2) = (
+            Dense::new(context.pp(0), ctx_in, d)?,
+            Dense::new(context.pp(1), d, d)?,
+        );
         Ok(Transformer {
-            context1: Dense::new(p, "transformer.context.0", ctx_in, d)?,
-            context2: Dense::new(p, "transformer.context.1", d, d)?,
-            embed: Dense::new(p, "transformer.embed", 3, d)?,
+            context1,
+            context2,
+            embed: Dense::new(p.pp("embed"), 3, d)?,
             positions: Tensor::from_vec(
                 positional_encoding(N_POINTS, d),
                 (1, N_POINTS, d),
                 p.device(),
             )?,
             layers,
-            head: Dense::output(p, "transformer.head", d, 3)?,
+            head: Dense::output(p.pp("head"), d, 3)?,
             model_dim: d,
         })
     }
@@ -172,5 +168,36 @@ impl Transformer {
             x = l.norm3.forward(&(&x + f)?)?;
         }
         self.head.forward(&x)
+    }
+}
+
+impl Architecture for Transformer {
+    type Spec = TransformerSpec;
+    type Fast = FastTransformer;
+    const NAME: &'static str = "transformer";
+    const LABEL: &'static str = "Transformer";
+
+    fn paper_representation() -> Representation {
+        Representation {
+            rotation: Rotation::AxisAngle,
+            move_: Move::Difference,
+            cable: Cable::Edges,
+        }
+    }
+
+    fn new(spec: &TransformerSpec, rep: &Representation, p: Scope) -> Result<Transformer> {
+        Transformer::new(spec, rep, p)
+    }
+
+    fn forward(&self, b: &Batch) -> Result<Tensor> {
+        Transformer::forward(self, b)
+    }
+
+    fn fast(
+        &self,
+        spec: &TransformerSpec,
+        p: &FlatParams,
+    ) -> std::result::Result<FastTransformer, String> {
+        FastTransformer::of(&p.index(), p, self, spec)
     }
 }

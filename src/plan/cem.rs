@@ -232,9 +232,7 @@ fn executable_all(
     }
     let (first, second) = which.split_at(which.len().div_ceil(2));
     let (mut a, mut b) = (Vec::new(), Vec::new());
-    crate::model::fast::ops::with_column_split(|| {
-        crate::model::fast::ops::par2(|| a = check(first), || b = check(second))
-    });
+    crate::par::with_column_split(|| crate::par::par2(|| a = check(first), || b = check(second)));
     a.extend(b);
     a
 }
@@ -254,7 +252,7 @@ pub fn plan(
     // work with the helper thread: then keep it awake between them.
     let _awake = predictor
         .uses_helper_only()
-        .then(crate::model::fast::ops::HelperAwake::hold);
+        .then(crate::par::HelperAwake::hold);
     let mut rng = Rng::new(spec.seed);
     let mut mean = [0.0f64; 9];
     let mut std = [

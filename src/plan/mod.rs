@@ -12,7 +12,7 @@ use serde::{Deserialize, Serialize};
 use crate::dataset::{Dataset, Sample, Split, State};
 use crate::features::{Features, scale_sample};
 use crate::geometry::l3;
-use crate::model::fast::{FastModel, FastNet, Inputs, SharedPart};
+use crate::model::fast::{FastModel, Inputs, SharedPart};
 use crate::robot::rig::RigPose;
 use crate::robot::{ArmSide, Rig};
 use crate::sim::Cable;
@@ -56,7 +56,7 @@ impl Predictor for ModelPredictor {
     fn predict(&mut self, samples: &[Sample]) -> Vec<State> {
         // The forward pass splits the batch with the helper thread: wake it while the inputs
         // are prepared (between CEM's iterations it has gone to sleep).
-        crate::model::fast::ops::nudge_helper();
+        crate::par::nudge_helper();
         let k = self.scale.unwrap_or(1.0);
         let scaled: Option<Vec<Sample>> = self
             .scale
@@ -85,15 +85,15 @@ impl Predictor for ModelPredictor {
                     )
                 };
                 let n = samples.len();
-                if n < 2 || !matches!(self.model.net, FastNet::Mlp(_)) {
+                if n < 2 || !self.model.halves_population() {
                     return run(0..n);
                 }
-                // The MLP's population in two halves, the second on the helper thread, each
-                // from its features to its next states (the same numbers as one batch split
-                // by rows inside the forward pass, with less left to this thread alone).
+                // The population in two halves, the second on the helper thread, each from
+                // its features to its next states (the same numbers as one batch split by
+                // rows inside the forward pass, with less left to this thread alone).
                 let (mut a, mut b) = (Vec::new(), Vec::new());
-                crate::model::fast::ops::with_column_split(|| {
-                    crate::model::fast::ops::par2(|| a = run(0..n / 2), || b = run(n / 2..n))
+                crate::par::with_column_split(|| {
+                    crate::par::par2(|| a = run(0..n / 2), || b = run(n / 2..n))
                 });
                 a.extend(b);
                 return a;
@@ -111,10 +111,10 @@ impl Predictor for ModelPredictor {
         )
     }
 
-    /// The MLP's shared-start forward splits its batch with the helper thread, and the
-    /// JacMLP's runs on this thread; the others use rayon's pool for a batch.
+    /// The model says (the MLP's shared-start forward splits its batch with the helper
+    /// thread, and the JacMLP's runs on this thread; the others use rayon's pool).
     fn uses_helper_only(&self) -> bool {
-        matches!(self.model.net, FastNet::Mlp(_) | FastNet::Jacmlp(_))
+        self.model.uses_helper_only()
     }
 }
 
@@ -289,6 +289,11 @@ pub struct ShapeOutcome {
     pub executed_l3: Vec<f64>,
     pub plan_seconds: Vec<f64>,
     pub rejected: usize,
+    /// Why the simulator refused to execute the last plan (the cable would be pulled taut,
+    /// say): the cable stayed where it was, and the last executed L3 is that of the state
+    /// the plan started from. The target ends there and counts with that error.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub refused: Option<String>,
 }
 
 /// Plans, executes, observes and repeats up to `rounds` times or until the executed L3 is
@@ -314,6 +319,7 @@ pub fn shape(
         executed_l3: vec![],
         plan_seconds: vec![],
         rejected: 0,
+        refused: None,
     };
     let mut noise = crate::rng::Rng::stream(spec.seed ^ 0x0b5e, sc.index as u64);
     for round in 0..rounds.max(1) {
@@ -343,7 +349,16 @@ pub fn shape(
             executed(round, &p, None);
             break;
         };
-        let (c2, st) = execute(c, &p)?;
+        let (c2, st) = match execute(c, &p) {
+            Ok(done) => done,
+            Err(e) => {
+                // A plan the cable cannot follow: it is not executed, and the target ends
+                // with the error of where it stands.
+                out.executed_l3.push(l3(&problem.desired, &problem.state));
+                out.refused = Some(format!("round {}: {e}", round + 1));
+                break;
+            }
+        };
         let err = l3(&problem.desired, &st);
         out.executed_l3.push(err);
         executed(round, &p, Some(&st));

@@ -28,6 +28,9 @@ pub struct PlanSummary {
     pub success_1_5cm: Option<f64>,
     pub success_2cm: Option<f64>,
     pub median_plan_ms: f64,
+    /// Targets whose last plan the simulator refused to execute ([`ShapeOutcome::refused`]).
+    #[serde(default)]
+    pub refused: usize,
     pub outcomes: Vec<ShapeOutcome>,
 }
 
@@ -74,6 +77,7 @@ pub fn summarize(
         success_1_5cm: share(1.5),
         success_2cm: share(2.0),
         median_plan_ms: median(&times),
+        refused: outcomes.iter().filter(|o| o.refused.is_some()).count(),
         outcomes,
     }
 }
@@ -102,6 +106,9 @@ impl PlanSummary {
                 f(o.executed_l3.last()),
                 1e3 * o.plan_seconds.first().copied().unwrap_or(f64::NAN)
             );
+            if let Some(why) = &o.refused {
+                let _ = writeln!(s, "{:>6} not executed, {why}", "");
+            }
         }
         let opt = |v: Option<f64>| {
             v.map(|x| format!("{x:.2}"))
@@ -113,7 +120,7 @@ impl PlanSummary {
         };
         let _ = writeln!(
             s,
-            "{} targets, L3 [cm]: no motion median {:.2}; predicted median {:.2}; executed after one plan median {} (p95 {}); after up to {} rounds median {} (p95 {}); under 1 / 1.5 / 2 cm: {} / {} / {}; plan time median {:.1} ms",
+            "{} targets, L3 [cm]: no motion median {:.2}; predicted median {:.2}; executed after one plan median {} (p95 {}); after up to {} rounds median {} (p95 {}); under 1 / 1.5 / 2 cm: {} / {} / {}; plan time median {:.1} ms{}",
             self.targets,
             self.median_no_motion_cm,
             self.median_predicted_cm,
@@ -125,7 +132,11 @@ impl PlanSummary {
             pct(self.success_1cm),
             pct(self.success_1_5cm),
             pct(self.success_2cm),
-            self.median_plan_ms
+            self.median_plan_ms,
+            match self.refused {
+                0 => String::new(),
+                n => format!("; {n} targets ended on a plan the simulator refused"),
+            }
         );
         s
     }

@@ -234,11 +234,11 @@ pub fn load_expecting(
         return Err(CheckpointError::Incompatible {
             path: dir.join(MANIFEST),
             message: format!(
-                "holds a {} ({}), not the requested {} ({})",
+                "holds a {} ({:?}), not the requested {} ({:?})",
                 m.model.kind().label(),
-                serde_json::to_string(&m.model).unwrap_or_default(),
+                m.model,
                 spec.kind().label(),
-                serde_json::to_string(spec).unwrap_or_default()
+                spec
             ),
         });
     }

@@ -136,6 +136,11 @@ pub enum TrainError {
         loss: f64,
         kept: Option<usize>,
     },
+    #[error("{}: {source}", path.display())]
+    Json {
+        path: PathBuf,
+        source: serde_json::Error,
+    },
     #[error("{0}")]
     Invalid(String),
 }
@@ -390,15 +395,15 @@ fn train_in_precision(
         source,
     })?;
     let spec_path = out.join("train.json");
-    crate::fsutil::write_atomic_bytes(
-        &spec_path,
-        serde_json::to_string_pretty(spec)
-            .unwrap_or_default()
-            .as_bytes(),
-    )
-    .map_err(|source| TrainError::Io {
+    let text = serde_json::to_string_pretty(spec).map_err(|source| TrainError::Json {
         path: spec_path.clone(),
         source,
+    })?;
+    crate::fsutil::write_atomic_bytes(&spec_path, text.as_bytes()).map_err(|source| {
+        TrainError::Io {
+            path: spec_path.clone(),
+            source,
+        }
     })?;
 
     let table = model.features.table(&train_samples);
@@ -490,7 +495,10 @@ fn train_in_precision(
                 epoch,
                 seed: spec.seed,
                 val: Some(val),
-                train: serde_json::to_value(spec).unwrap_or_default(),
+                train: serde_json::to_value(spec).map_err(|source| TrainError::Json {
+                    path: out.join(checkpoint::MANIFEST),
+                    source,
+                })?,
                 precision: spec.precision,
                 weights: checkpoint::WeightsRef {
                     file: checkpoint::WEIGHTS.into(),
@@ -523,13 +531,15 @@ fn train_in_precision(
         checkpoint::write_tensors(&resume_dir.join("model.safetensors"), &weights)?;
         checkpoint::write_tensors(&resume_dir.join("optimizer.safetensors"), &opt.state()?)?;
         let sp = resume_dir.join("state.json");
-        crate::fsutil::write_atomic_bytes(
-            &sp,
-            serde_json::to_string(&state).unwrap_or_default().as_bytes(),
-        )
-        .map_err(|source| TrainError::Io {
+        let text = serde_json::to_string(&state).map_err(|source| TrainError::Json {
             path: sp.clone(),
             source,
+        })?;
+        crate::fsutil::write_atomic_bytes(&sp, text.as_bytes()).map_err(|source| {
+            TrainError::Io {
+                path: sp.clone(),
+                source,
+            }
         })?;
         reporter.emit(Event::Epoch(report));
         reporter.progress(epoch as u64, spec.epochs as u64);

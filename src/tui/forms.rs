@@ -95,7 +95,7 @@ impl Form {
         dataset: &Path,
         from: Option<(&Path, &crate::train::checkpoint::Manifest)>,
     ) -> Form {
-        let models: Vec<String> = ModelKind::LEARNED
+        let models: Vec<String> = ModelKind::learned()
             .iter()
             .map(|m| m.name().to_string())
             .collect();

@@ -114,12 +114,10 @@ impl Job {
     pub fn start(id: String, spec: JobSpec, runs: &Path) -> Job {
         let dir = runs.join("jobs").join(&id);
         let _ = std::fs::create_dir_all(&dir);
-        let _ = crate::fsutil::write_atomic_bytes(
-            &dir.join("spec.json"),
-            serde_json::to_string_pretty(&spec)
-                .unwrap_or_default()
-                .as_bytes(),
-        );
+        // Best effort (the job runs without it), but never an empty file.
+        if let Ok(text) = serde_json::to_string_pretty(&spec) {
+            let _ = crate::fsutil::write_atomic_bytes(&dir.join("spec.json"), text.as_bytes());
+        }
         let (reporter, rx) = Reporter::channel();
         let (tx, result) = std::sync::mpsc::channel();
         let worker_rep = reporter.clone();
@@ -156,8 +154,8 @@ impl Job {
             .ok();
         while let Ok(ev) = self.rx.try_recv() {
             changed = true;
-            if let Some(f) = file.as_mut() {
-                let _ = writeln!(f, "{}", serde_json::to_string(&ev).unwrap_or_default());
+            if let (Some(f), Ok(line)) = (file.as_mut(), serde_json::to_string(&ev)) {
+                let _ = writeln!(f, "{line}");
             }
             match ev {
                 Event::Stage { label, total } => {

@@ -3,11 +3,14 @@
 
 use std::collections::HashMap;
 
-use super::ops::{matmul, par2};
+use super::ops::matmul;
 use super::transformer::exp_f32;
-use super::{DenseRef, FastNetwork, FlatParams, Inputs, StackCache, StackRef};
-use crate::model::InBiLstmSpec;
-use crate::model::layers::tanh_f32;
+use super::{
+    DenseRef, FastArchitecture, FastNetwork, FlatParams, Inputs, StackCache, StackRef, param,
+};
+use crate::model::layers::{Lstm, tanh_f32};
+use crate::model::{InBiLstm, InBiLstmSpec};
+use crate::par::par2;
 
 const T: usize = 64;
 
@@ -149,17 +152,12 @@ struct LstmCache {
 }
 
 impl LstmRef {
-    fn new(idx: &HashMap<String, usize>, p: &FlatParams, name: &str) -> Result<LstmRef, String> {
-        let get = |k: &str| {
-            idx.get(&format!("{name}.{k}"))
-                .copied()
-                .ok_or_else(|| format!("no parameter {name}.{k}"))
-        };
-        let kernel = get("kernel")?;
+    fn of(idx: &HashMap<String, usize>, p: &FlatParams, l: &Lstm) -> Result<LstmRef, String> {
+        let kernel = param(idx, &l.kernel_name())?;
         Ok(LstmRef {
             kernel,
-            recurrent: get("recurrent_kernel")?,
-            bias: get("bias")?,
+            recurrent: param(idx, &l.recurrent_name())?,
+            bias: param(idx, &l.bias_name())?,
             input: p.shapes[kernel][0],
             units: p.shapes[kernel][1] / 4,
         })
@@ -368,32 +366,33 @@ pub struct InBiLstmCache {
 }
 
 impl FastInBiLstm {
-    pub fn new(
+    /// The twin of `m`, reading the parameters `p`.
+    pub fn of(
         idx: &HashMap<String, usize>,
         p: &FlatParams,
+        m: &InBiLstm,
         spec: &InBiLstmSpec,
-        rot_dim: usize,
     ) -> Result<FastInBiLstm, String> {
-        let lstm = (0..spec.lstm_layers)
-            .map(|i| {
-                Ok((
-                    LstmRef::new(idx, p, &format!("inbilstm.lstm.{i}.forward"))?,
-                    LstmRef::new(idx, p, &format!("inbilstm.lstm.{i}.backward"))?,
-                ))
-            })
+        let lstm = m
+            .lstm
+            .iter()
+            .map(|(f, b)| Ok((LstmRef::of(idx, p, f)?, LstmRef::of(idx, p, b)?)))
             .collect::<Result<_, String>>()?;
         Ok(FastInBiLstm {
-            edge_encoder: StackRef::new(idx, p, "inbilstm.edge_encoder", 4, false)?,
-            left_move: StackRef::new(idx, p, "inbilstm.left_move", 2, false)?,
-            right_move: StackRef::new(idx, p, "inbilstm.right_move", 2, false)?,
+            edge_encoder: StackRef::of(idx, p, &m.edge_encoder)?,
+            left_move: StackRef::of(idx, p, &m.left_move)?,
+            right_move: StackRef::of(idx, p, &m.right_move)?,
             lstm,
-            point_encoder: StackRef::new(idx, p, "inbilstm.point_encoder", 4, false)?,
-            head: StackRef::new(idx, p, "inbilstm.head", 4, false)?,
-            rot_dim,
+            point_encoder: StackRef::of(idx, p, &m.point_encoder)?,
+            head: StackRef::of(idx, p, &m.head)?,
+            rot_dim: m.rot_dim,
             latent: spec.latent,
         })
     }
 }
+
+/// Nothing to share: its relation tokens mix the state with the move.
+impl FastArchitecture for FastInBiLstm {}
 
 impl FastNetwork for FastInBiLstm {
     type Cache = InBiLstmCache;

@@ -3,7 +3,10 @@
 use std::collections::HashMap;
 
 use super::ops::{add_bias, matmul, tanh_backward, tanh_inplace};
-use super::{DenseRef, FastNetwork, FlatParams, Inputs, StackCache, StackRef};
+use super::{DenseRef, FastArchitecture, FastNetwork, FlatParams, Inputs, StackCache, StackRef};
+use crate::model::layers::Dense;
+use crate::model::{JacMlp, Mlp};
+use crate::par::{par2, with_column_split};
 
 /// The three tanh embeddings written side by side into one `[B, 3h]` buffer.
 #[derive(Debug, Clone)]
@@ -14,15 +17,15 @@ struct Embeddings {
 }
 
 impl Embeddings {
-    fn new(
+    fn of(
         idx: &HashMap<String, usize>,
         p: &FlatParams,
-        prefix: &str,
+        [rot, trans, cable]: [&Dense; 3],
     ) -> Result<Embeddings, String> {
         Ok(Embeddings {
-            rot: DenseRef::new(idx, p, &format!("{prefix}.rot_embed"))?,
-            trans: DenseRef::new(idx, p, &format!("{prefix}.trans_embed"))?,
-            cable: DenseRef::new(idx, p, &format!("{prefix}.cable_embed"))?,
+            rot: DenseRef::of(idx, p, rot)?,
+            trans: DenseRef::of(idx, p, trans)?,
+            cable: DenseRef::of(idx, p, cable)?,
         })
     }
 
@@ -80,27 +83,19 @@ pub struct MlpCache {
 }
 
 impl FastMlp {
-    pub fn new(
-        idx: &HashMap<String, usize>,
-        p: &FlatParams,
-        layers: usize,
-    ) -> Result<FastMlp, String> {
+    /// The twin of `m`, reading the parameters `p`.
+    pub fn of(idx: &HashMap<String, usize>, p: &FlatParams, m: &Mlp) -> Result<FastMlp, String> {
         Ok(FastMlp {
-            emb: Embeddings::new(idx, p, "mlp")?,
-            trunk: StackRef::new(idx, p, "mlp.trunk", layers, false)?,
-            head: DenseRef::new(idx, p, "mlp.head")?,
+            emb: Embeddings::of(idx, p, [&m.rot, &m.trans, &m.cable])?,
+            trunk: StackRef::of(idx, p, &m.trunk)?,
+            head: DenseRef::of(idx, p, &m.head)?,
         })
-    }
-
-    /// Whether [`FastMlp::shared_part`] gives a part: there is a trunk layer to share.
-    pub fn shares_state(&self) -> bool {
-        !self.trunk.layers.is_empty()
     }
 
     /// What a batch whose samples share one cable needs only once: the first trunk layer's
     /// pre-activation share from the cable embedding of row 0, plus the layer's bias. `None`
     /// without trunk layers.
-    pub fn shared_part(&self, p: &FlatParams, x: &Inputs) -> Option<Vec<f32>> {
+    fn cable_share(&self, p: &FlatParams, x: &Inputs) -> Option<Vec<f32>> {
         let l1 = self.trunk.layers.first()?;
         let (wrt, wc, n) = (
             self.emb.rot.fan_out + self.emb.trans.fan_out,
@@ -133,7 +128,7 @@ impl FastMlp {
 
     /// The forward pass of rows `rows` of a batch whose samples all have the cable `share` was
     /// computed from (the same function as [`FastNetwork::forward`], summed in another order).
-    pub fn forward_shared(
+    pub fn forward_rows_shared(
         &self,
         p: &FlatParams,
         x: &Inputs,
@@ -185,6 +180,52 @@ impl FastMlp {
         let mut out = vec![0.0; b * 192];
         self.head.forward(p, &y, self.head.fan_in, b, &mut out, 192);
         out
+    }
+}
+
+impl FastArchitecture for FastMlp {
+    /// There is a trunk layer to share.
+    fn shares_state(&self) -> bool {
+        !self.trunk.layers.is_empty()
+    }
+
+    fn shared_part(&self, p: &FlatParams, x: &Inputs) -> Option<Vec<f32>> {
+        self.cable_share(p, x)
+    }
+
+    fn forward_shared(
+        &self,
+        p: &FlatParams,
+        x: &Inputs,
+        share: &[f32],
+        threads: usize,
+    ) -> Option<Vec<f32>> {
+        Some(if x.batch == 1 {
+            with_column_split(|| self.forward_rows_shared(p, x, 0..1, share))
+        } else if threads >= 2 {
+            // Two halves, the second on the helper thread (it spins between CEM's calls,
+            // which rayon's pool does not).
+            let half = x.batch / 2;
+            let (mut a, mut b) = (Vec::new(), Vec::new());
+            with_column_split(|| {
+                par2(
+                    || a = self.forward_rows_shared(p, x, 0..half, share),
+                    || b = self.forward_rows_shared(p, x, half..x.batch, share),
+                )
+            });
+            a.extend(b);
+            a
+        } else {
+            self.forward_rows_shared(p, x, 0..x.batch, share)
+        })
+    }
+
+    fn halves_population(&self) -> bool {
+        true
+    }
+
+    fn uses_helper_only(&self) -> bool {
+        true
     }
 }
 
@@ -247,23 +288,23 @@ pub struct JacCache {
 }
 
 impl FastJacMlp {
-    pub fn new(
+    /// The twin of `m`, reading the parameters `p`.
+    pub fn of(
         idx: &HashMap<String, usize>,
         p: &FlatParams,
-        layers: usize,
-        move_dim: usize,
+        m: &JacMlp,
     ) -> Result<FastJacMlp, String> {
         Ok(FastJacMlp {
-            emb: Embeddings::new(idx, p, "jacmlp")?,
-            trunk: StackRef::new(idx, p, "jacmlp.trunk", layers, false)?,
-            head: DenseRef::new(idx, p, "jacmlp.head")?,
-            move_dim,
+            emb: Embeddings::of(idx, p, [&m.rot, &m.trans, &m.cable])?,
+            trunk: StackRef::of(idx, p, &m.trunk)?,
+            head: DenseRef::of(idx, p, &m.head)?,
+            move_dim: m.move_dim,
         })
     }
 
     /// The Jacobian `[192, m]` of row 0: it depends only on the current state, so a batch
     /// whose samples share it needs it once.
-    pub fn shared_part(&self, p: &FlatParams, x: &Inputs) -> Vec<f32> {
+    fn jacobian_of_row0(&self, p: &FlatParams, x: &Inputs) -> Vec<f32> {
         let x0 = x.slice(0, 1);
         let h = self.emb.forward(p, &x0);
         let trunk = self.trunk.forward(p, &h, self.emb.width(), 1);
@@ -275,7 +316,7 @@ impl FastJacMlp {
     }
 
     /// Displacements `J a` of every sample's move with the shared Jacobian.
-    pub fn forward_shared(&self, x: &Inputs, jac: &[f32]) -> Vec<f32> {
+    fn apply_jacobian(&self, x: &Inputs, jac: &[f32]) -> Vec<f32> {
         let m = self.move_dim;
         let mut out = vec![0.0; x.batch * 192];
         matmul(
@@ -293,6 +334,30 @@ impl FastJacMlp {
             false,
         );
         out
+    }
+}
+
+impl FastArchitecture for FastJacMlp {
+    fn shares_state(&self) -> bool {
+        true
+    }
+
+    fn shared_part(&self, p: &FlatParams, x: &Inputs) -> Option<Vec<f32>> {
+        Some(with_column_split(|| self.jacobian_of_row0(p, x)))
+    }
+
+    fn forward_shared(
+        &self,
+        _p: &FlatParams,
+        x: &Inputs,
+        jac: &[f32],
+        _threads: usize,
+    ) -> Option<Vec<f32>> {
+        Some(self.apply_jacobian(x, jac))
+    }
+
+    fn uses_helper_only(&self) -> bool {
+        true
     }
 }
 

@@ -13,8 +13,9 @@ pub mod transformer;
 
 use std::collections::HashMap;
 
+use super::Model;
 use super::layers::ParamStore;
-use super::{Model, ModelSpec};
+use super::layers::{Dense, Stack};
 use crate::features::batch::{FeatureTable, gather_rows};
 
 /// Parameters (or their gradients) as flat vectors in the order of the names.
@@ -158,21 +159,20 @@ pub struct DenseRef {
     pub fan_out: usize,
 }
 
+/// The position of the parameter `name` in `p`'s order ([`FlatParams::index`]).
+pub fn param(idx: &HashMap<String, usize>, name: &str) -> Result<usize, String> {
+    idx.get(name)
+        .copied()
+        .ok_or_else(|| format!("no parameter {name}"))
+}
+
 impl DenseRef {
-    pub fn new(
-        idx: &HashMap<String, usize>,
-        p: &FlatParams,
-        name: &str,
-    ) -> Result<DenseRef, String> {
-        let w = *idx
-            .get(&format!("{name}.kernel"))
-            .ok_or_else(|| format!("no parameter {name}.kernel"))?;
-        let b = *idx
-            .get(&format!("{name}.bias"))
-            .ok_or_else(|| format!("no parameter {name}.bias"))?;
+    /// The reference layer `d`'s parameters in `p`.
+    pub fn of(idx: &HashMap<String, usize>, p: &FlatParams, d: &Dense) -> Result<DenseRef, String> {
+        let w = param(idx, &d.kernel_name())?;
         Ok(DenseRef {
             w,
-            b,
+            b: param(idx, &d.bias_name())?,
             fan_in: p.shapes[w][0],
             fan_out: p.shapes[w][1],
         })
@@ -273,19 +273,23 @@ impl StackCache {
 }
 
 impl StackRef {
-    pub fn new(
-        idx: &HashMap<String, usize>,
-        p: &FlatParams,
-        name: &str,
-        n: usize,
-        linear_last: bool,
-    ) -> Result<StackRef, String> {
-        let layers = (0..n)
-            .map(|i| DenseRef::new(idx, p, &format!("{name}.{i}")))
+    /// The reference stack `s`'s layers in `p` (a stack of tanh layers).
+    pub fn of(idx: &HashMap<String, usize>, p: &FlatParams, s: &Stack) -> Result<StackRef, String> {
+        if s.act != super::layers::Activation::Tanh {
+            return Err(format!(
+                "the fast path has tanh stacks only, not {:?} ({})",
+                s.act,
+                s.layers.first().map(|l| l.name.as_str()).unwrap_or("empty")
+            ));
+        }
+        let layers = s
+            .layers
+            .iter()
+            .map(|l| DenseRef::of(idx, p, l))
             .collect::<Result<_, _>>()?;
         Ok(StackRef {
             layers,
-            linear_last,
+            linear_last: s.linear_last,
         })
     }
 
@@ -375,64 +379,133 @@ impl StackRef {
     }
 }
 
-/// A network on the fast path.
-#[derive(Debug, Clone)]
-pub enum FastNet {
-    Mlp(mlp::FastMlp),
-    Jacmlp(mlp::FastJacMlp),
-    Transformer(transformer::FastTransformer),
-    Inbilstm(inbilstm::FastInBiLstm),
-    NoMotion,
+/// The fast twins of the registered architectures as one enum, [`FastNet`], with one arm per
+/// architecture in each of its methods (expanded by `model::registry!` from its list, in
+/// `model`, and re-exported here).
+macro_rules! fast_net {
+    ($($variant:ident => $fast:ty),* $(,)?) => {
+        /// A network on the fast path.
+        #[derive(Debug, Clone)]
+        pub enum FastNet {
+            $($variant($fast),)*
+        }
+
+        impl FastNet {
+            /// The fast twin of a model, reading the parameters `p`.
+            pub fn of(
+                model: &$crate::model::Model,
+                p: &$crate::model::fast::FlatParams,
+            ) -> std::result::Result<FastNet, String> {
+                model.fast_net(p)
+            }
+
+            /// The network as the trait its methods come from.
+            pub fn as_dyn(&self) -> &dyn $crate::model::fast::FastArchitectureDyn {
+                match self {
+                    $(FastNet::$variant(m) => m,)*
+                }
+            }
+        }
+    };
+}
+pub use super::FastNet;
+pub(crate) use fast_net;
+
+/// What every fast twin offers besides [`FastNetwork`]: the parts of a batch that shares its
+/// current state, and how the planner's population is best split. The defaults are those of
+/// a network that mixes the state with the move from its first layer on.
+pub trait FastArchitecture: FastNetwork + Clone + std::fmt::Debug + Send + Sync {
+    /// Whether [`FastArchitecture::shared_part`] gives a part.
+    fn shares_state(&self) -> bool {
+        false
+    }
+
+    /// What the network computes only once for a batch whose samples all share their
+    /// current state (cable and gripper poses), computed from row 0 of `x`.
+    fn shared_part(&self, _p: &FlatParams, _x: &Inputs) -> Option<Vec<f32>> {
+        None
+    }
+
+    /// The forward pass of a batch that shares the state `shared` was computed from (the
+    /// same function, summed in another order), over `threads` threads; `None` where the
+    /// network has no such pass.
+    fn forward_shared(
+        &self,
+        _p: &FlatParams,
+        _x: &Inputs,
+        _shared: &[f32],
+        _threads: usize,
+    ) -> Option<Vec<f32>> {
+        None
+    }
+
+    /// Whether a population that shares its state is best computed in two halves, from
+    /// features to next states, the second on the helper thread (the MLP: its shared-state
+    /// forward pass is short enough that the features are a large part of the work).
+    fn halves_population(&self) -> bool {
+        false
+    }
+
+    /// Whether its shared-state calls split their work with the helper thread only (not
+    /// rayon's pool), so that a planner should keep that thread awake between them.
+    fn uses_helper_only(&self) -> bool {
+        false
+    }
 }
 
-impl FastNet {
-    /// The fast twin of a model (its parameter layout).
-    pub fn of(model: &Model, p: &FlatParams) -> Result<FastNet, String> {
-        let idx = p.index();
-        let rep = model.features.representation;
-        Ok(match &model.spec {
-            ModelSpec::Mlp(s) => FastNet::Mlp(mlp::FastMlp::new(&idx, p, s.layers)?),
-            ModelSpec::Jacmlp(s) => {
-                FastNet::Jacmlp(mlp::FastJacMlp::new(&idx, p, s.layers, rep.move_dim())?)
-            }
-            ModelSpec::Transformer(s) => {
-                FastNet::Transformer(transformer::FastTransformer::new(&idx, p, s)?)
-            }
-            ModelSpec::Inbilstm(s) => {
-                FastNet::Inbilstm(inbilstm::FastInBiLstm::new(&idx, p, s, rep.rot_dim())?)
-            }
-            ModelSpec::NoMotion => FastNet::NoMotion,
-        })
-    }
-
-    /// Predicted displacements `[B, 192]`.
-    pub fn forward(&self, p: &FlatParams, x: &Inputs) -> Vec<f32> {
-        match self {
-            FastNet::Mlp(m) => m.infer(p, x),
-            FastNet::Jacmlp(m) => m.infer(p, x),
-            FastNet::Transformer(m) => m.infer(p, x),
-            FastNet::Inbilstm(m) => m.infer(p, x),
-            FastNet::NoMotion => vec![0.0; x.batch * 192],
-        }
-    }
-
+/// [`FastNetwork`] and [`FastArchitecture`] as an object: what [`FastNet`] dispatches to.
+pub trait FastArchitectureDyn: Send + Sync {
+    fn infer(&self, p: &FlatParams, x: &Inputs) -> Vec<f32>;
+    /// The outputs of the training forward pass (which keeps its activations): equal to
+    /// [`FastArchitectureDyn::infer`]'s.
+    fn training_forward(&self, p: &FlatParams, x: &Inputs) -> Vec<f32>;
     /// The L1 loss of a batch (normalised by `rows` samples, so that the gradients of the
     /// parts of a split batch add up to the whole batch's) with its gradient accumulated
     /// into `g`.
-    pub fn loss_and_grad(
+    fn loss_and_grad(&self, p: &FlatParams, g: &mut FlatParams, x: &Inputs, rows: usize) -> f32;
+    fn shares_state(&self) -> bool;
+    fn shared_part(&self, p: &FlatParams, x: &Inputs) -> Option<Vec<f32>>;
+    fn forward_shared(
         &self,
         p: &FlatParams,
-        g: &mut FlatParams,
         x: &Inputs,
-        rows: usize,
-    ) -> f32 {
-        match self {
-            FastNet::Mlp(m) => train_step(m, p, g, x, rows),
-            FastNet::Jacmlp(m) => train_step(m, p, g, x, rows),
-            FastNet::Transformer(m) => train_step(m, p, g, x, rows),
-            FastNet::Inbilstm(m) => train_step(m, p, g, x, rows),
-            FastNet::NoMotion => l1_and_grad(&vec![0.0; x.batch * 192], &x.target, rows).0,
-        }
+        shared: &[f32],
+        threads: usize,
+    ) -> Option<Vec<f32>>;
+    fn halves_population(&self) -> bool;
+    fn uses_helper_only(&self) -> bool;
+}
+
+impl<N: FastArchitecture> FastArchitectureDyn for N {
+    fn infer(&self, p: &FlatParams, x: &Inputs) -> Vec<f32> {
+        FastNetwork::infer(self, p, x)
+    }
+    fn training_forward(&self, p: &FlatParams, x: &Inputs) -> Vec<f32> {
+        FastNetwork::forward(self, p, x).0
+    }
+    fn loss_and_grad(&self, p: &FlatParams, g: &mut FlatParams, x: &Inputs, rows: usize) -> f32 {
+        train_step(self, p, g, x, rows)
+    }
+    fn shares_state(&self) -> bool {
+        FastArchitecture::shares_state(self)
+    }
+    fn shared_part(&self, p: &FlatParams, x: &Inputs) -> Option<Vec<f32>> {
+        FastArchitecture::shared_part(self, p, x)
+    }
+    fn forward_shared(
+        &self,
+        p: &FlatParams,
+        x: &Inputs,
+        shared: &[f32],
+        threads: usize,
+    ) -> Option<Vec<f32>> {
+        FastArchitecture::forward_shared(self, p, x, shared, threads)
+    }
+    fn halves_population(&self) -> bool {
+        FastArchitecture::halves_population(self)
+    }
+    fn uses_helper_only(&self) -> bool {
+        FastArchitecture::uses_helper_only(self)
     }
 }
 
@@ -494,14 +567,10 @@ pub fn l1_and_grad(pred: &[f32], target: &[f32], rows: usize) -> (f32, Vec<f32>)
     ((loss * scale as f64) as f32, grad)
 }
 
-/// See [`FastModel::shared_part`].
+/// What a network computes once for a batch that shares its current state (see
+/// [`FastModel::shared_part`]): only the model that made it reads it.
 #[derive(Debug, Clone)]
-pub enum SharedPart {
-    /// The MLP's first-trunk-layer share of the cable embedding, with the bias.
-    Mlp(Vec<f32>),
-    /// The JacMLP's Jacobian `[192, move_dim]`.
-    Jacmlp(Vec<f32>),
-}
+pub struct SharedPart(Vec<f32>);
 
 /// A model's network with a snapshot of its parameters: the fast inference and training
 /// path.
@@ -514,13 +583,13 @@ pub struct FastModel {
 impl FastModel {
     pub fn of(model: &Model) -> Result<FastModel, String> {
         let params = FlatParams::from_store(&model.params).map_err(|e| e.to_string())?;
-        let net = FastNet::of(model, &params)?;
+        let net = model.fast_net(&params)?;
         Ok(FastModel { net, params })
     }
 
     /// Predicted displacements `[B, 192]`.
     pub fn forward(&self, x: &Inputs) -> Vec<f32> {
-        self.net.forward(&self.params, x)
+        self.net.as_dyn().infer(&self.params, x)
     }
 
     /// [`FastModel::forward`] with the batch split over `threads` threads (one sample: its
@@ -529,7 +598,7 @@ impl FastModel {
         if x.batch == 1 && threads > 1 {
             // One sample: its work split with the helper thread (large matrix-vector products
             // by columns, many-row ones by rows, the Transformer's tokens in two halves).
-            return ops::with_column_split(|| self.forward(x));
+            return crate::par::with_column_split(|| self.forward(x));
         }
         // Rayon's pool: its threads outlive the call (spawning threads per call costs tens of
         // microseconds, as much as a small batch's forward pass).
@@ -539,11 +608,7 @@ impl FastModel {
     /// Whether [`FastModel::shared_part`] gives a part (for a non-empty batch): the MLP with
     /// trunk layers and the JacMLP.
     pub fn shares_state(&self) -> bool {
-        match &self.net {
-            FastNet::Mlp(m) => m.shares_state(),
-            FastNet::Jacmlp(_) => true,
-            _ => false,
-        }
+        self.net.as_dyn().shares_state()
     }
 
     /// What a network computes only once for a batch whose samples all share their current
@@ -551,44 +616,34 @@ impl FastModel {
     /// for the networks that have nothing to share (their forward pass mixes the state with
     /// the move from the first layer on).
     pub fn shared_part(&self, x: &Inputs) -> Option<SharedPart> {
-        match &self.net {
-            FastNet::Mlp(m) if x.batch > 0 => m.shared_part(&self.params, x).map(SharedPart::Mlp),
-            FastNet::Jacmlp(m) if x.batch > 0 => {
-                Some(SharedPart::Jacmlp(ops::with_column_split(|| {
-                    m.shared_part(&self.params, x)
-                })))
-            }
-            _ => None,
+        if x.batch == 0 {
+            return None;
         }
+        self.net
+            .as_dyn()
+            .shared_part(&self.params, x)
+            .map(SharedPart)
     }
 
     /// [`FastModel::forward_parallel`] for a batch that shares the current state `shared` was
     /// computed from: the same function, summed in another order (equal to rounding).
     pub fn forward_shared(&self, x: &Inputs, shared: &SharedPart, threads: usize) -> Vec<f32> {
-        match (&self.net, shared) {
-            (FastNet::Mlp(m), SharedPart::Mlp(share)) if x.batch == 1 => {
-                ops::with_column_split(|| m.forward_shared(&self.params, x, 0..1, share))
-            }
-            (FastNet::Mlp(m), SharedPart::Mlp(share)) if threads >= 2 => {
-                // Two halves, the second on the helper thread (it spins between CEM's calls,
-                // which rayon's pool does not).
-                let half = x.batch / 2;
-                let (mut a, mut b) = (Vec::new(), Vec::new());
-                ops::with_column_split(|| {
-                    ops::par2(
-                        || a = m.forward_shared(&self.params, x, 0..half, share),
-                        || b = m.forward_shared(&self.params, x, half..x.batch, share),
-                    )
-                });
-                a.extend(b);
-                a
-            }
-            (FastNet::Mlp(m), SharedPart::Mlp(share)) => {
-                m.forward_shared(&self.params, x, 0..x.batch, share)
-            }
-            (FastNet::Jacmlp(m), SharedPart::Jacmlp(jac)) => m.forward_shared(x, jac),
-            _ => self.forward_parallel(x, threads),
-        }
+        self.net
+            .as_dyn()
+            .forward_shared(&self.params, x, &shared.0, threads)
+            .unwrap_or_else(|| self.forward_parallel(x, threads))
+    }
+
+    /// Whether a population that shares its state is best computed in two halves, from
+    /// features to next states, the second on the helper thread ([`crate::par::par2`]).
+    pub fn halves_population(&self) -> bool {
+        self.net.as_dyn().halves_population()
+    }
+
+    /// Whether its shared-state calls use the helper thread only (keep it awake between
+    /// them).
+    pub fn uses_helper_only(&self) -> bool {
+        self.net.as_dyn().uses_helper_only()
     }
 
     /// `f` over the batch split into `threads` row blocks (rayon), outputs concatenated.
@@ -633,6 +688,7 @@ impl FastModel {
         if threads == 1 {
             return (
                 self.net
+                    .as_dyn()
                     .loss_and_grad(&self.params, &mut grads[0], x, x.batch),
                 1,
             );
@@ -651,7 +707,9 @@ impl FastModel {
                     0.0
                 } else {
                     bf16::with_precision(precision, || {
-                        self.net.loss_and_grad(&self.params, g, part, x.batch)
+                        self.net
+                            .as_dyn()
+                            .loss_and_grad(&self.params, g, part, x.batch)
                     })
                 }
             })

@@ -6,6 +6,8 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 
 use gemm::Parallelism;
 
+use crate::par::par2;
+
 /// Threads a large matrix product may use (1: none). Products smaller than
 /// [`PARALLEL_MIN_MACS`] always run on the calling thread: handing them off costs more than
 /// it saves.
@@ -80,7 +82,7 @@ pub fn matmul_f32(
     }
     // Batch-1 latency (splitting on): a many-row product (a sequence's tokens, a cable's
     // points) gives its lower half of rows to the helper thread.
-    if m >= 32 && m * n * k >= SPLIT_MIN_ROW_MACS && SPLIT.with(|s| s.get()) {
+    if m >= 32 && m * n * k >= SPLIT_MIN_ROW_MACS && crate::par::column_split_on() {
         let top = m / 2;
         let (c_top, c_bottom) = c.split_at_mut(top * ldc);
         let a_bottom = if ta { &a[top..] } else { &a[top * lda..] };
@@ -206,11 +208,11 @@ fn small_rows(
     ldc: usize,
     acc: bool,
 ) {
-    // Batch-1 latency: with column splitting on (see [`with_column_split`]) a large product
+    // Batch-1 latency: with column splitting on (see [`crate::par::with_column_split`]) a large product
     // gives the right half of its columns to the helper thread, so each core streams half the
     // weights (from its own L2).
     // One row only: its two halves are disjoint slices.
-    if m == 1 && n * k >= SPLIT_MIN_MACS && n >= 128 && SPLIT.with(|s| s.get()) {
+    if m == 1 && n * k >= SPLIT_MIN_MACS && n >= 128 && crate::par::column_split_on() {
         let half = (n / 2).div_ceil(64) * 64;
         let (left, right) = c[..n].split_at_mut(half);
         par2(
@@ -224,228 +226,6 @@ fn small_rows(
 
 /// Products at least this large are split by columns when splitting is on.
 const SPLIT_MIN_MACS: usize = 1 << 15;
-
-thread_local! {
-    static SPLIT: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
-}
-
-/// Runs `f` with few-row products on this thread split by columns with a helper thread
-/// (one per process, started on first use). Each output is computed by one thread in the
-/// same order as without splitting, so the results are identical.
-pub fn with_column_split<R>(f: impl FnOnce() -> R) -> R {
-    let before = SPLIT.with(|s| s.replace(true));
-    let r = f();
-    SPLIT.with(|s| s.set(before));
-    r
-}
-
-/// Runs `a` here and `b` on the helper thread when splitting is on and the helper is free
-/// (otherwise both here, `a` first); returns when both are done.
-pub fn par2(a: impl FnOnce() + Send, b: impl FnOnce() + Send) {
-    if !SPLIT.with(|s| s.get()) {
-        a();
-        b();
-        return;
-    }
-    let mut b = Some(b);
-    // The helper computes in the caller's precision.
-    let precision = super::bf16::current();
-    let mut call = || {
-        if let Some(f) = b.take() {
-            super::bf16::with_precision(precision, f);
-        }
-    };
-    let dynb: &mut (dyn FnMut() + Send) = &mut call;
-    // SAFETY: the closure outlives the job: `wait` returns only once the helper has run it
-    // (or it was taken back and run here), and `call` lives until the end of this function.
-    let ptr: *mut (dyn FnMut() + Send + 'static) =
-        unsafe { std::mem::transmute(dynb as *mut (dyn FnMut() + Send)) };
-    match helper().post(Work(ptr)) {
-        Some(ticket) => {
-            // The helper may be running `b` on this frame's data: wait for it even if `a`
-            // panics, then go on unwinding.
-            let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(a));
-            helper().wait(ticket);
-            if let Err(e) = r {
-                std::panic::resume_unwind(e);
-            }
-        }
-        None => {
-            a();
-            call();
-        }
-    }
-}
-
-/// Wakes the helper thread if it sleeps, without giving it work: it spins again for a while,
-/// so a split that follows shortly (say after preparing the inputs) finds it awake.
-pub fn nudge_helper() {
-    helper().wake.notify_one();
-}
-
-/// Keeps the helper thread spinning (not asleep) while it lives, for work that posts to it
-/// at short but irregular intervals, such as a CEM plan: the gaps between its model calls
-/// and feasibility checks are longer than the helper's idle spin, and waking a sleeping
-/// thread can take longer than the split work itself. Guards nest.
-pub struct HelperAwake(());
-
-static HELD: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
-
-impl HelperAwake {
-    pub fn hold() -> HelperAwake {
-        HELD.fetch_add(1, Ordering::AcqRel);
-        nudge_helper();
-        HelperAwake(())
-    }
-}
-
-impl Drop for HelperAwake {
-    fn drop(&mut self) {
-        HELD.fetch_sub(1, Ordering::AcqRel);
-    }
-}
-
-/// What the helper runs: a closure of [`par2`].
-#[derive(Clone, Copy)]
-struct Work(*mut (dyn FnMut() + Send + 'static));
-
-// SAFETY: the poster keeps the closure alive and untouched until `wait` returns; the closure
-// is `Send`.
-unsafe impl Send for Work {}
-
-impl Work {
-    /// # Safety
-    /// The closure must still be borrowed by the poster.
-    unsafe fn run(&self) {
-        // SAFETY: the caller guarantees the closure is live.
-        unsafe { (*self.0)() }
-    }
-}
-
-struct Helper {
-    /// The job and its ticket (the ticket counts posts).
-    slot: std::sync::Mutex<(u64, Option<Work>)>,
-    wake: std::sync::Condvar,
-    posted: std::sync::atomic::AtomicU64,
-    done: std::sync::atomic::AtomicU64,
-    /// One poster at a time; others compute alone.
-    busy: std::sync::atomic::AtomicBool,
-    /// The last job panicked (the poster panics in turn instead of waiting forever).
-    failed: std::sync::atomic::AtomicBool,
-}
-
-fn helper() -> &'static Helper {
-    static HELPER: std::sync::OnceLock<&'static Helper> = std::sync::OnceLock::new();
-    HELPER.get_or_init(|| {
-        let h: &'static Helper = Box::leak(Box::new(Helper {
-            slot: std::sync::Mutex::new((0, None)),
-            wake: std::sync::Condvar::new(),
-            posted: std::sync::atomic::AtomicU64::new(0),
-            done: std::sync::atomic::AtomicU64::new(0),
-            busy: std::sync::atomic::AtomicBool::new(false),
-            failed: std::sync::atomic::AtomicBool::new(false),
-        }));
-        std::thread::Builder::new()
-            .name("dlo-matmul-helper".into())
-            .spawn(move || h.run())
-            .expect("spawning the matmul helper thread");
-        h
-    })
-}
-
-impl Helper {
-    /// Spin iterations of a waiting poster before it yields.
-    const SPIN: u32 = 20_000;
-    /// How long the idle helper spins before it sleeps: long enough that consecutive layers
-    /// of one forward pass (and back-to-back calls) find it awake, short enough that it does
-    /// not steal a core from batched work that follows (a pause instruction takes up to
-    /// ~150 cycles, so the spin is bounded by time, not by a count).
-    const IDLE_SPIN: std::time::Duration = std::time::Duration::from_micros(50);
-
-    fn post(&self, job: Work) -> Option<u64> {
-        if self.busy.swap(true, Ordering::Acquire) {
-            return None;
-        }
-        let mut slot = self.slot.lock().unwrap_or_else(|e| e.into_inner());
-        let ticket = slot.0 + 1;
-        *slot = (ticket, Some(job));
-        self.posted.store(ticket, Ordering::Release);
-        drop(slot);
-        self.wake.notify_one();
-        Some(ticket)
-    }
-
-    /// Waits until the job of `ticket` is done; one the helper has not taken yet (asleep, or
-    /// not scheduled on a busy machine) is taken back and run here.
-    fn wait(&self, ticket: u64) {
-        let untaken = {
-            let mut slot = self.slot.lock().unwrap_or_else(|e| e.into_inner());
-            if slot.0 == ticket {
-                slot.1.take()
-            } else {
-                None
-            }
-        };
-        if let Some(j) = untaken {
-            // SAFETY: as in `run`: the caller still holds the borrows.
-            unsafe { j.run() };
-            self.busy.store(false, Ordering::Release);
-            return;
-        }
-        let mut spins = 0u32;
-        while self.done.load(Ordering::Acquire) < ticket {
-            spins = spins.saturating_add(1);
-            if spins < Self::SPIN {
-                std::hint::spin_loop()
-            } else {
-                std::thread::yield_now()
-            }
-        }
-        let failed = self.failed.swap(false, Ordering::AcqRel);
-        self.busy.store(false, Ordering::Release);
-        assert!(!failed, "work handed to the matmul helper thread panicked");
-    }
-
-    fn run(&self) {
-        let mut seen = 0u64;
-        loop {
-            let start = std::time::Instant::now();
-            let mut spins = 0u32;
-            while self.posted.load(Ordering::Acquire) == seen {
-                std::hint::spin_loop();
-                spins = spins.wrapping_add(1);
-                if spins.is_multiple_of(64) && start.elapsed() > Self::IDLE_SPIN {
-                    if HELD.load(Ordering::Acquire) == 0 {
-                        break;
-                    }
-                    // Held awake: spin on, but let any other thread that wants this core have it.
-                    std::thread::yield_now();
-                }
-            }
-            let job = {
-                let mut slot = self.slot.lock().unwrap_or_else(|e| e.into_inner());
-                if slot.0 == seen {
-                    slot = self.wake.wait(slot).unwrap_or_else(|e| e.into_inner());
-                }
-                if slot.0 == seen {
-                    // Woken without a job (a nudge, or spuriously): spin again.
-                    continue;
-                }
-                seen = slot.0;
-                slot.1.take()
-            };
-            if let Some(j) = job {
-                // SAFETY: the poster keeps the closure and what it borrows alive until it
-                // sees `done` reach this ticket.
-                let run = std::panic::AssertUnwindSafe(|| unsafe { j.run() });
-                if std::panic::catch_unwind(run).is_err() {
-                    self.failed.store(true, Ordering::Release);
-                }
-            }
-            self.done.store(seen, Ordering::Release);
-        }
-    }
-}
 
 #[allow(clippy::too_many_arguments)]
 fn small_rows_local(

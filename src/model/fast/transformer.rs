@@ -2,11 +2,12 @@
 
 use std::collections::HashMap;
 
-use super::ops::{layer_norm, layer_norm_backward, matmul, par2};
-use super::{DenseRef, FastNetwork, FlatParams, Inputs};
-use crate::model::TransformerSpec;
-use crate::model::layers::LAYER_NORM_EPS;
+use super::ops::{layer_norm, layer_norm_backward, matmul};
+use super::{DenseRef, FastArchitecture, FastNetwork, FlatParams, Inputs, param};
+use crate::model::layers::{LAYER_NORM_EPS, LayerNorm};
 use crate::model::transformer::positional_encoding;
+use crate::model::{Transformer, TransformerSpec};
+use crate::par::par2;
 
 const T: usize = 64;
 
@@ -17,15 +18,10 @@ struct NormRef {
 }
 
 impl NormRef {
-    fn new(idx: &HashMap<String, usize>, name: &str) -> Result<NormRef, String> {
-        let get = |k: &str| {
-            idx.get(&format!("{name}.{k}"))
-                .copied()
-                .ok_or_else(|| format!("no parameter {name}.{k}"))
-        };
+    fn of(idx: &HashMap<String, usize>, n: &LayerNorm) -> Result<NormRef, String> {
         Ok(NormRef {
-            gamma: get("gamma")?,
-            beta: get("beta")?,
+            gamma: param(idx, &n.gamma_name())?,
+            beta: param(idx, &n.beta_name())?,
         })
     }
 }
@@ -209,38 +205,38 @@ fn softmax_rows_scalar(s: &mut [f32], n: usize) {
 }
 
 impl FastTransformer {
-    pub fn new(
+    /// The twin of `m`, reading the parameters `p`.
+    pub fn of(
         idx: &HashMap<String, usize>,
         p: &FlatParams,
+        m: &Transformer,
         spec: &TransformerSpec,
     ) -> Result<FastTransformer, String> {
-        let layers = (0..spec.layers)
-            .map(|i| {
-                let n = format!("transformer.decoder.{i}");
+        let layers = m
+            .layers
+            .iter()
+            .map(|l| {
                 Ok(LayerRef {
-                    q: DenseRef::new(idx, p, &format!("{n}.self_attention.query"))?,
-                    k: idx
-                        .get(&format!("{n}.self_attention.key.kernel"))
-                        .copied()
-                        .ok_or("no key kernel")?,
-                    v: DenseRef::new(idx, p, &format!("{n}.self_attention.value"))?,
-                    o: DenseRef::new(idx, p, &format!("{n}.self_attention.output"))?,
-                    norm1: NormRef::new(idx, &format!("{n}.norm1"))?,
-                    cv: DenseRef::new(idx, p, &format!("{n}.cross_attention.value"))?,
-                    co: DenseRef::new(idx, p, &format!("{n}.cross_attention.output"))?,
-                    norm2: NormRef::new(idx, &format!("{n}.norm2"))?,
-                    ff1: DenseRef::new(idx, p, &format!("{n}.ff1"))?,
-                    ff2: DenseRef::new(idx, p, &format!("{n}.ff2"))?,
-                    norm3: NormRef::new(idx, &format!("{n}.norm3"))?,
+                    q: DenseRef::of(idx, p, &l.self_attn.q)?,
+                    k: param(idx, &l.self_attn.k_name)?,
+                    v: DenseRef::of(idx, p, &l.self_attn.v)?,
+                    o: DenseRef::of(idx, p, &l.self_attn.o)?,
+                    norm1: NormRef::of(idx, &l.norm1)?,
+                    cv: DenseRef::of(idx, p, &l.cross_value)?,
+                    co: DenseRef::of(idx, p, &l.cross_output)?,
+                    norm2: NormRef::of(idx, &l.norm2)?,
+                    ff1: DenseRef::of(idx, p, &l.ff1)?,
+                    ff2: DenseRef::of(idx, p, &l.ff2)?,
+                    norm3: NormRef::of(idx, &l.norm3)?,
                 })
             })
             .collect::<Result<_, String>>()?;
         Ok(FastTransformer {
-            c1: DenseRef::new(idx, p, "transformer.context.0")?,
-            c2: DenseRef::new(idx, p, "transformer.context.1")?,
-            embed: DenseRef::new(idx, p, "transformer.embed")?,
+            c1: DenseRef::of(idx, p, &m.context1)?,
+            c2: DenseRef::of(idx, p, &m.context2)?,
+            embed: DenseRef::of(idx, p, &m.embed)?,
             layers,
-            head: DenseRef::new(idx, p, "transformer.head")?,
+            head: DenseRef::of(idx, p, &m.head)?,
             d: spec.model_dim,
             heads: spec.heads,
             dk: spec.key_dim,
@@ -428,6 +424,9 @@ impl FastTransformer {
         );
     }
 }
+
+/// Nothing to share: its first layers mix the state with the move.
+impl FastArchitecture for FastTransformer {}
 
 impl FastNetwork for FastTransformer {
     type Cache = TransformerCache;
