@@ -8,22 +8,7 @@ use nalgebra::Vector3;
 use crate::dataset::tsv::{read_split, write_split};
 use crate::dataset::{COLUMNS, Sample};
 use crate::geometry::EulerXyz;
-
-/// Median of `f`'s wall time over `reps` runs after `warmup` runs [s].
-pub fn median_time<F: FnMut()>(warmup: usize, reps: usize, mut f: F) -> f64 {
-    for _ in 0..warmup {
-        f();
-    }
-    let mut t: Vec<f64> = (0..reps)
-        .map(|_| {
-            let s = Instant::now();
-            f();
-            s.elapsed().as_secs_f64()
-        })
-        .collect();
-    t.sort_by(|a, b| a.total_cmp(b));
-    t[t.len() / 2]
-}
+use crate::measure::{median_time, synthetic_samples};
 
 fn synthetic_sample(k: usize) -> Sample {
     let f = |i: usize| (((i * 2654435761 + k * 40503) % 100_000) as f64) / 100_000.0 - 0.5;
@@ -81,7 +66,7 @@ pub fn sim_solve(rig: &crate::robot::Rig, solves: usize) -> anyhow::Result<Strin
     use crate::sim::{Cable, Grip, preset};
     use nalgebra::{Isometry3, UnitQuaternion};
     let p = preset("two-wire-50").map_err(anyhow::Error::msg)?;
-    let (right, left) = standard_poses(rig, 0.4);
+    let (right, left) = rig.standard_poses(0.4);
     let mut cable = Cable::settle(&p, Grip::along(rig.cable_direction), right, left)?;
     let mut rng = crate::rng::Rng::new(7);
     let mut times = Vec::with_capacity(solves);
@@ -113,75 +98,6 @@ pub fn sim_solve(rig: &crate::robot::Rig, solves: usize) -> anyhow::Result<Strin
         times[times.len() * 9 / 10] * 1e3,
         iters as f64 / solves as f64
     ))
-}
-
-/// The standard pose of the rig: grippers `distance` apart (centred at y = 35 cm), 30 cm in
-/// front of the right base, 25 cm high, facing each other.
-pub fn standard_poses(
-    rig: &crate::robot::Rig,
-    distance: f64,
-) -> (nalgebra::Isometry3<f64>, nalgebra::Isometry3<f64>) {
-    use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
-    let dir = Vector3::y();
-    let face = |d: Vector3<f64>| {
-        let z = d;
-        let x = Vector3::x();
-        let y = z.cross(&x);
-        let frame =
-            UnitQuaternion::from_rotation_matrix(&nalgebra::Rotation3::from_matrix_unchecked(
-                nalgebra::Matrix3::from_columns(&[x, y, z]),
-            ));
-        frame
-            * UnitQuaternion::rotation_between(&rig.cable_direction.into_inner(), &Vector3::z())
-                .unwrap_or_else(UnitQuaternion::identity)
-    };
-    (
-        Isometry3::from_parts(
-            Translation3::new(0.3, 0.35 - distance / 2.0, 0.25),
-            face(dir),
-        ),
-        Isometry3::from_parts(
-            Translation3::new(0.3, 0.35 + distance / 2.0, 0.25),
-            face(-dir),
-        ),
-    )
-}
-
-/// Synthetic samples that look like the paper's (a sagging cable, moved a little).
-pub fn synthetic_samples(n: usize, seed: u64) -> Vec<Sample> {
-    let mut rng = crate::rng::Rng::new(seed);
-    (0..n)
-        .map(|_| {
-            let rot = |rng: &mut crate::rng::Rng| {
-                EulerXyz::new(rng.normal() * 0.3, rng.normal() * 0.3, rng.normal() * 0.3)
-                    .to_matrix()
-            };
-            let t0 = Vector3::new(
-                rng.normal() * 0.02,
-                0.4 + rng.normal() * 0.02,
-                rng.normal() * 0.02,
-            );
-            let t1 = t0 + Vector3::new(rng.normal(), rng.normal(), rng.normal()) * 0.02;
-            let sag0 = 0.1 + rng.normal() * 0.01;
-            let sag1 = sag0 + rng.normal() * 0.02;
-            let state = |t: Vector3<f64>, sag: f64| {
-                std::array::from_fn(|i| {
-                    let s = i as f64 / 63.0;
-                    t * s + Vector3::new(0.0, 0.0, -sag * (std::f64::consts::PI * s).sin())
-                })
-            };
-            Sample {
-                r_left_0: rot(&mut rng),
-                r_right_0: rot(&mut rng),
-                t_left_0: t0,
-                state_0: state(t0, sag0),
-                r_left_1: rot(&mut rng),
-                r_right_1: rot(&mut rng),
-                t_left_1: t1,
-                state_1: state(t1, sag1),
-            }
-        })
-        .collect()
 }
 
 /// Training throughput (samples/s) of a model at batch 128 in `precision`; with bf16, the
@@ -280,46 +196,6 @@ pub fn square_product_rates() -> String {
     }
     line.push_str(" (bf16 includes converting both operands)\n");
     line
-}
-
-/// Median time per call [ms] of a model (the paper's size, untrained) on the fast path at
-/// each batch size; `reps` calls per size after warm-up (0: chosen by size).
-pub fn inference_times(
-    kind: crate::model::ModelKind,
-    batches: &[usize],
-    reps: usize,
-) -> anyhow::Result<Vec<(usize, f64)>> {
-    use crate::features::Features;
-    use crate::model::fast::{FastModel, Inputs};
-    use crate::model::{Model, ModelSpec};
-    let n = batches.iter().copied().max().unwrap_or(1);
-    let samples = synthetic_samples(n, 3);
-    let f = Features::fit(kind.paper_representation(), &samples);
-    let model = Model::new(
-        ModelSpec::paper(kind),
-        f.clone(),
-        0,
-        &candle_core::Device::Cpu,
-    )?;
-    let fast = FastModel::of(&model).map_err(anyhow::Error::msg)?;
-    let table = f.table(&samples);
-    let mut out = Vec::new();
-    for &b in batches {
-        let x = Inputs::gather(&table, &(0..b).collect::<Vec<_>>());
-        let r = if reps > 0 {
-            reps
-        } else {
-            (2000 / b.max(1)).clamp(3, 200)
-        };
-        let t = if b == 1 || b >= 16 { 2 } else { 1 };
-        out.push((
-            b,
-            1e3 * median_time(2, r, || {
-                std::hint::black_box(fast.forward_parallel(&x, t));
-            }),
-        ));
-    }
-    Ok(out)
 }
 
 /// Inference time per call of each model at batch 1, 16, 128 and 512 on the fast path
@@ -479,7 +355,7 @@ pub fn plan_time(plans: usize, checkpoint: Option<&std::path::Path>) -> anyhow::
     use crate::robot::rig::RigPose;
     use crate::robot::{ArmSide, Rig};
     let rig = Rig::builtin();
-    let (right, left) = standard_poses(&rig, 0.4);
+    let (right, left) = rig.standard_poses(0.4);
     let seed = crate::robot::HOME_JOINTS;
     let joints = RigPose {
         right: rig.ik_tcp(ArmSide::Right, &right, &seed)?,
@@ -595,8 +471,13 @@ fn forward_of_a_population(
     // Multiply-adds per candidate of the MLP's shared-start forward: every layer but the
     // cable embedding and the cable's share of the first trunk layer.
     let p = &fast.params;
-    let index = |name: &str| p.names.iter().position(|n| n == name);
-    let (rate, largest) = match (index("mlp.cable_embed.kernel"), index("mlp.trunk.0.kernel")) {
+    let index = |name: String| p.names.iter().position(|n| *n == name);
+    let mlp = model.net_as::<crate::model::Mlp>();
+    let (rate, largest) = match (
+        mlp.and_then(|m| index(m.cable.kernel_name())),
+        mlp.and_then(|m| m.trunk.layers.first())
+            .and_then(|l| index(l.kernel_name())),
+    ) {
         (Some(cable), Some(first)) => {
             let ((ci, co), (k0, t0)) = (
                 (p.shapes[cable][0], p.shapes[cable][1]),

@@ -13,6 +13,7 @@ pub mod experiment;
 pub mod features;
 pub mod fsutil;
 pub mod geometry;
+pub mod measure;
 pub mod model;
 pub mod par;
 pub mod plan;

@@ -21,7 +21,7 @@ fn bend_and_release(name: &str, plastic: bool) -> (f64, f64) {
     if !plastic {
         p.yield_curvature = 0.0;
     }
-    let (right, left0) = dlo::bench::standard_poses(&rig, 0.4);
+    let (right, left0) = rig.standard_poses(0.4);
     let left = Isometry3::from_parts(
         (left0.translation.vector + Vector3::new(0.0, 0.05, 0.0)).into(),
         left0.rotation,
@@ -73,7 +73,7 @@ fn braided_keeps_much_more_of_a_strong_bend_than_two_wire_and_elastic_returns() 
 #[test]
 fn every_preset_sags_visibly_and_softer_sags_more() {
     let rig = Rig::builtin();
-    let (right, left) = dlo::bench::standard_poses(&rig, 0.4);
+    let (right, left) = rig.standard_poses(0.4);
     let sag = |name: &str| {
         let c = Cable::settle(
             &preset(name).unwrap(),
@@ -163,7 +163,7 @@ fn grippers_too_far_apart_or_pulling_the_cable_taut_are_errors_naming_distance_a
     // stays at the last sub-step it reached, slack.
     let rig = Rig::builtin();
     let p = preset("two-wire-50").unwrap();
-    let (right, left) = dlo::bench::standard_poses(&rig, 0.35);
+    let (right, left) = rig.standard_poses(0.35);
     let mut c = Cable::settle(&p, Grip::along(rig.cable_direction), right, left).unwrap();
     let offset = Isometry3::from_parts(
         (right.translation.vector + Vector3::new(0.35, 0.35, 0.0)).into(),

@@ -12,7 +12,7 @@ use dlo::sim::{Cable, Grip, preset};
 
 /// The benchmarks' start: TCPs 40 cm apart, and the joints that reach them.
 fn start_pose(rig: &Rig) -> (nalgebra::Isometry3<f64>, nalgebra::Isometry3<f64>, RigPose) {
-    let (right, left) = dlo::bench::standard_poses(rig, 0.4);
+    let (right, left) = rig.standard_poses(0.4);
     let seed = dlo::robot::HOME_JOINTS;
     (
         right,
@@ -97,7 +97,7 @@ fn with_the_simulator_as_the_model_cem_finds_a_move_that_works() {
     let r = rig.tcp_world(ArmSide::Right, &p.joints_right);
     assert!(
         (r.translation.vector
-            - dlo::sim::generate::pose_from_array(&p.right_tcp)
+            - dlo::geometry::pose_from_array(&p.right_tcp)
                 .translation
                 .vector)
             .norm()

@@ -261,7 +261,7 @@ fn unreachable_poses_are_reported_not_guessed() {
 #[test]
 fn feasibility_rejects_collisions_and_the_table() {
     let rig = Rig::builtin();
-    let (right, left) = dlo::bench::standard_poses(&rig, 0.4);
+    let (right, left) = rig.standard_poses(0.4);
     let seed = dlo::robot::HOME_JOINTS;
     let qr = rig.ik_tcp(ArmSide::Right, &right, &seed).unwrap();
     let ql = rig.ik_tcp(ArmSide::Left, &left, &seed).unwrap();

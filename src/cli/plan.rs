@@ -113,7 +113,7 @@ fn run_in_precision(g: &Globals, a: &PlanArgs) -> Result<PlanSummary> {
                 let _ = scene::log_chosen(rec, &pts(&p.predicted), &origin);
                 let _ = scene::log_arms(rec, &rig, &p.joints_right, &p.joints_left);
                 if let Some(st) = st {
-                    let o = crate::sim::generate::pose_from_array(&p.right_tcp)
+                    let o = crate::geometry::pose_from_array(&p.right_tcp)
                         .translation
                         .vector;
                     let _ = scene::log_cable(rec, CableRole::Executed, st, &o);

@@ -15,7 +15,7 @@ use crate::sim::{Cable, CablePreset, Grip, preset, presets};
 /// Mid-span sag of a preset at the standard pose (grippers 80 % of the cable length apart at
 /// 25 cm height, facing each other): TCP height minus the height of the middle node [m].
 pub fn standard_sag(rig: &Rig, p: &CablePreset) -> Result<f64> {
-    let (right, left) = crate::bench::standard_poses(rig, 0.8 * p.length);
+    let (right, left) = rig.standard_poses(0.8 * p.length);
     let c = Cable::settle(p, Grip::along(rig.cable_direction), right, left)?;
     let nodes = c.nodes();
     Ok(right.translation.z - nodes[nodes.len() / 2].z)
@@ -101,8 +101,8 @@ pub fn solve(
         let v = serde_json::json!({
             "preset": cable,
             "frame": "right arm base, dataset convention",
-            "right_tcp": crate::sim::generate::pose_to_array(&right),
-            "left_tcp": crate::sim::generate::pose_to_array(&left),
+            "right_tcp": crate::geometry::pose_to_array(&right),
+            "left_tcp": crate::geometry::pose_to_array(&left),
             "nodes_m": nodes,
             "energy_j": e,
             "max_residual_force_n": c.max_force(),

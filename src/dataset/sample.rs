@@ -126,6 +126,29 @@ fn state_from(v: &[f64]) -> State {
 }
 
 impl Sample {
+    /// The world TCP poses (right, left) of the sample's state before its move (`before`) or
+    /// after it, with the right TCP at `right_tcp`.
+    pub fn world_tcps(
+        &self,
+        right_tcp: &Vector3<f64>,
+        before: bool,
+    ) -> (nalgebra::Isometry3<f64>, nalgebra::Isometry3<f64>) {
+        let (rr, rl, t) = if before {
+            (self.r_right_0, self.r_left_0, self.t_left_0)
+        } else {
+            (self.r_right_1, self.r_left_1, self.t_left_1)
+        };
+        let iso = |r: Matrix3<f64>, p: Vector3<f64>| {
+            nalgebra::Isometry3::from_parts(
+                p.into(),
+                nalgebra::UnitQuaternion::from_rotation_matrix(
+                    &nalgebra::Rotation3::from_matrix_unchecked(r),
+                ),
+            )
+        };
+        (iso(rr, *right_tcp), iso(rl, right_tcp + t))
+    }
+
     /// Builds a sample from one row of `COLUMNS` numbers (no validation).
     pub fn from_row(row: &[f64]) -> Sample {
         assert_eq!(row.len(), COLUMNS);

@@ -388,7 +388,7 @@ fn run_cell(
                 spec.batches.clone()
             };
             result.timing =
-                crate::bench::inference_times(*model, &batches, if opts.quick { 3 } else { 0 })
+                crate::measure::inference_times(*model, &batches, if opts.quick { 3 } else { 0 })
                     .map_err(|e| e.to_string())?;
         }
         CellWork::Planning {

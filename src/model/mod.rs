@@ -28,7 +28,7 @@ pub use transformer::{Transformer, TransformerSpec};
 /// One network architecture: everything the workbench needs of it, written once in its own
 /// file (the reference model here, its fast twin under `fast/`) and registered with one line
 /// in [`registry!`]'s list below.
-pub trait Architecture: Sized + Clone + std::fmt::Debug + Send + Sync {
+pub trait Architecture: Sized + Clone + std::fmt::Debug + Send + Sync + 'static {
     /// Its layer sizes; `Default` is the paper's. Stored in checkpoint manifests and sweep
     /// specs under `kind = NAME`.
     type Spec: Clone + std::fmt::Debug + Default + PartialEq + Serialize + DeserializeOwned;
@@ -148,6 +148,12 @@ macro_rules! registry {
                 }
             }
 
+            fn as_any(&self) -> &dyn std::any::Any {
+                match self {
+                    $(Net::$variant(m) => m,)*
+                }
+            }
+
             fn fast(
                 &self,
                 spec: &ModelSpec,
@@ -236,6 +242,11 @@ impl Model {
     /// Predicted displacement `[B, 64, 3]` [m].
     pub fn forward(&self, b: &Batch) -> Result<Tensor> {
         self.net.forward(b)
+    }
+
+    /// The reference network, if it is an `A` (`model.net_as::<Mlp>()`).
+    pub fn net_as<A: Architecture>(&self) -> Option<&A> {
+        self.net.as_any().downcast_ref::<A>()
     }
 
     /// The fast twin of this network, reading the parameters `p` (a snapshot of its own).

@@ -6,17 +6,18 @@ pub mod summary;
 
 use std::path::Path;
 
-use nalgebra::{Isometry3, Vector3};
+use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
 use crate::dataset::{Dataset, Sample, Split, State};
 use crate::features::{Features, scale_sample};
 use crate::geometry::l3;
+use crate::geometry::pose_from_array;
 use crate::model::fast::{FastModel, Inputs, SharedPart};
 use crate::robot::rig::RigPose;
 use crate::robot::{ArmSide, Rig};
 use crate::sim::Cable;
-use crate::sim::generate::{GeneratorSpec, pose_from_array, replay_state};
+use crate::sim::generate::{GeneratorSpec, replay_state};
 use crate::sim::sensing::{SensingParams, exact_state, sensed_state};
 pub use cem::{CemSpec, Move, Plan, Predictor, Problem, plan};
 
@@ -140,7 +141,7 @@ impl Predictor for SimPredictor {
         samples
             .iter()
             .map(|s| {
-                let (r1, l1) = world_poses(s, &right.translation.vector);
+                let (r1, l1) = s.world_tcps(&right.translation.vector, false);
                 let mut c = self.cable.clone();
                 match c.move_to(&r1, &l1) {
                     Ok(_) => relative_exact(&c),
@@ -149,22 +150,6 @@ impl Predictor for SimPredictor {
             })
             .collect()
     }
-}
-
-/// World TCP poses after a sample's move, with the right TCP at `right_tcp`.
-fn world_poses(s: &Sample, right_tcp: &Vector3<f64>) -> (Isometry3<f64>, Isometry3<f64>) {
-    let iso = |r: &nalgebra::Matrix3<f64>, p: Vector3<f64>| {
-        Isometry3::from_parts(
-            p.into(),
-            nalgebra::UnitQuaternion::from_rotation_matrix(
-                &nalgebra::Rotation3::from_matrix_unchecked(*r),
-            ),
-        )
-    };
-    (
-        iso(&s.r_right_1, *right_tcp),
-        iso(&s.r_left_1, right_tcp + s.t_left_1),
-    )
 }
 
 /// The cable's noise-free state relative to its right TCP.
@@ -237,7 +222,7 @@ pub fn scenario(rig: &Rig, ds: &Dataset, split: Split, index: usize) -> Result<S
         });
     }
     let origin = Vector3::from(crate::record::scene::NOMINAL_RIGHT_TCP);
-    let (right, left) = crate::record::scene::sample_tcps(&s, &origin, true);
+    let (right, left) = s.world_tcps(&origin, true);
     let seed = crate::robot::HOME_JOINTS;
     let qr = rig
         .ik_tcp(ArmSide::Right, &right, &seed)

@@ -202,28 +202,6 @@ pub fn clear(rec: &RecordingStream, path: &str) -> Result<(), RecordError> {
     rr(rec.log(path, &rerun::Clear::recursive()))
 }
 
-/// The world TCP poses of a sample's first state, with the right TCP at `right_tcp`.
-pub fn sample_tcps(
-    s: &Sample,
-    right_tcp: &Vector3<f64>,
-    before: bool,
-) -> (Isometry3<f64>, Isometry3<f64>) {
-    let (rr_, rl, t) = if before {
-        (s.r_right_0, s.r_left_0, s.t_left_0)
-    } else {
-        (s.r_right_1, s.r_left_1, s.t_left_1)
-    };
-    let iso = |r: nalgebra::Matrix3<f64>, p: Vector3<f64>| {
-        Isometry3::from_parts(
-            p.into(),
-            nalgebra::UnitQuaternion::from_rotation_matrix(
-                &nalgebra::Rotation3::from_matrix_unchecked(r),
-            ),
-        )
-    };
-    (iso(rr_, *right_tcp), iso(rl, right_tcp + t))
-}
-
 /// Joint values for a sample's TCP poses by IK (seeded near `seed`), or why not.
 pub fn solve_arms(
     rig: &Rig,

@@ -29,7 +29,7 @@ fn arms_for(
         return (ArmPoses::Known { right, left }, origin);
     }
     let origin = Vector3::from(NOMINAL_RIGHT_TCP);
-    let (r, l) = scene::sample_tcps(s, &origin, true);
+    let (r, l) = s.world_tcps(&origin, true);
     let arms = scene::solve_arms(rig, &r, &l, seed);
     if let ArmPoses::Known { right, left } = &arms {
         *seed = (*right, *left);

@@ -155,6 +155,37 @@ pub struct Rig {
 const LINK_RADIUS: f64 = 0.04;
 
 impl Rig {
+    /// The standard pose of the rig: grippers `distance` apart (centred at y = 35 cm), 30 cm in
+    /// front of the right base, 25 cm high, facing each other.
+    pub fn standard_poses(&self, distance: f64) -> (Isometry3<f64>, Isometry3<f64>) {
+        let dir = Vector3::y();
+        let face = |d: Vector3<f64>| {
+            let z = d;
+            let x = Vector3::x();
+            let y = z.cross(&x);
+            let frame =
+                UnitQuaternion::from_rotation_matrix(&nalgebra::Rotation3::from_matrix_unchecked(
+                    nalgebra::Matrix3::from_columns(&[x, y, z]),
+                ));
+            frame
+                * UnitQuaternion::rotation_between(
+                    &self.cable_direction.into_inner(),
+                    &Vector3::z(),
+                )
+                .unwrap_or_else(UnitQuaternion::identity)
+        };
+        (
+            Isometry3::from_parts(
+                Translation3::new(0.3, 0.35 - distance / 2.0, 0.25),
+                face(dir),
+            ),
+            Isometry3::from_parts(
+                Translation3::new(0.3, 0.35 + distance / 2.0, 0.25),
+                face(-dir),
+            ),
+        )
+    }
+
     /// The built-in rig (`robots/rig.toml` and `robots/ur3.urdf`, compiled in).
     pub fn builtin() -> Rig {
         let robot = urdf_rs::read_from_string(DEFAULT_UR3_URDF).expect("built-in URDF parses");

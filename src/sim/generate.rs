@@ -12,7 +12,7 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion, Vector3};
+use nalgebra::{Isometry3, Matrix3, Rotation3, UnitQuaternion, Vector3};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
@@ -20,7 +20,7 @@ use super::cable::{Cable, Grip, interpolate};
 use super::presets::CablePreset;
 use super::sensing::{SensingParams, exact_state, sensed_state};
 use crate::dataset::{Dataset, DatasetError, Meta, Origin, Sample, Split, State};
-use crate::geometry::polyline_length;
+use crate::geometry::{PoseArray, polyline_length, pose_from_array, pose_to_array};
 use crate::progress::Reporter;
 use crate::rng::Rng;
 use crate::robot::Joints;
@@ -148,22 +148,6 @@ fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> GenerateError + '_ {
         path: path.to_path_buf(),
         source,
     }
-}
-
-/// A pose as `[x, y, z, qx, qy, qz, qw]`.
-pub type PoseArray = [f64; 7];
-
-pub fn pose_to_array(p: &Isometry3<f64>) -> PoseArray {
-    let t = p.translation.vector;
-    let q = p.rotation.quaternion().coords;
-    [t.x, t.y, t.z, q.x, q.y, q.z, q.w]
-}
-
-pub fn pose_from_array(a: &PoseArray) -> Isometry3<f64> {
-    Isometry3::from_parts(
-        Translation3::new(a[0], a[1], a[2]),
-        UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(a[6], a[3], a[4], a[5])),
-    )
 }
 
 /// One resting state of a sequence.
