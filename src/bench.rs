@@ -228,7 +228,8 @@ pub fn inference(kinds: &[crate::model::ModelKind], threads: usize) -> anyhow::R
             ModelKind::Jacmlp => "0.080 / 14",
             ModelKind::Transformer => "0.8 / 1200",
             ModelKind::Inbilstm => "0.8 / 480",
-            ModelKind::NoMotion => "-",
+            // The issue set targets for the paper's four only.
+            _ => "-",
         };
         for batch in [1usize, 16, 128, 512] {
             let idx: Vec<usize> = (0..batch).collect();

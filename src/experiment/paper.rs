@@ -9,7 +9,8 @@ pub fn baseline(m: ModelKind) -> Option<((f64, f64), (f64, f64))> {
         ModelKind::Inbilstm => ((17.11, 21.50), (15.56, 19.57)),
         ModelKind::Mlp => ((19.13, 25.00), (17.08, 20.63)),
         ModelKind::Jacmlp => ((20.46, 24.49), (20.33, 24.74)),
-        ModelKind::NoMotion => return None,
+        // Models the paper does not have.
+        _ => return None,
     })
 }
 
@@ -20,7 +21,8 @@ pub fn timing(m: ModelKind, batch: usize) -> Option<f64> {
         ModelKind::Jacmlp => [6.6, 6.7, 9.1, 14.1],
         ModelKind::Transformer => [43.7, 70.7, 302.0, 1151.0],
         ModelKind::Inbilstm => [236.0, 285.0, 427.0, 717.0],
-        ModelKind::NoMotion => return None,
+        // Models the paper does not have.
+        _ => return None,
     };
     [1, 16, 128, 512]
         .iter()
@@ -34,7 +36,7 @@ fn model_col(m: ModelKind) -> Option<usize> {
         ModelKind::Transformer => Some(1),
         ModelKind::Inbilstm => Some(2),
         ModelKind::Jacmlp => Some(3),
-        ModelKind::NoMotion => None,
+        _ => None,
     }
 }
 
