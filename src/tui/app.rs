@@ -20,6 +20,30 @@ pub enum Tab {
     Jobs,
 }
 
+/// The selected row of each tab's list: `selected[Tab::Jobs]`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Selection([usize; 4]);
+
+impl std::ops::Index<Tab> for Selection {
+    type Output = usize;
+    fn index(&self, t: Tab) -> &usize {
+        &self.0[t.index()]
+    }
+}
+
+impl std::ops::IndexMut<Tab> for Selection {
+    fn index_mut(&mut self, t: Tab) -> &mut usize {
+        &mut self.0[t.index()]
+    }
+}
+
+impl Selection {
+    /// Keeps the row of `tab` inside a list of `len` rows.
+    pub fn clamp(&mut self, tab: Tab, len: usize) {
+        self[tab] = self[tab].min(len.saturating_sub(1));
+    }
+}
+
 impl Tab {
     pub const ALL: [Tab; 4] = [Tab::Datasets, Tab::Checkpoints, Tab::Experiments, Tab::Jobs];
 
@@ -34,6 +58,22 @@ impl Tab {
 
     fn index(self) -> usize {
         Tab::ALL.iter().position(|t| *t == self).unwrap_or(0)
+    }
+
+    /// The tab to the right (wrapping).
+    pub fn next(self) -> Tab {
+        Tab::ALL[(self.index() + 1) % Tab::ALL.len()]
+    }
+
+    /// The tab to the left (wrapping).
+    pub fn prev(self) -> Tab {
+        Tab::ALL[(self.index() + Tab::ALL.len() - 1) % Tab::ALL.len()]
+    }
+
+    /// The tab of a digit key (`1` is the first).
+    pub fn of_digit(c: char) -> Option<Tab> {
+        let i = c.to_digit(10)? as usize;
+        i.checked_sub(1).and_then(|i| Tab::ALL.get(i)).copied()
     }
 
     /// The keys of this view, for the footer and the help.
@@ -97,7 +137,7 @@ pub struct App {
     pub checkpoints: Vec<CheckpointEntry>,
     pub experiments: Vec<ExperimentEntry>,
     pub jobs: Vec<Job>,
-    pub selected: [usize; 4],
+    pub selected: Selection,
     /// Dataset statistics, computed off the UI thread (text, or the error).
     pub dataset_info: Arc<Mutex<HashMap<PathBuf, Result<String, String>>>>,
     pub message: String,
@@ -210,7 +250,7 @@ impl App {
             checkpoints: vec![],
             experiments: vec![],
             jobs: vec![],
-            selected: [0; 4],
+            selected: Selection::default(),
             dataset_info: Arc::new(Mutex::new(HashMap::new())),
             message: String::new(),
             quit: false,
@@ -245,8 +285,8 @@ impl App {
             match rx.try_recv() {
                 Ok(list) => {
                     self.experiments = list;
-                    self.selected[2] =
-                        self.selected[2].min(self.experiments.len().saturating_sub(1));
+                    self.selected
+                        .clamp(Tab::Experiments, self.experiments.len());
                     self.scan = None;
                     changed = true;
                 }
@@ -271,16 +311,8 @@ impl App {
         self.datasets = registry::discover(&self.runs, &[]);
         self.checkpoints = find_checkpoints(&self.runs);
         self.scan_experiments();
-        for (i, len) in [
-            self.datasets.len(),
-            self.checkpoints.len(),
-            self.experiments.len(),
-            self.jobs.len(),
-        ]
-        .into_iter()
-        .enumerate()
-        {
-            self.selected[i] = self.selected[i].min(len.saturating_sub(1));
+        for tab in Tab::ALL {
+            self.selected.clamp(tab, self.len(tab));
         }
         self.request_info();
     }
@@ -295,11 +327,23 @@ impl App {
     }
 
     pub fn selection(&self) -> usize {
-        self.selected[self.tab.index()]
+        self.selected[self.tab]
     }
 
     pub fn selected_dataset(&self) -> Option<&DatasetEntry> {
-        self.datasets.get(self.selected[0])
+        self.datasets.get(self.selected[Tab::Datasets])
+    }
+
+    pub fn selected_checkpoint(&self) -> Option<&CheckpointEntry> {
+        self.checkpoints.get(self.selected[Tab::Checkpoints])
+    }
+
+    pub fn selected_experiment(&self) -> Option<&ExperimentEntry> {
+        self.experiments.get(self.selected[Tab::Experiments])
+    }
+
+    pub fn selected_job(&self) -> Option<&Job> {
+        self.jobs.get(self.selected[Tab::Jobs])
     }
 
     /// Starts computing the selected dataset's statistics in the background.
@@ -353,7 +397,7 @@ impl App {
         self.message = format!("started job {id}: {}", spec.label());
         self.jobs.push(Job::start(id, spec, &self.runs));
         self.tab = Tab::Jobs;
-        self.selected[3] = self.jobs.len() - 1;
+        self.selected[Tab::Jobs] = self.jobs.len() - 1;
     }
 
     pub fn on_key(&mut self, k: KeyEvent) {
@@ -383,89 +427,111 @@ impl App {
             }
             Mode::Normal => {}
         }
-        let t = self.tab.index();
         match k.code {
             KeyCode::Char('q') => self.quit = true,
             KeyCode::Char('?') | KeyCode::Char('h') => self.mode = Mode::Help,
-            KeyCode::Tab | KeyCode::Right => self.tab = Tab::ALL[(t + 1) % 4],
-            KeyCode::BackTab | KeyCode::Left => self.tab = Tab::ALL[(t + 3) % 4],
-            KeyCode::Char(c @ '1'..='4') => self.tab = Tab::ALL[c as usize - '1' as usize],
+            KeyCode::Tab | KeyCode::Right => self.tab = self.tab.next(),
+            KeyCode::BackTab | KeyCode::Left => self.tab = self.tab.prev(),
+            KeyCode::Char(c) if Tab::of_digit(c).is_some() => {
+                self.tab = Tab::of_digit(c).unwrap_or(self.tab)
+            }
             KeyCode::Down | KeyCode::Char('j') => {
                 let n = self.len(self.tab);
-                if n > 0 {
-                    self.selected[t] = (self.selected[t] + 1).min(n - 1);
-                }
+                let row = &mut self.selected[self.tab];
+                *row = (*row + 1).min(n.saturating_sub(1));
                 self.request_info();
             }
             KeyCode::Up | KeyCode::Char('k') => {
-                self.selected[t] = self.selected[t].saturating_sub(1);
+                let row = &mut self.selected[self.tab];
+                *row = row.saturating_sub(1);
                 self.request_info();
             }
             KeyCode::Char('r') => self.refresh(),
-            KeyCode::Char('g') if self.tab == Tab::Datasets => {
-                self.mode = Mode::Form(Form::generate())
-            }
-            KeyCode::Char('t') if self.tab == Tab::Datasets => match self.selected_dataset() {
+            _ => match self.tab {
+                Tab::Datasets => self.on_datasets_key(k),
+                Tab::Checkpoints => self.on_checkpoints_key(k),
+                Tab::Experiments => self.on_experiments_key(k),
+                Tab::Jobs => self.on_jobs_key(k),
+            },
+        }
+    }
+
+    /// `g` generate, `t` train on the selected dataset.
+    fn on_datasets_key(&mut self, k: KeyEvent) {
+        match k.code {
+            KeyCode::Char('g') => self.mode = Mode::Form(Form::generate()),
+            KeyCode::Char('t') => match self.selected_dataset() {
                 Some(d) => self.mode = Mode::Form(Form::train(&d.dir, None)),
                 None => self.message = "no dataset selected: generate one first (g)".into(),
             },
-            KeyCode::Char('t') if self.tab == Tab::Checkpoints => match self
-                .checkpoints
-                .get(self.selected[1])
-            {
-                Some(c) => match &c.manifest {
-                    Ok(m) => {
-                        self.mode =
-                            Mode::Form(Form::train(Path::new(&m.dataset.path), Some((&c.dir, m))))
-                    }
-                    Err(e) => self.message = e.clone(),
-                },
-                None => self.message = "no checkpoint selected".into(),
+            _ => {}
+        }
+    }
+
+    /// `t` fine-tune, `e` evaluate the selected checkpoint.
+    fn on_checkpoints_key(&mut self, k: KeyEvent) {
+        let Some(c) = self.selected_checkpoint() else {
+            if matches!(k.code, KeyCode::Char('t' | 'e')) {
+                self.message = "no checkpoint selected".into();
+            }
+            return;
+        };
+        match k.code {
+            KeyCode::Char('t') => match &c.manifest {
+                Ok(m) => {
+                    self.mode =
+                        Mode::Form(Form::train(Path::new(&m.dataset.path), Some((&c.dir, m))))
+                }
+                Err(e) => self.message = e.clone(),
             },
-            KeyCode::Char('e') if self.tab == Tab::Checkpoints => {
-                match self.checkpoints.get(self.selected[1]) {
-                    Some(c) => {
-                        let names: Vec<String> = self
-                            .datasets
-                            .iter()
-                            .map(|d| d.dir.display().to_string())
-                            .collect();
-                        self.mode = Mode::Form(Form::eval(&c.dir, names));
+            KeyCode::Char('e') => {
+                let names: Vec<String> = self
+                    .datasets
+                    .iter()
+                    .map(|d| d.dir.display().to_string())
+                    .collect();
+                self.mode = Mode::Form(Form::eval(&c.dir, names));
+            }
+            _ => {}
+        }
+    }
+
+    /// `s` start a sweep, `S` submit the selected one to Slurm.
+    fn on_experiments_key(&mut self, k: KeyEvent) {
+        match k.code {
+            KeyCode::Char('s') => self.mode = Mode::Form(Form::sweep()),
+            KeyCode::Char('S') => match self.selected_experiment() {
+                None => self.message = "no sweep selected".into(),
+                Some(_) if !sbatch_available() => {
+                    self.message = "sbatch is not on PATH: no Slurm here".into()
+                }
+                Some(e) => match &e.spec {
+                    Ok(spec) => {
+                        let job = JobSpec::SlurmSubmit {
+                            spec: spec.clone(),
+                            quick: e.dir.join("quick").exists(),
+                        };
+                        self.start_job(job);
                     }
-                    None => self.message = "no checkpoint selected".into(),
-                }
-            }
-            KeyCode::Char('s') if self.tab == Tab::Experiments => {
-                self.mode = Mode::Form(Form::sweep())
-            }
-            KeyCode::Char('S') if self.tab == Tab::Experiments => {
-                match self.experiments.get(self.selected[2]) {
-                    None => self.message = "no sweep selected".into(),
-                    Some(_) if !sbatch_available() => {
-                        self.message = "sbatch is not on PATH: no Slurm here".into()
-                    }
-                    Some(e) => match &e.spec {
-                        Ok(spec) => {
-                            let quick = e.dir.join("quick").exists();
-                            self.start_job(JobSpec::SlurmSubmit {
-                                spec: spec.clone(),
-                                quick,
-                            });
-                        }
-                        Err(err) => self.message = err.clone(),
-                    },
-                }
-            }
-            KeyCode::Char('c') if self.tab == Tab::Jobs => match self.jobs.get(self.selected[3]) {
-                Some(j) if j.status == JobStatus::Running => {
-                    j.cancel();
-                    self.message =
-                        format!("cancelling job {} (it stops after its current step)", j.id);
-                }
-                Some(_) => self.message = "that job is not running".into(),
-                None => {}
+                    Err(err) => self.message = err.clone(),
+                },
             },
             _ => {}
+        }
+    }
+
+    /// `c` cancel the selected job.
+    fn on_jobs_key(&mut self, k: KeyEvent) {
+        if k.code != KeyCode::Char('c') {
+            return;
+        }
+        match self.selected_job() {
+            Some(j) if j.status == JobStatus::Running => {
+                j.cancel();
+                self.message = format!("cancelling job {} (it stops after its current step)", j.id);
+            }
+            Some(_) => self.message = "that job is not running".into(),
+            None => {}
         }
     }
 
@@ -482,4 +548,36 @@ pub fn sbatch_available() -> bool {
     std::env::var_os("PATH")
         .map(|p| std::env::split_paths(&p).any(|d| d.join("sbatch").is_file()))
         .unwrap_or(false)
+}
+
+#[cfg(test)]
+mod tab_tests {
+    use super::*;
+
+    #[test]
+    fn tabs_wrap_and_digits_pick_them() {
+        assert_eq!(Tab::Datasets.prev(), Tab::Jobs);
+        assert_eq!(Tab::Jobs.next(), Tab::Datasets);
+        for t in Tab::ALL {
+            assert_eq!(t.next().prev(), t);
+        }
+        assert_eq!(Tab::of_digit('1'), Some(Tab::Datasets));
+        assert_eq!(Tab::of_digit('4'), Some(Tab::Jobs));
+        assert_eq!(Tab::of_digit('0'), None);
+        assert_eq!(Tab::of_digit('5'), None);
+        assert_eq!(Tab::of_digit('x'), None);
+    }
+
+    #[test]
+    fn each_tab_keeps_its_own_row() {
+        let mut s = Selection::default();
+        s[Tab::Jobs] = 3;
+        s[Tab::Checkpoints] = 9;
+        s.clamp(Tab::Checkpoints, 4);
+        s.clamp(Tab::Datasets, 0);
+        assert_eq!(
+            (s[Tab::Datasets], s[Tab::Checkpoints], s[Tab::Jobs]),
+            (0, 3, 3)
+        );
+    }
 }

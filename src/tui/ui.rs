@@ -163,7 +163,13 @@ fn datasets(f: &mut Frame, app: &App, area: Rect) {
             format!("{}  {}/{}/{}", d.name, n(0), n(1), n(2))
         })
         .collect();
-    list(f, l, "Datasets (train/val/test)", items, app.selected[0]);
+    list(
+        f,
+        l,
+        "Datasets (train/val/test)",
+        items,
+        app.selected[Tab::Datasets],
+    );
     let text = match app.selected_dataset() {
         None => "No datasets under runs/datasets/.\nPress g to generate one (the default: two-wire 50 cm, scale 0.02).".into(),
         Some(d) => {
@@ -215,8 +221,14 @@ fn checkpoints(f: &mut Frame, app: &App, area: Rect) {
             Err(_) => format!("{}  (unreadable)", c.name),
         })
         .collect();
-    list(f, l, "Checkpoints (val median)", items, app.selected[1]);
-    let text = match app.checkpoints.get(app.selected[1]) {
+    list(
+        f,
+        l,
+        "Checkpoints (val median)",
+        items,
+        app.selected[Tab::Checkpoints],
+    );
+    let text = match app.checkpoints.get(app.selected[Tab::Checkpoints]) {
         None => {
             "No checkpoints under runs/checkpoints/.\nTrain one from the Datasets view (t).".into()
         }
@@ -258,8 +270,14 @@ fn experiments(f: &mut Frame, app: &App, area: Rect) {
             format!("{}  {done}/{}", e.name, e.cells.len())
         })
         .collect();
-    list(f, l, "Experiments (done/cells)", items, app.selected[2]);
-    let text = match app.experiments.get(app.selected[2]) {
+    list(
+        f,
+        l,
+        "Experiments (done/cells)",
+        items,
+        app.selected[Tab::Experiments],
+    );
+    let text = match app.experiments.get(app.selected[Tab::Experiments]) {
         None => "No sweeps under runs/experiments/.\nPress s to start one (baseline, length, transfer, timing, planning).".into(),
         Some(e) => {
             let mut s = match &e.spec {
@@ -296,8 +314,8 @@ fn jobs(f: &mut Frame, app: &App, area: Rect) {
             format!("[{st}] {}", j.spec.label())
         })
         .collect();
-    list(f, l, "Jobs", items, app.selected[3]);
-    let Some(j) = app.jobs.get(app.selected[3]) else {
+    list(f, l, "Jobs", items, app.selected[Tab::Jobs]);
+    let Some(j) = app.jobs.get(app.selected[Tab::Jobs]) else {
         detail(f, r, "Job", "No jobs yet. Start one from the Datasets (g, t), Checkpoints (e, t) or Experiments (s) views.".into());
         return;
     };
