@@ -119,7 +119,7 @@ pub fn train_throughput(
     let table = f.table(&samples);
     let model = Model::new(ModelSpec::paper(kind), f, 0, &Device::Cpu)?;
     let run = |p: Precision| -> anyhow::Result<(f64, String)> {
-        let mut fast = FastModel::of(&model).map_err(anyhow::Error::msg)?;
+        let mut fast = FastModel::of(&model)?;
         let mut opt = Adam::new(&fast.params, AdamParams::default());
         let mut grads = Vec::new();
         let (mut tg, mut to) = (0.0, 0.0);
@@ -221,7 +221,7 @@ pub fn inference(kinds: &[crate::model::ModelKind], threads: usize) -> anyhow::R
     for &kind in kinds {
         let f = Features::fit(kind.paper_representation(), &samples);
         let model = Model::new(ModelSpec::paper(kind), f.clone(), 0, &Device::Cpu)?;
-        let fast = FastModel::of(&model).map_err(anyhow::Error::msg)?;
+        let fast = FastModel::of(&model)?;
         let table = f.table(&samples);
         let target = match kind {
             ModelKind::Mlp => "0.040 / 6",
@@ -388,11 +388,7 @@ pub fn plan_time(plans: usize, checkpoint: Option<&std::path::Path>) -> anyhow::
             )
         }
     };
-    let mut predictor = ModelPredictor::new(
-        FastModel::of(&model).map_err(anyhow::Error::msg)?,
-        model.features.clone(),
-        None,
-    );
+    let mut predictor = ModelPredictor::new(FastModel::of(&model)?, model.features.clone(), None);
     let desired = state.map(|p| p + Vector3::new(0.0, 0.01, 0.02 * (p.y * 8.0).sin()));
     let problem = Problem {
         right,
@@ -449,7 +445,7 @@ fn forward_of_a_population(
     problem: &crate::plan::Problem,
 ) -> anyhow::Result<String> {
     use crate::model::fast::{FastModel, Inputs};
-    let fast = FastModel::of(model).map_err(anyhow::Error::msg)?;
+    let fast = FastModel::of(model)?;
     let mut rng = crate::rng::Rng::new(1);
     let candidates: Vec<Sample> = (0..64)
         .map(|_| {

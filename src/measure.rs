@@ -80,7 +80,7 @@ pub fn inference_times(
         0,
         &candle_core::Device::Cpu,
     )?;
-    let fast = FastModel::of(&model).map_err(anyhow::Error::msg)?;
+    let fast = FastModel::of(&model)?;
     let table = f.table(&samples);
     let mut out = Vec::new();
     for &b in batches {

@@ -44,8 +44,7 @@ fn run_in_precision(g: &Globals, a: &PlanArgs) -> Result<PlanSummary> {
     let dir = registry::resolve(&a.dataset, &g.runs);
     let ds = Dataset::load(&dir)?;
     let rig = g.rig()?;
-    let mut predictor =
-        model_predictor(&a.checkpoint, a.scale_to_length).map_err(anyhow::Error::msg)?;
+    let mut predictor = model_predictor(&a.checkpoint, a.scale_to_length)?;
     let sensing = crate::plan::sensing_of(&ds);
     let ck_name = a
         .checkpoint
@@ -70,9 +69,7 @@ fn run_in_precision(g: &Globals, a: &PlanArgs) -> Result<PlanSummary> {
     }
     let mut outcomes = Vec::new();
     for (k, &i) in a.indices.iter().enumerate() {
-        let sc = scenario(&rig, &ds, a.split, i)
-            .map_err(anyhow::Error::msg)
-            .with_context(|| format!("target {i}"))?;
+        let sc = scenario(&rig, &ds, a.split, i).with_context(|| format!("target {i}"))?;
         let origin = sc.problem.right.translation.vector;
         if let Some(r) = &recorder {
             r.rec.set_time_sequence("sample", k as i64);
@@ -131,7 +128,6 @@ fn run_in_precision(g: &Globals, a: &PlanArgs) -> Result<PlanSummary> {
             observe,
             &mut executed,
         )
-        .map_err(anyhow::Error::msg)
         .with_context(|| format!("target {i}"))?;
         if let Some(r) = &recorder {
             let _ = r.rec.log(

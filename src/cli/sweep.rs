@@ -34,7 +34,7 @@ pub fn run(g: &Globals, spec_path: &Path, jobs: usize, quick: bool, quiet: bool)
         "sweep {}: {} cells done now, {} were done before, {} failed",
         spec.name, s.done, s.skipped, s.failed
     );
-    let files = report::write(&g.runs, &spec.name).map_err(anyhow::Error::msg)?;
+    let files = report::write(&g.runs, &spec.name)?;
     println!("report: {}", files.markdown.display());
     Ok(())
 }
@@ -168,7 +168,7 @@ pub fn status(g: &Globals, name: &str) -> Result<()> {
 }
 
 pub fn report(g: &Globals, name: &str) -> Result<()> {
-    let f = report::write(&g.runs, name).map_err(anyhow::Error::msg)?;
+    let f = report::write(&g.runs, name)?;
     println!("{}\n{}", f.markdown.display(), f.csv.display());
     for p in &f.figures {
         println!("{}", p.display());

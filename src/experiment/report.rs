@@ -79,9 +79,30 @@ pub struct ReportFiles {
 }
 
 /// Writes the report of sweep `name`.
-pub fn write(runs: &Path, name: &str) -> Result<ReportFiles, String> {
+/// Why a report could not be written.
+#[derive(Debug, thiserror::Error)]
+pub enum ReportError {
+    #[error(transparent)]
+    Sweep(#[from] super::runner::SweepError),
+    #[error("{}: {source}", path.display())]
+    Io {
+        path: std::path::PathBuf,
+        source: std::io::Error,
+    },
+    #[error("sweep.rrd: {0}")]
+    Record(#[from] crate::record::RecordError),
+}
+
+fn write_file(path: &Path, text: &str) -> Result<(), ReportError> {
+    crate::fsutil::write_atomic_bytes(path, text.as_bytes()).map_err(|source| ReportError::Io {
+        path: path.to_path_buf(),
+        source,
+    })
+}
+
+pub fn write(runs: &Path, name: &str) -> Result<ReportFiles, ReportError> {
     let sweep = sweep_dir(runs, name);
-    let spec = stored_spec(&sweep).map_err(|e| e.to_string())?;
+    let spec = stored_spec(&sweep)?;
     let quick = sweep.join("quick").exists();
     let res = results(&sweep, &spec);
     let cells = spec.cells();
@@ -181,25 +202,23 @@ pub fn write(runs: &Path, name: &str) -> Result<ReportFiles, String> {
         );
     }
     let md_path = sweep.join("report.md");
-    crate::fsutil::write_atomic_bytes(&md_path, md.as_bytes()).map_err(|e| e.to_string())?;
+    write_file(&md_path, &md)?;
     let csv_path = sweep.join("results.csv");
-    crate::fsutil::write_atomic_bytes(&csv_path, csv(&res).as_bytes())
-        .map_err(|e| e.to_string())?;
+    write_file(&csv_path, &csv(&res))?;
     let mut fig_paths = Vec::new();
     for (n, svg) in &figs {
         let p = sweep.join("figures").join(format!("{n}.svg"));
-        crate::fsutil::write_atomic_bytes(&p, svg.as_bytes()).map_err(|e| e.to_string())?;
+        write_file(&p, svg)?;
         fig_paths.push(p);
     }
     let recording = if bars.is_empty() {
         None
     } else {
-        let rec = crate::record::Recorder::create("dlo_sweep", &sweep.join("sweep.rrd"), None)
-            .map_err(|e| e.to_string())?;
+        let rec = crate::record::Recorder::create("dlo_sweep", &sweep.join("sweep.rrd"), None)?;
         for (n, v) in &bars {
-            crate::record::scene::log_bar_chart(&rec.rec, n, v).map_err(|e| e.to_string())?;
+            crate::record::scene::log_bar_chart(&rec.rec, n, v)?;
         }
-        Some(rec.finish().map_err(|e| e.to_string())?)
+        Some(rec.finish()?)
     };
     Ok(ReportFiles {
         markdown: md_path,

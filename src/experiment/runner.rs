@@ -131,6 +131,42 @@ pub enum SweepError {
     Dataset { name: String, message: String },
 }
 
+/// Why a cell failed (written to its `failed.json`).
+#[derive(Debug, thiserror::Error)]
+pub enum CellError {
+    #[error(transparent)]
+    Train(#[from] crate::train::TrainError),
+    #[error(transparent)]
+    Checkpoint(#[from] checkpoint::CheckpointError),
+    #[error(transparent)]
+    Dataset(#[from] crate::dataset::DatasetError),
+    #[error(transparent)]
+    Plan(#[from] crate::plan::PlanError),
+    #[error("predicting: {0}")]
+    Predict(#[from] candle_core::Error),
+    #[error("timing: {0}")]
+    Timing(anyhow::Error),
+    #[error("{}: {source}", path.display())]
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("{}: {source}", path.display())]
+    Json {
+        path: PathBuf,
+        source: serde_json::Error,
+    },
+    #[error("{0}")]
+    Invalid(String),
+}
+
+fn cell_io(path: &Path) -> impl FnOnce(std::io::Error) -> CellError + '_ {
+    move |source| CellError::Io {
+        path: path.to_path_buf(),
+        source,
+    }
+}
+
 fn io<'a>(path: &'a Path) -> impl FnOnce(std::io::Error) -> SweepError + 'a {
     move |source| SweepError::Io {
         path: path.to_path_buf(),
@@ -304,14 +340,15 @@ fn evaluate(
     e: &EvalSpec,
     data: &BTreeMap<String, PathBuf>,
     out: &Path,
-) -> Result<EvalResult, String> {
-    let (model, man) = checkpoint::load(ck).map_err(|e| e.to_string())?;
-    let ds = Dataset::load(&data[&e.dataset]).map_err(|e| e.to_string())?;
+) -> Result<EvalResult, CellError> {
+    let (model, man) = checkpoint::load(ck)?;
+    let ds = Dataset::load(&data[&e.dataset])?;
     let scale = e
         .scaled
         .then(|| crate::features::length_scale(man.dataset.length_m, ds.cable_length()))
-        .transpose()?;
-    let preds = crate::eval::predict(&model, &ds.test, scale).map_err(|e| e.to_string())?;
+        .transpose()
+        .map_err(CellError::Invalid)?;
+    let preds = crate::eval::predict(&model, &ds.test, scale)?;
     let res = crate::eval::results(&ds.test, &preds);
     let (rel, l3cm) = crate::eval::summarize(&res);
     let file = format!(
@@ -320,8 +357,8 @@ fn evaluate(
         if e.scaled { "-scaled" } else { "" }
     );
     let text: String = res.iter().map(|r| format!("{:.9e}\n", r.rel)).collect();
-    crate::fsutil::write_atomic_bytes(&out.join(&file), text.as_bytes())
-        .map_err(|e| e.to_string())?;
+    let path = out.join(&file);
+    crate::fsutil::write_atomic_bytes(&path, text.as_bytes()).map_err(cell_io(&path))?;
     Ok(EvalResult {
         dataset: e.dataset.clone(),
         scaled: e.scaled,
@@ -344,7 +381,7 @@ fn run_cell(
     sweep: &Path,
     opts: &RunOptions,
     reporter: &Reporter,
-) -> Result<CellResult, String> {
+) -> Result<CellResult, CellError> {
     let dir = cell_dir(sweep, &cell.id);
     let t0 = std::time::Instant::now();
     let mut result = CellResult {
@@ -359,15 +396,13 @@ fn run_cell(
     };
     match &cell.work {
         CellWork::Train { evals, .. } => {
-            let ts = train_spec(spec, cell, data, sweep, opts).ok_or("not a train cell")?;
+            let ts = train_spec(spec, cell, data, sweep, opts)
+                .ok_or_else(|| CellError::Invalid("not a train cell".into()))?;
             let ck = dir.join("checkpoint");
-            let train_samples = crate::train::training_samples(
-                &ts,
-                &Dataset::load(&ts.dataset).map_err(|e| e.to_string())?.train,
-            )
-            .len();
+            let train_samples =
+                crate::train::training_samples(&ts, &Dataset::load(&ts.dataset)?.train).len();
             let sub = Reporter::silent();
-            let o = crate::train::train(&ts, &ck, &sub).map_err(|e| e.to_string())?;
+            let o = crate::train::train(&ts, &ck, &sub)?;
             result.train = Some(TrainInfo {
                 epochs: o.epochs,
                 best_epoch: o.best_epoch,
@@ -389,7 +424,7 @@ fn run_cell(
             };
             result.timing =
                 crate::measure::inference_times(*model, &batches, if opts.quick { 3 } else { 0 })
-                    .map_err(|e| e.to_string())?;
+                    .map_err(CellError::Timing)?;
         }
         CellWork::Planning {
             checkpoint_cell,
@@ -398,7 +433,7 @@ fn run_cell(
             ..
         } => {
             let ck = cell_dir(sweep, checkpoint_cell).join("checkpoint");
-            let ds = Dataset::load(&data[dataset]).map_err(|e| e.to_string())?;
+            let ds = Dataset::load(&data[dataset])?;
             let n = if opts.quick { 2 } else { spec.plan_targets }.min(ds.test.len());
             let step = (ds.test.len() / n.max(1)).max(1);
             let indices: Vec<usize> = (0..n).map(|k| k * step).collect();
@@ -416,7 +451,13 @@ fn run_cell(
                 if opts.quick { 2 } else { spec.rounds },
                 0.01,
             )?;
-            result.planning = Some(serde_json::to_value(&summary).map_err(|e| e.to_string())?);
+            result.planning =
+                Some(
+                    serde_json::to_value(&summary).map_err(|source| CellError::Json {
+                        path: dir.join("result.json"),
+                        source,
+                    })?,
+                );
         }
     }
     result.seconds = t0.elapsed().as_secs_f64();
@@ -510,7 +551,7 @@ pub fn execute(
                 CellState::Done
             }
             Err(e) => {
-                let _ = record_failure(sweep, cell, &e);
+                let _ = record_failure(sweep, cell, &e.to_string());
                 CellState::Failed
             }
         },
@@ -520,7 +561,7 @@ pub fn execute(
         }
         Err(e) => {
             reporter.log(format!("cell {} failed: {e}", cell.id));
-            let _ = record_failure(sweep, cell, &e);
+            let _ = record_failure(sweep, cell, &e.to_string());
             CellState::Failed
         }
     };
@@ -683,19 +724,22 @@ pub fn run(
     Ok(s)
 }
 
-fn write_done(dir: &Path, r: &CellResult) -> Result<(), String> {
-    let text = serde_json::to_string_pretty(r).map_err(|e| e.to_string())?;
-    crate::fsutil::write_atomic_bytes(&dir.join("result.json"), text.as_bytes())
-        .map_err(|e| e.to_string())?;
-    crate::fsutil::write_atomic_bytes(&dir.join("done"), b"done\n").map_err(|e| e.to_string())
+fn write_done(dir: &Path, r: &CellResult) -> Result<(), CellError> {
+    let path = dir.join("result.json");
+    let text = serde_json::to_string_pretty(r).map_err(|source| CellError::Json {
+        path: path.clone(),
+        source,
+    })?;
+    crate::fsutil::write_atomic_bytes(&path, text.as_bytes()).map_err(cell_io(&path))?;
+    let done = dir.join("done");
+    crate::fsutil::write_atomic_bytes(&done, b"done\n").map_err(cell_io(&done))
 }
 
-fn record_failure(sweep: &Path, cell: &Cell, error: &str) -> Result<(), String> {
+fn record_failure(sweep: &Path, cell: &Cell, error: &str) -> std::io::Result<()> {
     let dir = cell_dir(sweep, &cell.id);
-    std::fs::create_dir_all(&dir).map_err(|e| e.to_string())?;
+    std::fs::create_dir_all(&dir)?;
     let v = serde_json::json!({ "id": cell.id, "error": error });
     crate::fsutil::write_atomic_bytes(&dir.join("failed.json"), v.to_string().as_bytes())
-        .map_err(|e| e.to_string())
 }
 
 /// Results of the done cells.

@@ -10,10 +10,10 @@
 use candle_core::{Module, Result, Tensor};
 use serde::{Deserialize, Serialize};
 
-use super::Architecture;
 use super::fast::FlatParams;
 use super::fast::inbilstm::FastInBiLstm;
 use super::layers::{Activation, Lstm, Scope, Stack};
+use super::{Architecture, ModelError};
 use crate::features::{Batch, Cable, Move, Representation, Rotation};
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -168,7 +168,7 @@ impl Architecture for InBiLstm {
         &self,
         spec: &InBiLstmSpec,
         p: &FlatParams,
-    ) -> std::result::Result<FastInBiLstm, String> {
+    ) -> std::result::Result<FastInBiLstm, ModelError> {
         FastInBiLstm::of(&p.index(), p, self, spec)
     }
 }

@@ -7,10 +7,10 @@
 use candle_core::{Module, Result, Tensor};
 use serde::{Deserialize, Serialize};
 
-use super::Architecture;
 use super::fast::FlatParams;
 use super::fast::mlp::FastJacMlp;
 use super::layers::{Activation, Dense, Scope, Stack, tanh};
+use super::{Architecture, ModelError};
 use crate::features::{Batch, Cable, Move, Representation, Rotation};
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -114,7 +114,11 @@ impl Architecture for JacMlp {
         JacMlp::forward(self, b)
     }
 
-    fn fast(&self, _spec: &JacMlpSpec, p: &FlatParams) -> std::result::Result<FastJacMlp, String> {
+    fn fast(
+        &self,
+        _spec: &JacMlpSpec,
+        p: &FlatParams,
+    ) -> std::result::Result<FastJacMlp, ModelError> {
         FastJacMlp::of(&p.index(), p, self)
     }
 }

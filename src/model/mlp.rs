@@ -5,10 +5,10 @@
 use candle_core::{Module, Result, Tensor};
 use serde::{Deserialize, Serialize};
 
-use super::Architecture;
 use super::fast::FlatParams;
 use super::fast::mlp::FastMlp;
 use super::layers::{Activation, Dense, Scope, Stack, tanh};
+use super::{Architecture, ModelError};
 use crate::features::{Batch, Cable, Move, Representation, Rotation};
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -98,7 +98,7 @@ impl Architecture for Mlp {
         Mlp::forward(self, b)
     }
 
-    fn fast(&self, _spec: &MlpSpec, p: &FlatParams) -> std::result::Result<FastMlp, String> {
+    fn fast(&self, _spec: &MlpSpec, p: &FlatParams) -> std::result::Result<FastMlp, ModelError> {
         FastMlp::of(&p.index(), p, self)
     }
 }

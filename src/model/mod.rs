@@ -25,6 +25,24 @@ pub use mlp::{Mlp, MlpSpec};
 pub use no_motion::{NoMotion, NoMotionSpec};
 pub use transformer::{Transformer, TransformerSpec};
 
+/// What goes wrong building a network's fast twin.
+#[derive(Debug, thiserror::Error)]
+pub enum ModelError {
+    /// A parameter the network reads is not in the snapshot.
+    #[error("no parameter {0}")]
+    MissingParameter(String),
+    /// A layer the fast path has no kernel for.
+    #[error("{0}")]
+    Unsupported(String),
+    #[error("the network is a {net} but its spec is a {spec}")]
+    KindMismatch {
+        net: &'static str,
+        spec: &'static str,
+    },
+    #[error("tensor error: {0}")]
+    Tensor(#[from] candle_core::Error),
+}
+
 /// One network architecture: everything the workbench needs of it, written once in its own
 /// file (the reference model here, its fast twin under `fast/`) and registered with one line
 /// in [`registry!`]'s list below.
@@ -51,7 +69,11 @@ pub trait Architecture: Sized + Clone + std::fmt::Debug + Send + Sync + 'static 
     /// The reference forward pass (candle): the displacement `[B, 64, 3]`.
     fn forward(&self, b: &Batch) -> Result<Tensor>;
     /// Its fast twin, reading the parameters `p` (a snapshot of this network's own).
-    fn fast(&self, spec: &Self::Spec, p: &FlatParams) -> std::result::Result<Self::Fast, String>;
+    fn fast(
+        &self,
+        spec: &Self::Spec,
+        p: &FlatParams,
+    ) -> std::result::Result<Self::Fast, ModelError>;
 }
 
 /// The registry: one line per architecture, `Variant => Type`. It makes [`ModelKind`],
@@ -158,13 +180,22 @@ macro_rules! registry {
                 &self,
                 spec: &ModelSpec,
                 p: &FlatParams,
-            ) -> std::result::Result<fast::FastNet, String> {
+            ) -> std::result::Result<fast::FastNet, ModelError> {
                 match (self, spec) {
                     $((Net::$variant(m), ModelSpec::$variant(s)) => {
                         Ok(fast::FastNet::$variant(m.fast(s, p)?))
                     })*
                     #[allow(unreachable_patterns)]
-                    _ => Err("the network and its spec are of different kinds".into()),
+                    _ => Err(ModelError::KindMismatch {
+                        net: self.kind().name(),
+                        spec: spec.kind().name(),
+                    }),
+                }
+            }
+
+            fn kind(&self) -> ModelKind {
+                match self {
+                    $(Net::$variant(_) => ModelKind::$variant,)*
                 }
             }
         }
@@ -250,14 +281,14 @@ impl Model {
     }
 
     /// The fast twin of this network, reading the parameters `p` (a snapshot of its own).
-    pub fn fast_net(&self, p: &FlatParams) -> std::result::Result<fast::FastNet, String> {
+    pub fn fast_net(&self, p: &FlatParams) -> std::result::Result<fast::FastNet, ModelError> {
         self.net.fast(&self.spec, p)
     }
 
     /// Predicted next states of samples (their `state_0` plus the predicted displacement), in
     /// batches of `batch`, on the fast path.
     pub fn predict_states(&self, samples: &[Sample], batch: usize) -> Result<Vec<State>> {
-        let fast = fast::FastModel::of(self).map_err(candle_core::Error::Msg)?;
+        let fast = fast::FastModel::of(self).map_err(|e| candle_core::Error::Msg(e.to_string()))?;
         let mut out = Vec::with_capacity(samples.len());
         for chunk in samples.chunks(batch.max(1)) {
             let d = fast.forward(&fast::Inputs::from_table(self.features.table(chunk)));

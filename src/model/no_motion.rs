@@ -4,9 +4,9 @@
 use candle_core::{DType, Result, Tensor};
 use serde::{Deserialize, Serialize};
 
-use super::Architecture;
 use super::fast::{FastArchitecture, FastNetwork, FlatParams, Inputs};
 use super::layers::Scope;
+use super::{Architecture, ModelError};
 use crate::features::{Batch, Cable, Move, Representation, Rotation};
 
 /// No layer sizes (stored as `{"kind": "no-motion"}`).
@@ -41,7 +41,11 @@ impl Architecture for NoMotion {
         Tensor::zeros(b.target.dims(), DType::F32, b.target.device())
     }
 
-    fn fast(&self, _spec: &NoMotionSpec, _p: &FlatParams) -> std::result::Result<NoMotion, String> {
+    fn fast(
+        &self,
+        _spec: &NoMotionSpec,
+        _p: &FlatParams,
+    ) -> std::result::Result<NoMotion, ModelError> {
         Ok(NoMotion)
     }
 }

@@ -14,10 +14,10 @@
 use candle_core::{Module, Result, Tensor};
 use serde::{Deserialize, Serialize};
 
-use super::Architecture;
 use super::fast::FlatParams;
 use super::fast::transformer::FastTransformer;
 use super::layers::{Attention, Dense, LayerNorm, Scope};
+use super::{Architecture, ModelError};
 use crate::dataset::N_POINTS;
 use crate::features::{Batch, Cable, Move, Representation, Rotation};
 
@@ -197,7 +197,7 @@ impl Architecture for Transformer {
         &self,
         spec: &TransformerSpec,
         p: &FlatParams,
-    ) -> std::result::Result<FastTransformer, String> {
+    ) -> std::result::Result<FastTransformer, ModelError> {
         FastTransformer::of(&p.index(), p, self, spec)
     }
 }

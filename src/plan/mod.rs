@@ -21,6 +21,54 @@ use crate::sim::generate::{GeneratorSpec, replay_state};
 use crate::sim::sensing::{SensingParams, exact_state, sensed_state};
 pub use cem::{CemSpec, Move, Plan, Predictor, Problem, plan};
 
+/// What goes wrong setting up, planning or shaping a target.
+#[derive(Debug, thiserror::Error)]
+pub enum PlanError {
+    #[error("sample {index}: the {split} split has {len} samples")]
+    NoSample {
+        index: usize,
+        split: Split,
+        len: usize,
+    },
+    #[error(
+        "{}: simulated with physics revision {found}, this workbench has revision {ours}: its physical start states cannot be replayed (generate the dataset again)",
+        path.display()
+    )]
+    OtherPhysics {
+        path: std::path::PathBuf,
+        found: u32,
+        ours: u32,
+    },
+    #[error("provenance of sample {0} is missing")]
+    NoProvenance(usize),
+    /// Replaying the generator to the sample's physical start state.
+    #[error(transparent)]
+    Replay(#[from] crate::sim::generate::GenerateError),
+    /// A pose the arms cannot reach.
+    #[error(transparent)]
+    Robot(#[from] crate::robot::RobotError),
+    /// The simulator refused a move.
+    #[error(transparent)]
+    Move(#[from] crate::sim::MoveError),
+    /// Observing the cable.
+    #[error(transparent)]
+    Geometry(#[from] crate::geometry::GeometryError),
+    #[error("no executable move was found")]
+    NoExecutableMove,
+    #[error(transparent)]
+    Checkpoint(#[from] crate::train::checkpoint::CheckpointError),
+    #[error(transparent)]
+    Model(#[from] crate::model::ModelError),
+    #[error("{0}")]
+    Scale(String),
+    #[error("target {index}: {source}")]
+    Target {
+        index: usize,
+        #[source]
+        source: Box<PlanError>,
+    },
+}
+
 /// A learned model as a predictor: all candidates in one batch on the fast path, with
 /// test-time length scaling when `scale` is set. Candidates that share their current state
 /// (CEM's always do) reuse what the network computes from that state alone
@@ -175,15 +223,19 @@ pub struct Scenario {
 pub type ShapeObserver<'a> = dyn FnMut(usize, &cem::Iteration, &Problem) + 'a;
 
 /// Builds the scenario of sample `index` of `split`.
-pub fn scenario(rig: &Rig, ds: &Dataset, split: Split, index: usize) -> Result<Scenario, String> {
+pub fn scenario(
+    rig: &Rig,
+    ds: &Dataset,
+    split: Split,
+    index: usize,
+) -> Result<Scenario, PlanError> {
     let s = ds
         .split(split)
         .get(index)
-        .ok_or_else(|| {
-            format!(
-                "sample {index}: the {split} split has {} samples",
-                ds.split(split).len()
-            )
+        .ok_or_else(|| PlanError::NoSample {
+            index,
+            split,
+            len: ds.split(split).len(),
         })?
         .clone();
     let length = ds.cable_length();
@@ -195,17 +247,14 @@ pub fn scenario(rig: &Rig, ds: &Dataset, split: Split, index: usize) -> Result<S
     let prov = crate::dataset::folder::read_provenance(&ds.dir, split);
     if let (Some(spec), Some(prov)) = (spec, prov) {
         if spec.physics_revision != crate::sim::PHYSICS_REVISION {
-            return Err(format!(
-                "{}: simulated with physics revision {}, this workbench has revision {}: its physical start states cannot be replayed (generate the dataset again)",
-                ds.dir.display(),
-                spec.physics_revision,
-                crate::sim::PHYSICS_REVISION
-            ));
+            return Err(PlanError::OtherPhysics {
+                path: ds.dir.clone(),
+                found: spec.physics_revision,
+                ours: crate::sim::PHYSICS_REVISION,
+            });
         }
-        let (seq, i, _) = *prov
-            .get(index)
-            .ok_or_else(|| format!("provenance of sample {index} is missing"))?;
-        let (cable, joints) = replay_state(&spec, rig, seq, i).map_err(|e| e.to_string())?;
+        let (seq, i, _) = *prov.get(index).ok_or(PlanError::NoProvenance(index))?;
+        let (cable, joints) = replay_state(&spec, rig, seq, i)?;
         let problem = Problem {
             right: *cable.right_tcp(),
             left: *cable.left_tcp(),
@@ -224,12 +273,8 @@ pub fn scenario(rig: &Rig, ds: &Dataset, split: Split, index: usize) -> Result<S
     let origin = Vector3::from(crate::record::scene::NOMINAL_RIGHT_TCP);
     let (right, left) = s.world_tcps(&origin, true);
     let seed = crate::robot::HOME_JOINTS;
-    let qr = rig
-        .ik_tcp(ArmSide::Right, &right, &seed)
-        .map_err(|e| e.to_string())?;
-    let ql = rig
-        .ik_tcp(ArmSide::Left, &left, &seed)
-        .map_err(|e| e.to_string())?;
+    let qr = rig.ik_tcp(ArmSide::Right, &right, &seed)?;
+    let ql = rig.ik_tcp(ArmSide::Left, &left, &seed)?;
     let problem = Problem {
         right,
         left,
@@ -251,13 +296,12 @@ pub fn scenario(rig: &Rig, ds: &Dataset, split: Split, index: usize) -> Result<S
 
 /// Applies a plan in the simulator: the cable after the planned move (noise-free, relative
 /// to the right TCP).
-pub fn execute(cable: &Cable, plan: &Plan) -> Result<(Cable, State), String> {
+pub fn execute(cable: &Cable, plan: &Plan) -> Result<(Cable, State), crate::sim::MoveError> {
     let mut c = cable.clone();
     c.move_to(
         &pose_from_array(&plan.right_tcp),
         &pose_from_array(&plan.left_tcp),
-    )
-    .map_err(|e| e.to_string())?;
+    )?;
     let st = relative_exact(&c);
     Ok((c, st))
 }
@@ -294,7 +338,7 @@ pub fn shape(
     sensing: &SensingParams,
     mut observe: Option<&mut ShapeObserver>,
     executed: &mut dyn FnMut(usize, &Plan, Option<&State>),
-) -> Result<ShapeOutcome, String> {
+) -> Result<ShapeOutcome, PlanError> {
     let mut problem = sc.problem.clone();
     let mut cable = sc.cable.clone();
     let mut out = ShapeOutcome {
@@ -323,7 +367,7 @@ pub fn shape(
             &round_spec,
             seen.as_mut().map(|o| o as &mut dyn FnMut(&cem::Iteration)),
         )
-        .ok_or("no executable move was found")?;
+        .ok_or(PlanError::NoExecutableMove)?;
         out.plan_seconds.push(p.seconds);
         out.rejected += p.rejected;
         let predicted: State = std::array::from_fn(|i| Vector3::from(p.predicted[i]));
@@ -352,9 +396,8 @@ pub fn shape(
         }
         // Observe: the tracker's view of the new state, then plan again from there.
         let o = c2.right_tcp().translation.vector;
-        let exact = exact_state(&c2.nodes(), 16).map_err(|e| e.to_string())?;
-        let seen =
-            sensed_state(&exact, &rig.camera, sensing, &mut noise).map_err(|e| e.to_string())?;
+        let exact = exact_state(&c2.nodes(), 16)?;
+        let seen = sensed_state(&exact, &rig.camera, sensing, &mut noise)?;
         problem.state = seen.map(|pt| pt - o);
         problem.right = *c2.right_tcp();
         problem.left = *c2.left_tcp();
@@ -371,11 +414,12 @@ pub fn shape(
 pub fn model_predictor(
     checkpoint: &Path,
     scale_to_length: Option<f64>,
-) -> Result<ModelPredictor, String> {
-    let (model, man) = crate::train::checkpoint::load(checkpoint).map_err(|e| e.to_string())?;
+) -> Result<ModelPredictor, PlanError> {
+    let (model, man) = crate::train::checkpoint::load(checkpoint)?;
     let fast = FastModel::of(&model)?;
     let scale = scale_to_length
         .map(|l| crate::features::length_scale(man.dataset.length_m, l))
-        .transpose()?;
+        .transpose()
+        .map_err(PlanError::Scale)?;
     Ok(ModelPredictor::new(fast, model.features.clone(), scale))
 }

@@ -5,7 +5,7 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-use super::{CemSpec, ShapeOutcome, model_predictor, scenario, shape};
+use super::{CemSpec, PlanError, ShapeOutcome, model_predictor, scenario, shape};
 use crate::dataset::{Dataset, Split};
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -152,7 +152,7 @@ pub fn plan_targets(
     cem: &CemSpec,
     rounds: usize,
     threshold: f64,
-) -> Result<PlanSummary, String> {
+) -> Result<PlanSummary, PlanError> {
     let rig = crate::robot::Rig::builtin();
     let mut predictor = model_predictor(checkpoint, None)?;
     let sensing = super::sensing_of(ds);
@@ -171,7 +171,10 @@ pub fn plan_targets(
                 None,
                 &mut |_, _, _| {},
             )
-            .map_err(|e| format!("target {i}: {e}"))?,
+            .map_err(|e| PlanError::Target {
+                index: i,
+                source: Box::new(e),
+            })?,
         );
     }
     Ok(summarize(

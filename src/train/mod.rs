@@ -141,6 +141,8 @@ pub enum TrainError {
         path: PathBuf,
         source: serde_json::Error,
     },
+    #[error(transparent)]
+    Model(#[from] crate::model::ModelError),
     #[error("{0}")]
     Invalid(String),
 }
@@ -351,7 +353,7 @@ fn train_in_precision(
             Model::new(spec.model.clone(), features, spec.seed, &Device::Cpu)?
         }
     };
-    let mut fast = FastModel::of(&model).map_err(TrainError::Invalid)?;
+    let mut fast = FastModel::of(&model)?;
     let mut opt = Adam::new(&fast.params, spec.optimizer);
     let mut state = ResumeState {
         spec: spec.clone(),
@@ -374,7 +376,7 @@ fn train_in_precision(
             .params
             .load(&weights)
             .map_err(|m| TrainError::Invalid(format!("{}: {m}", resume_dir.display())))?;
-        fast = FastModel::of(&model).map_err(TrainError::Invalid)?;
+        fast = FastModel::of(&model)?;
         let ost = checkpoint::read_tensors(&resume_dir.join("optimizer.safetensors"), None)?;
         opt.load_state(&ost)
             .map_err(|m| TrainError::Invalid(format!("{}: {m}", resume_dir.display())))?;

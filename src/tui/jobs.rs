@@ -124,7 +124,7 @@ impl Job {
         let worker_spec = spec.clone();
         let runs = runs.to_path_buf();
         std::thread::spawn(move || {
-            let r = run_job(&worker_spec, &runs, &worker_rep);
+            let r = run_job(&worker_spec, &runs, &worker_rep).map_err(|e| format!("{e:#}"));
             let _ = tx.send(r);
         });
         Job {
@@ -245,15 +245,14 @@ impl Job {
 }
 
 /// The work of a job (no printing: everything goes through the reporter).
-pub fn run_job(spec: &JobSpec, runs: &Path, reporter: &Reporter) -> Result<String, String> {
+pub fn run_job(spec: &JobSpec, runs: &Path, reporter: &Reporter) -> anyhow::Result<String> {
     match spec {
         JobSpec::Generate { spec, out } => {
             let rig = crate::robot::Rig::builtin();
             let jobs = std::thread::available_parallelism()
                 .map(|n| n.get())
                 .unwrap_or(2);
-            let s = crate::sim::generate::generate(spec, &rig, out, jobs, false, reporter)
-                .map_err(|e| e.to_string())?;
+            let s = crate::sim::generate::generate(spec, &rig, out, jobs, false, reporter)?;
             Ok(format!(
                 "generated {}: {} / {} / {} samples",
                 out.display(),
@@ -263,14 +262,13 @@ pub fn run_job(spec: &JobSpec, runs: &Path, reporter: &Reporter) -> Result<Strin
             ))
         }
         JobSpec::Train { spec, out } => {
-            let o = crate::train::train(spec, out, reporter).map_err(|e| e.to_string())?;
+            let o = crate::train::train(spec, out, reporter)?;
             // The curves go into the run's recording once training is over.
-            let rec = crate::record::Recorder::create("dlo_train", &out.join("train.rrd"), None)
-                .map_err(|e| e.to_string())?;
+            let rec = crate::record::Recorder::create("dlo_train", &out.join("train.rrd"), None)?;
             for r in &o.history {
-                crate::record::scene::log_epoch(&rec.rec, r).map_err(|e| e.to_string())?;
+                crate::record::scene::log_epoch(&rec.rec, r)?;
             }
-            rec.finish().map_err(|e| e.to_string())?;
+            rec.finish()?;
             Ok(format!(
                 "trained {}: {} epochs ({}), val median relative error {:.2} %",
                 out.display(),
@@ -284,10 +282,9 @@ pub fn run_job(spec: &JobSpec, runs: &Path, reporter: &Reporter) -> Result<Strin
             dataset,
         } => {
             reporter.stage("evaluating", 1);
-            let (model, _) =
-                crate::train::checkpoint::load(checkpoint).map_err(|e| e.to_string())?;
-            let ds = crate::dataset::Dataset::load(dataset).map_err(|e| e.to_string())?;
-            let preds = crate::eval::predict(&model, &ds.test, None).map_err(|e| e.to_string())?;
+            let (model, _) = crate::train::checkpoint::load(checkpoint)?;
+            let ds = crate::dataset::Dataset::load(dataset)?;
+            let preds = crate::eval::predict(&model, &ds.test, None)?;
             let res = crate::eval::results(&ds.test, &preds);
             let (rel, l3) = crate::eval::summarize(&res);
             reporter.progress(1, 1);
@@ -309,8 +306,7 @@ pub fn run_job(spec: &JobSpec, runs: &Path, reporter: &Reporter) -> Result<Strin
                 false,
                 true,
                 reporter,
-            )
-            .map_err(|e| e.to_string())?;
+            )?;
             let new: Vec<String> = subs
                 .iter()
                 .rev()
@@ -332,8 +328,7 @@ pub fn run_job(spec: &JobSpec, runs: &Path, reporter: &Reporter) -> Result<Strin
                     quick: *quick,
                 },
                 reporter,
-            )
-            .map_err(|e| e.to_string())?;
+            )?;
             crate::experiment::report::write(runs, &spec.name)?;
             Ok(format!(
                 "sweep {}: {} done now, {} before, {} failed",

@@ -8,6 +8,7 @@ use super::transformer::exp_f32;
 use super::{
     DenseRef, FastArchitecture, FastNetwork, FlatParams, Inputs, StackCache, StackRef, param,
 };
+use crate::model::ModelError;
 use crate::model::layers::{Lstm, tanh_f32};
 use crate::model::{InBiLstm, InBiLstmSpec};
 use crate::par::par2;
@@ -152,7 +153,7 @@ struct LstmCache {
 }
 
 impl LstmRef {
-    fn of(idx: &HashMap<String, usize>, p: &FlatParams, l: &Lstm) -> Result<LstmRef, String> {
+    fn of(idx: &HashMap<String, usize>, p: &FlatParams, l: &Lstm) -> Result<LstmRef, ModelError> {
         let kernel = param(idx, &l.kernel_name())?;
         Ok(LstmRef {
             kernel,
@@ -372,12 +373,12 @@ impl FastInBiLstm {
         p: &FlatParams,
         m: &InBiLstm,
         spec: &InBiLstmSpec,
-    ) -> Result<FastInBiLstm, String> {
+    ) -> Result<FastInBiLstm, ModelError> {
         let lstm = m
             .lstm
             .iter()
             .map(|(f, b)| Ok((LstmRef::of(idx, p, f)?, LstmRef::of(idx, p, b)?)))
-            .collect::<Result<_, String>>()?;
+            .collect::<Result<_, ModelError>>()?;
         Ok(FastInBiLstm {
             edge_encoder: StackRef::of(idx, p, &m.edge_encoder)?,
             left_move: StackRef::of(idx, p, &m.left_move)?,

@@ -4,6 +4,7 @@ use std::collections::HashMap;
 
 use super::ops::{add_bias, matmul, tanh_backward, tanh_inplace};
 use super::{DenseRef, FastArchitecture, FastNetwork, FlatParams, Inputs, StackCache, StackRef};
+use crate::model::ModelError;
 use crate::model::layers::Dense;
 use crate::model::{JacMlp, Mlp};
 use crate::par::{par2, with_column_split};
@@ -21,7 +22,7 @@ impl Embeddings {
         idx: &HashMap<String, usize>,
         p: &FlatParams,
         [rot, trans, cable]: [&Dense; 3],
-    ) -> Result<Embeddings, String> {
+    ) -> Result<Embeddings, ModelError> {
         Ok(Embeddings {
             rot: DenseRef::of(idx, p, rot)?,
             trans: DenseRef::of(idx, p, trans)?,
@@ -84,7 +85,11 @@ pub struct MlpCache {
 
 impl FastMlp {
     /// The twin of `m`, reading the parameters `p`.
-    pub fn of(idx: &HashMap<String, usize>, p: &FlatParams, m: &Mlp) -> Result<FastMlp, String> {
+    pub fn of(
+        idx: &HashMap<String, usize>,
+        p: &FlatParams,
+        m: &Mlp,
+    ) -> Result<FastMlp, ModelError> {
         Ok(FastMlp {
             emb: Embeddings::of(idx, p, [&m.rot, &m.trans, &m.cable])?,
             trunk: StackRef::of(idx, p, &m.trunk)?,
@@ -293,7 +298,7 @@ impl FastJacMlp {
         idx: &HashMap<String, usize>,
         p: &FlatParams,
         m: &JacMlp,
-    ) -> Result<FastJacMlp, String> {
+    ) -> Result<FastJacMlp, ModelError> {
         Ok(FastJacMlp {
             emb: Embeddings::of(idx, p, [&m.rot, &m.trans, &m.cable])?,
             trunk: StackRef::of(idx, p, &m.trunk)?,

@@ -13,9 +13,9 @@ pub mod transformer;
 
 use std::collections::HashMap;
 
-use super::Model;
 use super::layers::ParamStore;
 use super::layers::{Dense, Stack};
+use super::{Model, ModelError};
 use crate::features::batch::{FeatureTable, gather_rows};
 
 /// Parameters (or their gradients) as flat vectors in the order of the names.
@@ -160,15 +160,19 @@ pub struct DenseRef {
 }
 
 /// The position of the parameter `name` in `p`'s order ([`FlatParams::index`]).
-pub fn param(idx: &HashMap<String, usize>, name: &str) -> Result<usize, String> {
+pub fn param(idx: &HashMap<String, usize>, name: &str) -> Result<usize, ModelError> {
     idx.get(name)
         .copied()
-        .ok_or_else(|| format!("no parameter {name}"))
+        .ok_or_else(|| ModelError::MissingParameter(name.to_string()))
 }
 
 impl DenseRef {
     /// The reference layer `d`'s parameters in `p`.
-    pub fn of(idx: &HashMap<String, usize>, p: &FlatParams, d: &Dense) -> Result<DenseRef, String> {
+    pub fn of(
+        idx: &HashMap<String, usize>,
+        p: &FlatParams,
+        d: &Dense,
+    ) -> Result<DenseRef, ModelError> {
         let w = param(idx, &d.kernel_name())?;
         Ok(DenseRef {
             w,
@@ -274,13 +278,17 @@ impl StackCache {
 
 impl StackRef {
     /// The reference stack `s`'s layers in `p` (a stack of tanh layers).
-    pub fn of(idx: &HashMap<String, usize>, p: &FlatParams, s: &Stack) -> Result<StackRef, String> {
+    pub fn of(
+        idx: &HashMap<String, usize>,
+        p: &FlatParams,
+        s: &Stack,
+    ) -> Result<StackRef, ModelError> {
         if s.act != super::layers::Activation::Tanh {
-            return Err(format!(
+            return Err(ModelError::Unsupported(format!(
                 "the fast path has tanh stacks only, not {:?} ({})",
                 s.act,
                 s.layers.first().map(|l| l.name.as_str()).unwrap_or("empty")
-            ));
+            )));
         }
         let layers = s
             .layers
@@ -395,7 +403,7 @@ macro_rules! fast_net {
             pub fn of(
                 model: &$crate::model::Model,
                 p: &$crate::model::fast::FlatParams,
-            ) -> std::result::Result<FastNet, String> {
+            ) -> std::result::Result<FastNet, ModelError> {
                 model.fast_net(p)
             }
 
@@ -581,8 +589,8 @@ pub struct FastModel {
 }
 
 impl FastModel {
-    pub fn of(model: &Model) -> Result<FastModel, String> {
-        let params = FlatParams::from_store(&model.params).map_err(|e| e.to_string())?;
+    pub fn of(model: &Model) -> Result<FastModel, ModelError> {
+        let params = FlatParams::from_store(&model.params)?;
         let net = model.fast_net(&params)?;
         Ok(FastModel { net, params })
     }

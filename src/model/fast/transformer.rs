@@ -4,6 +4,7 @@ use std::collections::HashMap;
 
 use super::ops::{layer_norm, layer_norm_backward, matmul};
 use super::{DenseRef, FastArchitecture, FastNetwork, FlatParams, Inputs, param};
+use crate::model::ModelError;
 use crate::model::layers::{LAYER_NORM_EPS, LayerNorm};
 use crate::model::transformer::positional_encoding;
 use crate::model::{Transformer, TransformerSpec};
@@ -18,7 +19,7 @@ struct NormRef {
 }
 
 impl NormRef {
-    fn of(idx: &HashMap<String, usize>, n: &LayerNorm) -> Result<NormRef, String> {
+    fn of(idx: &HashMap<String, usize>, n: &LayerNorm) -> Result<NormRef, ModelError> {
         Ok(NormRef {
             gamma: param(idx, &n.gamma_name())?,
             beta: param(idx, &n.beta_name())?,
@@ -211,7 +212,7 @@ impl FastTransformer {
         p: &FlatParams,
         m: &Transformer,
         spec: &TransformerSpec,
-    ) -> Result<FastTransformer, String> {
+    ) -> Result<FastTransformer, ModelError> {
         let layers = m
             .layers
             .iter()
@@ -230,7 +231,7 @@ impl FastTransformer {
                     norm3: NormRef::of(idx, &l.norm3)?,
                 })
             })
-            .collect::<Result<_, String>>()?;
+            .collect::<Result<_, ModelError>>()?;
         Ok(FastTransformer {
             c1: DenseRef::of(idx, p, &m.context1)?,
             c2: DenseRef::of(idx, p, &m.context2)?,
