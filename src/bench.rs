@@ -172,7 +172,7 @@ pub fn train_throughput(
 
 /// The rate of one large square product (1024^3) on one core in f32 and in bf16: what the
 /// units give on a shape that suits them, next to the networks' own products.
-pub fn square_product_rates() -> String {
+pub(crate) fn square_product_rates() -> String {
     use crate::model::fast::bf16::{self, Precision};
     use crate::model::fast::ops;
     let n = 1024;

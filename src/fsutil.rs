@@ -7,7 +7,7 @@ use std::io::{self, BufWriter, Write};
 use std::path::{Path, PathBuf};
 
 /// Temporary sibling of `path` (same folder, so the rename is atomic).
-pub fn temp_sibling(path: &Path) -> PathBuf {
+pub(crate) fn temp_sibling(path: &Path) -> PathBuf {
     let name = path
         .file_name()
         .map(|n| n.to_string_lossy().into_owned())
@@ -17,7 +17,7 @@ pub fn temp_sibling(path: &Path) -> PathBuf {
 }
 
 /// Writes `path` atomically through a buffered writer given to `fill`.
-pub fn write_atomic<F>(path: &Path, fill: F) -> io::Result<()>
+pub(crate) fn write_atomic<F>(path: &Path, fill: F) -> io::Result<()>
 where
     F: FnOnce(&mut BufWriter<File>) -> io::Result<()>,
 {
@@ -40,7 +40,7 @@ where
 }
 
 /// Writes bytes atomically.
-pub fn write_atomic_bytes(path: &Path, bytes: &[u8]) -> io::Result<()> {
+pub(crate) fn write_atomic_bytes(path: &Path, bytes: &[u8]) -> io::Result<()> {
     write_atomic(path, |w| w.write_all(bytes))
 }
 

@@ -779,7 +779,7 @@ fn run(args: Args) -> anyhow::Result<()> {
         Command::Bench(BenchCmd::Infer { model, threads }) => {
             let kinds = model
                 .map(|m| vec![m])
-                .unwrap_or_else(|| dlo::model::ModelKind::learned());
+                .unwrap_or_else(dlo::model::ModelKind::learned);
             print!("{}", dlo::bench::inference(&kinds, threads)?);
             Ok(())
         }

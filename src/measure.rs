@@ -9,7 +9,7 @@ use crate::dataset::Sample;
 use crate::geometry::EulerXyz;
 
 /// Median of `f`'s wall time over `reps` runs after `warmup` runs [s].
-pub fn median_time<F: FnMut()>(warmup: usize, reps: usize, mut f: F) -> f64 {
+pub(crate) fn median_time<F: FnMut()>(warmup: usize, reps: usize, mut f: F) -> f64 {
     for _ in 0..warmup {
         f();
     }
@@ -63,7 +63,7 @@ pub fn synthetic_samples(n: usize, seed: u64) -> Vec<Sample> {
 
 /// Median time per call [ms] of a model (the paper's size, untrained) on the fast path at
 /// each batch size; `reps` calls per size after warm-up (0: chosen by size).
-pub fn inference_times(
+pub(crate) fn inference_times(
     kind: crate::model::ModelKind,
     batches: &[usize],
     reps: usize,

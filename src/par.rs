@@ -22,14 +22,14 @@ thread_local! {
 
 /// Whether this thread is inside [`with_column_split`] (the kernels split their few-row
 /// products then).
-pub fn column_split_on() -> bool {
+pub(crate) fn column_split_on() -> bool {
     SPLIT.with(|s| s.get())
 }
 
 /// Runs `f` with few-row products on this thread split by columns with a helper thread
 /// (one per process, started on first use). Each output is computed by one thread in the
 /// same order as without splitting, so the results are identical.
-pub fn with_column_split<R>(f: impl FnOnce() -> R) -> R {
+pub(crate) fn with_column_split<R>(f: impl FnOnce() -> R) -> R {
     let before = SPLIT.with(|s| s.replace(true));
     let r = f();
     SPLIT.with(|s| s.set(before));
@@ -38,7 +38,7 @@ pub fn with_column_split<R>(f: impl FnOnce() -> R) -> R {
 
 /// Runs `a` here and `b` on the helper thread when splitting is on and the helper is free
 /// (otherwise both here, `a` first); returns when both are done.
-pub fn par2(a: impl FnOnce() + Send, b: impl FnOnce() + Send) {
+pub(crate) fn par2(a: impl FnOnce() + Send, b: impl FnOnce() + Send) {
     if !SPLIT.with(|s| s.get()) {
         a();
         b();
@@ -76,7 +76,7 @@ pub fn par2(a: impl FnOnce() + Send, b: impl FnOnce() + Send) {
 
 /// Wakes the helper thread if it sleeps, without giving it work: it spins again for a while,
 /// so a split that follows shortly (say after preparing the inputs) finds it awake.
-pub fn nudge_helper() {
+pub(crate) fn nudge_helper() {
     helper().wake.notify_one();
 }
 
@@ -84,12 +84,12 @@ pub fn nudge_helper() {
 /// at short but irregular intervals, such as a CEM plan: the gaps between its model calls
 /// and feasibility checks are longer than the helper's idle spin, and waking a sleeping
 /// thread can take longer than the split work itself. Guards nest.
-pub struct HelperAwake(());
+pub(crate) struct HelperAwake(());
 
 static HELD: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
 
 impl HelperAwake {
-    pub fn hold() -> HelperAwake {
+    pub(crate) fn hold() -> HelperAwake {
         HELD.fetch_add(1, Ordering::AcqRel);
         nudge_helper();
         HelperAwake(())
@@ -255,7 +255,7 @@ mod tests {
     fn par2_returns_only_when_both_halves_are_done() {
         for round in 0..20 {
             let mut left = 0usize;
-            let mut right = vec![0usize; 16];
+            let mut right = [0usize; 16];
             with_column_split(|| {
                 par2(
                     || left = round + 1,

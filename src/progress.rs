@@ -72,14 +72,14 @@ impl Reporter {
         )
     }
 
-    pub fn emit(&self, ev: Event) {
+    pub(crate) fn emit(&self, ev: Event) {
         if let Some(tx) = &self.tx {
             // A listener that went away is not the job's problem.
             let _ = tx.send(ev);
         }
     }
 
-    pub fn stage(&self, label: impl Into<String>, total: u64) {
+    pub(crate) fn stage(&self, label: impl Into<String>, total: u64) {
         self.emit(Event::Stage {
             label: label.into(),
             total,
@@ -99,7 +99,7 @@ impl Reporter {
         self.cancel.store(true, Ordering::SeqCst);
     }
 
-    pub fn is_cancelled(&self) -> bool {
+    pub(crate) fn is_cancelled(&self) -> bool {
         self.cancel.load(Ordering::SeqCst)
     }
 

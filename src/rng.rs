@@ -37,7 +37,7 @@ impl Rng {
         Rng::new(splitmix(&mut x) ^ stream)
     }
 
-    pub fn next_u64(&mut self) -> u64 {
+    pub(crate) fn next_u64(&mut self) -> u64 {
         let result = self.s[1].wrapping_mul(5).rotate_left(7).wrapping_mul(9);
         let t = self.s[1] << 17;
         self.s[2] ^= self.s[0];
@@ -78,7 +78,7 @@ impl Rng {
     }
 
     /// Fisher-Yates shuffle.
-    pub fn shuffle<T>(&mut self, v: &mut [T]) {
+    pub(crate) fn shuffle<T>(&mut self, v: &mut [T]) {
         for i in (1..v.len()).rev() {
             let j = self.below(i + 1);
             v.swap(i, j);
@@ -86,7 +86,7 @@ impl Rng {
     }
 
     /// A uniformly random unit vector.
-    pub fn unit_vector(&mut self) -> nalgebra::Vector3<f64> {
+    pub(crate) fn unit_vector(&mut self) -> nalgebra::Vector3<f64> {
         loop {
             let v = nalgebra::Vector3::new(self.normal(), self.normal(), self.normal());
             let n = v.norm();

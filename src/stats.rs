@@ -11,7 +11,7 @@ pub fn percentile(values: &[f64], p: f64) -> f64 {
 }
 
 /// As [`percentile`] for already sorted values.
-pub fn percentile_sorted(sorted: &[f64], p: f64) -> f64 {
+pub(crate) fn percentile_sorted(sorted: &[f64], p: f64) -> f64 {
     if sorted.is_empty() {
         return f64::NAN;
     }
@@ -33,7 +33,7 @@ pub fn median(values: &[f64]) -> f64 {
 }
 
 /// Sample standard deviation (n - 1); NaN with fewer than two values.
-pub fn std_dev(values: &[f64]) -> f64 {
+pub(crate) fn std_dev(values: &[f64]) -> f64 {
     if values.len() < 2 {
         return f64::NAN;
     }

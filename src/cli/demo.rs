@@ -23,7 +23,7 @@ const SCALE: f64 = 1.0;
 
 /// The most seconds the demo trains (the MLP reaches early stopping in about 100 s on two
 /// free cores).
-pub const TRAIN_SECONDS: f64 = 150.0;
+pub(crate) const TRAIN_SECONDS: f64 = 150.0;
 
 pub fn demo(g: &Globals, rig: &Rig) -> Result<()> {
     let jobs = std::thread::available_parallelism()

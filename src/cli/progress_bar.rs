@@ -8,10 +8,14 @@ use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use crate::progress::Event;
 
 /// A second listener of the same events (e.g. a recorder).
-pub type Listener = Box<dyn FnMut(&Event) + Send>;
+pub(crate) type Listener = Box<dyn FnMut(&Event) + Send>;
 
 /// Forwards events to `listener` as well as drawing them.
-pub fn spawn_with(rx: Receiver<Event>, quiet: bool, mut listener: Listener) -> JoinHandle<()> {
+pub(crate) fn spawn_with(
+    rx: Receiver<Event>,
+    quiet: bool,
+    mut listener: Listener,
+) -> JoinHandle<()> {
     let (tx, rx2) = std::sync::mpsc::channel();
     let drawer = spawn(rx2, quiet);
     std::thread::spawn(move || {

@@ -8,7 +8,7 @@ use crate::robot::rig::dh_to_dataset_rotation;
 use crate::robot::{ArmSide, Joints, Rig};
 
 /// Parses `"x y z qx qy qz qw"` (spaces or commas).
-pub fn parse_pose(text: &str, what: &str) -> Result<Isometry3<f64>> {
+pub(crate) fn parse_pose(text: &str, what: &str) -> Result<Isometry3<f64>> {
     let v: Vec<f64> = text
         .split(|c: char| c.is_whitespace() || c == ',')
         .filter(|s| !s.is_empty())

@@ -14,7 +14,7 @@ use crate::sim::{Cable, CablePreset, Grip, preset, presets};
 
 /// Mid-span sag of a preset at the standard pose (grippers 80 % of the cable length apart at
 /// 25 cm height, facing each other): TCP height minus the height of the middle node [m].
-pub fn standard_sag(rig: &Rig, p: &CablePreset) -> Result<f64> {
+pub(crate) fn standard_sag(rig: &Rig, p: &CablePreset) -> Result<f64> {
     let (right, left) = rig.standard_poses(0.8 * p.length);
     let c = Cable::settle(p, Grip::along(rig.cable_direction), right, left)?;
     let nodes = c.nodes();
@@ -70,7 +70,7 @@ pub fn list_presets(rig: &Rig, json: bool, sag: bool) -> Result<()> {
 }
 
 /// A preset with command-line overrides applied.
-pub fn preset_with(
+pub(crate) fn preset_with(
     name: &str,
     overrides: &BTreeMap<String, f64>,
 ) -> Result<(CablePreset, GeneratorSpec)> {

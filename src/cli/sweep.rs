@@ -11,7 +11,7 @@ use crate::progress::Reporter;
 
 /// Reads a spec file; a name of a shipped spec (`length`, ...) that is not a file gives the
 /// compiled-in copy of `experiments/<name>.toml`.
-pub fn load_spec(path: &Path) -> Result<ExperimentSpec> {
+pub(crate) fn load_spec(path: &Path) -> Result<ExperimentSpec> {
     let shipped = crate::experiment::SHIPPED
         .iter()
         .find(|(n, _)| Path::new(n) == path && !path.exists());

@@ -87,7 +87,7 @@ pub struct Meta {
 }
 
 impl Meta {
-    pub const FILE: &'static str = "meta.json";
+    pub(crate) const FILE: &'static str = "meta.json";
 
     /// Reads `dir/meta.json` if present.
     pub fn read(dir: &Path) -> Result<Option<Meta>, DatasetError> {
@@ -210,7 +210,7 @@ pub fn load_split(dir: &Path, split: Split) -> Result<Vec<Sample>, DatasetError>
 }
 
 /// The metadata and the sample count of each split of a validated dataset.
-pub type CheckedDataset = (Option<Meta>, Vec<(Split, usize)>);
+pub(crate) type CheckedDataset = (Option<Meta>, Vec<(Split, usize)>);
 
 /// Sample counts of a validated dataset, split by split. Stops at the first bad file.
 pub fn check(dir: &Path) -> Result<CheckedDataset, DatasetError> {
@@ -233,7 +233,7 @@ pub fn check(dir: &Path) -> Result<CheckedDataset, DatasetError> {
 
 /// The joint values of a generated dataset's samples (`joints/<split>.tsv`: right and left
 /// arm before the move, then after; 24 numbers per line), if the folder has them.
-pub fn read_joints(dir: &Path, split: Split) -> Option<Vec<[f64; 24]>> {
+pub(crate) fn read_joints(dir: &Path, split: Split) -> Option<Vec<[f64; 24]>> {
     let text = std::fs::read_to_string(dir.join("joints").join(split.file_name())).ok()?;
     text.lines()
         .filter(|l| !l.trim().is_empty())
@@ -249,7 +249,7 @@ pub fn read_joints(dir: &Path, split: Split) -> Option<Vec<[f64; 24]>> {
 
 /// Where each sample of a generated dataset came from (`provenance/<split>.tsv`): the
 /// sequence id and the indices of its two states in that sequence.
-pub fn read_provenance(dir: &Path, split: Split) -> Option<Vec<(u64, usize, usize)>> {
+pub(crate) fn read_provenance(dir: &Path, split: Split) -> Option<Vec<(u64, usize, usize)>> {
     let text = std::fs::read_to_string(dir.join("provenance").join(split.file_name())).ok()?;
     text.lines()
         .filter(|l| !l.trim().is_empty())

@@ -7,7 +7,7 @@ use nalgebra::Vector3;
 
 use super::error::DatasetError;
 
-pub fn read_points(path: &Path) -> Result<Vec<Vector3<f64>>, DatasetError> {
+pub(crate) fn read_points(path: &Path) -> Result<Vec<Vector3<f64>>, DatasetError> {
     let text = std::fs::read_to_string(path).map_err(|e| DatasetError::io(path, e))?;
     let mut out = Vec::new();
     for (i, line) in text.lines().enumerate() {

@@ -39,12 +39,12 @@ impl DatasetEntry {
 }
 
 /// Where datasets live inside a runs folder.
-pub fn datasets_dir(runs: &Path) -> PathBuf {
+pub(crate) fn datasets_dir(runs: &Path) -> PathBuf {
     runs.join("datasets")
 }
 
 /// A dataset argument: an existing folder, or the name of one under `runs/datasets/`.
-pub fn resolve(arg: &str, runs: &Path) -> PathBuf {
+pub(crate) fn resolve(arg: &str, runs: &Path) -> PathBuf {
     let p = PathBuf::from(arg);
     if p.is_dir() {
         return p;

@@ -8,7 +8,7 @@ use crate::geometry::rotation::{matrix_from_row_major, matrix_to_row_major};
 /// Points in a cable state.
 pub const N_POINTS: usize = 64;
 /// Columns of one half (before or after the move) of a row: 9 + 9 + 3 + 192.
-pub const HALF_COLUMNS: usize = 9 + 9 + 3 + 3 * N_POINTS;
+pub(crate) const HALF_COLUMNS: usize = 9 + 9 + 3 + 3 * N_POINTS;
 /// Columns of a dataset row.
 pub const COLUMNS: usize = 2 * HALF_COLUMNS;
 
@@ -35,7 +35,7 @@ pub struct Sample {
 
 /// The named blocks of a row, in file order.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Block {
+pub(crate) enum Block {
     RLeft0,
     RRight0,
     TLeft0,
@@ -92,12 +92,12 @@ impl Block {
         (off + half, width)
     }
 
-    pub fn is_rotation(self) -> bool {
+    pub(crate) fn is_rotation(self) -> bool {
         self.columns().1 == 9
     }
 
     /// The block holding a column (`col < COLUMNS`).
-    pub fn of_column(col: usize) -> Block {
+    pub(crate) fn of_column(col: usize) -> Block {
         *Block::ALL
             .iter()
             .find(|b| {
@@ -109,7 +109,7 @@ impl Block {
 }
 
 /// Human-readable name of a column, e.g. `r_left_0[1][2]`, `t_left_1.z`, `state_0[17].y`.
-pub fn column_name(col: usize) -> String {
+pub(crate) fn column_name(col: usize) -> String {
     let block = Block::of_column(col);
     let (start, width) = block.columns();
     let k = col - start;
@@ -128,7 +128,7 @@ fn state_from(v: &[f64]) -> State {
 impl Sample {
     /// The world TCP poses (right, left) of the sample's state before its move (`before`) or
     /// after it, with the right TCP at `right_tcp`.
-    pub fn world_tcps(
+    pub(crate) fn world_tcps(
         &self,
         right_tcp: &Vector3<f64>,
         before: bool,
@@ -150,7 +150,7 @@ impl Sample {
     }
 
     /// Builds a sample from one row of `COLUMNS` numbers (no validation).
-    pub fn from_row(row: &[f64]) -> Sample {
+    pub(crate) fn from_row(row: &[f64]) -> Sample {
         assert_eq!(row.len(), COLUMNS);
         let h = HALF_COLUMNS;
         Sample {

@@ -9,7 +9,7 @@ use crate::geometry::{l3, polyline_length};
 use crate::stats::Summary;
 
 /// Motion of the real two-wire 50 test set, `L3(s_1, s_0)` [cm]: p5, p25, median, p75, p95.
-pub const PAPER_TWO_WIRE_50_MOTION_CM: [f64; 5] = [1.45, 2.84, 4.45, 6.61, 10.9];
+pub(crate) const PAPER_TWO_WIRE_50_MOTION_CM: [f64; 5] = [1.45, 2.84, 4.45, 6.61, 10.9];
 
 /// Statistics of one split.
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -32,7 +32,7 @@ pub struct DatasetInfo {
 }
 
 /// Arc lengths of both states of every sample [m].
-pub fn cable_lengths(samples: &[Sample]) -> Vec<f64> {
+pub(crate) fn cable_lengths(samples: &[Sample]) -> Vec<f64> {
     samples
         .iter()
         .flat_map(|s| [polyline_length(&s.state_0), polyline_length(&s.state_1)])
@@ -40,7 +40,7 @@ pub fn cable_lengths(samples: &[Sample]) -> Vec<f64> {
 }
 
 /// `L3(s_1, s_0)` of every sample [m].
-pub fn motions(samples: &[Sample]) -> Vec<f64> {
+pub(crate) fn motions(samples: &[Sample]) -> Vec<f64> {
     samples.iter().map(|s| l3(&s.state_1, &s.state_0)).collect()
 }
 

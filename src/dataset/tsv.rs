@@ -16,7 +16,7 @@ use super::sample::{Block, COLUMNS, Sample, column_name};
 use crate::geometry::rotation::{matrix_from_row_major, rotation_defect};
 
 /// Largest accepted `|R^T R - I|` entry and `|det R - 1|` of a rotation block.
-pub const ROTATION_TOLERANCE: f64 = 1e-3;
+pub(crate) const ROTATION_TOLERANCE: f64 = 1e-3;
 
 /// Reads and validates one split file.
 pub fn read_split(path: &Path) -> Result<Vec<Sample>, DatasetError> {
@@ -25,7 +25,7 @@ pub fn read_split(path: &Path) -> Result<Vec<Sample>, DatasetError> {
 }
 
 /// Parses and validates the text of a split file; `path` is used in error messages.
-pub fn parse_split(text: &str, path: &Path) -> Result<Vec<Sample>, DatasetError> {
+pub(crate) fn parse_split(text: &str, path: &Path) -> Result<Vec<Sample>, DatasetError> {
     let mut samples = Vec::with_capacity(text.len() / (COLUMNS * 20) + 1);
     let mut row = vec![0.0f64; COLUMNS];
     for (i, raw) in text.lines().enumerate() {
@@ -133,7 +133,7 @@ fn validate_rotations(row: &[f64], path: &Path, line_no: usize) -> Result<(), Da
 }
 
 /// Appends `x` formatted as C's `%.18e` (numpy's default): `-1.234500000000000000e-01`.
-pub fn push_numpy_e18(out: &mut String, x: f64) {
+pub(crate) fn push_numpy_e18(out: &mut String, x: f64) {
     let start = out.len();
     // Rust's `{:.18e}` is correctly rounded like glibc's printf; only the exponent differs
     // (`e-1` instead of `e-01`).
@@ -148,7 +148,7 @@ pub fn push_numpy_e18(out: &mut String, x: f64) {
 }
 
 /// Formats one row as a line (tab-separated, `%.18e`, trailing newline).
-pub fn format_row(row: &[f64], out: &mut String) {
+pub(crate) fn format_row(row: &[f64], out: &mut String) {
     for (i, v) in row.iter().enumerate() {
         if i > 0 {
             out.push('\t');

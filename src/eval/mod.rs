@@ -116,7 +116,7 @@ pub fn summarize(results: &[SampleResult]) -> (Summary, Summary) {
 }
 
 /// Writes `per_sample.csv`, `summary.json` and `predictions.tsv` into `dir` (each atomically).
-pub fn write_outputs(
+pub(crate) fn write_outputs(
     dir: &Path,
     summary: &EvalSummary,
     results: &[SampleResult],

@@ -172,7 +172,7 @@ fn legend(s: &mut String, items: &[(String, &str, &str)]) {
 
 /// Box plots: for each group (x label), one box per series (e.g. "no augmentation",
 /// "zero-motion") of the values (whiskers at the 5th and 95th percentiles).
-pub fn box_plot(
+pub(crate) fn box_plot(
     title: &str,
     ylabel: &str,
     groups: &[String],
@@ -242,7 +242,7 @@ pub fn box_plot(
 }
 
 /// Grouped bars: categories on x, one bar per series.
-pub fn grouped_bars(
+pub(crate) fn grouped_bars(
     title: &str,
     ylabel: &str,
     categories: &[String],
@@ -295,9 +295,9 @@ pub fn grouped_bars(
 }
 
 /// A line style: "" solid, "8 4" dashed, "8 3 2 3" dash-dot (the paper's transfer figure).
-pub const SOLID: &str = "";
-pub const DASHED: &str = "8 4";
-pub const DASH_DOT: &str = "8 3 2 3";
+pub(crate) const SOLID: &str = "";
+pub(crate) const DASHED: &str = "8 4";
+pub(crate) const DASH_DOT: &str = "8 3 2 3";
 
 /// Line chart of series of `(x, y)` points; each series has a colour index and a dash style.
 #[allow(clippy::type_complexity)]

@@ -12,7 +12,7 @@ pub use spec::{Cell, CellWork, ExperimentSpec, Kind};
 
 /// The example specs shipped in `experiments/` (compiled in, so the workbench offers them
 /// wherever it runs).
-pub const SHIPPED: [(&str, &str); 6] = [
+pub(crate) const SHIPPED: [(&str, &str); 6] = [
     (
         "baseline-paper",
         include_str!("../../experiments/baseline-paper.toml"),

@@ -24,7 +24,7 @@ pub struct RunOptions {
 }
 
 /// Scale of the datasets of a quick sweep (two-wire 50: 116 / 28 / 19 samples).
-pub const QUICK_SCALE: f64 = 0.003;
+pub(crate) const QUICK_SCALE: f64 = 0.003;
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct EvalResult {
@@ -89,7 +89,7 @@ pub fn sweep_dir(runs: &Path, name: &str) -> PathBuf {
     runs.join("experiments").join(name)
 }
 
-pub fn cell_dir(sweep: &Path, id: &str) -> PathBuf {
+pub(crate) fn cell_dir(sweep: &Path, id: &str) -> PathBuf {
     sweep.join("cells").join(id)
 }
 
@@ -133,7 +133,7 @@ pub enum SweepError {
 
 /// Why a cell failed (written to its `failed.json`).
 #[derive(Debug, thiserror::Error)]
-pub enum CellError {
+pub(crate) enum CellError {
     #[error(transparent)]
     Train(#[from] crate::train::TrainError),
     #[error(transparent)]
@@ -175,7 +175,7 @@ fn io<'a>(path: &'a Path) -> impl FnOnce(std::io::Error) -> SweepError + 'a {
 }
 
 /// Resolves (making it if needed) every dataset the sweep uses: name to folder.
-pub fn prepare_datasets(
+pub(crate) fn prepare_datasets(
     spec: &ExperimentSpec,
     runs: &Path,
     sweep: &Path,
@@ -288,7 +288,7 @@ fn cell_threads(jobs: usize) -> usize {
 }
 
 /// The training spec of a train cell.
-pub fn train_spec(
+pub(crate) fn train_spec(
     spec: &ExperimentSpec,
     cell: &Cell,
     data: &BTreeMap<String, PathBuf>,
@@ -475,7 +475,7 @@ pub struct RunSummary {
 
 /// Sets the sweep's folder up (its stored spec and quick marker, refusing another spec or
 /// another --quick setting under the same name) and resolves its datasets.
-pub fn prepare(
+pub(crate) fn prepare(
     spec: &ExperimentSpec,
     runs: &Path,
     opts: &RunOptions,
@@ -570,7 +570,7 @@ pub fn execute(
 }
 
 /// `dlo sweep cell`: one cell, after resolving (and if needed making) the datasets.
-pub fn run_single(
+pub(crate) fn run_single(
     spec: &ExperimentSpec,
     runs: &Path,
     cell: &Cell,
@@ -756,7 +756,7 @@ pub fn results(sweep: &Path, spec: &ExperimentSpec) -> Vec<CellResult> {
 }
 
 /// The spec stored with a sweep.
-pub fn stored_spec(sweep: &Path) -> Result<ExperimentSpec, SweepError> {
+pub(crate) fn stored_spec(sweep: &Path) -> Result<ExperimentSpec, SweepError> {
     let p = sweep.join("spec.json");
     let text = std::fs::read_to_string(&p).map_err(io(&p))?;
     serde_json::from_str(&text).map_err(|e| SweepError::Spec {

@@ -44,12 +44,12 @@ fn slurm_dir(sweep: &Path) -> PathBuf {
 }
 
 /// The spec file the nodes read: the sweep's stored spec as TOML.
-pub fn node_spec(sweep: &Path) -> PathBuf {
+pub(crate) fn node_spec(sweep: &Path) -> PathBuf {
     sweep.join("spec.toml")
 }
 
 /// Cell indices grouped in waves: a cell goes one wave after the last of the cells it needs.
-pub fn waves(spec: &ExperimentSpec, only: &[usize]) -> Vec<Vec<usize>> {
+pub(crate) fn waves(spec: &ExperimentSpec, only: &[usize]) -> Vec<Vec<usize>> {
     let cells = spec.cells();
     let mut depth = vec![0usize; cells.len()];
     for (i, c) in cells.iter().enumerate() {
@@ -146,7 +146,7 @@ fn write(path: &Path, text: &str) -> Result<(), SlurmError> {
 }
 
 /// Submissions recorded so far.
-pub fn submissions(sweep: &Path) -> Vec<Submission> {
+pub(crate) fn submissions(sweep: &Path) -> Vec<Submission> {
     std::fs::read_to_string(slurm_dir(sweep).join("jobs.json"))
         .ok()
         .and_then(|t| serde_json::from_str(&t).ok())
@@ -251,7 +251,7 @@ pub fn submit(
 /// The scheduler's state of each submitted cell (latest submission wins): `PENDING`,
 /// `RUNNING`, `COMPLETED`, `FAILED`, `TIMEOUT`, `CANCELLED`, ... from `squeue` and `sacct`
 /// when they are on PATH.
-pub fn slurm_states(sweep: &Path) -> std::collections::HashMap<String, String> {
+pub(crate) fn slurm_states(sweep: &Path) -> std::collections::HashMap<String, String> {
     let mut out = std::collections::HashMap::new();
     for sub in submissions(sweep) {
         let mut task_state: std::collections::HashMap<usize, String> =
@@ -294,7 +294,7 @@ pub fn slurm_states(sweep: &Path) -> std::collections::HashMap<String, String> {
 }
 
 /// The log file of a cell's latest array task.
-pub fn task_log(sweep: &Path, cell: &str) -> Option<PathBuf> {
+pub(crate) fn task_log(sweep: &Path, cell: &str) -> Option<PathBuf> {
     submissions(sweep).iter().rev().find_map(|s| {
         s.cells
             .iter()
@@ -304,7 +304,7 @@ pub fn task_log(sweep: &Path, cell: &str) -> Option<PathBuf> {
 }
 
 /// `dlo sweep cell`: runs cell `index` of the sweep if it is not done.
-pub fn run_one(
+pub(crate) fn run_one(
     spec: &ExperimentSpec,
     runs: &Path,
     index: usize,

@@ -216,7 +216,7 @@ fn rep_tag(r: &Representation) -> String {
 }
 
 /// Fraction as a cell-id tag: 0.001 -> "0.1pct".
-pub fn fraction_tag(f: f64) -> String {
+pub(crate) fn fraction_tag(f: f64) -> String {
     let pct = f * 100.0;
     let s = format!("{pct}");
     format!("{s}pct")
@@ -260,7 +260,7 @@ impl ExperimentSpec {
     }
 
     /// The union training set's name (length sweeps).
-    pub fn union_name(&self) -> String {
+    pub(crate) fn union_name(&self) -> String {
         format!("union-{}", self.train_sets.join("+"))
     }
 
@@ -423,7 +423,7 @@ impl ExperimentSpec {
     }
 
     /// Every dataset the cells use.
-    pub fn datasets_used(&self) -> Vec<String> {
+    pub(crate) fn datasets_used(&self) -> Vec<String> {
         let mut v: Vec<String> = Vec::new();
         for c in self.cells() {
             let mut add = |d: &str| {

@@ -11,7 +11,7 @@ use crate::dataset::{N_POINTS, Sample};
 /// first cable point of generated data, which is exactly the right TCP, gets scale 1 instead:
 /// dividing by its `1e-8` standard deviation would multiply the input by 1e8, so that a
 /// micrometre of sensing error elsewhere moved predictions by centimetres.
-pub const MIN_STD: f64 = 1e-5;
+pub(crate) const MIN_STD: f64 = 1e-5;
 
 /// Per-feature mean and standard deviation of one input group.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -254,7 +254,7 @@ impl Features {
 }
 
 /// Rows `idx` of a row-major table of `width` columns.
-pub fn gather_rows(src: &[f32], width: usize, idx: &[usize]) -> Vec<f32> {
+pub(crate) fn gather_rows(src: &[f32], width: usize, idx: &[usize]) -> Vec<f32> {
     let mut out = Vec::with_capacity(idx.len() * width);
     for &i in idx {
         out.extend_from_slice(&src[i * width..(i + 1) * width]);

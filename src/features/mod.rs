@@ -101,7 +101,7 @@ impl Representation {
     }
 
     /// Numbers per orientation.
-    pub fn rot_dim(&self) -> usize {
+    pub(crate) fn rot_dim(&self) -> usize {
         match self.rotation {
             Rotation::Quat => 4,
             Rotation::Rotmat => 9,
@@ -110,23 +110,23 @@ impl Representation {
     }
 
     /// Width of the rotation group: `R_l_0`, `R_r_0`, left move, right move.
-    pub fn rot_features(&self) -> usize {
+    pub(crate) fn rot_features(&self) -> usize {
         4 * self.rot_dim()
     }
 
     /// Width of the translation group: `t_l_0` and the move.
-    pub const TRANS_FEATURES: usize = 6;
+    pub(crate) const TRANS_FEATURES: usize = 6;
 
     /// Width of the flattened cable.
-    pub const CABLE_FEATURES: usize = 3 * N_POINTS;
+    pub(crate) const CABLE_FEATURES: usize = 3 * N_POINTS;
 
     /// Width of the move vector a Jacobian multiplies: left rotation change, right rotation
     /// change, left translation change (zero for no move).
-    pub fn move_dim(&self) -> usize {
+    pub(crate) fn move_dim(&self) -> usize {
         2 * self.rot_dim() + 3
     }
 
-    pub fn encode_rotation(&self, r: &Matrix3<f64>, out: &mut Vec<f64>) {
+    pub(crate) fn encode_rotation(&self, r: &Matrix3<f64>, out: &mut Vec<f64>) {
         match self.rotation {
             Rotation::Quat => out.extend_from_slice(&Quat::from_matrix(r).to_array()),
             Rotation::Rotmat => out.extend_from_slice(&matrix_to_row_major(r)),
@@ -135,7 +135,7 @@ impl Representation {
     }
 
     /// The rotation group of a sample (before whitening).
-    pub fn rotations(&self, s: &Sample, out: &mut Vec<f64>) {
+    pub(crate) fn rotations(&self, s: &Sample, out: &mut Vec<f64>) {
         self.encode_rotation(&s.r_left_0, out);
         self.encode_rotation(&s.r_right_0, out);
         match self.move_ {
@@ -151,7 +151,7 @@ impl Representation {
     }
 
     /// The translation group of a sample (before whitening).
-    pub fn translations(&self, s: &Sample, out: &mut Vec<f64>) {
+    pub(crate) fn translations(&self, s: &Sample, out: &mut Vec<f64>) {
         out.extend_from_slice(s.t_left_0.as_slice());
         match self.move_ {
             Move::EndPose => out.extend_from_slice(s.t_left_1.as_slice()),
@@ -160,7 +160,7 @@ impl Representation {
     }
 
     /// The cable of a state (before whitening).
-    pub fn cable_of(&self, state: &crate::dataset::State, out: &mut Vec<f64>) {
+    pub(crate) fn cable_of(&self, state: &crate::dataset::State, out: &mut Vec<f64>) {
         match self.cable {
             Cable::Points => state
                 .iter()
@@ -176,7 +176,7 @@ impl Representation {
 
     /// The move vector of a sample (never whitened): representation of the rotation change
     /// minus that of no change, for each arm, then the left translation change.
-    pub fn move_vector(&self, s: &Sample, out: &mut Vec<f64>) {
+    pub(crate) fn move_vector(&self, s: &Sample, out: &mut Vec<f64>) {
         let id = Matrix3::identity();
         let (mut a, mut b) = (Vec::with_capacity(9), Vec::with_capacity(9));
         for (r0, r1) in [(&s.r_left_0, &s.r_left_1), (&s.r_right_0, &s.r_right_1)] {
@@ -213,7 +213,7 @@ pub fn zero_motion(s: &Sample) -> Sample {
 /// The test-time length scaling factor `training length / test length` for a model trained
 /// on a cable of `train_length` used on one of `test_length` [m]; an error naming the length
 /// unless both are positive and finite.
-pub fn length_scale(train_length: f64, test_length: f64) -> Result<f64, String> {
+pub(crate) fn length_scale(train_length: f64, test_length: f64) -> Result<f64, String> {
     if !(test_length.is_finite() && test_length > 0.0) {
         return Err(format!(
             "length to scale to {test_length} m: must be a positive, finite length in metres"

@@ -12,7 +12,7 @@ use nalgebra::Vector3;
 
 /// Normalised cumulative arc length at each vertex. A polyline of zero length (all vertices
 /// equal) gets uniform parameters so that the metric stays defined.
-pub fn normalized_arc_params(p: &[Vector3<f64>]) -> Vec<f64> {
+pub(crate) fn normalized_arc_params(p: &[Vector3<f64>]) -> Vec<f64> {
     let mut cum = Vec::with_capacity(p.len());
     let mut total = 0.0;
     cum.push(0.0);

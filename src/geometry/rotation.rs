@@ -51,7 +51,7 @@ impl Quat {
     }
 
     /// Scales to unit norm. A zero quaternion is returned unchanged (callers validate).
-    pub fn normalized(&self) -> Quat {
+    pub(crate) fn normalized(&self) -> Quat {
         let n = self.norm();
         if n == 0.0 {
             return *self;
@@ -65,7 +65,7 @@ impl Quat {
     }
 
     /// The same rotation with `w >= 0` (q and -q are one rotation).
-    pub fn canonical(&self) -> Quat {
+    pub(crate) fn canonical(&self) -> Quat {
         if self.w < 0.0 {
             Quat {
                 x: -self.x,
@@ -175,7 +175,7 @@ impl Quat {
         AxisAngle(v * scale)
     }
 
-    pub fn from_axis_angle(r: &AxisAngle) -> Quat {
+    pub(crate) fn from_axis_angle(r: &AxisAngle) -> Quat {
         let angle = r.0.norm();
         let half = 0.5 * angle;
         // sin(half) / angle, with its Taylor series near zero.
@@ -238,19 +238,19 @@ impl EulerXyz {
 }
 
 /// Rotation about x by `a` [rad].
-pub fn rot_x(a: f64) -> Matrix3<f64> {
+pub(crate) fn rot_x(a: f64) -> Matrix3<f64> {
     let (s, c) = a.sin_cos();
     Matrix3::new(1.0, 0.0, 0.0, 0.0, c, -s, 0.0, s, c)
 }
 
 /// Rotation about y by `a` [rad].
-pub fn rot_y(a: f64) -> Matrix3<f64> {
+pub(crate) fn rot_y(a: f64) -> Matrix3<f64> {
     let (s, c) = a.sin_cos();
     Matrix3::new(c, 0.0, s, 0.0, 1.0, 0.0, -s, 0.0, c)
 }
 
 /// Rotation about z by `a` [rad].
-pub fn rot_z(a: f64) -> Matrix3<f64> {
+pub(crate) fn rot_z(a: f64) -> Matrix3<f64> {
     let (s, c) = a.sin_cos();
     Matrix3::new(c, -s, 0.0, s, c, 0.0, 0.0, 0.0, 1.0)
 }
@@ -268,7 +268,7 @@ pub fn rotation_defect(m: &Matrix3<f64>) -> (f64, f64) {
 }
 
 /// Row-major flattening, the layout of the dataset files.
-pub fn matrix_to_row_major(m: &Matrix3<f64>) -> [f64; 9] {
+pub(crate) fn matrix_to_row_major(m: &Matrix3<f64>) -> [f64; 9] {
     [
         m[(0, 0)],
         m[(0, 1)],
@@ -282,7 +282,7 @@ pub fn matrix_to_row_major(m: &Matrix3<f64>) -> [f64; 9] {
     ]
 }
 
-pub fn matrix_from_row_major(v: &[f64]) -> Matrix3<f64> {
+pub(crate) fn matrix_from_row_major(v: &[f64]) -> Matrix3<f64> {
     Matrix3::new(v[0], v[1], v[2], v[3], v[4], v[5], v[6], v[7], v[8])
 }
 

@@ -12,7 +12,7 @@ use nalgebra::{DMatrix, Vector3};
 use super::GeometryError;
 
 /// Default number of control points of a fitted cable spline.
-pub const DEFAULT_CONTROL_POINTS: usize = 16;
+pub(crate) const DEFAULT_CONTROL_POINTS: usize = 16;
 /// Default number of points of a cable state.
 pub const DEFAULT_STATE_POINTS: usize = 64;
 /// Number of chords used to tabulate arc length when resampling.
@@ -137,7 +137,7 @@ impl BSpline {
     }
 
     /// `n` points equidistant in arc length, from `eval(0)` to `eval(1)` inclusive.
-    pub fn resample_arc_length(&self, n: usize) -> Vec<Vector3<f64>> {
+    pub(crate) fn resample_arc_length(&self, n: usize) -> Vec<Vector3<f64>> {
         let (pts, cum) = self.arc_table();
         let total = *cum.last().unwrap_or(&0.0);
         if n == 1 {

@@ -75,7 +75,7 @@ impl JacMlp {
     }
 
     /// The Jacobian `[B, 192, move_dim]`.
-    pub fn jacobian(&self, b: &Batch) -> Result<Tensor> {
+    pub(crate) fn jacobian(&self, b: &Batch) -> Result<Tensor> {
         let (n, _, _) = b.cable.dims3()?;
         let r = tanh(&self.rot.forward(&b.rot.narrow(1, 0, 2 * self.rot_dim)?)?)?;
         let t = tanh(&self.trans.forward(&b.trans.narrow(1, 0, 3)?)?)?;

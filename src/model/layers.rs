@@ -57,7 +57,7 @@ impl ParamStore {
         }
     }
 
-    pub fn device(&self) -> &Device {
+    pub(crate) fn device(&self) -> &Device {
         &self.device
     }
 
@@ -92,7 +92,12 @@ impl ParamStore {
     }
 
     /// A new parameter with given values.
-    pub fn get_data(&mut self, name: &str, shape: &[usize], data: Vec<f32>) -> Result<Tensor> {
+    pub(crate) fn get_data(
+        &mut self,
+        name: &str,
+        shape: &[usize],
+        data: Vec<f32>,
+    ) -> Result<Tensor> {
         let var = Var::from_tensor(&Tensor::from_vec(data, shape, &self.device)?)?;
         let t = var.as_tensor().clone();
         self.vars.insert(name.to_string(), var);
@@ -100,7 +105,7 @@ impl ParamStore {
     }
 
     /// The scope `name` (parameters named `name.…`).
-    pub fn pp(&mut self, name: impl std::fmt::Display) -> Scope<'_> {
+    pub(crate) fn pp(&mut self, name: impl std::fmt::Display) -> Scope<'_> {
         Scope {
             path: name.to_string(),
             store: self,
@@ -161,7 +166,7 @@ pub struct Scope<'a> {
 
 impl Scope<'_> {
     /// The scope `self.path.name`.
-    pub fn pp(&mut self, name: impl std::fmt::Display) -> Scope<'_> {
+    pub(crate) fn pp(&mut self, name: impl std::fmt::Display) -> Scope<'_> {
         Scope {
             path: format!("{}.{name}", self.path),
             store: self.store,
@@ -178,7 +183,7 @@ impl Scope<'_> {
         format!("{}.{leaf}", self.path)
     }
 
-    pub fn device(&self) -> &Device {
+    pub(crate) fn device(&self) -> &Device {
         self.store.device()
     }
 
@@ -189,7 +194,12 @@ impl Scope<'_> {
     }
 
     /// A new parameter `path.leaf` with given values.
-    pub fn get_data(&mut self, leaf: &str, shape: &[usize], data: Vec<f32>) -> Result<Tensor> {
+    pub(crate) fn get_data(
+        &mut self,
+        leaf: &str,
+        shape: &[usize],
+        data: Vec<f32>,
+    ) -> Result<Tensor> {
         let name = self.name(leaf);
         self.store.get_data(&name, shape, data)
     }
@@ -210,7 +220,7 @@ fn orthogonal(rows: usize, cols: usize, rng: &mut Rng) -> Vec<f32> {
 }
 
 /// Scale of the output layers' initial weights relative to Glorot.
-pub const OUTPUT_INIT_SCALE: f64 = 0.01;
+pub(crate) const OUTPUT_INIT_SCALE: f64 = 0.01;
 
 /// `y = x W + b` over the last axis.
 #[derive(Debug, Clone)]
@@ -237,11 +247,11 @@ impl Dense {
         })
     }
 
-    pub fn kernel_name(&self) -> String {
+    pub(crate) fn kernel_name(&self) -> String {
         format!("{}.{}", self.name, Dense::KERNEL)
     }
 
-    pub fn bias_name(&self) -> String {
+    pub(crate) fn bias_name(&self) -> String {
         format!("{}.{}", self.name, Dense::BIAS)
     }
 
@@ -311,7 +321,7 @@ impl Stack {
     }
 
     /// A stack whose last layer is an output layer ([`Dense::output`]).
-    pub fn with_output(
+    pub(crate) fn with_output(
         s: Scope,
         sizes: &[usize],
         act: Activation,
@@ -371,7 +381,7 @@ pub struct LayerNorm {
     pub name: String,
 }
 
-pub const LAYER_NORM_EPS: f64 = 1e-3;
+pub(crate) const LAYER_NORM_EPS: f64 = 1e-3;
 
 impl LayerNorm {
     const GAMMA: &str = "gamma";
@@ -385,11 +395,11 @@ impl LayerNorm {
         })
     }
 
-    pub fn gamma_name(&self) -> String {
+    pub(crate) fn gamma_name(&self) -> String {
         format!("{}.{}", self.name, LayerNorm::GAMMA)
     }
 
-    pub fn beta_name(&self) -> String {
+    pub(crate) fn beta_name(&self) -> String {
         format!("{}.{}", self.name, LayerNorm::BETA)
     }
 }
@@ -492,15 +502,15 @@ impl Lstm {
         })
     }
 
-    pub fn kernel_name(&self) -> String {
+    pub(crate) fn kernel_name(&self) -> String {
         format!("{}.{}", self.name, Dense::KERNEL)
     }
 
-    pub fn recurrent_name(&self) -> String {
+    pub(crate) fn recurrent_name(&self) -> String {
         format!("{}.{}", self.name, Lstm::RECURRENT)
     }
 
-    pub fn bias_name(&self) -> String {
+    pub(crate) fn bias_name(&self) -> String {
         format!("{}.{}", self.name, Dense::BIAS)
     }
 
@@ -539,7 +549,7 @@ impl Lstm {
 
 /// `tanh` for `f32` by a rational approximation (Eigen's `generic_fast_tanh_float`), about
 /// 20x faster than libm's scalar `tanhf`, within 1e-6 of it, with a backward pass.
-pub fn tanh(x: &Tensor) -> Result<Tensor> {
+pub(crate) fn tanh(x: &Tensor) -> Result<Tensor> {
     if x.dtype() != DType::F32 {
         return x.tanh();
     }
@@ -549,14 +559,14 @@ pub fn tanh(x: &Tensor) -> Result<Tensor> {
 struct FastTanh;
 
 /// The approximation on a slice, in place.
-pub fn tanh_slice(v: &mut [f32]) {
+pub(crate) fn tanh_slice(v: &mut [f32]) {
     for x in v.iter_mut() {
         *x = tanh_f32(*x);
     }
 }
 
 #[inline(always)]
-pub fn tanh_f32(x: f32) -> f32 {
+pub(crate) fn tanh_f32(x: f32) -> f32 {
     const A1: f32 = 4.893_524_6e-3;
     const A3: f32 = 6.372_619_3e-4;
     const A5: f32 = 1.485_722_4e-5;

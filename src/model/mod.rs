@@ -99,7 +99,7 @@ macro_rules! registry {
             }
 
             /// The paper's display name.
-            pub fn label(self) -> &'static str {
+            pub(crate) fn label(self) -> &'static str {
                 match self {
                     $(ModelKind::$variant => <$arch as Architecture>::LABEL,)*
                 }
@@ -112,7 +112,7 @@ macro_rules! registry {
             }
 
             /// Whether it has parameters to train.
-            pub fn is_learned(self) -> bool {
+            pub(crate) fn is_learned(self) -> bool {
                 match self {
                     $(ModelKind::$variant => <$arch as Architecture>::LEARNED,)*
                 }
@@ -276,12 +276,15 @@ impl Model {
     }
 
     /// The reference network, if it is an `A` (`model.net_as::<Mlp>()`).
-    pub fn net_as<A: Architecture>(&self) -> Option<&A> {
+    pub(crate) fn net_as<A: Architecture>(&self) -> Option<&A> {
         self.net.as_any().downcast_ref::<A>()
     }
 
     /// The fast twin of this network, reading the parameters `p` (a snapshot of its own).
-    pub fn fast_net(&self, p: &FlatParams) -> std::result::Result<fast::FastNet, ModelError> {
+    pub(crate) fn fast_net(
+        &self,
+        p: &FlatParams,
+    ) -> std::result::Result<fast::FastNet, ModelError> {
         self.net.fast(&self.spec, p)
     }
 

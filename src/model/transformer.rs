@@ -89,7 +89,7 @@ pub struct Transformer {
 }
 
 /// Sinusoidal positional encoding `[n, d]` (Vaswani et al.): sin on even, cos on odd columns.
-pub fn positional_encoding(n: usize, d: usize) -> Vec<f32> {
+pub(crate) fn positional_encoding(n: usize, d: usize) -> Vec<f32> {
     let mut pe = vec![0.0f32; n * d];
     for pos in 0..n {
         for i in 0..d {

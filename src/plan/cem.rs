@@ -68,7 +68,7 @@ impl Move {
         [a[0], a[1], a[2], b[0], b[1], b[2], c[0], c[1], c[2]]
     }
 
-    pub fn from_vec(v: &[f64; 9]) -> Move {
+    pub(crate) fn from_vec(v: &[f64; 9]) -> Move {
         Move {
             left_translation: [v[0], v[1], v[2]],
             left_rotation: [v[3], v[4], v[5]],

@@ -169,7 +169,7 @@ impl Predictor for ModelPredictor {
 
 /// The sensing model a generated dataset was made with (the default for other datasets):
 /// what planning applies to the executed cable to observe it as the dataset's states were.
-pub fn sensing_of(ds: &Dataset) -> crate::sim::sensing::SensingParams {
+pub(crate) fn sensing_of(ds: &Dataset) -> crate::sim::sensing::SensingParams {
     ds.meta
         .as_ref()
         .and_then(|m| m.generator.as_ref())
@@ -220,10 +220,10 @@ pub struct Scenario {
 
 /// What watches a closed-loop shaping run: called with the round, each CEM iteration and the
 /// problem of that round.
-pub type ShapeObserver<'a> = dyn FnMut(usize, &cem::Iteration, &Problem) + 'a;
+pub(crate) type ShapeObserver<'a> = dyn FnMut(usize, &cem::Iteration, &Problem) + 'a;
 
 /// Builds the scenario of sample `index` of `split`.
-pub fn scenario(
+pub(crate) fn scenario(
     rig: &Rig,
     ds: &Dataset,
     split: Split,
@@ -411,7 +411,7 @@ pub fn shape(
 }
 
 /// Loads a checkpoint as a predictor for a dataset (length-scaled when `scale_to_length`).
-pub fn model_predictor(
+pub(crate) fn model_predictor(
     checkpoint: &Path,
     scale_to_length: Option<f64>,
 ) -> Result<ModelPredictor, PlanError> {

@@ -144,7 +144,7 @@ impl PlanSummary {
 
 /// Plans (closed loop with `rounds > 1`) for the targets `indices` of a split, without
 /// recording: the planning experiment's work.
-pub fn plan_targets(
+pub(crate) fn plan_targets(
     checkpoint: &Path,
     ds: &Dataset,
     split: Split,

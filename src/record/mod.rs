@@ -43,7 +43,7 @@ pub enum RecordError {
 }
 
 /// Default viewer address of `--connect` without a value.
-pub const DEFAULT_VIEWER: &str = "rerun+http://127.0.0.1:9876/proxy";
+pub(crate) const DEFAULT_VIEWER: &str = "rerun+http://127.0.0.1:9876/proxy";
 
 /// A recording being written: to an `.rrd` file (complete once [`Recorder::finish`] renamed
 /// it into place) and optionally streamed to a running viewer at the same time.
@@ -56,7 +56,7 @@ pub struct Recorder {
 impl Recorder {
     /// Starts a recording of application `app` (`dlo_dataset`, `dlo_train`, ...) into
     /// `path`; `connect` streams it to a viewer as well.
-    pub fn create(
+    pub(crate) fn create(
         app: &'static str,
         path: &Path,
         connect: Option<&str>,
@@ -100,7 +100,7 @@ impl Recorder {
     }
 
     /// Flushes and moves the file into place.
-    pub fn finish(self) -> Result<PathBuf, RecordError> {
+    pub(crate) fn finish(self) -> Result<PathBuf, RecordError> {
         self.rec
             .flush_blocking()
             .map_err(|e| RecordError::Rerun(e.to_string()))?;

@@ -30,7 +30,7 @@ impl CableRole {
 
     /// RGBA: the paper's figure colours where it has them (initial yellow, prediction light
     /// blue, desired dark blue).
-    pub fn color(self) -> [u8; 4] {
+    pub(crate) fn color(self) -> [u8; 4] {
         match self {
             CableRole::Initial => [235, 200, 40, 255],
             CableRole::GroundTruth => [40, 180, 80, 255],
@@ -54,7 +54,7 @@ pub enum ArmPoses {
 
 /// Where a dataset sample puts the right TCP in the world: the paper's files are relative to
 /// it, so pictures of recorded data use the rig's standard pose.
-pub const NOMINAL_RIGHT_TCP: [f64; 3] = [0.3, 0.15, 0.25];
+pub(crate) const NOMINAL_RIGHT_TCP: [f64; 3] = [0.3, 0.15, 0.25];
 
 pub(super) fn log_world(rec: &RecordingStream) -> Result<(), RecordError> {
     rr(rec.log_static("world", &rerun::ViewCoordinates::RIGHT_HAND_Z_UP()))?;
@@ -89,7 +89,7 @@ pub fn arm_link_transforms(rig: &Rig, side: ArmSide, q: &Joints) -> Vec<(String,
 }
 
 /// The arms' geometry (static, in link frames), once per recording.
-pub fn log_robot_geometry(rec: &RecordingStream, rig: &Rig) -> Result<(), RecordError> {
+pub(crate) fn log_robot_geometry(rec: &RecordingStream, rig: &Rig) -> Result<(), RecordError> {
     for side in [ArmSide::Right, ArmSide::Left] {
         for (i, v) in rig.arm.visuals().iter().enumerate() {
             let path = format!("world/robots/{}/links/{}/visual_{i}", side.name(), v.link);
@@ -154,7 +154,7 @@ pub fn log_robot_geometry(rec: &RecordingStream, rig: &Rig) -> Result<(), Record
 }
 
 /// Poses the arms (link transforms) and the grippers at the current time.
-pub fn log_arms(
+pub(crate) fn log_arms(
     rec: &RecordingStream,
     rig: &Rig,
     right: &Joints,
@@ -174,7 +174,7 @@ pub fn log_arms(
 
 /// A cable state (points relative to `origin`, the right TCP in the world) as a line strip
 /// with its points.
-pub fn log_cable(
+pub(crate) fn log_cable(
     rec: &RecordingStream,
     role: CableRole,
     state: &State,
@@ -203,7 +203,7 @@ pub fn clear(rec: &RecordingStream, path: &str) -> Result<(), RecordError> {
 }
 
 /// Joint values for a sample's TCP poses by IK (seeded near `seed`), or why not.
-pub fn solve_arms(
+pub(crate) fn solve_arms(
     rig: &Rig,
     right: &Isometry3<f64>,
     left: &Isometry3<f64>,
@@ -220,7 +220,7 @@ pub fn solve_arms(
 
 /// One sample: arms (given or by IK), cables, scalars and a description, at the current time.
 #[allow(clippy::too_many_arguments)]
-pub fn log_sample(
+pub(crate) fn log_sample(
     rec: &RecordingStream,
     rig: &Rig,
     s: &Sample,
@@ -261,7 +261,7 @@ pub fn log_sample(
 }
 
 /// Training curves at the current epoch.
-pub fn log_epoch(
+pub(crate) fn log_epoch(
     rec: &RecordingStream,
     r: &crate::progress::EpochReport,
 ) -> Result<(), RecordError> {
@@ -278,7 +278,7 @@ pub fn log_epoch(
 
 /// One CEM iteration: every candidate's predicted cable coloured by cost (green = low, red =
 /// high), the elites, the mean's prediction.
-pub fn log_cem_iteration(
+pub(crate) fn log_cem_iteration(
     rec: &RecordingStream,
     iteration: usize,
     candidates: &[State],
@@ -339,7 +339,7 @@ pub fn log_cem_iteration(
 }
 
 /// The chosen move's predicted cable.
-pub fn log_chosen(
+pub(crate) fn log_chosen(
     rec: &RecordingStream,
     state: &State,
     right_tcp: &Vector3<f64>,
@@ -354,7 +354,11 @@ pub fn log_chosen(
 }
 
 /// A bar chart (an experiment figure).
-pub fn log_bar_chart(rec: &RecordingStream, name: &str, values: &[f64]) -> Result<(), RecordError> {
+pub(crate) fn log_bar_chart(
+    rec: &RecordingStream,
+    name: &str,
+    values: &[f64],
+) -> Result<(), RecordError> {
     rr(rec.log_static(
         format!("figures/{name}"),
         &rerun::BarChart::new(values.to_vec()),

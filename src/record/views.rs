@@ -73,7 +73,7 @@ pub fn record_samples(
 }
 
 /// `dlo record dataset`.
-pub fn record_dataset(
+pub(crate) fn record_dataset(
     rig: &Rig,
     ds: &Dataset,
     split: Split,
@@ -94,7 +94,7 @@ pub fn record_dataset(
 }
 
 /// Indices of the samples at percentiles `ps` of `values`.
-pub fn percentile_indices(values: &[f64], ps: &[f64]) -> Vec<usize> {
+pub(crate) fn percentile_indices(values: &[f64], ps: &[f64]) -> Vec<usize> {
     let mut order: Vec<usize> = (0..values.len()).collect();
     order.sort_by(|a, b| values[*a].total_cmp(&values[*b]));
     ps.iter()

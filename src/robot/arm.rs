@@ -8,7 +8,7 @@ use nalgebra::{Isometry3, Point3, Unit, UnitQuaternion, Vector3};
 use super::{Joints, RobotError};
 
 /// Names of the six revolute joints, base to wrist (the UR ROS description's names).
-pub const JOINT_NAMES: [&str; 6] = [
+pub(crate) const JOINT_NAMES: [&str; 6] = [
     "shoulder_pan_joint",
     "shoulder_lift_joint",
     "elbow_joint",
@@ -18,8 +18,8 @@ pub const JOINT_NAMES: [&str; 6] = [
 ];
 
 /// The flange link (DH frame 6).
-pub const FLANGE_LINK: &str = "tool0";
-pub const BASE_LINK: &str = "base_link";
+pub(crate) const FLANGE_LINK: &str = "tool0";
+pub(crate) const BASE_LINK: &str = "base_link";
 
 /// A drawable primitive of a link [m].
 #[derive(Debug, Clone, PartialEq)]
@@ -131,7 +131,7 @@ pub struct ArmModel {
 
 /// Agreement with the DH table below which [`ArmModel::matches_dh`] holds (the UR3 URDF
 /// agrees to about 1e-15).
-pub const DH_EXACT: f64 = 1e-12;
+pub(crate) const DH_EXACT: f64 = 1e-12;
 
 impl std::fmt::Debug for ArmModel {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
@@ -347,7 +347,7 @@ impl ArmModel {
     }
 
     /// Every link's pose in the DH base frame, in URDF order.
-    pub fn link_poses(&self, q: &Joints) -> Vec<(String, Isometry3<f64>)> {
+    pub(crate) fn link_poses(&self, q: &Joints) -> Vec<(String, Isometry3<f64>)> {
         self.with_chain(q, |c| {
             self.links
                 .iter()

@@ -31,7 +31,7 @@ pub const UR3: DhParams = DhParams {
 };
 
 /// One DH link transform as a 4x4 matrix.
-pub fn dh_link(theta: f64, d: f64, a: f64, alpha: f64) -> Matrix4<f64> {
+pub(crate) fn dh_link(theta: f64, d: f64, a: f64, alpha: f64) -> Matrix4<f64> {
     let (st, ct) = theta.sin_cos();
     let (sa, ca) = alpha.sin_cos();
     Matrix4::new(

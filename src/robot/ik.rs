@@ -31,7 +31,7 @@ impl Default for IkOptions {
 }
 
 /// Pose error `(position, rotation vector)` of `actual` relative to `target`, in the base frame.
-pub fn pose_error(target: &Isometry3<f64>, actual: &Isometry3<f64>) -> Vector6<f64> {
+pub(crate) fn pose_error(target: &Isometry3<f64>, actual: &Isometry3<f64>) -> Vector6<f64> {
     let dp = target.translation.vector - actual.translation.vector;
     let dr = target.rotation.to_rotation_matrix().into_inner()
         * actual

@@ -15,7 +15,7 @@ pub use ik::IkOptions;
 pub use rig::{ArmSide, Rig, RigPose};
 
 /// Joint values of one arm [rad], base to wrist 3.
-pub type Joints = [f64; 6];
+pub(crate) type Joints = [f64; 6];
 
 /// The joint values IK starts near when nothing better is known: the UR "home" pose as the
 /// controller displays it, to four decimals (not exactly +-pi/2; kept as written so that

@@ -12,9 +12,9 @@ use super::{Joints, RobotError};
 use crate::geometry::rotation::rot_z;
 
 /// The rig description shipped with the workbench (`robots/rig.toml`).
-pub const DEFAULT_RIG_TOML: &str = include_str!("../../robots/rig.toml");
+pub(crate) const DEFAULT_RIG_TOML: &str = include_str!("../../robots/rig.toml");
 /// The UR3 URDF shipped with the workbench (`robots/ur3.urdf`).
-pub const DEFAULT_UR3_URDF: &str = include_str!("../../robots/ur3.urdf");
+pub(crate) const DEFAULT_UR3_URDF: &str = include_str!("../../robots/ur3.urdf");
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum ArmSide {
@@ -90,7 +90,7 @@ pub struct Camera {
 
 impl Camera {
     /// Unit viewing ray from the camera through `p`.
-    pub fn ray(&self, p: &Vector3<f64>) -> Vector3<f64> {
+    pub(crate) fn ray(&self, p: &Vector3<f64>) -> Vector3<f64> {
         (p - self.position).normalize()
     }
 
@@ -255,7 +255,7 @@ impl Rig {
     }
 
     /// Flange-to-TCP transform.
-    pub fn flange_to_tcp(&self) -> Isometry3<f64> {
+    pub(crate) fn flange_to_tcp(&self) -> Isometry3<f64> {
         Isometry3::from_parts(
             Translation3::from(self.tcp_offset),
             UnitQuaternion::identity(),
@@ -290,7 +290,7 @@ impl Rig {
     }
 
     /// Joint origins, flange and TCP of one arm in the world frame.
-    pub fn skeleton_world(&self, side: ArmSide, q: &Joints) -> Vec<Point3<f64>> {
+    pub(crate) fn skeleton_world(&self, side: ArmSide, q: &Joints) -> Vec<Point3<f64>> {
         let base = self.dh_base(side);
         let mut pts: Vec<Point3<f64>> = self.arm.skeleton(q).iter().map(|p| base * p).collect();
         pts.push(self.tcp_world(side, q).translation.vector.into());
@@ -338,13 +338,13 @@ impl Rig {
 
 /// Rotation of a flange in its arm's dataset base frame, from its rotation in the DH base
 /// frame: the frame turned 180 degrees about z, `Rz(pi) R`.
-pub fn dh_to_dataset_rotation(r_dh: &Matrix3<f64>) -> Matrix3<f64> {
+pub(crate) fn dh_to_dataset_rotation(r_dh: &Matrix3<f64>) -> Matrix3<f64> {
     rot_z(std::f64::consts::PI) * r_dh
 }
 
 /// Shortest distance between segments `p0-p1` and `q0-q1` (Ericson, Real-Time Collision
 /// Detection, 5.1.9).
-pub fn segment_distance(
+pub(crate) fn segment_distance(
     p0: &Point3<f64>,
     p1: &Point3<f64>,
     q0: &Point3<f64>,

@@ -3,7 +3,7 @@
 
 /// A symmetric matrix stored as its lower band: entry `(i, j)` with `i - b <= j <= i`.
 #[derive(Debug, Clone)]
-pub struct BandMatrix {
+pub(crate) struct BandMatrix {
     n: usize,
     b: usize,
     data: Vec<f64>,
@@ -16,18 +16,6 @@ impl BandMatrix {
             b,
             data: vec![0.0; n * (b + 1)],
         }
-    }
-
-    pub fn size(&self) -> usize {
-        self.n
-    }
-
-    pub fn bandwidth(&self) -> usize {
-        self.b
-    }
-
-    pub fn clear(&mut self) {
-        self.data.iter_mut().for_each(|v| *v = 0.0);
     }
 
     #[inline]
@@ -59,7 +47,7 @@ impl BandMatrix {
     }
 
     /// Makes row and column `i` those of the identity (a fixed unknown).
-    pub fn fix(&mut self, i: usize) {
+    pub(crate) fn fix(&mut self, i: usize) {
         for j in i.saturating_sub(self.b)..i {
             let k = self.idx(i, j);
             self.data[k] = 0.0;
@@ -72,11 +60,12 @@ impl BandMatrix {
         self.data[k] = 1.0;
     }
 
-    pub fn diagonal(&self) -> Vec<f64> {
+    pub(crate) fn diagonal(&self) -> Vec<f64> {
         (0..self.n).map(|i| self.data[self.idx(i, i)]).collect()
     }
 
     /// `y = A x`.
+    #[cfg(test)]
     pub fn mul_vec(&self, x: &[f64]) -> Vec<f64> {
         let mut y = vec![0.0; self.n];
         for i in 0..self.n {
@@ -93,7 +82,7 @@ impl BandMatrix {
 
     /// Cholesky factor `L` (lower, same band) of `A + diag(shift)`, or `None` if that is not
     /// positive definite.
-    pub fn cholesky_shifted(&self, shift: &[f64]) -> Option<BandCholesky> {
+    pub(crate) fn cholesky_shifted(&self, shift: &[f64]) -> Option<BandCholesky> {
         let (n, b) = (self.n, self.b);
         let mut l = self.data.clone();
         let w = b + 1;
@@ -124,7 +113,7 @@ impl BandMatrix {
 
 /// The factor of [`BandMatrix::cholesky_shifted`].
 #[derive(Debug, Clone)]
-pub struct BandCholesky {
+pub(crate) struct BandCholesky {
     n: usize,
     b: usize,
     l: Vec<f64>,

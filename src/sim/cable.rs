@@ -116,7 +116,7 @@ pub struct Cable {
 }
 
 /// `a` moved towards `b` by fraction `s` (translation lerp, rotation slerp).
-pub fn interpolate(a: &Isometry3<f64>, b: &Isometry3<f64>, s: f64) -> Isometry3<f64> {
+pub(crate) fn interpolate(a: &Isometry3<f64>, b: &Isometry3<f64>, s: f64) -> Isometry3<f64> {
     let t = a.translation.vector.lerp(&b.translation.vector, s);
     let r = a
         .rotation

@@ -8,7 +8,7 @@
 use std::ops::{Add, Div, Mul, Neg, Sub};
 
 /// A number type the rod energies can be evaluated in.
-pub trait Scalar:
+pub(crate) trait Scalar:
     Copy
     + Add<Output = Self>
     + Sub<Output = Self>
@@ -51,7 +51,7 @@ impl Scalar for f64 {
 
 /// A value with its gradient and Hessian with respect to `N` variables.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct D2<const N: usize> {
+pub(crate) struct D2<const N: usize> {
     pub v: f64,
     pub g: [f64; N],
     pub h: [[f64; N]; N],
@@ -93,7 +93,7 @@ impl<const N: usize> D2<N> {
     /// variable `map[k]`. Lets a stencil differentiate each part in as few variables as it
     /// depends on (an edge's frame in its 3 or 4 unknowns) and combine them at the end.
     #[inline]
-    pub fn lift<const K: usize>(&self, map: [usize; N]) -> D2<K> {
+    pub(crate) fn lift<const K: usize>(&self, map: [usize; N]) -> D2<K> {
         let mut out = D2::<K>::constant(self.v);
         for (i, &mi) in map.iter().enumerate() {
             out.g[mi] = self.g[i];
@@ -104,7 +104,7 @@ impl<const N: usize> D2<N> {
         out
     }
 
-    pub fn recip(self) -> Self {
+    pub(crate) fn recip(self) -> Self {
         let r = 1.0 / self.v;
         self.chain(r, -r * r, 2.0 * r * r * r)
     }
@@ -267,10 +267,10 @@ impl<const N: usize> Scalar for D2<N> {
 
 /// A 3-vector of scalars (the stencil's edges, tangents and frames).
 #[derive(Debug, Clone, Copy)]
-pub struct V3<S>(pub [S; 3]);
+pub(crate) struct V3<S>(pub [S; 3]);
 
 impl<S: Scalar> V3<S> {
-    pub fn cst(v: &nalgebra::Vector3<f64>) -> Self {
+    pub(crate) fn cst(v: &nalgebra::Vector3<f64>) -> Self {
         V3([S::cst(v.x), S::cst(v.y), S::cst(v.z)])
     }
     pub fn dot(&self, o: &Self) -> S {
@@ -296,14 +296,14 @@ impl<S: Scalar> V3<S> {
     pub fn sub(&self, o: &Self) -> Self {
         V3([self.0[0] - o.0[0], self.0[1] - o.0[1], self.0[2] - o.0[2]])
     }
-    pub fn re(&self) -> nalgebra::Vector3<f64> {
+    pub(crate) fn re(&self) -> nalgebra::Vector3<f64> {
         nalgebra::Vector3::new(self.0[0].re(), self.0[1].re(), self.0[2].re())
     }
 }
 
 impl<const N: usize> V3<D2<N>> {
     /// [`D2::lift`] of each component.
-    pub fn lift<const K: usize>(&self, map: [usize; N]) -> V3<D2<K>> {
+    pub(crate) fn lift<const K: usize>(&self, map: [usize; N]) -> V3<D2<K>> {
         V3([
             self.0[0].lift(map),
             self.0[1].lift(map),

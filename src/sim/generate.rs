@@ -427,7 +427,7 @@ pub fn simulate_sequence(
 /// The cable (with its twist and plastic memory) and the joints of state `state` of
 /// sequence `id`, simulated again exactly as the generator did: the physical start of any
 /// sample of a generated dataset (its `provenance/` file names the sequence and states).
-pub fn replay_state(
+pub(crate) fn replay_state(
     spec: &GeneratorSpec,
     rig: &Rig,
     id: u64,
@@ -802,7 +802,7 @@ fn write_joints(path: &Path, rows: &[Vec<f64>]) -> Result<(), DatasetError> {
 }
 
 /// Default folder name of a generated set.
-pub fn default_name(spec: &GeneratorSpec, preset_name: &str) -> String {
+pub(crate) fn default_name(spec: &GeneratorSpec, preset_name: &str) -> String {
     let mut name = preset_name.to_string();
     for (k, v) in &spec.overrides {
         name.push_str(&format!("-{}{}", k.replace('_', ""), v));

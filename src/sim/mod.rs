@@ -7,7 +7,7 @@
 /// - 1: each clamp put the end node at the TCP (first-order error in the clamped tangent).
 /// - 2: each clamp centres the end edge on the TCP (second order; the sag of two-wire 50 at
 ///   80 edges per metre moved by 1-2 %).
-pub const PHYSICS_REVISION: u32 = 2;
+pub(crate) const PHYSICS_REVISION: u32 = 2;
 
 pub mod banded;
 pub mod cable;

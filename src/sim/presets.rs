@@ -63,13 +63,13 @@ impl CablePreset {
     }
 
     /// Gravity bending length `(EI / (rho g))^(1/3)` [m].
-    pub fn bending_length(&self) -> f64 {
+    pub(crate) fn bending_length(&self) -> f64 {
         (self.bending_stiffness / (self.linear_density * 9.81)).cbrt()
     }
 
     /// The rod of this cable held by two clamps: its material runs half an edge into each
     /// gripper, so that `length` is the cable between the TCPs ([`RodParams::length_for_held`]).
-    pub fn rod_params(&self) -> RodParams {
+    pub(crate) fn rod_params(&self) -> RodParams {
         RodParams {
             length: RodParams::length_for_held(self.length, self.edges(), 2),
             edges: self.edges(),

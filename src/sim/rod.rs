@@ -489,7 +489,7 @@ impl Rod {
     }
 
     /// Moves nodes by `dx` (a predictor before a solve); `dx.len() == nodes().len()`.
-    pub fn displace(&mut self, dx: &[Vector3<f64>]) {
+    pub(crate) fn displace(&mut self, dx: &[Vector3<f64>]) {
         for (x, d) in self.x.iter_mut().zip(dx) {
             *x += d;
         }

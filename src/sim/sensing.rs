@@ -66,7 +66,7 @@ pub fn exact_state(nodes: &[Vector3<f64>], control_points: usize) -> Result<Stat
 }
 
 /// The sensed state (world frame) of an exact state, with `rng` drawing the noise.
-pub fn sensed_state(
+pub(crate) fn sensed_state(
     exact: &State,
     camera: &Camera,
     params: &SensingParams,

@@ -206,7 +206,7 @@ impl Adam {
     }
 
     /// Restores [`Adam::state`].
-    pub fn load_state(&mut self, state: &HashMap<String, Tensor>) -> Result<(), String> {
+    pub(crate) fn load_state(&mut self, state: &HashMap<String, Tensor>) -> Result<(), String> {
         for (i, name) in self.m.names.clone().iter().enumerate() {
             for (suffix, dst) in [("m", &mut self.m.values[i]), ("v", &mut self.v.values[i])] {
                 let k = format!("{name}.{suffix}");

@@ -15,9 +15,9 @@ use serde::{Deserialize, Serialize};
 use crate::features::{Features, Representation};
 use crate::model::{Model, ModelSpec};
 
-pub const WEIGHTS: &str = "model.safetensors";
-pub const MANIFEST: &str = "manifest.json";
-pub const FORMAT: &str = "dlo-checkpoint-1";
+pub(crate) const WEIGHTS: &str = "model.safetensors";
+pub(crate) const MANIFEST: &str = "manifest.json";
+pub(crate) const FORMAT: &str = "dlo-checkpoint-1";
 
 /// Validation metrics of a checkpoint.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -87,7 +87,7 @@ pub enum CheckpointError {
     Incompatible { path: PathBuf, message: String },
 }
 
-pub fn fnv64(bytes: &[u8]) -> u64 {
+pub(crate) fn fnv64(bytes: &[u8]) -> u64 {
     bytes.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
         (h ^ *b as u64).wrapping_mul(0x0000_0100_0000_01b3)
     })
@@ -158,7 +158,7 @@ pub fn read_tensors(
 }
 
 /// Saves a model with its manifest into `dir` (weights first, then the manifest).
-pub fn save(
+pub(crate) fn save(
     dir: &Path,
     model: &Model,
     mut manifest: Manifest,
@@ -179,7 +179,7 @@ pub fn save(
     Ok(manifest)
 }
 
-pub fn read_manifest(dir: &Path) -> Result<Manifest, CheckpointError> {
+pub(crate) fn read_manifest(dir: &Path) -> Result<Manifest, CheckpointError> {
     let path = dir.join(MANIFEST);
     let text = std::fs::read_to_string(&path).map_err(|source| CheckpointError::Io {
         path: path.clone(),

@@ -583,7 +583,7 @@ fn train_in_precision(
 }
 
 /// Default checkpoint folder name.
-pub fn run_name(
+pub(crate) fn run_name(
     dataset: &str,
     model: crate::model::ModelKind,
     rep: &Representation,

@@ -66,12 +66,12 @@ impl Tab {
     }
 
     /// The tab to the left (wrapping).
-    pub fn prev(self) -> Tab {
+    pub(crate) fn prev(self) -> Tab {
         Tab::ALL[(self.index() + Tab::ALL.len() - 1) % Tab::ALL.len()]
     }
 
     /// The tab of a digit key (`1` is the first).
-    pub fn of_digit(c: char) -> Option<Tab> {
+    pub(crate) fn of_digit(c: char) -> Option<Tab> {
         let i = c.to_digit(10)? as usize;
         i.checked_sub(1).and_then(|i| Tab::ALL.get(i)).copied()
     }
@@ -91,7 +91,7 @@ impl Tab {
     }
 }
 
-pub const GLOBAL_KEYS: &[(&str, &str)] = &[
+pub(crate) const GLOBAL_KEYS: &[(&str, &str)] = &[
     ("1-4", "views"),
     ("↑↓", "select"),
     ("?", "help"),
@@ -108,7 +108,7 @@ pub struct CheckpointEntry {
 }
 
 /// A sweep cell as listed: its name, state and (median, mean) relative error when done.
-pub type CellRow = (String, CellState, Option<(f64, f64)>);
+pub(crate) type CellRow = (String, CellState, Option<(f64, f64)>);
 
 /// A sweep under `runs/experiments/`.
 #[derive(Debug, Clone)]
@@ -151,7 +151,7 @@ pub struct App {
 
 /// How often the Experiments list is read again while the workbench runs (other processes,
 /// a sweep in another shell or on Slurm, change it).
-pub const SCAN_EVERY: std::time::Duration = std::time::Duration::from_secs(5);
+pub(crate) const SCAN_EVERY: std::time::Duration = std::time::Duration::from_secs(5);
 
 fn dir_size(p: &Path) -> u64 {
     std::fs::read_dir(p)
@@ -168,7 +168,7 @@ fn dir_size(p: &Path) -> u64 {
 }
 
 /// Checkpoints under `runs/checkpoints/`.
-pub fn find_checkpoints(runs: &Path) -> Vec<CheckpointEntry> {
+pub(crate) fn find_checkpoints(runs: &Path) -> Vec<CheckpointEntry> {
     let mut dirs: Vec<PathBuf> = std::fs::read_dir(runs.join("checkpoints"))
         .map(|rd| {
             rd.filter_map(|e| e.ok().map(|e| e.path()))
@@ -191,7 +191,7 @@ pub fn find_checkpoints(runs: &Path) -> Vec<CheckpointEntry> {
 }
 
 /// Sweeps under `runs/experiments/`.
-pub fn find_experiments(runs: &Path) -> Vec<ExperimentEntry> {
+pub(crate) fn find_experiments(runs: &Path) -> Vec<ExperimentEntry> {
     let mut dirs: Vec<PathBuf> = std::fs::read_dir(runs.join("experiments"))
         .map(|rd| {
             rd.filter_map(|e| e.ok().map(|e| e.path()))
@@ -264,7 +264,7 @@ impl App {
 
     /// Starts reading the sweeps (and asking Slurm for their states) on a worker thread,
     /// unless a scan is under way; [`App::take_scan`] takes the result in.
-    pub fn scan_experiments(&mut self) {
+    pub(crate) fn scan_experiments(&mut self) {
         if self.scan.is_some() {
             return;
         }
@@ -307,7 +307,7 @@ impl App {
 
     /// Reads the runs folder again: datasets and checkpoints at once, the sweeps (which ask
     /// Slurm) on a worker thread.
-    pub fn refresh(&mut self) {
+    pub(crate) fn refresh(&mut self) {
         self.datasets = registry::discover(&self.runs, &[]);
         self.checkpoints = find_checkpoints(&self.runs);
         self.scan_experiments();
@@ -330,19 +330,19 @@ impl App {
         self.selected[self.tab]
     }
 
-    pub fn selected_dataset(&self) -> Option<&DatasetEntry> {
+    pub(crate) fn selected_dataset(&self) -> Option<&DatasetEntry> {
         self.datasets.get(self.selected[Tab::Datasets])
     }
 
-    pub fn selected_checkpoint(&self) -> Option<&CheckpointEntry> {
+    pub(crate) fn selected_checkpoint(&self) -> Option<&CheckpointEntry> {
         self.checkpoints.get(self.selected[Tab::Checkpoints])
     }
 
-    pub fn selected_experiment(&self) -> Option<&ExperimentEntry> {
+    pub(crate) fn selected_experiment(&self) -> Option<&ExperimentEntry> {
         self.experiments.get(self.selected[Tab::Experiments])
     }
 
-    pub fn selected_job(&self) -> Option<&Job> {
+    pub(crate) fn selected_job(&self) -> Option<&Job> {
         self.jobs.get(self.selected[Tab::Jobs])
     }
 
@@ -387,7 +387,7 @@ impl App {
         changed
     }
 
-    pub fn start_job(&mut self, spec: JobSpec) {
+    pub(crate) fn start_job(&mut self, spec: JobSpec) {
         self.job_counter += 1;
         let stamp = std::time::SystemTime::now()
             .duration_since(std::time::UNIX_EPOCH)
@@ -544,7 +544,7 @@ impl App {
 }
 
 /// Whether Slurm's `sbatch` is on PATH.
-pub fn sbatch_available() -> bool {
+pub(crate) fn sbatch_available() -> bool {
     std::env::var_os("PATH")
         .map(|p| std::env::split_paths(&p).any(|d| d.join("sbatch").is_file()))
         .unwrap_or(false)

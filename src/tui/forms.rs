@@ -259,7 +259,7 @@ impl Form {
     }
 
     /// The job this form describes.
-    pub fn to_job(&self, runs: &Path) -> Result<JobSpec, String> {
+    pub(crate) fn to_job(&self, runs: &Path) -> Result<JobSpec, String> {
         let num = |label: &str| -> Result<f64, String> {
             self.get(label)
                 .trim()

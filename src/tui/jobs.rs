@@ -41,7 +41,7 @@ pub enum JobSpec {
 }
 
 impl JobSpec {
-    pub fn label(&self) -> String {
+    pub(crate) fn label(&self) -> String {
         match self {
             JobSpec::Generate { spec, out } => format!(
                 "generate {} -> {}",
@@ -145,7 +145,7 @@ impl Job {
     }
 
     /// Takes in what the worker reported; true if anything changed.
-    pub fn poll(&mut self) -> bool {
+    pub(crate) fn poll(&mut self) -> bool {
         let mut changed = false;
         let mut file = std::fs::OpenOptions::new()
             .create(true)
@@ -234,7 +234,7 @@ impl Job {
     }
 
     /// Estimated seconds left from the progress so far.
-    pub fn eta_s(&self) -> Option<f64> {
+    pub(crate) fn eta_s(&self) -> Option<f64> {
         if let Some(e) = self.epochs.last() {
             return Some(e.eta_s);
         }
@@ -245,7 +245,7 @@ impl Job {
 }
 
 /// The work of a job (no printing: everything goes through the reporter).
-pub fn run_job(spec: &JobSpec, runs: &Path, reporter: &Reporter) -> anyhow::Result<String> {
+pub(crate) fn run_job(spec: &JobSpec, runs: &Path, reporter: &Reporter) -> anyhow::Result<String> {
     match spec {
         JobSpec::Generate { spec, out } => {
             let rig = crate::robot::Rig::builtin();

@@ -79,7 +79,7 @@ impl Bf16Path {
 
 /// Products smaller than this many multiply-adds stay f32 in bf16 mode: converting their
 /// operands costs more than the unit saves.
-pub const MIN_BF16_MACS: usize = 1 << 19;
+pub(crate) const MIN_BF16_MACS: usize = 1 << 19;
 
 thread_local! {
     static PRECISION: Cell<Precision> = const { Cell::new(Precision::F32) };
@@ -363,7 +363,7 @@ pub(crate) mod cpu {
     }
 
     /// amx-bf16 and amx-tile (CPUID.(7,0):EDX bits 22 and 24).
-    pub fn amx_bf16() -> bool {
+    pub(crate) fn amx_bf16() -> bool {
         #[cfg(target_arch = "x86_64")]
         {
             let (_, _, _, edx) = leaf7(0);
@@ -375,7 +375,7 @@ pub(crate) mod cpu {
 
     /// avx512bf16 (CPUID.(7,1):EAX bit 5), with avx512f and avx512bw; asked once (CPUID
     /// traps to the hypervisor in a virtual machine: microseconds a call).
-    pub fn avx512_bf16() -> bool {
+    pub(crate) fn avx512_bf16() -> bool {
         static HAS: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
         *HAS.get_or_init(|| {
             #[cfg(target_arch = "x86_64")]
@@ -392,7 +392,7 @@ pub(crate) mod cpu {
 
     /// Asks Linux for the AMX tile state (`arch_prctl(ARCH_REQ_XCOMP_PERM,
     /// XFEATURE_XTILEDATA)`); without it the first tile instruction faults.
-    pub fn request_tile_permission() -> Result<(), String> {
+    pub(crate) fn request_tile_permission() -> Result<(), String> {
         #[cfg(all(target_arch = "x86_64", target_os = "linux"))]
         {
             const ARCH_REQ_XCOMP_PERM: libc::c_long = 0x1023;
@@ -426,7 +426,7 @@ mod avx512 {
 
     /// f32 to bf16, round to nearest even (VCVTNE2PS2BF16), 32 values a step.
     #[target_feature(enable = "avx512f,avx512bf16,avx512bw")]
-    pub unsafe fn convert(src: &[f32], dst: &mut [u16]) {
+    pub(crate) unsafe fn convert(src: &[f32], dst: &mut [u16]) {
         let n = src.len().min(dst.len());
         let mut i = 0;
         while i + 32 <= n {

@@ -47,7 +47,7 @@ impl<const N: usize> Blob<N> {
 }
 
 /// The functions of the C API this module calls.
-pub struct Library {
+pub(crate) struct Library {
     _lib: libloading::Library,
     _gomp: Option<libloading::Library>,
     engine_create: unsafe extern "C" fn(*mut Handle, c_int, usize) -> Status,
@@ -328,7 +328,7 @@ thread_local! {
 /// `c (m x n, row stride ldc) = [c +] op(a) op(b)` with `a` dense bf16 `m x k` (`k x m` when
 /// `ta`) and `b` dense bf16 `k x n` (`n x k` when `tb`), on oneDNN.
 #[allow(clippy::too_many_arguments)]
-pub fn matmul_bf16(
+pub(crate) fn matmul_bf16(
     m: usize,
     n: usize,
     k: usize,

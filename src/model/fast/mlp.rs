@@ -133,7 +133,7 @@ impl FastMlp {
 
     /// The forward pass of rows `rows` of a batch whose samples all have the cable `share` was
     /// computed from (the same function as [`FastNetwork::forward`], summed in another order).
-    pub fn forward_rows_shared(
+    pub(crate) fn forward_rows_shared(
         &self,
         p: &FlatParams,
         x: &Inputs,

@@ -43,7 +43,7 @@ impl FlatParams {
     }
 
     /// Zeros of the same shapes (a gradient buffer).
-    pub fn zeros_like(&self) -> FlatParams {
+    pub(crate) fn zeros_like(&self) -> FlatParams {
         FlatParams {
             names: self.names.clone(),
             shapes: self.shapes.clone(),
@@ -134,7 +134,7 @@ impl Inputs {
     }
 
     /// Rows `lo..hi`.
-    pub fn slice(&self, lo: usize, hi: usize) -> Inputs {
+    pub(crate) fn slice(&self, lo: usize, hi: usize) -> Inputs {
         let s = |v: &[f32], w: usize| v[lo * w..hi * w].to_vec();
         Inputs {
             batch: hi - lo,
@@ -152,7 +152,7 @@ impl Inputs {
 
 /// A dense layer addressed in [`FlatParams`].
 #[derive(Debug, Clone, Copy)]
-pub struct DenseRef {
+pub(crate) struct DenseRef {
     pub w: usize,
     pub b: usize,
     pub fan_in: usize,
@@ -160,7 +160,7 @@ pub struct DenseRef {
 }
 
 /// The position of the parameter `name` in `p`'s order ([`FlatParams::index`]).
-pub fn param(idx: &HashMap<String, usize>, name: &str) -> Result<usize, ModelError> {
+pub(crate) fn param(idx: &HashMap<String, usize>, name: &str) -> Result<usize, ModelError> {
     idx.get(name)
         .copied()
         .ok_or_else(|| ModelError::MissingParameter(name.to_string()))
@@ -258,14 +258,14 @@ impl DenseRef {
 
 /// A stack of tanh dense layers (all activated unless `linear_last`).
 #[derive(Debug, Clone)]
-pub struct StackRef {
+pub(crate) struct StackRef {
     pub layers: Vec<DenseRef>,
     pub linear_last: bool,
 }
 
 /// Activations of a [`StackRef`]: the input and each layer's output.
 #[derive(Debug, Clone, Default)]
-pub struct StackCache {
+pub(crate) struct StackCache {
     pub outs: Vec<Vec<f32>>,
 }
 
@@ -301,17 +301,19 @@ impl StackRef {
         })
     }
 
-    pub fn fan_out(&self) -> usize {
-        self.layers.last().map(|l| l.fan_out).unwrap_or(0)
-    }
-
     pub fn forward(&self, p: &FlatParams, x: &[f32], ldx: usize, rows: usize) -> StackCache {
         self.run(p, x, ldx, rows, true)
     }
 
     /// [`StackRef::forward`] keeping only the last output (inference): each layer's buffer is
     /// freed as soon as the next is computed.
-    pub fn forward_last(&self, p: &FlatParams, x: &[f32], ldx: usize, rows: usize) -> StackCache {
+    pub(crate) fn forward_last(
+        &self,
+        p: &FlatParams,
+        x: &[f32],
+        ldx: usize,
+        rows: usize,
+    ) -> StackCache {
         self.run(p, x, ldx, rows, false)
     }
 
@@ -554,7 +556,7 @@ fn train_step<N: FastNetwork>(
 
 /// The paper's L1 loss (mean over `rows` samples and their 64 points of the summed absolute
 /// xyz error) of `pred` against `target`, and its gradient.
-pub fn l1_and_grad(pred: &[f32], target: &[f32], rows: usize) -> (f32, Vec<f32>) {
+pub(crate) fn l1_and_grad(pred: &[f32], target: &[f32], rows: usize) -> (f32, Vec<f32>) {
     let scale = 1.0 / (rows * 64) as f32;
     let mut loss = 0.0f64;
     let grad = pred
@@ -644,13 +646,13 @@ impl FastModel {
 
     /// Whether a population that shares its state is best computed in two halves, from
     /// features to next states, the second on the helper thread ([`crate::par::par2`]).
-    pub fn halves_population(&self) -> bool {
+    pub(crate) fn halves_population(&self) -> bool {
         self.net.as_dyn().halves_population()
     }
 
     /// Whether its shared-state calls use the helper thread only (keep it awake between
     /// them).
-    pub fn uses_helper_only(&self) -> bool {
+    pub(crate) fn uses_helper_only(&self) -> bool {
         self.net.as_dyn().uses_helper_only()
     }
 

@@ -12,7 +12,7 @@ use crate::par::par2;
 /// [`PARALLEL_MIN_MACS`] always run on the calling thread: handing them off costs more than
 /// it saves.
 static MATMUL_THREADS: AtomicUsize = AtomicUsize::new(1);
-pub const PARALLEL_MIN_MACS: usize = 1 << 21;
+pub(crate) const PARALLEL_MIN_MACS: usize = 1 << 21;
 
 pub fn set_matmul_threads(n: usize) {
     MATMUL_THREADS.store(n.max(1), Ordering::Relaxed);
@@ -51,7 +51,7 @@ pub fn matmul(
 
 /// [`matmul`] in f32, whatever the thread's precision.
 #[allow(clippy::too_many_arguments)]
-pub fn matmul_f32(
+pub(crate) fn matmul_f32(
     m: usize,
     n: usize,
     k: usize,
@@ -486,7 +486,7 @@ unsafe fn small_rows_avx2(
 }
 
 /// `y[r] += bias` for each of `rows` rows of width `n` (row stride `ld`).
-pub fn add_bias(y: &mut [f32], rows: usize, n: usize, ld: usize, bias: &[f32]) {
+pub(crate) fn add_bias(y: &mut [f32], rows: usize, n: usize, ld: usize, bias: &[f32]) {
     for r in 0..rows {
         for (v, b) in y[r * ld..r * ld + n].iter_mut().zip(bias) {
             *v += b;
@@ -495,7 +495,7 @@ pub fn add_bias(y: &mut [f32], rows: usize, n: usize, ld: usize, bias: &[f32]) {
 }
 
 /// `db += column sums of dy` (`rows x n`, row stride `ld`).
-pub fn bias_grad(dy: &[f32], rows: usize, n: usize, ld: usize, db: &mut [f32]) {
+pub(crate) fn bias_grad(dy: &[f32], rows: usize, n: usize, ld: usize, db: &mut [f32]) {
     for r in 0..rows {
         for (g, d) in db.iter_mut().zip(&dy[r * ld..r * ld + n]) {
             *g += d;
@@ -503,7 +503,7 @@ pub fn bias_grad(dy: &[f32], rows: usize, n: usize, ld: usize, db: &mut [f32]) {
     }
 }
 
-pub fn tanh_inplace(v: &mut [f32]) {
+pub(crate) fn tanh_inplace(v: &mut [f32]) {
     #[cfg(target_arch = "x86_64")]
     {
         if std::arch::is_x86_feature_detected!("avx512f") {
@@ -539,7 +539,7 @@ unsafe fn tanh_avx2(v: &mut [f32]) {
 }
 
 /// `dz = dy * (1 - y^2)` for `y = tanh(z)`, in place on `dy`.
-pub fn tanh_backward(dy: &mut [f32], y: &[f32]) {
+pub(crate) fn tanh_backward(dy: &mut [f32], y: &[f32]) {
     for (d, t) in dy.iter_mut().zip(y) {
         *d *= 1.0 - t * t;
     }
@@ -552,7 +552,7 @@ pub fn sigmoid(x: f32) -> f32 {
 /// Layer norm over rows of width `n`: `y = (x - mean) / sqrt(var + eps) * gamma + beta`;
 /// keeps the normalised values and the inverse deviations for the backward pass.
 #[allow(clippy::too_many_arguments)]
-pub fn layer_norm(
+pub(crate) fn layer_norm(
     x: &[f32],
     n: usize,
     gamma: &[f32],
@@ -581,7 +581,7 @@ pub fn layer_norm(
 
 /// Backward of [`layer_norm`]: `dx` from `dy`; accumulates `dgamma`, `dbeta`.
 #[allow(clippy::too_many_arguments)]
-pub fn layer_norm_backward(
+pub(crate) fn layer_norm_backward(
     dy: &[f32],
     xhat: &[f32],
     inv: &[f32],

@@ -89,7 +89,7 @@ pub struct TransformerCache {
 /// `exp` for `f32` by range reduction and a degree-6 polynomial (Cephes' `expf`), vectorisable;
 /// relative error about 2e-7 on the softmax range.
 #[inline(always)]
-pub fn exp_f32(x: f32) -> f32 {
+pub(crate) fn exp_f32(x: f32) -> f32 {
     let x = x.clamp(-87.0, 88.0);
     let n = (x * std::f32::consts::LOG2_E).round();
     let r = x - n * 0.693_359_4 + n * 2.121_944_4e-4;
@@ -280,7 +280,7 @@ impl FastTransformer {
     /// hand-offs per layer instead of one per product, and the row-wise work (norms,
     /// residuals) is split too. Every token's numbers are computed by the same operations in
     /// the same order as in [`FastNetwork::forward`].
-    pub fn forward_one(&self, p: &FlatParams, x: &Inputs) -> Vec<f32> {
+    pub(crate) fn forward_one(&self, p: &FlatParams, x: &Inputs) -> Vec<f32> {
         assert_eq!(x.batch, 1, "forward_one takes one sample");
         let (d, inner) = (self.d, self.heads * self.dk);
         let (_, _, ctx, mut xs) = self.embed(p, x);
