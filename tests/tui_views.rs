@@ -194,3 +194,84 @@ fn a_job_started_from_a_form_runs_and_shows_in_the_jobs_view() {
         "the list was refreshed"
     );
 }
+
+/// The detail panes' tables fit their panes: at 80 x 24 and at 160 x 48 every row of the
+/// split statistics, the checkpoint summary and the sweep's cells is whole on one line.
+#[test]
+fn tables_fit_at_80_and_160_columns() {
+    let dir = tempfile::tempdir().unwrap();
+    let runs = dir.path();
+    fixture(runs);
+    let mut app = App::new(runs);
+    while app.scanning() {
+        app.take_scan();
+        std::thread::sleep(std::time::Duration::from_millis(10));
+    }
+    for _ in 0..200 {
+        if matches!(app.dataset_view(), Some(Ok(_))) {
+            break;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(25));
+    }
+    let view = app.dataset_view().unwrap().unwrap();
+    let train = &view.info.splits[0];
+    for (w, h) in [(80, 24), (160, 48)] {
+        let s = screen(&app, w, h);
+        // The train row: its name, its sample count and its median cable length on one line.
+        let med = format!("{:.2}", 100.0 * train.cable_length_m.median);
+        let motion = format!("{:.2}", train.motion_cm.median);
+        let row = s
+            .lines()
+            .find(|l| l.contains("│train "))
+            .unwrap_or_else(|| panic!("no train row at {w}x{h}:\n{s}"));
+        assert!(
+            row.contains(&train.samples.to_string()) && row.contains(&med) && row.contains(&motion),
+            "train row at {w}x{h}: {row}"
+        );
+        let paper = s
+            .lines()
+            .find(|l| l.contains("│paper "))
+            .unwrap_or_else(|| panic!("no paper row at {w}x{h}:\n{s}"));
+        assert!(paper.contains("6200") && paper.contains("4.45"), "{paper}");
+        if w >= 160 {
+            // Wide: every percentile, and the cable picture below.
+            assert!(paper.contains("1.45") && paper.contains("10.90"), "{paper}");
+            assert!(
+                s.contains("test sample 1/64") && s.contains("front (y right, z up)"),
+                "{s}"
+            );
+        }
+    }
+    // Checkpoints: the summary's lines are whole, and the cable picture shows its prediction.
+    app.on_key(key(KeyCode::Char('2')));
+    for _ in 0..200 {
+        if matches!(app.checkpoint_view(), Some(Ok(_))) {
+            break;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(25));
+    }
+    for (w, h) in [(80, 24), (160, 48)] {
+        let s = screen(&app, w, h);
+        assert!(s.contains("MLP on tiny-set"), "{w}x{h}:\n{s}");
+        if h >= 48 {
+            assert!(s.contains("test sample 1/64: L3 "), "{s}");
+            assert!(s.contains("predicted red"), "{s}");
+        }
+    }
+    app.on_key(key(KeyCode::Char(']')));
+    assert_eq!(app.sample, 1);
+    assert!(screen(&app, 160, 48).contains("test sample 2/64"));
+    app.on_key(key(KeyCode::Char('[')));
+    app.on_key(key(KeyCode::Char('[')));
+    assert_eq!(app.sample, 0);
+    // Experiments: the cells as a table, one row each.
+    app.on_key(key(KeyCode::Char('3')));
+    for (w, h) in [(80, 24), (160, 48)] {
+        let s = screen(&app, w, h);
+        let row = s
+            .lines()
+            .find(|l| l.contains("│done "))
+            .unwrap_or_else(|| panic!("no done cell at {w}x{h}:\n{s}"));
+        assert!(row.contains("timing-mlp") || row.contains("mlp"), "{row}");
+    }
+}

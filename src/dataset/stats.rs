@@ -9,7 +9,7 @@ use crate::geometry::{l3, polyline_length};
 use crate::stats::Summary;
 
 /// Motion of the real two-wire 50 test set, `L3(s_1, s_0)` [cm]: p5, p25, median, p75, p95.
-pub(crate) const PAPER_TWO_WIRE_50_MOTION_CM: [f64; 5] = [1.45, 2.84, 4.45, 6.61, 10.9];
+pub const PAPER_TWO_WIRE_50_MOTION_CM: [f64; 5] = [1.45, 2.84, 4.45, 6.61, 10.9];
 
 /// Statistics of one split.
 #[derive(Debug, Clone, Serialize, Deserialize)]

@@ -188,6 +188,16 @@ struct ResumeState {
     history: Vec<EpochReport>,
 }
 
+/// The epoch history of the run in `dir` (a checkpoint folder), from its resume state;
+/// empty when it has none.
+pub fn history(dir: &Path) -> Vec<EpochReport> {
+    std::fs::read_to_string(dir.join("resume").join("state.json"))
+        .ok()
+        .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+        .and_then(|v| serde_json::from_value(v["history"].clone()).ok())
+        .unwrap_or_default()
+}
+
 /// Why a training run stopped.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]

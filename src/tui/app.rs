@@ -79,8 +79,18 @@ impl Tab {
     /// The keys of this view, for the footer and the help.
     pub fn keys(self) -> &'static [(&'static str, &'static str)] {
         match self {
-            Tab::Datasets => &[("g", "generate"), ("t", "train"), ("r", "refresh")],
-            Tab::Checkpoints => &[("e", "evaluate"), ("t", "fine-tune"), ("r", "refresh")],
+            Tab::Datasets => &[
+                ("g", "generate"),
+                ("t", "train"),
+                ("[ ]", "sample"),
+                ("r", "refresh"),
+            ],
+            Tab::Checkpoints => &[
+                ("e", "evaluate"),
+                ("t", "fine-tune"),
+                ("[ ]", "sample"),
+                ("r", "refresh"),
+            ],
             Tab::Experiments => &[
                 ("s", "start a sweep"),
                 ("S", "submit to Slurm"),
@@ -105,7 +115,27 @@ pub struct CheckpointEntry {
     pub dir: PathBuf,
     pub manifest: Result<Manifest, String>,
     pub bytes: u64,
+    /// Its training curves (empty where the run kept none).
+    pub history: Vec<crate::progress::EpochReport>,
 }
+
+/// What the Datasets view shows of a dataset: its statistics and test samples.
+#[derive(Debug, Clone)]
+pub struct DatasetView {
+    pub info: crate::dataset::DatasetInfo,
+    pub test: Vec<crate::dataset::Sample>,
+}
+
+/// What the Checkpoints view shows: the first test samples of the checkpoint's dataset and
+/// the checkpoint's predictions of them.
+#[derive(Debug, Clone)]
+pub struct CheckpointView {
+    pub samples: Vec<crate::dataset::Sample>,
+    pub predictions: Vec<crate::dataset::State>,
+}
+
+/// Test samples a checkpoint's picture can step through.
+pub const BROWSED_SAMPLES: usize = 200;
 
 /// A sweep cell as listed: its name, state and (median, mean) relative error when done.
 pub(crate) type CellRow = (String, CellState, Option<(f64, f64)>);
@@ -138,8 +168,14 @@ pub struct App {
     pub experiments: Vec<ExperimentEntry>,
     pub jobs: Vec<Job>,
     pub selected: Selection,
-    /// Dataset statistics, computed off the UI thread (text, or the error).
-    pub dataset_info: Arc<Mutex<HashMap<PathBuf, Result<String, String>>>>,
+    /// Dataset statistics and test samples, read off the UI thread (or the error; "computing"
+    /// while it runs).
+    pub dataset_info: Arc<Mutex<HashMap<PathBuf, Result<Arc<DatasetView>, String>>>>,
+    /// A checkpoint's predictions of the first test samples of its dataset, computed off the
+    /// UI thread.
+    pub checkpoint_view: Arc<Mutex<HashMap<PathBuf, Result<Arc<CheckpointView>, String>>>>,
+    /// The sample the cable picture shows (`[` and `]` step through them).
+    pub sample: usize,
     pub message: String,
     pub quit: bool,
     job_counter: usize,
@@ -185,6 +221,7 @@ pub(crate) fn find_checkpoints(runs: &Path) -> Vec<CheckpointEntry> {
                 .unwrap_or_default(),
             manifest: crate::train::checkpoint::read_manifest(&d).map_err(|e| e.to_string()),
             bytes: dir_size(&d),
+            history: crate::train::history(&d),
             dir: d,
         })
         .collect()
@@ -252,6 +289,8 @@ impl App {
             jobs: vec![],
             selected: Selection::default(),
             dataset_info: Arc::new(Mutex::new(HashMap::new())),
+            checkpoint_view: Arc::new(Mutex::new(HashMap::new())),
+            sample: 0,
             message: String::new(),
             quit: false,
             job_counter: 0,
@@ -346,8 +385,13 @@ impl App {
         self.jobs.get(self.selected[Tab::Jobs])
     }
 
-    /// Starts computing the selected dataset's statistics in the background.
+    /// Starts reading what the current tab's detail pane shows, in the background: the
+    /// selected dataset's statistics, and in the Checkpoints view the selected checkpoint's
+    /// predictions.
     fn request_info(&self) {
+        if self.tab == Tab::Checkpoints {
+            self.request_predictions();
+        }
         let Some(d) = self.selected_dataset() else {
             return;
         };
@@ -361,12 +405,78 @@ impl App {
         }
         std::thread::spawn(move || {
             let r = crate::dataset::Dataset::load(&dir)
-                .map(|ds| crate::dataset::DatasetInfo::of(&ds).render(ds.meta.as_ref()))
+                .map(|ds| {
+                    Arc::new(DatasetView {
+                        info: crate::dataset::DatasetInfo::of(&ds),
+                        test: ds.test,
+                    })
+                })
                 .map_err(|e| e.to_string());
             if let Ok(mut c) = cache.lock() {
                 c.insert(dir, r);
             }
         });
+    }
+
+    /// Starts predicting the selected checkpoint's first test samples in the background.
+    fn request_predictions(&self) {
+        let Some(c) = self.selected_checkpoint() else {
+            return;
+        };
+        let dir = c.dir.clone();
+        let cache = self.checkpoint_view.clone();
+        if cache.lock().map(|c| c.contains_key(&dir)).unwrap_or(true) {
+            return;
+        }
+        if let Ok(mut c) = cache.lock() {
+            c.insert(dir.clone(), Err("predicting...".into()));
+        }
+        std::thread::spawn(move || {
+            let r = (|| -> anyhow::Result<CheckpointView> {
+                let (model, man) = crate::train::checkpoint::load(&dir)?;
+                let ds = crate::dataset::Dataset::load(Path::new(&man.dataset.path))?;
+                let samples: Vec<_> = ds.test.into_iter().take(BROWSED_SAMPLES).collect();
+                let predictions = model.predict_states(&samples, 64)?;
+                Ok(CheckpointView {
+                    samples,
+                    predictions,
+                })
+            })()
+            .map(Arc::new)
+            .map_err(|e| format!("{e:#}"));
+            if let Ok(mut c) = cache.lock() {
+                c.insert(dir, r);
+            }
+        });
+    }
+
+    /// The dataset view of the selection, when it is ready.
+    pub fn dataset_view(&self) -> Option<Result<Arc<DatasetView>, String>> {
+        let d = self.selected_dataset()?;
+        self.dataset_info.lock().ok()?.get(&d.dir).cloned()
+    }
+
+    /// The checkpoint view of the selection, when it is ready.
+    pub fn checkpoint_view(&self) -> Option<Result<Arc<CheckpointView>, String>> {
+        let c = self.selected_checkpoint()?;
+        self.checkpoint_view.lock().ok()?.get(&c.dir).cloned()
+    }
+
+    /// Samples the picture of this tab steps through.
+    fn browsed(&self) -> usize {
+        match self.tab {
+            Tab::Datasets => self
+                .dataset_view()
+                .and_then(|v| v.ok())
+                .map(|v| v.test.len())
+                .unwrap_or(0),
+            Tab::Checkpoints => self
+                .checkpoint_view()
+                .and_then(|v| v.ok())
+                .map(|v| v.samples.len())
+                .unwrap_or(0),
+            _ => 0,
+        }
     }
 
     /// Takes in the jobs' progress; refreshes the lists when a job ends.
@@ -430,23 +540,29 @@ impl App {
         match k.code {
             KeyCode::Char('q') => self.quit = true,
             KeyCode::Char('?') | KeyCode::Char('h') => self.mode = Mode::Help,
-            KeyCode::Tab | KeyCode::Right => self.tab = self.tab.next(),
-            KeyCode::BackTab | KeyCode::Left => self.tab = self.tab.prev(),
+            KeyCode::Tab | KeyCode::Right => self.show_tab(self.tab.next()),
+            KeyCode::BackTab | KeyCode::Left => self.show_tab(self.tab.prev()),
             KeyCode::Char(c) if Tab::of_digit(c).is_some() => {
-                self.tab = Tab::of_digit(c).unwrap_or(self.tab)
+                self.show_tab(Tab::of_digit(c).unwrap_or(self.tab))
             }
             KeyCode::Down | KeyCode::Char('j') => {
                 let n = self.len(self.tab);
                 let row = &mut self.selected[self.tab];
                 *row = (*row + 1).min(n.saturating_sub(1));
+                self.sample = 0;
                 self.request_info();
             }
             KeyCode::Up | KeyCode::Char('k') => {
                 let row = &mut self.selected[self.tab];
                 *row = row.saturating_sub(1);
+                self.sample = 0;
                 self.request_info();
             }
             KeyCode::Char('r') => self.refresh(),
+            KeyCode::Char(']') => {
+                self.sample = (self.sample + 1).min(self.browsed().saturating_sub(1))
+            }
+            KeyCode::Char('[') => self.sample = self.sample.saturating_sub(1),
             _ => match self.tab {
                 Tab::Datasets => self.on_datasets_key(k),
                 Tab::Checkpoints => self.on_checkpoints_key(k),
@@ -454,6 +570,12 @@ impl App {
                 Tab::Jobs => self.on_jobs_key(k),
             },
         }
+    }
+
+    fn show_tab(&mut self, tab: Tab) {
+        self.tab = tab;
+        self.sample = 0;
+        self.request_info();
     }
 
     /// `g` generate, `t` train on the selected dataset.

@@ -3,6 +3,7 @@
 //! `forms.rs` builds job specs, `jobs.rs` runs them on worker threads.
 
 pub mod app;
+pub mod cable_view;
 pub mod forms;
 pub mod jobs;
 pub mod ui;

@@ -6,11 +6,12 @@ use ratatui::layout::{Constraint, Direction, Layout, Rect};
 use ratatui::style::{Color, Modifier, Style};
 use ratatui::text::{Line, Span};
 use ratatui::widgets::{
-    Axis, Block, Borders, Chart, Clear, Dataset, Gauge, GraphType, List, ListItem, ListState,
-    Paragraph, Tabs, Wrap,
+    Block, Borders, Cell, Clear, Gauge, List, ListItem, ListState, Paragraph, Row, Table, Tabs,
+    Wrap,
 };
 
 use super::app::{App, GLOBAL_KEYS, Mode, Tab};
+use super::cable_view;
 use super::jobs::JobStatus;
 
 pub fn draw(f: &mut Frame, app: &App) {
@@ -170,32 +171,59 @@ fn datasets(f: &mut Frame, app: &App, area: Rect) {
         items,
         app.selected[Tab::Datasets],
     );
-    let text = match app.selected_dataset() {
-        None => "No datasets under runs/datasets/.\nPress g to generate one (the default: two-wire 50 cm, scale 0.02).".into(),
-        Some(d) => {
-            let mut s = format!("{}\n", d.dir.display());
-            match (&d.meta, &d.meta_error) {
-                (Some(m), _) => s.push_str(&format!(
-                    "cable {} ({:?}), {:.1} cm, {:.1} mm{}\n",
-                    m.cable,
-                    m.origin,
-                    m.length_m * 100.0,
-                    m.diameter_m * 1000.0,
-                    m.seed.map(|x| format!(", seed {x}")).unwrap_or_default()
-                )),
-                (None, Some(e)) => s.push_str(&format!("meta.json: {e}\n")),
-                (None, None) => s.push_str("no meta.json\n"),
-            }
-            let info = app.dataset_info.lock().ok().and_then(|c| c.get(&d.dir).cloned());
-            match info {
-                Some(Ok(t)) => s.push_str(&t),
-                Some(Err(e)) => s.push_str(&e),
-                None => {}
-            }
-            s
+    let Some(d) = app.selected_dataset() else {
+        detail(f, r, "Dataset", "No datasets under runs/datasets/.\nPress g to generate one (the default: two-wire 50 cm, scale 0.02).".into());
+        return;
+    };
+    let mut head = format!("{}\n", d.dir.display());
+    match (&d.meta, &d.meta_error) {
+        (Some(m), _) => head.push_str(&format!(
+            "cable {} ({:?}), {:.1} cm, {:.1} mm{}",
+            m.cable,
+            m.origin,
+            m.length_m * 100.0,
+            m.diameter_m * 1000.0,
+            m.seed.map(|x| format!(", seed {x}")).unwrap_or_default()
+        )),
+        (None, Some(e)) => head.push_str(&format!("meta.json: {e}")),
+        (None, None) => head.push_str("no meta.json"),
+    }
+    let view = match app.dataset_view() {
+        Some(Ok(v)) => v,
+        Some(Err(e)) => {
+            detail(f, r, "Dataset", format!("{head}\n{e}"));
+            return;
+        }
+        None => {
+            detail(f, r, "Dataset", head);
+            return;
         }
     };
-    detail(f, r, "Dataset", text);
+    let rows_needed = view.info.splits.len() as u16 + 5;
+    let parts = Layout::default()
+        .direction(Direction::Vertical)
+        .constraints([
+            Constraint::Length(4),
+            Constraint::Length(rows_needed),
+            Constraint::Min(0),
+        ])
+        .split(r);
+    detail(f, parts[0], "Dataset", head);
+    f.render_widget(
+        cable_view::split_table(&view.info, parts[1].width.saturating_sub(2)),
+        parts[1],
+    );
+    if parts[2].height >= 8 && !view.test.is_empty() {
+        let k = app.sample.min(view.test.len() - 1);
+        let s = &view.test[k];
+        let caption = format!(
+            "test sample {}/{}: motion L3(s1,s0) {:.2} cm; s0 cyan, s1 green",
+            k + 1,
+            view.test.len(),
+            100.0 * crate::geometry::l3(&s.state_1, &s.state_0)
+        );
+        cable_view::draw_sample(f, parts[2], &[&s.state_0, &s.state_1], &caption);
+    }
 }
 
 fn human_bytes(b: u64) -> String {
@@ -228,32 +256,81 @@ fn checkpoints(f: &mut Frame, app: &App, area: Rect) {
         items,
         app.selected[Tab::Checkpoints],
     );
-    let text = match app.checkpoints.get(app.selected[Tab::Checkpoints]) {
-        None => {
-            "No checkpoints under runs/checkpoints/.\nTrain one from the Datasets view (t).".into()
-        }
-        Some(c) => match &c.manifest {
-            Err(e) => format!("{}\n{e}", c.dir.display()),
-            Ok(m) => format!(
-                "{}\nmodel {}\nrepresentation {}\naugmentation {}\ntrained on {} ({:.1} cm)\nepoch {} (best), seed {}\nvalidation: loss {:.5}, median {:.2} %, mean {:.2} %\n{} parameters, {} on disk\nrecording {}",
-                c.dir.display(),
-                m.model.kind().label(),
-                m.representation,
-                m.augment,
-                m.dataset.name,
-                m.dataset.length_m * 100.0,
-                m.epoch,
-                m.seed,
-                m.val.map(|v| v.loss).unwrap_or(f64::NAN),
-                100.0 * m.val.map(|v| v.median_rel).unwrap_or(f64::NAN),
-                100.0 * m.val.map(|v| v.mean_rel).unwrap_or(f64::NAN),
-                m.weights.parameters,
-                human_bytes(c.bytes),
-                c.dir.join("train.rrd").display()
-            ),
-        },
+    let Some(c) = app.selected_checkpoint() else {
+        detail(
+            f,
+            r,
+            "Checkpoint",
+            "No checkpoints under runs/checkpoints/.\nTrain one from the Datasets view (t).".into(),
+        );
+        return;
     };
-    detail(f, r, "Checkpoint", text);
+    let m = match &c.manifest {
+        Err(e) => {
+            detail(f, r, "Checkpoint", format!("{}\n{e}", c.dir.display()));
+            return;
+        }
+        Ok(m) => m,
+    };
+    let text = format!(
+        "{}\n{} on {} ({:.1} cm), {}, {}\nepoch {} (best), seed {}, {}; val loss {:.5}, median {:.2} %, mean {:.2} %\n{} parameters, {}; recording {}",
+        c.dir.display(),
+        m.model.kind().label(),
+        m.dataset.name,
+        m.dataset.length_m * 100.0,
+        m.representation,
+        m.augment,
+        m.epoch,
+        m.seed,
+        m.precision,
+        m.val.map(|v| v.loss).unwrap_or(f64::NAN),
+        100.0 * m.val.map(|v| v.median_rel).unwrap_or(f64::NAN),
+        100.0 * m.val.map(|v| v.mean_rel).unwrap_or(f64::NAN),
+        m.weights.parameters,
+        human_bytes(c.bytes),
+        c.dir.join("train.rrd").display()
+    );
+    let chart = c.history.len() >= 2 && r.height >= 20;
+    let mut cons = vec![Constraint::Length(6)];
+    if chart {
+        cons.push(Constraint::Length(9));
+    }
+    cons.push(Constraint::Min(0));
+    let parts = Layout::default()
+        .direction(Direction::Vertical)
+        .constraints(cons)
+        .split(r);
+    detail(f, parts[0], "Checkpoint", text);
+    if chart {
+        cable_view::draw_losses(
+            f,
+            parts[1],
+            &c.history,
+            "loss by epoch (train: line, val: dots)",
+        );
+    }
+    let rest = *parts.last().unwrap_or(&r);
+    if rest.height < 8 {
+        return;
+    }
+    match app.checkpoint_view() {
+        Some(Ok(v)) if !v.samples.is_empty() => {
+            let k = app.sample.min(v.samples.len() - 1);
+            let (s, p) = (&v.samples[k], &v.predictions[k]);
+            let err = crate::geometry::l3(p, &s.state_1);
+            let motion = crate::geometry::l3(&s.state_1, &s.state_0);
+            let caption = format!(
+                "test sample {}/{}: L3 {:.2} cm, relative {:.1} %; s0 cyan, s1 green, predicted red",
+                k + 1,
+                v.samples.len(),
+                100.0 * err,
+                100.0 * err / motion
+            );
+            cable_view::draw_sample(f, rest, &[&s.state_0, &s.state_1, p], &caption);
+        }
+        Some(Err(e)) => detail(f, rest, "Predictions", e),
+        _ => {}
+    }
 }
 
 fn experiments(f: &mut Frame, app: &App, area: Rect) {
@@ -277,26 +354,76 @@ fn experiments(f: &mut Frame, app: &App, area: Rect) {
         items,
         app.selected[Tab::Experiments],
     );
-    let text = match app.experiments.get(app.selected[Tab::Experiments]) {
-        None => "No sweeps under runs/experiments/.\nPress s to start one (baseline, length, transfer, timing, planning).".into(),
-        Some(e) => {
-            let mut s = match &e.spec {
-                Ok(sp) => format!("{:?} sweep, {} cells{}\n", sp.kind, e.cells.len(), if e.dir.join("quick").exists() { " (quick)" } else { "" }),
-                Err(err) => format!("{err}\n"),
-            };
-            if !e.slurm.is_empty() {
-                s.push_str("submitted to Slurm: the scheduler's state in brackets\n");
-            }
-            s.push_str(&format!("{:<12} {:>8} {:>8}  cell\n", "state", "median", "mean"));
-            for (id, st, m) in &e.cells {
-                let (a, b) = m.map(|(x, y)| (format!("{:.1}%", 100.0 * x), format!("{:.1}%", 100.0 * y))).unwrap_or(("-".into(), "-".into()));
-                let sl = e.slurm.get(id).filter(|_| *st != crate::experiment::CellState::Done).map(|x| format!(" [{}]", x.to_lowercase())).unwrap_or_default();
-                s.push_str(&format!("{:<12} {a:>8} {b:>8}  {id}{sl}\n", format!("{st:?}").to_lowercase()));
-            }
-            s
-        }
+    let Some(e) = app.selected_experiment() else {
+        detail(f, r, "Cells", "No sweeps under runs/experiments/.\nPress s to start one (baseline, length, transfer, timing, planning).".into());
+        return;
     };
-    detail(f, r, "Cells", text);
+    let mut head = match &e.spec {
+        Ok(sp) => format!(
+            "{:?} sweep, {} cells{}",
+            sp.kind,
+            e.cells.len(),
+            if e.dir.join("quick").exists() {
+                " (quick)"
+            } else {
+                ""
+            }
+        ),
+        Err(err) => err.clone(),
+    };
+    if !e.slurm.is_empty() {
+        head.push_str("\nsubmitted to Slurm: the scheduler's state in brackets");
+    }
+    let parts = Layout::default()
+        .direction(Direction::Vertical)
+        .constraints([
+            Constraint::Length(2 + head.lines().count() as u16),
+            Constraint::Min(3),
+        ])
+        .split(r);
+    detail(f, parts[0], "Sweep", head);
+    let rows: Vec<Row> = e
+        .cells
+        .iter()
+        .map(|(id, st, m)| {
+            let (a, b) = m
+                .map(|(x, y)| (format!("{:.2}", 100.0 * x), format!("{:.2}", 100.0 * y)))
+                .unwrap_or(("-".into(), "-".into()));
+            let sl = e
+                .slurm
+                .get(id)
+                .filter(|_| *st != crate::experiment::CellState::Done)
+                .map(|x| format!(" [{}]", x.to_lowercase()))
+                .unwrap_or_default();
+            Row::new(vec![
+                Cell::from(format!("{st:?}").to_lowercase()),
+                Cell::from(a),
+                Cell::from(b),
+                Cell::from(format!("{id}{sl}")),
+            ])
+        })
+        .collect();
+    f.render_widget(
+        Table::new(
+            rows,
+            [
+                Constraint::Length(11),
+                Constraint::Length(6),
+                Constraint::Length(6),
+                Constraint::Min(10),
+            ],
+        )
+        .header(
+            Row::new(vec!["state", "median", "mean", "cell"])
+                .style(Style::default().add_modifier(Modifier::BOLD)),
+        )
+        .block(
+            Block::default()
+                .borders(Borders::ALL)
+                .title("cells: test relative error [%]"),
+        ),
+        parts[1],
+    );
 }
 
 fn jobs(f: &mut Frame, app: &App, area: Rect) {
@@ -361,49 +488,7 @@ fn jobs(f: &mut Frame, app: &App, area: Rect) {
     }
     detail(f, parts[1], "Log", text);
     if has_chart {
-        let train: Vec<(f64, f64)> = j
-            .epochs
-            .iter()
-            .map(|e| (e.epoch as f64, e.train_loss))
-            .collect();
-        let val: Vec<(f64, f64)> = j
-            .epochs
-            .iter()
-            .map(|e| (e.epoch as f64, e.val_loss))
-            .collect();
-        let ymax = train.iter().chain(&val).map(|p| p.1).fold(0.0f64, f64::max) * 1.1;
-        let xmax = j.epochs.len().max(2) as f64;
-        let ds = vec![
-            Dataset::default()
-                .name("train")
-                .marker(ratatui::symbols::Marker::Braille)
-                .graph_type(GraphType::Line)
-                .style(Style::default().fg(Color::Yellow))
-                .data(&train),
-            Dataset::default()
-                .name("val")
-                .marker(ratatui::symbols::Marker::Dot)
-                .graph_type(GraphType::Line)
-                .style(Style::default().fg(Color::Green))
-                .data(&val),
-        ];
-        let chart = Chart::new(ds)
-            .block(
-                Block::default()
-                    .borders(Borders::ALL)
-                    .title("loss (train: line, val: dots)"),
-            )
-            .x_axis(
-                Axis::default()
-                    .bounds([1.0, xmax])
-                    .labels(vec![Line::from("1"), Line::from(format!("{xmax:.0}"))]),
-            )
-            .y_axis(
-                Axis::default()
-                    .bounds([0.0, ymax.max(1e-9)])
-                    .labels(vec![Line::from("0"), Line::from(format!("{ymax:.3}"))]),
-            );
-        f.render_widget(chart, parts[2]);
+        cable_view::draw_losses(f, parts[2], &j.epochs, "loss (train: line, val: dots)");
     }
 }
 
