@@ -68,6 +68,22 @@ enum Command {
     /// Rerun recordings (.rrd) of dataset samples and evaluations.
     #[command(subcommand)]
     Record(RecordCmd),
+    /// Open a recording: in Rerun's viewer where there is a display, otherwise (and with
+    /// --web) in Rerun's web viewer served on local ports, with the ssh line that forwards
+    /// them to your laptop. Needs the `rerun` tool (pip install rerun-sdk==0.36.3).
+    View {
+        /// The recording (.rrd).
+        file: PathBuf,
+        /// Serve the web viewer even where there is a display.
+        #[arg(long)]
+        web: bool,
+        /// The web viewer's HTTP port.
+        #[arg(long, default_value_t = 9090)]
+        web_port: u16,
+        /// The gRPC port the web viewer reads the recording from.
+        #[arg(long, default_value_t = 9876)]
+        grpc_port: u16,
+    },
     /// Metrics, for checking by hand.
     #[command(subcommand)]
     Metric(MetricCmd),
@@ -569,6 +585,19 @@ fn run(args: Args) -> anyhow::Result<()> {
     };
     match command {
         Command::Tui => dlo::tui::run(&g.runs),
+        Command::View {
+            file,
+            web,
+            web_port,
+            grpc_port,
+        } => cli::record::view(
+            &file,
+            &dlo::record::view::ViewOptions {
+                web,
+                web_port,
+                grpc_port,
+            },
+        ),
         Command::Demo => cli::demo::demo(&g, &g.rig()?),
         Command::Dataset(DatasetCmd::Check { dir }) => cli::dataset_check(&g, &dir),
         Command::Dataset(DatasetCmd::Info { dir, json }) => cli::dataset_info(&g, &dir, json),

@@ -125,3 +125,28 @@ pub fn record_eval_cmd(
     }
     Ok(path)
 }
+
+/// `dlo view FILE`: starts the viewer, prints where to look, and waits until it ends (Ctrl-C
+/// stops both).
+pub fn view(file: &Path, opts: &crate::record::view::ViewOptions) -> Result<()> {
+    let mut viewer = crate::record::view::open(file, opts)?;
+    println!("{}", viewer.instructions);
+    if viewer.url.is_some() {
+        println!("(Ctrl-C stops serving)");
+    }
+    let status = viewer.child.wait().context("waiting for the viewer")?;
+    if !status.success() {
+        bail!(
+            "the viewer ended with {status}{}",
+            if viewer.url.is_some() {
+                format!(
+                    " (are ports {} and {} free? choose others with --web-port and --grpc-port)",
+                    opts.web_port, opts.grpc_port
+                )
+            } else {
+                String::new()
+            }
+        );
+    }
+    Ok(())
+}

@@ -22,6 +22,7 @@
 //! `epoch` and `step` (training), `iteration` (CEM).
 
 pub mod scene;
+pub mod view;
 pub mod views;
 
 use std::path::{Path, PathBuf};

@@ -104,6 +104,7 @@ impl Tab {
 pub(crate) const GLOBAL_KEYS: &[(&str, &str)] = &[
     ("1-4", "views"),
     ("↑↓", "select"),
+    ("v", "view recording"),
     ("?", "help"),
     ("q", "quit"),
 ];
@@ -176,6 +177,8 @@ pub struct App {
     pub checkpoint_view: Arc<Mutex<HashMap<PathBuf, Result<Arc<CheckpointView>, String>>>>,
     /// The sample the cable picture shows (`[` and `]` step through them).
     pub sample: usize,
+    /// The recording viewer started with `v` (stopped when the next starts and on exit).
+    viewer: Option<std::process::Child>,
     pub message: String,
     pub quit: bool,
     job_counter: usize,
@@ -291,6 +294,7 @@ impl App {
             dataset_info: Arc::new(Mutex::new(HashMap::new())),
             checkpoint_view: Arc::new(Mutex::new(HashMap::new())),
             sample: 0,
+            viewer: None,
             message: String::new(),
             quit: false,
             job_counter: 0,
@@ -563,12 +567,53 @@ impl App {
                 self.sample = (self.sample + 1).min(self.browsed().saturating_sub(1))
             }
             KeyCode::Char('[') => self.sample = self.sample.saturating_sub(1),
+            KeyCode::Char('v') => self.view_recording(),
             _ => match self.tab {
                 Tab::Datasets => self.on_datasets_key(k),
                 Tab::Checkpoints => self.on_checkpoints_key(k),
                 Tab::Experiments => self.on_experiments_key(k),
                 Tab::Jobs => self.on_jobs_key(k),
             },
+        }
+    }
+
+    /// The recording of the selection: the newest `.rrd` in its folder (a job's: the one it
+    /// writes).
+    pub fn recording(&self) -> Option<PathBuf> {
+        use crate::record::view::newest_rrd;
+        match self.tab {
+            Tab::Datasets => self.selected_dataset().and_then(|d| newest_rrd(&d.dir)),
+            Tab::Checkpoints => self.selected_checkpoint().and_then(|c| newest_rrd(&c.dir)),
+            Tab::Experiments => self.selected_experiment().and_then(|e| newest_rrd(&e.dir)),
+            Tab::Jobs => self
+                .selected_job()
+                .and_then(|j| j.spec.rrd())
+                .filter(|p| p.is_file()),
+        }
+    }
+
+    /// `v`: opens the selection's recording (natively with a display, else served to a web
+    /// browser, the address and the ssh line in the message bar).
+    fn view_recording(&mut self) {
+        let Some(rrd) = self.recording() else {
+            self.message = "no recording for this selection (record one: dlo record dataset|eval, or train with a recording)".into();
+            return;
+        };
+        self.close_viewer();
+        match crate::record::view::open(&rrd, &Default::default()) {
+            Ok(v) => {
+                self.message = v.instructions.replace('\n', "; ");
+                self.viewer = Some(v.child);
+            }
+            Err(e) => self.message = e.to_string(),
+        }
+    }
+
+    /// Stops the viewer `v` started, if it still runs.
+    pub fn close_viewer(&mut self) {
+        if let Some(mut c) = self.viewer.take() {
+            let _ = c.kill();
+            let _ = c.wait();
         }
     }
 

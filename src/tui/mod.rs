@@ -43,6 +43,7 @@ pub fn run(runs: &Path) -> anyhow::Result<()> {
     for j in &app.jobs {
         j.cancel();
     }
+    app.close_viewer();
     ratatui::restore();
     result
 }

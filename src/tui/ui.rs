@@ -188,6 +188,8 @@ fn datasets(f: &mut Frame, app: &App, area: Rect) {
         (None, Some(e)) => head.push_str(&format!("meta.json: {e}")),
         (None, None) => head.push_str("no meta.json"),
     }
+    head.push('\n');
+    head.push_str(&recording_line(app));
     let view = match app.dataset_view() {
         Some(Ok(v)) => v,
         Some(Err(e)) => {
@@ -203,7 +205,7 @@ fn datasets(f: &mut Frame, app: &App, area: Rect) {
     let parts = Layout::default()
         .direction(Direction::Vertical)
         .constraints([
-            Constraint::Length(4),
+            Constraint::Length(5),
             Constraint::Length(rows_needed),
             Constraint::Min(0),
         ])
@@ -223,6 +225,14 @@ fn datasets(f: &mut Frame, app: &App, area: Rect) {
             100.0 * crate::geometry::l3(&s.state_1, &s.state_0)
         );
         cable_view::draw_sample(f, parts[2], &[&s.state_0, &s.state_1], &caption);
+    }
+}
+
+/// The selection's recording, and the key that opens it.
+fn recording_line(app: &App) -> String {
+    match app.recording() {
+        Some(p) => format!("recording {} (v opens it)", p.display()),
+        None => "no recording".into(),
     }
 }
 
@@ -273,7 +283,7 @@ fn checkpoints(f: &mut Frame, app: &App, area: Rect) {
         Ok(m) => m,
     };
     let text = format!(
-        "{}\n{} on {} ({:.1} cm), {}, {}\nepoch {} (best), seed {}, {}; val loss {:.5}, median {:.2} %, mean {:.2} %\n{} parameters, {}; recording {}",
+        "{}\n{} on {} ({:.1} cm), {}, {}\nepoch {} (best), seed {}, {}; val loss {:.5}, median {:.2} %, mean {:.2} %\n{} parameters, {}; {}",
         c.dir.display(),
         m.model.kind().label(),
         m.dataset.name,
@@ -288,7 +298,7 @@ fn checkpoints(f: &mut Frame, app: &App, area: Rect) {
         100.0 * m.val.map(|v| v.mean_rel).unwrap_or(f64::NAN),
         m.weights.parameters,
         human_bytes(c.bytes),
-        c.dir.join("train.rrd").display()
+        recording_line(app)
     );
     let chart = c.history.len() >= 2 && r.height >= 20;
     let mut cons = vec![Constraint::Length(6)];
