@@ -199,6 +199,19 @@ fn plan_and_shape_with_a_trained_model_execute_and_record() {
     )
     .into_owned();
     assert!(verbose.contains("index_name: iteration") && verbose.contains("index_name: sample"));
+    // Its default layout (the names are in the most verbose listing).
+    let all = String::from_utf8_lossy(
+        &Command::new("rerun")
+            .args(["rrd", "print", "-vvv", rrd.to_str().unwrap()])
+            .output()
+            .unwrap()
+            .stdout,
+    )
+    .into_owned();
+    assert!(
+        all.contains("/viewport") && all.contains("rig: desired, executed and CEM's candidates"),
+        "no plan layout"
+    );
 }
 
 #[test]

@@ -43,6 +43,15 @@ fn dlo(args: &[&str]) -> std::process::Output {
         .expect("run dlo")
 }
 
+/// The recording carries its default layout: a blueprint store with a viewport and these
+/// views (their names are in the most verbose listing only).
+fn assert_layout(path: &Path, views: &[&str]) {
+    let all = rerun(&["rrd", "print", "-vvv", path.to_str().unwrap()]);
+    assert!(all.contains("Blueprint"), "no blueprint store");
+    assert_has(&all, &["/viewport", "ViewportBlueprint:root_container"]);
+    assert_has(&all, views);
+}
+
 fn assert_has(listing: &str, items: &[&str]) {
     for i in items {
         assert!(
@@ -90,6 +99,7 @@ fn dataset_recording_has_arms_cables_scalars_on_the_sample_timeline() {
         ],
     );
     assert_has(&verbose, &["index_name: sample"]);
+    assert_layout(&rrd, &["motion L3(s1,s0) [cm]", "samples"]);
     assert!(
         !dir.path().read_dir().unwrap().any(|e| e
             .unwrap()
@@ -141,6 +151,10 @@ fn training_and_evaluation_recordings() {
             "index_name: sample",
         ],
     );
+    assert_layout(
+        &ck.join("train.rrd"),
+        &["validation median relative error", "recorded samples"],
+    );
 
     let eval_dir = dir.path().join("eval");
     let o = dlo(&[
@@ -154,6 +168,14 @@ fn training_and_evaluation_recordings() {
     ]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let (list, _) = check(&eval_dir.join("eval.rrd"));
+    assert_layout(
+        &eval_dir.join("eval.rrd"),
+        &[
+            "rig: s0, s1 and the prediction",
+            "relative error",
+            "L3 [cm]",
+        ],
+    );
     assert_has(
         &list,
         &[

@@ -239,6 +239,17 @@ fn a_killed_sweep_resumes_without_redoing_done_cells() {
     );
     // The figures are in the sweep's recording too.
     assert!(runs.join("experiments/base/sweep.rrd").exists());
+    // Its layout: one bar chart per figure.
+    let all = std::process::Command::new("rerun")
+        .args(["rrd", "print", "-vvv"])
+        .arg(runs.join("experiments/base/sweep.rrd"))
+        .output()
+        .expect("the rerun tool (pip install rerun-sdk==0.36.3)");
+    let all = String::from_utf8_lossy(&all.stdout);
+    assert!(
+        all.contains("/viewport") && all.contains("BarChart"),
+        "no sweep layout"
+    );
     // A different spec under the same name is refused.
     let other = write_spec(
         dir.path(),

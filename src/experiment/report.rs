@@ -215,6 +215,8 @@ pub fn write(runs: &Path, name: &str) -> Result<ReportFiles, ReportError> {
         None
     } else {
         let rec = crate::record::Recorder::create("dlo_sweep", &sweep.join("sweep.rrd"), None)?;
+        crate::record::layout::Layout::Sweep(bars.iter().map(|(n, _)| n.to_string()).collect())
+            .send(&rec.rec)?;
         for (n, v) in &bars {
             crate::record::scene::log_bar_chart(&rec.rec, n, v)?;
         }

@@ -21,6 +21,7 @@
 //! Timelines: `sample` (dataset and evaluation views, one index per planning target),
 //! `epoch` and `step` (training), `iteration` (CEM).
 
+pub mod layout;
 pub mod scene;
 pub mod view;
 pub mod views;
@@ -88,6 +89,9 @@ impl Recorder {
             }
         }
         .map_err(|e| RecordError::Rerun(e.to_string()))?;
+        if let Some(l) = layout::Layout::of_app(app) {
+            l.send(&rec)?;
+        }
         scene::log_world(&rec)?;
         Ok(Recorder {
             rec,
