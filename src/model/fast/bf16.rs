@@ -262,6 +262,13 @@ fn convert_block(rows: usize, cols: usize, x: &[f32], ld: usize, buf: &mut Vec<u
     }
 }
 
+/// `src` rounded to bf16 (vectorised where the CPU has AVX-512 BF16).
+pub(crate) fn to_bf16_vec(src: &[f32]) -> Vec<u16> {
+    let mut out = vec![0u16; src.len()];
+    convert_row(src, &mut out);
+    out
+}
+
 fn convert_row(src: &[f32], dst: &mut [u16]) {
     #[cfg(target_arch = "x86_64")]
     if cpu::avx512_bf16() {

@@ -190,52 +190,66 @@ impl Primitive {
         ldc: usize,
         acc: bool,
     ) -> Result<Primitive, String> {
+        let a_strides = if ta { [1, m] } else { [k, 1] };
+        let b_strides = if tb { [1, k] } else { [n, 1] };
+        Primitive::with_layouts(
+            l,
+            &[
+                (&[m, k], &a_strides),
+                (&[k, n], &b_strides),
+                (&[m, n], &[ldc, 1]),
+            ],
+            acc,
+        )
+    }
+
+    /// A product of operands with any dimensions (batch dimensions first, then rows and
+    /// columns) and element strides: `layouts` are those of the source, the weights and the
+    /// destination, in that order.
+    fn with_layouts(
+        l: &Library,
+        layouts: &[(&[usize], &[usize]); 3],
+        acc: bool,
+    ) -> Result<Primitive, String> {
         let engine = l.engine as Handle;
         let mut smd = Blob::<MEMORY_DESC_BYTES>::boxed();
         let mut wmd = Blob::<MEMORY_DESC_BYTES>::boxed();
         let mut dmd = Blob::<MEMORY_DESC_BYTES>::boxed();
         let mut desc = Blob::<MATMUL_DESC_BYTES>::boxed();
-        let dims = |a: usize, b: usize| -> Dims {
+        let dims = |v: &[usize]| -> Dims {
             let mut d = [0i64; 12];
-            d[0] = a as i64;
-            d[1] = b as i64;
+            for (o, x) in d.iter_mut().zip(v) {
+                *o = *x as i64;
+            }
             d
         };
+        let nd = layouts[0].0.len();
+        if nd > 12
+            || layouts
+                .iter()
+                .any(|(d, st)| d.len() != nd || st.len() != nd)
+        {
+            return Err("operands of different ranks".into());
+        }
         // SAFETY: every pointer is to a live buffer at least as large as the struct oneDNN
         // writes or reads there; handles come from oneDNN's own constructors.
         unsafe {
-            let a_strides = if ta { dims(1, m) } else { dims(k, 1) };
-            let b_strides = if tb { dims(1, k) } else { dims(n, 1) };
-            check(
-                (l.md_init_by_strides)(
-                    smd.ptr(),
-                    2,
-                    dims(m, k).as_ptr(),
-                    DT_BF16,
-                    a_strides.as_ptr(),
-                ),
-                "memory desc (src)",
-            )?;
-            check(
-                (l.md_init_by_strides)(
-                    wmd.ptr(),
-                    2,
-                    dims(k, n).as_ptr(),
-                    DT_BF16,
-                    b_strides.as_ptr(),
-                ),
-                "memory desc (weights)",
-            )?;
-            check(
-                (l.md_init_by_strides)(
-                    dmd.ptr(),
-                    2,
-                    dims(m, n).as_ptr(),
-                    DT_F32,
-                    dims(ldc, 1).as_ptr(),
-                ),
-                "memory desc (dst)",
-            )?;
+            for ((md, (d, st)), (dt, what)) in [&mut smd, &mut wmd, &mut dmd]
+                .into_iter()
+                .zip(layouts)
+                .zip([(DT_BF16, "src"), (DT_BF16, "weights"), (DT_F32, "dst")])
+            {
+                check(
+                    (l.md_init_by_strides)(
+                        md.ptr(),
+                        nd as c_int,
+                        dims(d).as_ptr(),
+                        dt,
+                        dims(st).as_ptr(),
+                    ),
+                    what,
+                )?;
+            }
             check(
                 (l.matmul_desc_init)(
                     desc.ptr(),
@@ -315,10 +329,175 @@ impl Primitive {
 /// A product's shape: `(m, n, k, a transposed, b transposed, ldc, accumulate)`.
 type Shape = (usize, usize, usize, bool, bool, usize, bool);
 
+/// A batched product over two batch dimensions with element strides: for every `(i, j)` below
+/// `batch`, `c[i, j] = [c[i, j] +] a[i, j] b[i, j]` with `a[i, j]` of `m x k`, `b[i, j]` of
+/// `k x n`, `c[i, j]` of `m x n`. Each operand's strides are `[i, j, row, column]`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub(crate) struct Batched {
+    pub batch: [usize; 2],
+    pub m: usize,
+    pub n: usize,
+    pub k: usize,
+    pub a: [usize; 4],
+    pub b: [usize; 4],
+    pub c: [usize; 4],
+    pub acc: bool,
+}
+
+impl Batched {
+    /// The largest element offset each operand reaches, plus one.
+    fn extents(&self) -> [usize; 3] {
+        let ext = |st: &[usize; 4], rows: usize, cols: usize| {
+            1 + (self.batch[0] - 1) * st[0]
+                + (self.batch[1] - 1) * st[1]
+                + (rows - 1) * st[2]
+                + (cols - 1) * st[3]
+        };
+        [
+            ext(&self.a, self.m, self.k),
+            ext(&self.b, self.k, self.n),
+            ext(&self.c, self.m, self.n),
+        ]
+    }
+}
+
 /// This thread's stream and primitives.
 struct ThreadState {
     stream: Handle,
     primitives: HashMap<Shape, Primitive>,
+    batched: HashMap<Batched, Option<Primitive>>,
+}
+
+/// Whether oneDNN runs `shape` on its AMX kernel (made once per thread and shape); products
+/// it would run on another kernel are better left to the f32 path.
+pub(crate) fn batched_on_amx(shape: &Batched) -> bool {
+    let Ok(l) = library() else {
+        return false;
+    };
+    with_state(l, |state| Ok(batched_primitive(l, state, shape)?.is_some())).unwrap_or(false)
+}
+
+fn batched_primitive<'s>(
+    l: &Library,
+    state: &'s mut ThreadState,
+    shape: &Batched,
+) -> Result<Option<&'s Primitive>, String> {
+    let p = state.batched.entry(*shape).or_insert_with(|| {
+        let [b0, b1] = shape.batch;
+        Primitive::with_layouts(
+            l,
+            &[
+                (&[b0, b1, shape.m, shape.k], &shape.a),
+                (&[b0, b1, shape.k, shape.n], &shape.b),
+                (&[b0, b1, shape.m, shape.n], &shape.c),
+            ],
+            shape.acc,
+        )
+        .ok()
+        .filter(|p| p.kernel.contains("amx"))
+    });
+    Ok(p.as_ref())
+}
+
+/// Runs the batched product `shape` on oneDNN's AMX kernel; an error where oneDNN has none
+/// for it ([`batched_on_amx`] says so beforehand).
+pub(crate) fn matmul_bf16_batched(
+    shape: &Batched,
+    a: &[u16],
+    b: &[u16],
+    c: &mut [f32],
+) -> Result<(), String> {
+    let l = library()?;
+    let [ea, eb, ec] = shape.extents();
+    assert!(
+        a.len() >= ea && b.len() >= eb && c.len() >= ec,
+        "batched bf16 product operands too short"
+    );
+    with_state(l, |state| {
+        let stream = state.stream;
+        let p = batched_primitive(l, state, shape)?
+            .ok_or_else(|| format!("oneDNN has no AMX kernel for {shape:?}"))?;
+        // SAFETY: the buffers reach every offset the descriptors address (asserted above).
+        unsafe { p.run(l, stream, a.as_ptr(), b.as_ptr(), c.as_mut_ptr()) }
+    })
+}
+
+/// `f` with this thread's stream and primitives (made on first use).
+fn with_state<R>(
+    l: &Library,
+    f: impl FnOnce(&mut ThreadState) -> Result<R, String>,
+) -> Result<R, String> {
+    STATE.with(|st| {
+        let mut st = st.borrow_mut();
+        if st.is_none() {
+            if let Some(set) = l.omp_set_num_threads {
+                // SAFETY: sets this thread's OpenMP thread count; no other effect.
+                unsafe { set(1) };
+            }
+            let mut stream: Handle = std::ptr::null_mut();
+            // SAFETY: the engine is live for the process; the stream is kept by this thread.
+            check(
+                unsafe { (l.stream_create)(&mut stream, l.engine as Handle, STREAM_DEFAULT) },
+                "dnnl_stream_create",
+            )?;
+            *st = Some(ThreadState {
+                stream,
+                primitives: HashMap::new(),
+                batched: HashMap::new(),
+            });
+        }
+        f(st.as_mut().expect("initialised above"))
+    })
+}
+
+impl Primitive {
+    /// Executes with these operands and waits for it.
+    ///
+    /// # Safety
+    /// The pointers must address buffers covering the primitive's memory descriptors.
+    unsafe fn run(
+        &self,
+        l: &Library,
+        stream: Handle,
+        a: *const u16,
+        b: *const u16,
+        c: *mut f32,
+    ) -> Result<(), String> {
+        // SAFETY: the caller guarantees the buffers; the handles are this primitive's own.
+        unsafe {
+            check(
+                (l.memory_set_data_handle)(self.src, a as *mut c_void),
+                "set src",
+            )?;
+            check(
+                (l.memory_set_data_handle)(self.weights, b as *mut c_void),
+                "set weights",
+            )?;
+            check(
+                (l.memory_set_data_handle)(self.dst, c as *mut c_void),
+                "set dst",
+            )?;
+            let args = [
+                ExecArg {
+                    arg: ARG_SRC,
+                    memory: self.src,
+                },
+                ExecArg {
+                    arg: ARG_WEIGHTS,
+                    memory: self.weights,
+                },
+                ExecArg {
+                    arg: ARG_DST,
+                    memory: self.dst,
+                },
+            ];
+            check(
+                (l.primitive_execute)(self.primitive, stream, 3, args.as_ptr()),
+                "dnnl_primitive_execute",
+            )?;
+            check((l.stream_wait)(stream), "dnnl_stream_wait")
+        }
+    }
 }
 
 thread_local! {
@@ -345,26 +524,9 @@ pub(crate) fn matmul_bf16(
         a.len() >= m * k && b.len() >= k * n && c.len() >= (m - 1) * ldc + n,
         "bf16 product operands too short"
     );
-    STATE.with(|st| {
-        let mut st = st.borrow_mut();
-        if st.is_none() {
-            if let Some(set) = l.omp_set_num_threads {
-                // SAFETY: sets this thread's OpenMP thread count; no other effect.
-                unsafe { set(1) };
-            }
-            let mut stream: Handle = std::ptr::null_mut();
-            // SAFETY: the engine is live for the process; the stream is kept by this thread.
-            check(
-                unsafe { (l.stream_create)(&mut stream, l.engine as Handle, STREAM_DEFAULT) },
-                "dnnl_stream_create",
-            )?;
-            *st = Some(ThreadState {
-                stream,
-                primitives: HashMap::new(),
-            });
-        }
-        let state = st.as_mut().expect("initialised above");
+    with_state(l, |state| {
         let key = (m, n, k, ta, tb, ldc, acc);
+        let stream = state.stream;
         let p = match state.primitives.entry(key) {
             std::collections::hash_map::Entry::Occupied(e) => e.into_mut(),
             std::collections::hash_map::Entry::Vacant(e) => {
@@ -373,38 +535,110 @@ pub(crate) fn matmul_bf16(
         };
         // SAFETY: the three buffers are at least as large as the memory descriptors the
         // primitive was made with (asserted above) and live until the stream has finished.
-        unsafe {
-            check(
-                (l.memory_set_data_handle)(p.src, a.as_ptr() as *mut c_void),
-                "set src",
-            )?;
-            check(
-                (l.memory_set_data_handle)(p.weights, b.as_ptr() as *mut c_void),
-                "set weights",
-            )?;
-            check(
-                (l.memory_set_data_handle)(p.dst, c.as_mut_ptr() as *mut c_void),
-                "set dst",
-            )?;
-            let args = [
-                ExecArg {
-                    arg: ARG_SRC,
-                    memory: p.src,
-                },
-                ExecArg {
-                    arg: ARG_WEIGHTS,
-                    memory: p.weights,
-                },
-                ExecArg {
-                    arg: ARG_DST,
-                    memory: p.dst,
-                },
-            ];
-            check(
-                (l.primitive_execute)(p.primitive, state.stream, 3, args.as_ptr()),
-                "dnnl_primitive_execute",
-            )?;
-            check((l.stream_wait)(state.stream), "dnnl_stream_wait")
-        }
+        unsafe { p.run(l, stream, a.as_ptr(), b.as_ptr(), c.as_mut_ptr()) }
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::fast::bf16::{from_bf16, to_bf16};
+
+    /// The three layouts of batched attention (queries against keys; weights against values;
+    /// transposed weights against values) run on oneDNN's AMX kernel and agree with an f64
+    /// product of the same bf16 inputs.
+    #[test]
+    fn attention_layouts_run_on_amx_and_match_f64() {
+        if library().is_err() {
+            eprintln!("skipped: no oneDNN with AMX here");
+            return;
+        }
+        let (b, h, t, dk) = (3usize, 4usize, 64usize, 64usize);
+        let inner = h * dk;
+        let heads = [t * inner, dk, inner, 1];
+        let heads_t = [t * inner, dk, 1, inner];
+        let square = [h * t * t, t * t, t, 1];
+        let square_t = [h * t * t, t * t, 1, t];
+        let mut rng = crate::rng::Rng::new(5);
+        let mut data =
+            |n: usize| -> Vec<u16> { (0..n).map(|_| to_bf16(rng.normal() as f32)).collect() };
+        let q = data(b * t * inner);
+        let p = data(b * h * t * t);
+        for (name, shape, a, bb) in [
+            (
+                "q k^T",
+                Batched {
+                    batch: [b, h],
+                    m: t,
+                    n: t,
+                    k: dk,
+                    a: heads,
+                    b: heads_t,
+                    c: square,
+                    acc: false,
+                },
+                &q,
+                &q,
+            ),
+            (
+                "p v",
+                Batched {
+                    batch: [b, h],
+                    m: t,
+                    n: dk,
+                    k: t,
+                    a: square,
+                    b: heads,
+                    c: heads,
+                    acc: false,
+                },
+                &p,
+                &q,
+            ),
+            (
+                "p^T v",
+                Batched {
+                    batch: [b, h],
+                    m: t,
+                    n: dk,
+                    k: t,
+                    a: square_t,
+                    b: heads,
+                    c: heads,
+                    acc: false,
+                },
+                &p,
+                &q,
+            ),
+        ] {
+            assert!(batched_on_amx(&shape), "{name}: not on AMX");
+            let [_, _, ec] = shape.extents();
+            let mut c = vec![0.0f32; ec];
+            matmul_bf16_batched(&shape, a, bb, &mut c).unwrap();
+            let mut worst = 0.0f64;
+            for i in 0..b {
+                for j in 0..h {
+                    for r in 0..shape.m {
+                        for col in 0..shape.n {
+                            let at = |st: &[usize; 4], x: usize, y: usize| {
+                                i * st[0] + j * st[1] + x * st[2] + y * st[3]
+                            };
+                            let mut want = 0.0f64;
+                            let mut scale = 0.0f64;
+                            for kk in 0..shape.k {
+                                let v = from_bf16(a[at(&shape.a, r, kk)]) as f64
+                                    * from_bf16(bb[at(&shape.b, kk, col)]) as f64;
+                                want += v;
+                                scale += v.abs();
+                            }
+                            let got = c[at(&shape.c, r, col)] as f64;
+                            // f32 accumulation of exact bf16 products.
+                            worst = worst.max((got - want).abs() / (scale + 1e-30));
+                        }
+                    }
+                }
+            }
+            assert!(worst < 1e-5, "{name}: relative error {worst:e}");
+        }
+    }
 }

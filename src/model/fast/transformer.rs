@@ -2,6 +2,8 @@
 
 use std::collections::HashMap;
 
+use super::bf16::to_bf16_vec;
+use super::dnnl::{Batched, matmul_bf16_batched};
 use super::ops::{layer_norm, layer_norm_backward, matmul};
 use super::{DenseRef, FastArchitecture, FastNetwork, FlatParams, Inputs, param};
 use crate::model::ModelError;
@@ -127,6 +129,197 @@ fn attend(
     pm.iter_mut().for_each(|v| *v *= inv_sqrt_dk);
     softmax_rows(pm, T);
     matmul(m, dk, T, pm, T, false, v, ld, false, o, ldo, false);
+}
+
+/// The layouts of batched attention over `b` samples and `h` heads of width `dk`: the
+/// per-head blocks of a `[b T, h dk]` matrix (`heads`), the same blocks transposed
+/// (`heads_t`), dense `[b, h, T, T]` weights (`square`) and their transposes (`square_t`).
+struct AttentionLayouts {
+    b: usize,
+    h: usize,
+    dk: usize,
+}
+
+impl AttentionLayouts {
+    fn heads(&self) -> [usize; 4] {
+        [T * self.h * self.dk, self.dk, self.h * self.dk, 1]
+    }
+    fn heads_t(&self) -> [usize; 4] {
+        [T * self.h * self.dk, self.dk, 1, self.h * self.dk]
+    }
+    fn square(&self) -> [usize; 4] {
+        [self.h * T * T, T * T, T, 1]
+    }
+    fn square_t(&self) -> [usize; 4] {
+        [self.h * T * T, T * T, 1, T]
+    }
+    /// `[T x T] = heads x heads^T` (scores: q k^T; dP: dO v^T).
+    fn scores(&self) -> Batched {
+        Batched {
+            batch: [self.b, self.h],
+            m: T,
+            n: T,
+            k: self.dk,
+            a: self.heads(),
+            b: self.heads_t(),
+            c: self.square(),
+            acc: false,
+        }
+    }
+    /// `[T x dk] = square x heads` (outputs: P v; dQ: dS k).
+    fn mix(&self) -> Batched {
+        Batched {
+            batch: [self.b, self.h],
+            m: T,
+            n: self.dk,
+            k: T,
+            a: self.square(),
+            b: self.heads(),
+            c: self.heads(),
+            acc: false,
+        }
+    }
+    /// `[T x dk] = square^T x heads` (dV: P^T dO; dK: dS^T q).
+    fn mix_t(&self) -> Batched {
+        Batched {
+            a: self.square_t(),
+            ..self.mix()
+        }
+    }
+    /// Whether this thread computes in bf16 on AMX and oneDNN has its AMX kernel for all
+    /// three layouts.
+    fn on_amx(&self) -> bool {
+        super::bf16::current() == super::bf16::Precision::Bf16
+            && super::bf16::path() == super::bf16::Bf16Path::Amx
+            && [self.scores(), self.mix(), self.mix_t()]
+                .iter()
+                .all(super::dnnl::batched_on_amx)
+    }
+}
+
+/// Samples per batched attention call: their weights (`CHUNK x h x 64 x 64` f32, 256 kB for
+/// the paper's 8 heads) stay in the core's L2 cache between the products and the softmax.
+const CHUNK: usize = 2;
+
+/// Whether [`attend_batched`] runs for `b` samples: this thread computes in bf16 on AMX, and
+/// oneDNN has its AMX kernel for the chunks' layouts (the full ones and the last).
+fn batched_ready(b: usize, h: usize, dk: usize) -> bool {
+    b > 0
+        && [CHUNK.min(b), b % CHUNK]
+            .into_iter()
+            .filter(|&n| n > 0)
+            .all(|n| AttentionLayouts { b: n, h, dk }.on_amx())
+}
+
+/// `f(first sample, samples)` over `b` samples in chunks of [`CHUNK`].
+fn chunks(b: usize, mut f: impl FnMut(usize, usize)) {
+    let mut s = 0;
+    while s < b {
+        let n = CHUNK.min(b - s);
+        f(s, n);
+        s += n;
+    }
+}
+
+/// Attention of `b` samples over all heads at once on the matrix unit (bf16 inputs, f32
+/// accumulation; softmax in f32), a few samples per call, where this thread computes in bf16
+/// on AMX: writes the weights `p` (`[b, h, T, T]`) and the heads' outputs `o` (`[b T, h dk]`)
+/// and returns true. Elsewhere it writes nothing and returns false (the per-head f32 products
+/// do it).
+#[allow(clippy::too_many_arguments)]
+fn attend_batched(
+    b: usize,
+    h: usize,
+    dk: usize,
+    q: &[f32],
+    k: &[f32],
+    v: &[f32],
+    p: &mut [f32],
+    o: &mut [f32],
+) -> bool {
+    if !batched_ready(b, h, dk) {
+        return false;
+    }
+    let inner = h * dk;
+    let scale = 1.0 / (dk as f32).sqrt();
+    let run = |shape: &Batched, a: &[u16], bb: &[u16], c: &mut [f32]| {
+        matmul_bf16_batched(shape, a, bb, c).expect("oneDNN has this layout's AMX kernel")
+    };
+    chunks(b, |s, n| {
+        let lay = AttentionLayouts { b: n, h, dk };
+        let rows = s * T * inner..(s + n) * T * inner;
+        let pr = s * h * T * T..(s + n) * h * T * T;
+        let (q16, k16, v16) = (
+            to_bf16_vec(&q[rows.clone()]),
+            to_bf16_vec(&k[rows.clone()]),
+            to_bf16_vec(&v[rows.clone()]),
+        );
+        let p = &mut p[pr];
+        run(&lay.scores(), &q16, &k16, p);
+        p.iter_mut().for_each(|x| *x *= scale);
+        softmax_rows(p, T);
+        run(&lay.mix(), &to_bf16_vec(p), &v16, &mut o[rows]);
+    });
+    true
+}
+
+/// The backward pass of [`attend_batched`]: from `d_o` (the loss gradient of the heads'
+/// outputs) the gradients of `q`, `k` and `v`; false where it does not run (as there).
+#[allow(clippy::too_many_arguments)]
+fn attend_batched_backward(
+    b: usize,
+    h: usize,
+    dk: usize,
+    q: &[f32],
+    k: &[f32],
+    v: &[f32],
+    p: &[f32],
+    d_o: &[f32],
+    dq: &mut [f32],
+    dkk: &mut [f32],
+    dv: &mut [f32],
+) -> bool {
+    if !batched_ready(b, h, dk) {
+        return false;
+    }
+    let inner = h * dk;
+    let scale = 1.0 / (dk as f32).sqrt();
+    let run = |shape: &Batched, a: &[u16], bb: &[u16], c: &mut [f32]| {
+        matmul_bf16_batched(shape, a, bb, c).expect("oneDNN has this layout's AMX kernel")
+    };
+    let mut dp = vec![0.0f32; CHUNK * h * T * T];
+    chunks(b, |s, n| {
+        let lay = AttentionLayouts { b: n, h, dk };
+        let rows = s * T * inner..(s + n) * T * inner;
+        let p = &p[s * h * T * T..(s + n) * h * T * T];
+        let dp = &mut dp[..n * h * T * T];
+        let do16 = to_bf16_vec(&d_o[rows.clone()]);
+        // dP = dO V^T, dV = P^T dO
+        run(&lay.scores(), &do16, &to_bf16_vec(&v[rows.clone()]), dp);
+        run(&lay.mix_t(), &to_bf16_vec(p), &do16, &mut dv[rows.clone()]);
+        // dS = P (dP - rowsum(dP P)) / sqrt(dk)
+        for (dr, pr) in dp.chunks_mut(T).zip(p.chunks(T)) {
+            let dot: f32 = dr.iter().zip(pr).map(|(a, b)| a * b).sum();
+            dr.iter_mut()
+                .zip(pr)
+                .for_each(|(a, b)| *a = b * (*a - dot) * scale);
+        }
+        let ds16 = to_bf16_vec(dp);
+        // dQ = dS K, dK = dS^T Q
+        run(
+            &lay.mix(),
+            &ds16,
+            &to_bf16_vec(&k[rows.clone()]),
+            &mut dq[rows.clone()],
+        );
+        run(
+            &lay.mix_t(),
+            &ds16,
+            &to_bf16_vec(&q[rows.clone()]),
+            &mut dkk[rows],
+        );
+    });
+    true
 }
 
 /// Row-wise softmax of `rows x n`, in place.
@@ -476,7 +669,8 @@ impl FastNetwork for FastTransformer {
             l.v.forward(p, &xs, d, rows, &mut c.v, inner);
             c.p = vec![0.0; b * h * T * T];
             c.o = vec![0.0; rows * inner];
-            for s in 0..b {
+            let batched = attend_batched(b, h, dk, &c.q, &c.k, &c.v, &mut c.p, &mut c.o);
+            for s in (0..b).filter(|_| !batched) {
                 for hh in 0..h {
                     let off = s * T * inner + hh * dk;
                     let pm = &mut c.p[(s * h + hh) * T * T..(s * h + hh + 1) * T * T];
@@ -664,7 +858,10 @@ impl FastNetwork for FastTransformer {
             let mut dkk = vec![0.0; rows * inner];
             let mut dv = vec![0.0; rows * inner];
             let mut dp = vec![0.0; T * T];
-            for s in 0..b {
+            let batched = attend_batched_backward(
+                b, h, dk, &lc.q, &lc.k, &lc.v, &lc.p, &d_o, &mut dq, &mut dkk, &mut dv,
+            );
+            for s in (0..b).filter(|_| !batched) {
                 for hh in 0..h {
                     let off = s * T * inner + hh * dk;
                     let pm = &lc.p[(s * h + hh) * T * T..(s * h + hh + 1) * T * T];
@@ -800,6 +997,108 @@ fn two_mut<T>(v: &mut [T], i: usize, j: usize) -> (&mut T, &mut T) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn rel(a: &[f32], b: &[f32]) -> f64 {
+        let d: f64 = a.iter().zip(b).map(|(x, y)| ((x - y) as f64).powi(2)).sum();
+        let n: f64 = b.iter().map(|y| (*y as f64).powi(2)).sum();
+        (d / n).sqrt()
+    }
+
+    /// Batched attention on the matrix unit (3 samples: a full chunk and a last partial one)
+    /// against the per-head f32 products, forward and backward: within bf16 rounding.
+    #[test]
+    fn batched_bf16_attention_matches_the_per_head_f32_products() {
+        let (b, h, dk) = (3usize, 8usize, 64usize);
+        let inner = h * dk;
+        let mut rng = crate::rng::Rng::new(7);
+        let mut v = |n: usize| (0..n).map(|_| rng.normal() as f32).collect::<Vec<f32>>();
+        let (q, k, vv, d_o) = (
+            v(b * T * inner),
+            v(b * T * inner),
+            v(b * T * inner),
+            v(b * T * inner),
+        );
+        let (mut p, mut o) = (vec![0.0; b * h * T * T], vec![0.0; b * T * inner]);
+        for s in 0..b {
+            for hh in 0..h {
+                let off = s * T * inner + hh * dk;
+                let pm = &mut p[(s * h + hh) * T * T..(s * h + hh + 1) * T * T];
+                attend(
+                    T,
+                    dk,
+                    &q[off..],
+                    &k[off..],
+                    &vv[off..],
+                    inner,
+                    pm,
+                    &mut o[off..],
+                    inner,
+                );
+            }
+        }
+        let bf = super::super::bf16::Precision::Bf16;
+        let (mut pb, mut ob) = (vec![0.0; p.len()], vec![0.0; o.len()]);
+        let ran = super::super::bf16::with_precision(bf, || {
+            attend_batched(b, h, dk, &q, &k, &vv, &mut pb, &mut ob)
+        });
+        if !ran {
+            eprintln!("skipped: no AMX bf16 here");
+            return;
+        }
+        assert!(
+            rel(&pb, &p) < 2e-2 && rel(&ob, &o) < 2e-2,
+            "{} {}",
+            rel(&pb, &p),
+            rel(&ob, &o)
+        );
+        // Backward: the batched pass against the same formulas per head in f64.
+        let mut g = [vec![0.0; q.len()], vec![0.0; q.len()], vec![0.0; q.len()]];
+        let [dq, dkk, dv] = &mut g;
+        assert!(super::super::bf16::with_precision(bf, || {
+            attend_batched_backward(b, h, dk, &q, &k, &vv, &p, &d_o, dq, dkk, dv)
+        }));
+        let (mut wq, mut wk, mut wv) = (
+            vec![0.0f32; q.len()],
+            vec![0.0f32; q.len()],
+            vec![0.0f32; q.len()],
+        );
+        let scale = 1.0 / (dk as f64).sqrt();
+        for s in 0..b {
+            for hh in 0..h {
+                let at = |r: usize, c: usize| s * T * inner + r * inner + hh * dk + c;
+                let pm = |i: usize, j: usize| p[(s * h + hh) * T * T + i * T + j] as f64;
+                let mut ds = vec![0.0f64; T * T];
+                for i in 0..T {
+                    let dp: Vec<f64> = (0..T)
+                        .map(|j| {
+                            (0..dk)
+                                .map(|c| d_o[at(i, c)] as f64 * vv[at(j, c)] as f64)
+                                .sum()
+                        })
+                        .collect();
+                    let dot: f64 = (0..T).map(|j| dp[j] * pm(i, j)).sum();
+                    for j in 0..T {
+                        ds[i * T + j] = pm(i, j) * (dp[j] - dot) * scale;
+                    }
+                }
+                for r in 0..T {
+                    for c in 0..dk {
+                        wv[at(r, c)] =
+                            (0..T).map(|i| pm(i, r) * d_o[at(i, c)] as f64).sum::<f64>() as f32;
+                        wq[at(r, c)] = (0..T)
+                            .map(|j| ds[r * T + j] * k[at(j, c)] as f64)
+                            .sum::<f64>() as f32;
+                        wk[at(r, c)] = (0..T)
+                            .map(|i| ds[i * T + r] * q[at(i, c)] as f64)
+                            .sum::<f64>() as f32;
+                    }
+                }
+            }
+        }
+        for (name, got, want) in [("dq", &g[0], &wq), ("dk", &g[1], &wk), ("dv", &g[2], &wv)] {
+            assert!(rel(got, want) < 2e-2, "{name}: {}", rel(got, want));
+        }
+    }
 
     #[test]
     fn fast_exp_is_accurate() {
