@@ -201,8 +201,13 @@ pub(crate) fn square_product_rates() -> String {
 /// Inference time per call of each model at batch 1, 16, 128 and 512 on the fast path
 /// (median of many calls after warm-up), next to the candle reference path and the
 /// targets of the learning issue.
-pub fn inference(kinds: &[crate::model::ModelKind], threads: usize) -> anyhow::Result<String> {
+pub fn inference(
+    kinds: &[crate::model::ModelKind],
+    threads: usize,
+    precision: crate::model::fast::bf16::Precision,
+) -> anyhow::Result<String> {
     use crate::features::Features;
+    use crate::model::fast::bf16::{self, Precision};
     use crate::model::fast::{FastModel, Inputs};
     use crate::model::{Model, ModelKind, ModelSpec};
     use candle_core::Device;
@@ -213,10 +218,19 @@ pub fn inference(kinds: &[crate::model::ModelKind], threads: usize) -> anyhow::R
         out,
         "inference [ms per call], fast path ({threads} threads at batch 1 and from 16) vs the candle reference"
     );
+    let bf = precision == Precision::Bf16;
+    if bf {
+        let _ = writeln!(out, "{}", bf16::describe(Precision::Bf16));
+    }
     let _ = writeln!(
         out,
-        "{:<12} {:>6} {:>10} {:>10} {:>8}   target (batch 1 / batch 512)",
-        "model", "batch", "fast", "candle", "ratio"
+        "{:<12} {:>6} {:>10} {:>10} {:>8}{}   target (batch 1 / batch 512)",
+        "model",
+        "batch",
+        "fast",
+        "candle",
+        "ratio",
+        if bf { "       bf16  f32/bf16" } else { "" }
     );
     for &kind in kinds {
         let f = Features::fit(kind.paper_representation(), &samples);
@@ -255,9 +269,20 @@ pub fn inference(kinds: &[crate::model::ModelKind], threads: usize) -> anyhow::R
             let candle_s = median_time(1, candle_reps, || {
                 std::hint::black_box(model.forward(&b).ok());
             });
+            // bf16 in the same process, right after its f32 baseline.
+            let bf_col = if bf {
+                let s = bf16::with_precision(Precision::Bf16, || {
+                    median_time(2, reps, || {
+                        std::hint::black_box(fast.forward_parallel(&x, t));
+                    })
+                });
+                format!(" {:>10.4} {:>8.2}x", s * 1e3, fast_s / s)
+            } else {
+                String::new()
+            };
             let _ = writeln!(
                 out,
-                "{:<12} {:>6} {:>10.4} {:>10.4} {:>7.1}x   {}",
+                "{:<12} {:>6} {:>10.4} {:>10.4} {:>7.1}x{bf_col}   {}",
                 kind.label(),
                 batch,
                 fast_s * 1e3,
@@ -348,9 +373,14 @@ fn read_time(tensors: &[&[f32]]) -> f64 {
 
 /// Plan time of CEM with an MLP at the paper's settings (64 samples, 8 elites, 10
 /// iterations), feasibility checks included, no recording: median over `plans` plans.
-pub fn plan_time(plans: usize, checkpoint: Option<&std::path::Path>) -> anyhow::Result<String> {
+pub fn plan_time(
+    plans: usize,
+    checkpoint: Option<&std::path::Path>,
+    precision: crate::model::fast::bf16::Precision,
+) -> anyhow::Result<String> {
     use crate::features::Features;
     use crate::model::fast::FastModel;
+    use crate::model::fast::bf16::{self, Precision};
     use crate::model::{Model, ModelKind, ModelSpec};
     use crate::plan::{CemSpec, ModelPredictor, Problem, plan};
     use crate::robot::rig::RigPose;
@@ -428,13 +458,29 @@ pub fn plan_time(plans: usize, checkpoint: Option<&std::path::Path>) -> anyhow::
     // The baseline in the same process: the same loop with the candle reference network.
     let (reference, _) = time_plans(&mut CandlePredictor { model: &model }, (plans / 5).max(3))?;
     let forward = forward_of_a_population(&model, &problem)?;
-    Ok(format!(
+    let mut out = format!(
         "plan: CEM 64 samples / 8 elites / 10 iterations with {what}: median {:.2} ms per plan over {plans} plans (of which model predictions {:.2} ms; target <= 3 ms; the paper: < 100 ms); with the candle reference network {:.2} ms ({:.1}x)\n{forward}",
         1e3 * fast,
         1e3 * fast_predict,
         1e3 * reference,
         reference / fast
-    ))
+    );
+    if precision == Precision::Bf16 {
+        // The same plans with bf16 products, in the same process.
+        let (b, b_predict) =
+            bf16::with_precision(Precision::Bf16, || time_plans(&mut predictor, plans))?;
+        let forward = bf16::with_precision(Precision::Bf16, || {
+            forward_of_a_population(&model, &problem)
+        })?;
+        out.push_str(&format!(
+            "plan in bf16 ({}): median {:.2} ms per plan (model predictions {:.2} ms); f32 / bf16 {:.2}x\n{forward}",
+            bf16::describe(Precision::Bf16),
+            1e3 * b,
+            1e3 * b_predict,
+            fast / b
+        ));
+    }
+    Ok(out)
 }
 
 /// The network's forward pass alone on one CEM population (64 candidates sharing the start,

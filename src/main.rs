@@ -553,6 +553,9 @@ enum BenchCmd {
         model: Option<dlo::model::ModelKind>,
         #[arg(long, default_value_t = 2, value_parser = dlo::cli::values::at_least_one)]
         threads: usize,
+        /// f32, or bf16 (which also times f32 in the same process and prints the ratio).
+        #[arg(long, default_value = "f32")]
+        precision: dlo::model::fast::bf16::Precision,
     },
     /// CEM plan time with an MLP at the paper's settings.
     Plan {
@@ -561,6 +564,9 @@ enum BenchCmd {
         /// A trained MLP checkpoint (default: an untrained one of the same size).
         #[arg(long)]
         checkpoint: Option<PathBuf>,
+        /// f32, or bf16 (which also times f32 in the same process and prints the ratio).
+        #[arg(long, default_value = "f32")]
+        precision: dlo::model::fast::bf16::Precision,
     },
     /// Equilibrium solves of the two-wire 50 cable from a warm start.
     Sim {
@@ -805,15 +811,26 @@ fn run(args: Args) -> anyhow::Result<()> {
             );
             Ok(())
         }
-        Command::Bench(BenchCmd::Infer { model, threads }) => {
+        Command::Bench(BenchCmd::Infer {
+            model,
+            threads,
+            precision,
+        }) => {
             let kinds = model
                 .map(|m| vec![m])
                 .unwrap_or_else(dlo::model::ModelKind::learned);
-            print!("{}", dlo::bench::inference(&kinds, threads)?);
+            print!("{}", dlo::bench::inference(&kinds, threads, precision)?);
             Ok(())
         }
-        Command::Bench(BenchCmd::Plan { plans, checkpoint }) => {
-            print!("{}", dlo::bench::plan_time(plans, checkpoint.as_deref())?);
+        Command::Bench(BenchCmd::Plan {
+            plans,
+            checkpoint,
+            precision,
+        }) => {
+            print!(
+                "{}",
+                dlo::bench::plan_time(plans, checkpoint.as_deref(), precision)?
+            );
             Ok(())
         }
         Command::Bench(BenchCmd::Sim { solves }) => {

@@ -277,3 +277,16 @@ fn training_and_evaluation_record_their_precision_and_bf16_evaluates_like_f32() 
     // The two evaluations went to their own folders.
     assert!(ck.join("eval").read_dir().unwrap().count() >= 2);
 }
+
+/// `dlo bench infer --precision bf16` times both precisions in one process and names the
+/// path that ran (timings themselves are the benchmark's business).
+#[test]
+fn the_inference_benchmark_prints_both_precisions() {
+    let out = dlo::bench::inference(&[ModelKind::Mlp], 1, Precision::Bf16).unwrap();
+    assert!(
+        out.contains("precision bf16") && out.contains("f32/bf16"),
+        "{out}"
+    );
+    let rows = out.lines().filter(|l| l.starts_with("MLP")).count();
+    assert_eq!(rows, 4, "{out}");
+}

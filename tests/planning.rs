@@ -247,12 +247,14 @@ fn a_candidate_sample_reused_for_another_move_is_that_moves_sample() {
 #[test]
 fn the_plan_benchmark_runs_and_prints_its_floor() {
     // Timings are not checked (that is the benchmark's job), only that every line is there.
-    let out = dlo::bench::plan_time(2, None).unwrap();
+    let out = dlo::bench::plan_time(2, None, dlo::model::fast::bf16::Precision::Bf16).unwrap();
     for line in [
         "median",
         "with the candle reference network",
         "one model call on a population of 64",
         "its largest product alone on one core",
+        "plan in bf16 (precision bf16",
+        "f32 / bf16",
     ] {
         assert!(out.contains(line), "no '{line}' in:\n{out}");
     }
