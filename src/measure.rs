@@ -24,41 +24,42 @@ pub(crate) fn median_time<F: FnMut()>(warmup: usize, reps: usize, mut f: F) -> f
     t[t.len() / 2]
 }
 
-/// Synthetic samples that look like the paper's (a sagging cable, moved a little).
+/// A synthetic sample that looks like the paper's: a sagging cable between two grippers,
+/// moved a little.
+pub fn synthetic_sample(rng: &mut crate::rng::Rng) -> Sample {
+    let rot = |rng: &mut crate::rng::Rng| {
+        EulerXyz::new(rng.normal() * 0.3, rng.normal() * 0.3, rng.normal() * 0.3).to_matrix()
+    };
+    let t0 = Vector3::new(
+        rng.normal() * 0.02,
+        0.4 + rng.normal() * 0.02,
+        rng.normal() * 0.02,
+    );
+    let t1 = t0 + Vector3::new(rng.normal(), rng.normal(), rng.normal()) * 0.02;
+    let sag0 = 0.1 + rng.normal() * 0.01;
+    let sag1 = sag0 + rng.normal() * 0.02;
+    let state = |t: Vector3<f64>, sag: f64| {
+        std::array::from_fn(|i| {
+            let s = i as f64 / 63.0;
+            t * s + Vector3::new(0.0, 0.0, -sag * (std::f64::consts::PI * s).sin())
+        })
+    };
+    Sample {
+        r_left_0: rot(rng),
+        r_right_0: rot(rng),
+        t_left_0: t0,
+        state_0: state(t0, sag0),
+        r_left_1: rot(rng),
+        r_right_1: rot(rng),
+        t_left_1: t1,
+        state_1: state(t1, sag1),
+    }
+}
+
+/// `n` [`synthetic_sample`]s drawn from `seed`.
 pub fn synthetic_samples(n: usize, seed: u64) -> Vec<Sample> {
     let mut rng = crate::rng::Rng::new(seed);
-    (0..n)
-        .map(|_| {
-            let rot = |rng: &mut crate::rng::Rng| {
-                EulerXyz::new(rng.normal() * 0.3, rng.normal() * 0.3, rng.normal() * 0.3)
-                    .to_matrix()
-            };
-            let t0 = Vector3::new(
-                rng.normal() * 0.02,
-                0.4 + rng.normal() * 0.02,
-                rng.normal() * 0.02,
-            );
-            let t1 = t0 + Vector3::new(rng.normal(), rng.normal(), rng.normal()) * 0.02;
-            let sag0 = 0.1 + rng.normal() * 0.01;
-            let sag1 = sag0 + rng.normal() * 0.02;
-            let state = |t: Vector3<f64>, sag: f64| {
-                std::array::from_fn(|i| {
-                    let s = i as f64 / 63.0;
-                    t * s + Vector3::new(0.0, 0.0, -sag * (std::f64::consts::PI * s).sin())
-                })
-            };
-            Sample {
-                r_left_0: rot(&mut rng),
-                r_right_0: rot(&mut rng),
-                t_left_0: t0,
-                state_0: state(t0, sag0),
-                r_left_1: rot(&mut rng),
-                r_right_1: rot(&mut rng),
-                t_left_1: t1,
-                state_1: state(t1, sag1),
-            }
-        })
-        .collect()
+    (0..n).map(|_| synthetic_sample(&mut rng)).collect()
 }
 
 /// Median time per call [ms] of a model (the paper's size, untrained) on the fast path at

@@ -120,6 +120,10 @@ pub struct CheckpointEntry {
     pub history: Vec<crate::progress::EpochReport>,
 }
 
+/// What worker threads compute for the detail panes, by folder: the result, or the error
+/// ("computing" while it runs).
+pub type Background<T> = Arc<Mutex<HashMap<PathBuf, Result<Arc<T>, String>>>>;
+
 /// What the Datasets view shows of a dataset: its statistics and test samples.
 #[derive(Debug, Clone)]
 pub struct DatasetView {
@@ -171,10 +175,10 @@ pub struct App {
     pub selected: Selection,
     /// Dataset statistics and test samples, read off the UI thread (or the error; "computing"
     /// while it runs).
-    pub dataset_info: Arc<Mutex<HashMap<PathBuf, Result<Arc<DatasetView>, String>>>>,
+    pub dataset_info: Background<DatasetView>,
     /// A checkpoint's predictions of the first test samples of its dataset, computed off the
     /// UI thread.
-    pub checkpoint_view: Arc<Mutex<HashMap<PathBuf, Result<Arc<CheckpointView>, String>>>>,
+    pub checkpoint_view: Background<CheckpointView>,
     /// The sample the cable picture shows (`[` and `]` step through them).
     pub sample: usize,
     /// The recording viewer started with `v` (stopped when the next starts and on exit).

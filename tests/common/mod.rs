@@ -5,39 +5,11 @@ use std::path::PathBuf;
 use std::sync::OnceLock;
 
 use dlo::dataset::{Dataset, Sample};
-use dlo::geometry::EulerXyz;
 use dlo::rng::Rng;
-use nalgebra::Vector3;
 
 /// A plausible random sample: a sagging cable between two grippers, moved a little.
 pub fn synthetic_sample(rng: &mut Rng) -> Sample {
-    let rot = |rng: &mut Rng| {
-        EulerXyz::new(rng.normal() * 0.3, rng.normal() * 0.3, rng.normal() * 0.3).to_matrix()
-    };
-    let t0 = Vector3::new(
-        rng.normal() * 0.02,
-        0.4 + rng.normal() * 0.02,
-        rng.normal() * 0.02,
-    );
-    let t1 = t0 + Vector3::new(rng.normal(), rng.normal(), rng.normal()) * 0.02;
-    let sag0 = 0.1 + rng.normal() * 0.01;
-    let sag1 = sag0 + rng.normal() * 0.02;
-    let state = |t: Vector3<f64>, sag: f64| {
-        std::array::from_fn(|i| {
-            let s = i as f64 / 63.0;
-            t * s + Vector3::new(0.0, 0.0, -sag * (std::f64::consts::PI * s).sin())
-        })
-    };
-    Sample {
-        r_left_0: rot(rng),
-        r_right_0: rot(rng),
-        t_left_0: t0,
-        state_0: state(t0, sag0),
-        r_left_1: rot(rng),
-        r_right_1: rot(rng),
-        t_left_1: t1,
-        state_1: state(t1, sag1),
-    }
+    dlo::measure::synthetic_sample(rng)
 }
 
 pub fn synthetic_samples(n: usize, seed: u64) -> Vec<Sample> {

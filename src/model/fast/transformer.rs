@@ -211,6 +211,11 @@ fn batched_ready(b: usize, h: usize, dk: usize) -> bool {
             .all(|n| AttentionLayouts { b: n, h, dk }.on_amx())
 }
 
+/// One batched product on oneDNN's AMX kernel ([`batched_ready`] has checked that it has one).
+fn run(shape: &Batched, a: &[u16], b: &[u16], c: &mut [f32]) {
+    matmul_bf16_batched(shape, a, b, c).expect("oneDNN has this layout's AMX kernel")
+}
+
 /// `f(first sample, samples)` over `b` samples in chunks of [`CHUNK`].
 fn chunks(b: usize, mut f: impl FnMut(usize, usize)) {
     let mut s = 0;
@@ -242,9 +247,6 @@ fn attend_batched(
     }
     let inner = h * dk;
     let scale = 1.0 / (dk as f32).sqrt();
-    let run = |shape: &Batched, a: &[u16], bb: &[u16], c: &mut [f32]| {
-        matmul_bf16_batched(shape, a, bb, c).expect("oneDNN has this layout's AMX kernel")
-    };
     chunks(b, |s, n| {
         let lay = AttentionLayouts { b: n, h, dk };
         let rows = s * T * inner..(s + n) * T * inner;
@@ -284,9 +286,6 @@ fn attend_batched_backward(
     }
     let inner = h * dk;
     let scale = 1.0 / (dk as f32).sqrt();
-    let run = |shape: &Batched, a: &[u16], bb: &[u16], c: &mut [f32]| {
-        matmul_bf16_batched(shape, a, bb, c).expect("oneDNN has this layout's AMX kernel")
-    };
     let mut dp = vec![0.0f32; CHUNK * h * T * T];
     chunks(b, |s, n| {
         let lay = AttentionLayouts { b: n, h, dk };
