@@ -264,6 +264,16 @@ fn tables_fit_at_80_and_160_columns() {
     app.on_key(key(KeyCode::Char('[')));
     app.on_key(key(KeyCode::Char('[')));
     assert_eq!(app.sample, 0);
+    // Every view's footer fits 80 columns.
+    for tab in ['1', '2', '3', '4'] {
+        app.on_key(key(KeyCode::Char(tab)));
+        let s = screen(&app, 80, 24);
+        let footer = s.lines().last().unwrap_or("");
+        assert!(
+            footer.contains("q quit") && footer.contains("v view"),
+            "{footer}"
+        );
+    }
     // Experiments: the cells as a table, one row each.
     app.on_key(key(KeyCode::Char('3')));
     for (w, h) in [(80, 24), (160, 48)] {

@@ -101,6 +101,10 @@ impl Tab {
     }
 }
 
+/// The keys of every view that the footer shows after the view's own (80 columns hold them
+/// all); the help lists [`GLOBAL_KEYS`].
+pub(crate) const FOOTER_KEYS: &[(&str, &str)] = &[("v", "view"), ("?", "help"), ("q", "quit")];
+
 pub(crate) const GLOBAL_KEYS: &[(&str, &str)] = &[
     ("1-4", "views"),
     ("↑↓", "select"),

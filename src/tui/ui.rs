@@ -10,7 +10,7 @@ use ratatui::widgets::{
     Wrap,
 };
 
-use super::app::{App, GLOBAL_KEYS, Mode, Tab};
+use super::app::{App, FOOTER_KEYS, GLOBAL_KEYS, Mode, Tab};
 use super::cable_view;
 use super::jobs::JobStatus;
 
@@ -54,7 +54,7 @@ pub fn draw(f: &mut Frame, app: &App) {
         .tab
         .keys()
         .iter()
-        .chain(GLOBAL_KEYS)
+        .chain(FOOTER_KEYS)
         .map(|(k, v)| format!("{k} {v}"))
         .collect();
     f.render_widget(
