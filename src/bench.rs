@@ -119,7 +119,8 @@ pub fn train_throughput(
     let table = f.table(&samples);
     let model = Model::new(ModelSpec::paper(kind), f, 0, &Device::Cpu)?;
     let run = |p: Precision| -> anyhow::Result<(f64, String)> {
-        let mut fast = FastModel::of(&model)?;
+        // As training makes it: in bf16 with the weights' bf16 copies.
+        let mut fast = bf16::with_precision(p, || FastModel::of(&model))?;
         let mut opt = Adam::new(&fast.params, AdamParams::default());
         let mut grads = Vec::new();
         let (mut tg, mut to) = (0.0, 0.0);

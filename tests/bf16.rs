@@ -290,3 +290,72 @@ fn the_inference_benchmark_prints_both_precisions() {
     let rows = out.lines().filter(|l| l.starts_with("MLP")).count();
     assert_eq!(rows, 4, "{out}");
 }
+
+/// Weights converted once per step give the bits of weights converted on every call: a
+/// training step in bf16 with the packed copies (refreshed by Adam) equals one without them,
+/// for every network; and a copy left stale by writing the values is caught.
+#[test]
+fn packed_bf16_weights_give_the_same_bits_and_follow_the_optimiser() {
+    use dlo::train::adam::{Adam, AdamParams};
+    let samples = common::synthetic_samples(24, 4);
+    for kind in ModelKind::learned() {
+        let features = Features::fit(kind.paper_representation(), &samples);
+        let model = common::perturbed_model(kind, &features, 5);
+        let table = features.table(&samples);
+        let x = Inputs::gather(&table, &(0..samples.len()).collect::<Vec<_>>());
+        let mut plain = FastModel::of(&model).unwrap();
+        let mut packed = plain.clone();
+        packed.params.pack_bf16();
+        assert!(packed.params.is_packed() && !plain.params.is_packed());
+        let (mut op, mut oq) = (
+            Adam::new(&plain.params, AdamParams::default()),
+            Adam::new(&packed.params, AdamParams::default()),
+        );
+        for step in 0..2 {
+            let run = |f: &FastModel| {
+                bf16::with_precision(Precision::Bf16, || {
+                    let mut g = Vec::new();
+                    let (loss, parts) = f.loss_and_grad(&x, 1, &mut g);
+                    (f.forward(&x), loss, g, parts)
+                })
+            };
+            let (a_out, a_loss, mut a_g, a_parts) = run(&plain);
+            let (b_out, b_loss, mut b_g, b_parts) = run(&packed);
+            assert_eq!(a_out, b_out, "{kind} step {step}: outputs");
+            assert_eq!(
+                a_loss.to_bits(),
+                b_loss.to_bits(),
+                "{kind} step {step}: loss"
+            );
+            assert_eq!(
+                a_g[0].values, b_g[0].values,
+                "{kind} step {step}: gradients"
+            );
+            op.step_sum(&mut plain.params, &mut a_g[..a_parts]);
+            oq.step_sum(&mut packed.params, &mut b_g[..b_parts]);
+            assert_eq!(plain.params.values, packed.params.values);
+        }
+        // Adam kept the copies current: they equal a fresh packing.
+        let mut fresh = packed.params.clone();
+        fresh.pack_bf16();
+        assert_eq!(fresh, packed.params, "{kind}: copies after two steps");
+    }
+    // Writing the values without packing again is caught where a copy is read.
+    let features = Features::fit(ModelKind::Mlp.paper_representation(), &samples);
+    let model = common::perturbed_model(ModelKind::Mlp, &features, 5);
+    let mut stale = FastModel::of(&model).unwrap();
+    stale.params.pack_bf16();
+    stale
+        .params
+        .values
+        .iter_mut()
+        .for_each(|v| v.iter_mut().for_each(|x| *x += 0.5));
+    let x = Inputs::gather(
+        &features.table(&samples),
+        &(0..samples.len()).collect::<Vec<_>>(),
+    );
+    let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        bf16::with_precision(Precision::Bf16, || stale.forward(&x))
+    }));
+    assert!(r.is_err(), "a stale copy went unnoticed");
+}

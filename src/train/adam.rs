@@ -127,22 +127,27 @@ impl Adam {
             None => first[0].values.iter().map(|_| None).collect(),
         };
         type Item<'a> = (
-            &'a mut Vec<f32>,
+            (&'a mut Vec<f32>, Option<&'a mut Vec<u16>>),
             &'a mut Vec<f32>,
             &'a mut Vec<f32>,
             &'a mut Vec<f32>,
             Option<&'a mut Vec<f32>>,
         );
-        let work: Vec<Item> = p
-            .values
+        let (values, packed) = p.values_and_packed();
+        let work: Vec<Item> = values
             .iter_mut()
+            .zip(packed)
             .zip(self.m.values.iter_mut())
             .zip(self.v.values.iter_mut())
             .zip(first[0].values.iter_mut())
             .zip(second)
             .map(|((((pv, mv), vv), g0), g1)| (pv, mv, vv, g0, g1))
             .collect();
-        let run = |(pv, mv, vv, g0, g1): Item| match g1 {
+        let update = |pv: &mut Vec<f32>,
+                      mv: &mut Vec<f32>,
+                      vv: &mut Vec<f32>,
+                      g0: &mut Vec<f32>,
+                      g1: Option<&mut Vec<f32>>| match g1 {
             None => {
                 for (((pi, mi), vi), gi) in pv
                     .iter_mut()
@@ -168,9 +173,16 @@ impl Adam {
                 }
             }
         };
+        let run = |((pv, pk), mv, vv, g0, g1): Item| {
+            update(pv, mv, vv, g0, g1);
+            // The weights' bf16 copy follows them (see `FlatParams::pack_bf16`).
+            if let Some(pk) = pk {
+                crate::model::fast::bf16::to_bf16_into(pv, pk);
+            }
+        };
         // Tensors are independent: large models update them on rayon's pool (the same
         // numbers in any order).
-        let total: usize = work.iter().map(|w| w.0.len()).sum();
+        let total: usize = work.iter().map(|w| w.0.0.len()).sum();
         if total >= 1 << 17 {
             use rayon::prelude::*;
             work.into_par_iter().for_each(run);

@@ -262,6 +262,11 @@ fn convert_block(rows: usize, cols: usize, x: &[f32], ld: usize, buf: &mut Vec<u
     }
 }
 
+/// `src` rounded to bf16 into `dst` (the same length).
+pub(crate) fn to_bf16_into(src: &[f32], dst: &mut [u16]) {
+    convert_row(src, dst);
+}
+
 /// `src` rounded to bf16 (vectorised where the CPU has AVX-512 BF16).
 pub(crate) fn to_bf16_vec(src: &[f32]) -> Vec<u16> {
     let mut out = vec![0u16; src.len()];
@@ -299,6 +304,27 @@ pub fn matmul(
     ldc: usize,
     acc: bool,
 ) {
+    matmul_with(m, n, k, a, lda, ta, b, ldb, tb, None, c, ldc, acc)
+}
+
+/// [`matmul`] where `b16`, when given, is `b` already converted (dense, all of it): the AMX
+/// path reads it instead of converting `b` (the same bits), where `b` is dense too.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn matmul_with(
+    m: usize,
+    n: usize,
+    k: usize,
+    a: &[f32],
+    lda: usize,
+    ta: bool,
+    b: &[f32],
+    ldb: usize,
+    tb: bool,
+    b16: Option<&[u16]>,
+    c: &mut [f32],
+    ldc: usize,
+    acc: bool,
+) {
     assert!(c.len() >= (m - 1) * ldc + n, "matmul output too short");
     match path() {
         Bf16Path::Amx => SCRATCH.with(|scratch| {
@@ -308,19 +334,16 @@ pub fn matmul(
             let (ar, ac) = if ta { (k, m) } else { (m, k) };
             let (br, bc) = if tb { (n, k) } else { (k, n) };
             convert_block(ar, ac, a, lda, sa);
-            convert_block(br, bc, b, ldb, sb);
-            if let Err(e) = super::dnnl::matmul_bf16(
-                m,
-                n,
-                k,
-                &sa[..ar * ac],
-                ta,
-                &sb[..br * bc],
-                tb,
-                c,
-                ldc,
-                acc,
-            ) {
+            let bb: &[u16] = match b16.filter(|p| ldb == bc && p.len() == br * bc) {
+                Some(p) => p,
+                None => {
+                    convert_block(br, bc, b, ldb, sb);
+                    &sb[..br * bc]
+                }
+            };
+            if let Err(e) =
+                super::dnnl::matmul_bf16(m, n, k, &sa[..ar * ac], ta, bb, tb, c, ldc, acc)
+            {
                 panic!("oneDNN's bf16 product {m}x{k}x{n} failed: {e}");
             }
         }),

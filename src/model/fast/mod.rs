@@ -24,6 +24,10 @@ pub struct FlatParams {
     pub names: Vec<String>,
     pub shapes: Vec<Vec<usize>>,
     pub values: Vec<Vec<f32>>,
+    /// bf16 copies of the 2-D tensors (empty where none), made by
+    /// [`FlatParams::pack_bf16`] and refreshed by the optimiser after each update, so that
+    /// bf16 products convert their weights once per step instead of on every call.
+    packed: Vec<Vec<u16>>,
 }
 
 impl FlatParams {
@@ -32,6 +36,7 @@ impl FlatParams {
             names: vec![],
             shapes: vec![],
             values: vec![],
+            packed: vec![],
         };
         for (name, var) in &store.vars {
             p.names.push(name.clone());
@@ -48,7 +53,65 @@ impl FlatParams {
             names: self.names.clone(),
             shapes: self.shapes.clone(),
             values: self.values.iter().map(|v| vec![0.0; v.len()]).collect(),
+            packed: vec![],
         }
+    }
+
+    /// Keeps bf16 copies of the 2-D tensors (the weights) for the bf16 products to read. The
+    /// optimiser refreshes them after each update; whoever else writes `values` afterwards
+    /// must call this again (a stale copy is caught where it is read).
+    pub fn pack_bf16(&mut self) {
+        self.packed = self
+            .values
+            .iter()
+            .zip(&self.shapes)
+            .map(|(v, s)| {
+                if s.len() == 2 {
+                    bf16::to_bf16_vec(v)
+                } else {
+                    Vec::new()
+                }
+            })
+            .collect();
+    }
+
+    /// Drops the bf16 copies.
+    pub fn unpack_bf16(&mut self) {
+        self.packed.clear();
+    }
+
+    /// Whether [`FlatParams::pack_bf16`] copies are kept.
+    pub fn is_packed(&self) -> bool {
+        !self.packed.is_empty()
+    }
+
+    /// The bf16 copy of tensor `i`, if kept. Panics if it no longer matches the values (they
+    /// were written without packing again): three spot checks, first, middle and last.
+    pub(crate) fn packed(&self, i: usize) -> Option<&[u16]> {
+        let p = self.packed.get(i).filter(|p| !p.is_empty())?;
+        let v = &self.values[i];
+        for j in [0, v.len() / 2, v.len() - 1] {
+            assert!(
+                bf16::to_bf16(v[j]) == p[j],
+                "the bf16 copy of {} is stale: pack_bf16 after writing the values",
+                self.names[i]
+            );
+        }
+        Some(p)
+    }
+
+    /// The values and their bf16 copies (`None` where none is kept), for the optimiser.
+    pub(crate) fn values_and_packed(&mut self) -> (&mut [Vec<f32>], Vec<Option<&mut Vec<u16>>>) {
+        let n = self.values.len();
+        let packed: Vec<Option<&mut Vec<u16>>> = if self.packed.is_empty() {
+            (0..n).map(|_| None).collect()
+        } else {
+            self.packed
+                .iter_mut()
+                .map(|p| (!p.is_empty()).then_some(p))
+                .collect()
+        };
+        (&mut self.values, packed)
     }
 
     pub fn index(&self) -> HashMap<String, usize> {
@@ -192,7 +255,7 @@ impl DenseRef {
         y: &mut [f32],
         ldy: usize,
     ) {
-        ops::matmul(
+        ops::matmul_packed(
             rows,
             self.fan_out,
             self.fan_in,
@@ -202,6 +265,7 @@ impl DenseRef {
             &p.values[self.w],
             self.fan_out,
             false,
+            p.packed(self.w),
             y,
             ldy,
             false,
@@ -238,7 +302,7 @@ impl DenseRef {
         );
         ops::bias_grad(dy, rows, self.fan_out, ldy, &mut g.values[self.b]);
         if let Some((dx, lddx)) = dx {
-            ops::matmul(
+            ops::matmul_packed(
                 rows,
                 self.fan_in,
                 self.fan_out,
@@ -248,6 +312,7 @@ impl DenseRef {
                 &p.values[self.w],
                 self.fan_out,
                 true,
+                p.packed(self.w),
                 dx,
                 lddx,
                 false,
@@ -591,8 +656,13 @@ pub struct FastModel {
 }
 
 impl FastModel {
+    /// The fast twin of `model` with a snapshot of its parameters; in a bf16 context (the
+    /// calling thread's precision) with bf16 copies of its weights too.
     pub fn of(model: &Model) -> Result<FastModel, ModelError> {
-        let params = FlatParams::from_store(&model.params)?;
+        let mut params = FlatParams::from_store(&model.params)?;
+        if bf16::current() == bf16::Precision::Bf16 {
+            params.pack_bf16();
+        }
         let net = model.fast_net(&params)?;
         Ok(FastModel { net, params })
     }

@@ -38,13 +38,35 @@ pub fn matmul(
     ldc: usize,
     acc: bool,
 ) {
+    matmul_packed(m, n, k, a, lda, ta, b, ldb, tb, None, c, ldc, acc)
+}
+
+/// [`matmul`] with `b`'s bf16 copy (`b16`: the whole of `b`, dense, as
+/// [`super::FlatParams::pack_bf16`] keeps it) for a bf16 product to read instead of converting
+/// `b` again; the same numbers.
+#[allow(clippy::too_many_arguments)]
+pub fn matmul_packed(
+    m: usize,
+    n: usize,
+    k: usize,
+    a: &[f32],
+    lda: usize,
+    ta: bool,
+    b: &[f32],
+    ldb: usize,
+    tb: bool,
+    b16: Option<&[u16]>,
+    c: &mut [f32],
+    ldc: usize,
+    acc: bool,
+) {
     if m > 4
         && n > 0
         && k > 0
         && m * n * k >= super::bf16::MIN_BF16_MACS
         && super::bf16::current() == super::bf16::Precision::Bf16
     {
-        return super::bf16::matmul(m, n, k, a, lda, ta, b, ldb, tb, c, ldc, acc);
+        return super::bf16::matmul_with(m, n, k, a, lda, ta, b, ldb, tb, b16, c, ldc, acc);
     }
     matmul_f32(m, n, k, a, lda, ta, b, ldb, tb, c, ldc, acc)
 }
