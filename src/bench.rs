@@ -468,6 +468,13 @@ pub fn plan_time(
     );
     if precision == Precision::Bf16 {
         // The same plans with bf16 products, in the same process.
+        // A model made for bf16 (its weights converted once), as `dlo plan --precision bf16`
+        // makes it.
+        let mut predictor = ModelPredictor::new(
+            bf16::with_precision(Precision::Bf16, || FastModel::of(&model))?,
+            model.features.clone(),
+            None,
+        );
         let (b, b_predict) =
             bf16::with_precision(Precision::Bf16, || time_plans(&mut predictor, plans))?;
         let forward = bf16::with_precision(Precision::Bf16, || {

@@ -2,7 +2,7 @@
 
 use std::collections::HashMap;
 
-use super::ops::{add_bias, matmul, tanh_backward, tanh_inplace};
+use super::ops::{add_bias, matmul, matmul_packed, tanh_backward, tanh_inplace};
 use super::{DenseRef, FastArchitecture, FastNetwork, FlatParams, Inputs, StackCache, StackRef};
 use crate::model::ModelError;
 use crate::model::layers::Dense;
@@ -161,7 +161,8 @@ impl FastMlp {
         let l1 = &self.trunk.layers[0];
         let n = l1.fan_out;
         let mut y = share.repeat(b);
-        matmul(
+        // The first w rows of the layer's kernel (and of its bf16 copy, if kept).
+        matmul_packed(
             b,
             n,
             w,
@@ -171,6 +172,7 @@ impl FastMlp {
             &p.values[l1.w][..w * n],
             n,
             false,
+            p.packed(l1.w).map(|k| &k[..w * n]),
             &mut y,
             n,
             true,
