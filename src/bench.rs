@@ -237,6 +237,14 @@ pub fn inference(
         let f = Features::fit(kind.paper_representation(), &samples);
         let model = Model::new(ModelSpec::paper(kind), f.clone(), 0, &Device::Cpu)?;
         let fast = FastModel::of(&model)?;
+        // The bf16 model as `dlo eval --precision bf16` makes it (its weights converted once).
+        let fast_bf = if bf {
+            Some(bf16::with_precision(Precision::Bf16, || {
+                FastModel::of(&model)
+            })?)
+        } else {
+            None
+        };
         let table = f.table(&samples);
         let target = match kind {
             ModelKind::Mlp => "0.040 / 6",
@@ -271,10 +279,10 @@ pub fn inference(
                 std::hint::black_box(model.forward(&b).ok());
             });
             // bf16 in the same process, right after its f32 baseline.
-            let bf_col = if bf {
+            let bf_col = if let Some(fb) = &fast_bf {
                 let s = bf16::with_precision(Precision::Bf16, || {
                     median_time(2, reps, || {
-                        std::hint::black_box(fast.forward_parallel(&x, t));
+                        std::hint::black_box(fb.forward_parallel(&x, t));
                     })
                 });
                 format!(" {:>10.4} {:>8.2}x", s * 1e3, fast_s / s)

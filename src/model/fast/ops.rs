@@ -60,15 +60,107 @@ pub fn matmul_packed(
     ldc: usize,
     acc: bool,
 ) {
-    if m > 4
-        && n > 0
-        && k > 0
-        && m * n * k >= super::bf16::MIN_BF16_MACS
-        && super::bf16::current() == super::bf16::Precision::Bf16
-    {
+    let bf16 = super::bf16::current() == super::bf16::Precision::Bf16;
+    if bf16 && m > 4 && n > 0 && k > 0 && m * n * k >= super::bf16::MIN_BF16_MACS {
         return super::bf16::matmul_with(m, n, k, a, lda, ta, b, ldb, tb, b16, c, ldc, acc);
     }
+    // One row against weights kept in bf16: the product reads half the bytes (what bounds a
+    // matrix-vector product), the row stays f32.
+    #[cfg(target_arch = "x86_64")]
+    if let Some(w) = b16.filter(|w| {
+        bf16 && m == 1
+            && !ta
+            && !tb
+            && ldb == n
+            && w.len() == k * n
+            && n * k >= ONE_ROW_WIDE_MIN
+            && std::arch::is_x86_feature_detected!("avx512f")
+    }) {
+        one_row_bf16(n, k, a, w, c, acc);
+        return;
+    }
     matmul_f32(m, n, k, a, lda, ta, b, ldb, tb, c, ldc, acc)
+}
+
+/// `c[..n] = [c +] a[..k] w` with `w` a dense `k x n` bf16 matrix, split by columns with the
+/// helper thread when splitting is on (as the f32 one-row product is).
+#[cfg(target_arch = "x86_64")]
+fn one_row_bf16(n: usize, k: usize, a: &[f32], w: &[u16], c: &mut [f32], acc: bool) {
+    if n * k >= SPLIT_MIN_MACS && n >= 128 && crate::par::column_split_on() {
+        let half = (n / 2).div_ceil(64) * 64;
+        let (left, right) = c[..n].split_at_mut(half);
+        // SAFETY (both halves): the caller checked AVX-512F; each half's columns are in range.
+        par2(
+            || unsafe { one_row_bf16_avx512(half, k, a, w, n, left, acc) },
+            || unsafe { one_row_bf16_avx512(n - half, k, a, &w[half..], n, right, acc) },
+        );
+        return;
+    }
+    // SAFETY: the caller checked AVX-512F.
+    unsafe { one_row_bf16_avx512(n, k, a, w, n, c, acc) }
+}
+
+/// [`one_row_avx512`] with bf16 weights (row stride `ldb`), widened to f32 as they are
+/// loaded.
+///
+/// # Safety
+/// The CPU must have AVX-512F.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn one_row_bf16_avx512(
+    n: usize,
+    k: usize,
+    a: &[f32],
+    b: &[u16],
+    ldb: usize,
+    c: &mut [f32],
+    acc: bool,
+) {
+    use std::arch::x86_64::*;
+    assert!(a.len() >= k && b.len() >= (k - 1) * ldb + n && c.len() >= n);
+    let (ap, bp, cp) = (a.as_ptr(), b.as_ptr(), c.as_mut_ptr());
+    // 16 bf16 at `p` as 16 f32 (a bf16 is the upper half of its f32).
+    #[inline(always)]
+    unsafe fn load(p: *const u16) -> __m512 {
+        // SAFETY: the caller keeps the 32 bytes at p in range.
+        unsafe {
+            _mm512_castsi512_ps(_mm512_slli_epi32(
+                _mm512_cvtepu16_epi32(_mm256_loadu_si256(p as *const __m256i)),
+                16,
+            ))
+        }
+    }
+    let mut j = 0;
+    // SAFETY: j + 128 <= n keeps every load and store inside c and the rows of b.
+    unsafe {
+        while j + 128 <= n {
+            let mut v = [_mm512_setzero_ps(); 8];
+            if acc {
+                for (q, x) in v.iter_mut().enumerate() {
+                    *x = _mm512_loadu_ps(cp.add(j + 16 * q));
+                }
+            }
+            for i in 0..k {
+                let x = _mm512_set1_ps(*ap.add(i));
+                let br = bp.add(i * ldb + j);
+                for (q, acc) in v.iter_mut().enumerate() {
+                    *acc = _mm512_fmadd_ps(x, load(br.add(16 * q)), *acc);
+                }
+            }
+            for (q, x) in v.into_iter().enumerate() {
+                _mm512_storeu_ps(cp.add(j + 16 * q), x);
+            }
+            j += 128;
+        }
+    }
+    // The last columns, in the same order of summation.
+    for col in j..n {
+        let mut s = if acc { c[col] } else { 0.0 };
+        for i in 0..k {
+            s = a[i].mul_add(super::bf16::from_bf16(b[i * ldb + col]), s);
+        }
+        c[col] = s;
+    }
 }
 
 /// [`matmul`] in f32, whatever the thread's precision.
@@ -717,6 +809,49 @@ mod tests {
                     .zip(&base)
                     .all(|((x, y), s)| (x - s - y).abs() < 1e-3)
             );
+        }
+    }
+
+    /// One row against bf16 weights equals the f64 product of the same rounded weights (to
+    /// f32 accumulation), with and without the helper's column split, accumulating or not.
+    #[test]
+    #[cfg(target_arch = "x86_64")]
+    fn one_row_against_bf16_weights_matches_f64() {
+        if !std::arch::is_x86_feature_detected!("avx512f") {
+            return;
+        }
+        use crate::model::fast::bf16::{from_bf16, to_bf16};
+        let (k, n) = (300, 2880 + 40);
+        let a: Vec<f32> = (0..k)
+            .map(|i| ((i * 37 % 101) as f32 - 50.0) / 50.0)
+            .collect();
+        let w: Vec<u16> = (0..k * n)
+            .map(|i| to_bf16(((i * 7919 % 1013) as f32 - 506.0) / 300.0))
+            .collect();
+        let want: Vec<f64> = (0..n)
+            .map(|j| {
+                (0..k)
+                    .map(|i| a[i] as f64 * from_bf16(w[i * n + j]) as f64)
+                    .sum()
+            })
+            .collect();
+        for split in [false, true] {
+            for acc in [false, true] {
+                let mut c = vec![if acc { 1.0 } else { 0.0 }; n];
+                if split {
+                    crate::par::with_column_split(|| one_row_bf16(n, k, &a, &w, &mut c, acc));
+                } else {
+                    one_row_bf16(n, k, &a, &w, &mut c, acc);
+                }
+                for j in 0..n {
+                    let w = want[j] + if acc { 1.0 } else { 0.0 };
+                    assert!(
+                        (c[j] as f64 - w).abs() < 1e-4 * (1.0 + w.abs()),
+                        "{j}: {} {w}",
+                        c[j]
+                    );
+                }
+            }
         }
     }
 
