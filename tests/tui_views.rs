@@ -274,6 +274,37 @@ fn tables_fit_at_80_and_160_columns() {
             "{footer}"
         );
     }
+    // A finished baseline sweep shows its main table, the paper beside it.
+    let base = dlo::experiment::ExperimentSpec::parse(
+        "name = \"base-fixture\"\nkind = \"baseline\"\nmodels = [\"mlp\"]\naugment = [\"none\", \"zero-motion\"]\nseeds = [0]\n"
+    )
+    .unwrap();
+    dlo::experiment::run(
+        &base,
+        runs,
+        &dlo::experiment::RunOptions {
+            jobs: 1,
+            quick: true,
+        },
+        &dlo::progress::Reporter::silent(),
+    )
+    .unwrap();
+    app.on_key(key(KeyCode::Char('r')));
+    while app.scanning() {
+        app.take_scan();
+        std::thread::sleep(std::time::Duration::from_millis(10));
+    }
+    app.on_key(key(KeyCode::Char('3')));
+    let s = screen(&app, 160, 48);
+    let row = s
+        .lines()
+        .find(|l| l.contains("│MLP "))
+        .unwrap_or_else(|| panic!("no main table:\n{s}"));
+    assert!(
+        row.contains("/ 19.13") && row.contains("/ 17.08") && row.contains("(1)"),
+        "{row}"
+    );
+    app.on_key(key(KeyCode::Down));
     // Experiments: the cells as a table, one row each.
     app.on_key(key(KeyCode::Char('3')));
     for (w, h) in [(80, 24), (160, 48)] {

@@ -184,6 +184,89 @@ pub fn split_table(info: &DatasetInfo, width: u16) -> Table<'static> {
     .block(Block::default().borders(Borders::ALL).title(title))
 }
 
+/// A baseline sweep's main table: per model, the test median over the done seeds without and
+/// with the zero-motion augmentation, next to the paper's. `None` for other sweeps, or when
+/// no cell is done.
+pub fn baseline_table(
+    spec: &crate::experiment::ExperimentSpec,
+    cells: &[crate::tui::app::CellRow],
+) -> Option<Table<'static>> {
+    use crate::experiment::{CellWork, Kind};
+    use crate::train::Augment;
+    if spec.kind != Kind::Baseline {
+        return None;
+    }
+    let done: std::collections::HashMap<&str, f64> = cells
+        .iter()
+        .filter_map(|(id, _, m)| m.map(|(median, _)| (id.as_str(), median)))
+        .collect();
+    if done.is_empty() {
+        return None;
+    }
+    // (model, augmentation) -> medians of the done seeds, in the sweep's order.
+    let mut order: Vec<crate::model::ModelKind> = Vec::new();
+    let mut by: std::collections::HashMap<(crate::model::ModelKind, bool), Vec<f64>> =
+        Default::default();
+    for c in spec.cells() {
+        if let CellWork::Train { model, augment, .. } = c.work {
+            if !order.contains(&model) {
+                order.push(model);
+            }
+            if let Some(m) = done.get(c.id.as_str()) {
+                by.entry((model, augment == Augment::ZeroMotion))
+                    .or_default()
+                    .push(100.0 * m);
+            }
+        }
+    }
+    let cell = |v: Option<&Vec<f64>>, paper: Option<f64>| {
+        let ours = match v {
+            Some(v) if !v.is_empty() => {
+                format!(
+                    "{:.2} ({})",
+                    v.iter().sum::<f64>() / v.len() as f64,
+                    v.len()
+                )
+            }
+            _ => "-".into(),
+        };
+        match paper {
+            Some(p) => format!("{ours} / {p:.2}"),
+            None => ours,
+        }
+    };
+    let rows: Vec<Row> = order
+        .iter()
+        .map(|&m| {
+            let paper = crate::experiment::paper::baseline(m);
+            Row::new(vec![
+                m.label().to_string(),
+                cell(by.get(&(m, false)), paper.map(|p| p.0.0)),
+                cell(by.get(&(m, true)), paper.map(|p| p.1.0)),
+            ])
+        })
+        .collect();
+    Some(
+        Table::new(
+            rows,
+            [
+                Constraint::Length(12),
+                Constraint::Min(14),
+                Constraint::Min(14),
+            ],
+        )
+        .header(
+            Row::new(vec!["model", "no augmentation", "zero-motion"])
+                .style(Style::default().add_modifier(Modifier::BOLD)),
+        )
+        .block(
+            Block::default()
+                .borders(Borders::ALL)
+                .title("test median [%] (seeds done) / paper"),
+        ),
+    )
+}
+
 /// Train and validation loss over the epochs of a history.
 pub fn draw_losses(f: &mut Frame, area: Rect, epochs: &[EpochReport], title: &str) {
     let train: Vec<(f64, f64)> = epochs

@@ -384,14 +384,28 @@ fn experiments(f: &mut Frame, app: &App, area: Rect) {
     if !e.slurm.is_empty() {
         head.push_str("\nsubmitted to Slurm: the scheduler's state in brackets");
     }
+    let main = e
+        .spec
+        .as_ref()
+        .ok()
+        .and_then(|sp| cable_view::baseline_table(sp, &e.cells));
+    let main_rows = match (&main, &e.spec) {
+        (Some(_), Ok(sp)) => sp.models.len() as u16 + 3,
+        _ => 0,
+    };
     let parts = Layout::default()
         .direction(Direction::Vertical)
         .constraints([
             Constraint::Length(2 + head.lines().count() as u16),
+            Constraint::Length(main_rows),
             Constraint::Min(3),
         ])
         .split(r);
     detail(f, parts[0], "Sweep", head);
+    if let Some(t) = main {
+        f.render_widget(t, parts[1]);
+    }
+    let parts = [parts[0], parts[2]];
     let rows: Vec<Row> = e
         .cells
         .iter()
