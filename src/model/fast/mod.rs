@@ -90,7 +90,7 @@ impl FlatParams {
     pub(crate) fn packed(&self, i: usize) -> Option<&[u16]> {
         let p = self.packed.get(i).filter(|p| !p.is_empty())?;
         let v = &self.values[i];
-        for j in [0, v.len() / 2, v.len() - 1] {
+        for j in [0, v.len() / 2, v.len().saturating_sub(1)] {
             assert!(
                 bf16::to_bf16(v[j]) == p[j],
                 "the bf16 copy of {} is stale: pack_bf16 after writing the values",
