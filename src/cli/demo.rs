@@ -131,7 +131,7 @@ pub fn demo(g: &Globals, rig: &Rig) -> Result<()> {
         "  cargo run --release                      the terminal workbench (datasets, checkpoints, sweeps)"
     );
     println!(
-        "  rerun {}/eval/{}-test/eval.rrd   best, median and worst test samples with both arms",
+        "  cargo run --release -- view {}/eval/{}-test/eval.rrd   best, median and worst test samples with both arms (over SSH: the web viewer and the ssh line)",
         ckpt.display(),
         name
     );
