@@ -848,7 +848,7 @@ fn main() -> ExitCode {
     match run(args) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("error: {e:#}");
+            eprintln!("error: {}", dlo::cli::error_line(&e));
             ExitCode::FAILURE
         }
     }

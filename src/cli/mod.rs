@@ -120,3 +120,39 @@ pub fn load_dataset(g: &Globals, arg: &str) -> Result<Dataset> {
     let dir = registry::resolve(arg, &g.runs);
     Dataset::load(&dir).with_context(|| format!("loading dataset {arg}"))
 }
+
+/// An error and its causes on one line, each cause once: many of the workbench's errors
+/// already name their cause in their own message (`"{path}: {source}"`), which a plain
+/// chain would print twice.
+pub fn error_line(e: &anyhow::Error) -> String {
+    let mut line = String::new();
+    for cause in e.chain() {
+        let text = cause.to_string();
+        if line.contains(&text) {
+            continue;
+        }
+        if !line.is_empty() {
+            line.push_str(": ");
+        }
+        line.push_str(&text);
+    }
+    line
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn each_cause_is_named_once() {
+        let io = std::io::Error::new(std::io::ErrorKind::NotFound, "No such file");
+        let typed = crate::train::TrainError::Io {
+            path: "runs/x/state.json".into(),
+            source: io,
+        };
+        let e = anyhow::Error::from(typed).context("target 3");
+        assert_eq!(error_line(&e), "target 3: runs/x/state.json: No such file");
+        let plain = anyhow::anyhow!("inner").context("outer");
+        assert_eq!(error_line(&plain), "outer: inner");
+    }
+}
