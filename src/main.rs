@@ -251,7 +251,10 @@ enum SweepCmd {
     },
     /// Cells and their states: done, running, failed (with the error), interrupted, pending;
     /// merged with Slurm's view (squeue / sacct) for submitted cells.
-    Status { name: String },
+    Status {
+        /// The sweep's name, or its spec file.
+        name: String,
+    },
     /// Run exactly one cell (what each Slurm array task runs).
     Cell {
         spec: PathBuf,
@@ -290,7 +293,10 @@ enum SweepCmd {
         quick: bool,
     },
     /// Write report.md, results.csv, figures/*.svg and sweep.rrd.
-    Report { name: String },
+    Report {
+        /// The sweep's name, or its spec file.
+        name: String,
+    },
 }
 
 #[derive(Subcommand)]

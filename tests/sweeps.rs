@@ -211,6 +211,10 @@ fn a_killed_sweep_resumes_without_redoing_done_cells() {
         status.contains("done") && (status.contains("interrupted") || status.contains("pending")),
         "{status}"
     );
+    // The spec file names the sweep as well as its name does.
+    let by_file =
+        String::from_utf8_lossy(&dlo(&runs, &["sweep", "status", &spec]).stdout).into_owned();
+    assert_eq!(by_file, status);
     let o = dlo(&runs, &["sweep", "run", &spec, "--quick", "--quiet"]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     assert!(

@@ -102,7 +102,18 @@ pub fn cell(g: &Globals, spec_path: &Path, index: usize, quick: bool) -> Result<
     }
 }
 
+/// A sweep's name, given as its name or as the path of its spec file (`dlo sweep run` takes
+/// the file; `status` and `report` take either).
+fn sweep_name(name: &str) -> Result<String> {
+    let p = Path::new(name);
+    if name.ends_with(".toml") || p.is_file() {
+        return Ok(load_spec(p)?.name);
+    }
+    Ok(name.to_string())
+}
+
 pub fn status(g: &Globals, name: &str) -> Result<()> {
+    let name = &sweep_name(name)?;
     let dir = sweep_dir(&g.runs, name);
     let spec = runner::stored_spec(&dir)?;
     let cells = spec.cells();
@@ -168,7 +179,7 @@ pub fn status(g: &Globals, name: &str) -> Result<()> {
 }
 
 pub fn report(g: &Globals, name: &str) -> Result<()> {
-    let f = report::write(&g.runs, name)?;
+    let f = report::write(&g.runs, &sweep_name(name)?)?;
     println!("{}\n{}", f.markdown.display(), f.csv.display());
     for p in &f.figures {
         println!("{}", p.display());
