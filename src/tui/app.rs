@@ -128,6 +128,34 @@ pub struct CheckpointEntry {
 /// ("computing" while it runs).
 pub type Background<T> = Arc<Mutex<HashMap<PathBuf, Result<Arc<T>, String>>>>;
 
+/// Computes `f(dir)` on a worker thread into `cache`, once per folder: `pending` stands there
+/// until it is done, then the result or its error (with its causes).
+fn compute_once<T: Send + Sync + 'static>(
+    cache: &Background<T>,
+    dir: &Path,
+    pending: &str,
+    f: impl FnOnce(&Path) -> anyhow::Result<T> + Send + 'static,
+) {
+    {
+        let Ok(mut c) = cache.lock() else {
+            return;
+        };
+        if c.contains_key(dir) {
+            return;
+        }
+        c.insert(dir.to_path_buf(), Err(pending.into()));
+    }
+    let (cache, dir) = (cache.clone(), dir.to_path_buf());
+    std::thread::spawn(move || {
+        let r = f(&dir)
+            .map(Arc::new)
+            .map_err(|e| crate::cli::error_line(&e));
+        if let Ok(mut c) = cache.lock() {
+            c.insert(dir, r);
+        }
+    });
+}
+
 /// What the Datasets view shows of a dataset: its statistics and test samples.
 #[derive(Debug, Clone)]
 pub struct DatasetView {
@@ -404,48 +432,22 @@ impl App {
         if self.tab == Tab::Checkpoints {
             self.request_predictions();
         }
-        let Some(d) = self.selected_dataset() else {
-            return;
-        };
-        let dir = d.dir.clone();
-        let cache = self.dataset_info.clone();
-        if cache.lock().map(|c| c.contains_key(&dir)).unwrap_or(true) {
-            return;
-        }
-        if let Ok(mut c) = cache.lock() {
-            c.insert(dir.clone(), Err("computing...".into()));
-        }
-        std::thread::spawn(move || {
-            let r = crate::dataset::Dataset::load(&dir)
-                .map(|ds| {
-                    Arc::new(DatasetView {
-                        info: crate::dataset::DatasetInfo::of(&ds),
-                        test: ds.test,
-                    })
+        if let Some(d) = self.selected_dataset() {
+            compute_once(&self.dataset_info, &d.dir, "computing...", |dir| {
+                let ds = crate::dataset::Dataset::load(dir)?;
+                Ok(DatasetView {
+                    info: crate::dataset::DatasetInfo::of(&ds),
+                    test: ds.test,
                 })
-                .map_err(|e| e.to_string());
-            if let Ok(mut c) = cache.lock() {
-                c.insert(dir, r);
-            }
-        });
+            });
+        }
     }
 
     /// Starts predicting the selected checkpoint's first test samples in the background.
     fn request_predictions(&self) {
-        let Some(c) = self.selected_checkpoint() else {
-            return;
-        };
-        let dir = c.dir.clone();
-        let cache = self.checkpoint_view.clone();
-        if cache.lock().map(|c| c.contains_key(&dir)).unwrap_or(true) {
-            return;
-        }
-        if let Ok(mut c) = cache.lock() {
-            c.insert(dir.clone(), Err("predicting...".into()));
-        }
-        std::thread::spawn(move || {
-            let r = (|| -> anyhow::Result<CheckpointView> {
-                let (model, man) = crate::train::checkpoint::load(&dir)?;
+        if let Some(c) = self.selected_checkpoint() {
+            compute_once(&self.checkpoint_view, &c.dir, "predicting...", |dir| {
+                let (model, man) = crate::train::checkpoint::load(dir)?;
                 let ds = crate::dataset::Dataset::load(Path::new(&man.dataset.path))?;
                 let samples: Vec<_> = ds.test.into_iter().take(BROWSED_SAMPLES).collect();
                 let predictions = model.predict_states(&samples, 64)?;
@@ -453,13 +455,8 @@ impl App {
                     samples,
                     predictions,
                 })
-            })()
-            .map(Arc::new)
-            .map_err(|e| format!("{e:#}"));
-            if let Ok(mut c) = cache.lock() {
-                c.insert(dir, r);
-            }
-        });
+            });
+        }
     }
 
     /// The dataset view of the selection, when it is ready.

@@ -124,7 +124,8 @@ impl Job {
         let worker_spec = spec.clone();
         let runs = runs.to_path_buf();
         std::thread::spawn(move || {
-            let r = run_job(&worker_spec, &runs, &worker_rep).map_err(|e| format!("{e:#}"));
+            let r =
+                run_job(&worker_spec, &runs, &worker_rep).map_err(|e| crate::cli::error_line(&e));
             let _ = tx.send(r);
         });
         Job {

@@ -288,29 +288,11 @@ fn convert_row(src: &[f32], dst: &mut [u16]) {
 }
 
 /// `c (m x n, row stride ldc) = [c +] op(a) op(b)` with bf16 inputs and f32 accumulation on
-/// this thread's [`path`] (the f32 product where it is [`Bf16Path::F32`]).
+/// this thread's [`path`] (the f32 product where it is [`Bf16Path::F32`]). `b16`, when given,
+/// is `b` already converted (dense, all of it): the AMX path reads it instead of converting
+/// `b` again (the same bits), where `b` is dense too.
 #[allow(clippy::too_many_arguments)]
-pub fn matmul(
-    m: usize,
-    n: usize,
-    k: usize,
-    a: &[f32],
-    lda: usize,
-    ta: bool,
-    b: &[f32],
-    ldb: usize,
-    tb: bool,
-    c: &mut [f32],
-    ldc: usize,
-    acc: bool,
-) {
-    matmul_with(m, n, k, a, lda, ta, b, ldb, tb, None, c, ldc, acc)
-}
-
-/// [`matmul`] where `b16`, when given, is `b` already converted (dense, all of it): the AMX
-/// path reads it instead of converting `b` (the same bits), where `b` is dense too.
-#[allow(clippy::too_many_arguments)]
-pub(crate) fn matmul_with(
+pub(crate) fn matmul(
     m: usize,
     n: usize,
     k: usize,

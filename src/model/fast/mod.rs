@@ -75,11 +75,6 @@ impl FlatParams {
             .collect();
     }
 
-    /// Drops the bf16 copies.
-    pub fn unpack_bf16(&mut self) {
-        self.packed.clear();
-    }
-
     /// Whether [`FlatParams::pack_bf16`] copies are kept.
     pub fn is_packed(&self) -> bool {
         !self.packed.is_empty()

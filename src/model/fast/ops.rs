@@ -62,7 +62,7 @@ pub fn matmul_packed(
 ) {
     let bf16 = super::bf16::current() == super::bf16::Precision::Bf16;
     if bf16 && m > 4 && n > 0 && k > 0 && m * n * k >= super::bf16::MIN_BF16_MACS {
-        return super::bf16::matmul_with(m, n, k, a, lda, ta, b, ldb, tb, b16, c, ldc, acc);
+        return super::bf16::matmul(m, n, k, a, lda, ta, b, ldb, tb, b16, c, ldc, acc);
     }
     // One row against weights kept in bf16: the product reads half the bytes (what bounds a
     // matrix-vector product), the row stays f32.
