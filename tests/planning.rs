@@ -24,17 +24,22 @@ fn start_pose(rig: &Rig) -> (nalgebra::Isometry3<f64>, nalgebra::Isometry3<f64>,
     )
 }
 
-#[test]
-fn with_the_simulator_as_the_model_cem_finds_a_move_that_works() {
-    let rig = Rig::builtin();
-    let (right, left, joints) = start_pose(&rig);
-    let cable = Cable::settle(
+/// The two-wire 50 cable at rest between these TCP poses.
+fn settled(rig: &Rig, right: nalgebra::Isometry3<f64>, left: nalgebra::Isometry3<f64>) -> Cable {
+    Cable::settle(
         &preset("two-wire-50").unwrap(),
         Grip::along(rig.cable_direction),
         right,
         left,
     )
-    .unwrap();
+    .unwrap()
+}
+
+#[test]
+fn with_the_simulator_as_the_model_cem_finds_a_move_that_works() {
+    let rig = Rig::builtin();
+    let (right, left, joints) = start_pose(&rig);
+    let cable = settled(&rig, right, left);
     // The target: what a known move does to the cable.
     let truth = Move {
         left_translation: [0.02, -0.03, 0.015],
@@ -327,13 +332,7 @@ fn a_plan_the_cable_cannot_follow_ends_its_target_instead_of_the_run() {
     }
     let rig = Rig::builtin();
     let (right, left, joints) = start_pose(&rig);
-    let cable = Cable::settle(
-        &preset("two-wire-50").unwrap(),
-        Grip::along(rig.cable_direction),
-        right,
-        left,
-    )
-    .unwrap();
+    let cable = settled(&rig, right, left);
     let state = relative_exact(&cable);
     let desired = state.map(|p| p + nalgebra::Vector3::new(10.0, 0.0, 0.0));
     let problem = Problem {

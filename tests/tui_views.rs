@@ -50,12 +50,16 @@ fn fixture(runs: &Path) {
         &dlo::progress::Reporter::silent(),
     )
     .unwrap();
-    let sweep = dlo::experiment::ExperimentSpec::parse(
+    quick_sweep(
+        runs,
         "name = \"timing-fixture\"\nkind = \"timing\"\nmodels = [\"mlp\"]\n",
-    )
-    .unwrap();
+    );
+}
+
+/// Runs the sweep of spec text `spec` in quick mode into `runs`.
+fn quick_sweep(runs: &Path, spec: &str) {
     dlo::experiment::run(
-        &sweep,
+        &dlo::experiment::ExperimentSpec::parse(spec).unwrap(),
         runs,
         &dlo::experiment::RunOptions {
             jobs: 1,
@@ -275,20 +279,10 @@ fn tables_fit_at_80_and_160_columns() {
         );
     }
     // A finished baseline sweep shows its main table, the paper beside it.
-    let base = dlo::experiment::ExperimentSpec::parse(
-        "name = \"base-fixture\"\nkind = \"baseline\"\nmodels = [\"mlp\"]\naugment = [\"none\", \"zero-motion\"]\nseeds = [0]\n"
-    )
-    .unwrap();
-    dlo::experiment::run(
-        &base,
+    quick_sweep(
         runs,
-        &dlo::experiment::RunOptions {
-            jobs: 1,
-            quick: true,
-        },
-        &dlo::progress::Reporter::silent(),
-    )
-    .unwrap();
+        "name = \"base-fixture\"\nkind = \"baseline\"\nmodels = [\"mlp\"]\naugment = [\"none\", \"zero-motion\"]\nseeds = [0]\n",
+    );
     app.on_key(key(KeyCode::Char('r')));
     while app.scanning() {
         app.take_scan();
