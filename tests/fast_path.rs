@@ -270,7 +270,8 @@ fn shared_start_path_equals_the_full_forward() {
 
 #[test]
 fn inference_without_kept_activations_equals_the_training_forward() {
-    let samples = common::synthetic_samples(9, 12);
+    // More samples than any network's inference micro-batch, and not a multiple of one.
+    let samples = common::synthetic_samples(21, 12);
     for kind in ModelKind::learned() {
         let features = Features::fit(kind.paper_representation(), &samples);
         let model = Model::new(ModelSpec::paper(kind), features.clone(), 5, &Device::Cpu).unwrap();

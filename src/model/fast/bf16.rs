@@ -274,6 +274,12 @@ pub(crate) fn to_bf16_vec(src: &[f32]) -> Vec<u16> {
     out
 }
 
+/// `src` rounded to bf16 into `dst` (the same length).
+pub(crate) fn convert_into(src: &[f32], dst: &mut [u16]) {
+    assert_eq!(src.len(), dst.len(), "convert_into: lengths differ");
+    convert_row(src, dst)
+}
+
 fn convert_row(src: &[f32], dst: &mut [u16]) {
     #[cfg(target_arch = "x86_64")]
     if cpu::avx512_bf16() {

@@ -521,13 +521,21 @@ pub trait FastArchitecture: FastNetwork + Clone + std::fmt::Debug + Send + Sync 
     fn uses_helper_only(&self) -> bool {
         false
     }
+
+    /// The most samples a training step (`training`) or an inference call runs at once
+    /// (`None`: all of a thread's part): networks whose activations per sample are large run
+    /// in micro-batches whose activations stay in the core's cache. Each sample's numbers
+    /// are the same either way; a training step's gradients are summed in another order.
+    fn micro_batch(&self, _training: bool) -> Option<usize> {
+        None
+    }
 }
 
 /// [`FastNetwork`] and [`FastArchitecture`] as an object: what [`FastNet`] dispatches to.
 pub trait FastArchitectureDyn: Send + Sync {
     fn infer(&self, p: &FlatParams, x: &Inputs) -> Vec<f32>;
-    /// The outputs of the training forward pass (which keeps its activations): equal to
-    /// [`FastArchitectureDyn::infer`]'s.
+    /// The outputs of the training forward pass (which keeps its activations), over the
+    /// inference micro-batches: equal to [`FastArchitectureDyn::infer`]'s.
     fn training_forward(&self, p: &FlatParams, x: &Inputs) -> Vec<f32>;
     /// The L1 loss of a batch (normalised by `rows` samples, so that the gradients of the
     /// parts of a split batch add up to the whole batch's) with its gradient accumulated
@@ -544,17 +552,30 @@ pub trait FastArchitectureDyn: Send + Sync {
     ) -> Option<Vec<f32>>;
     fn halves_population(&self) -> bool;
     fn uses_helper_only(&self) -> bool;
+    fn micro_batch(&self, training: bool) -> Option<usize>;
 }
 
 impl<N: FastArchitecture> FastArchitectureDyn for N {
     fn infer(&self, p: &FlatParams, x: &Inputs) -> Vec<f32> {
-        FastNetwork::infer(self, p, x)
+        let mut out = Vec::with_capacity(x.batch * 192);
+        micro_batches(self, false, x, |part| {
+            out.extend(FastNetwork::infer(self, p, part))
+        });
+        out
     }
     fn training_forward(&self, p: &FlatParams, x: &Inputs) -> Vec<f32> {
-        FastNetwork::forward(self, p, x).0
+        let mut out = Vec::with_capacity(x.batch * 192);
+        micro_batches(self, false, x, |part| {
+            out.extend(FastNetwork::forward(self, p, part).0)
+        });
+        out
     }
     fn loss_and_grad(&self, p: &FlatParams, g: &mut FlatParams, x: &Inputs, rows: usize) -> f32 {
-        train_step(self, p, g, x, rows)
+        let mut loss = 0.0;
+        micro_batches(self, true, x, |part| {
+            loss += train_step(self, p, g, part, rows)
+        });
+        loss
     }
     fn shares_state(&self) -> bool {
         FastArchitecture::shares_state(self)
@@ -577,6 +598,9 @@ impl<N: FastArchitecture> FastArchitectureDyn for N {
     fn uses_helper_only(&self) -> bool {
         FastArchitecture::uses_helper_only(self)
     }
+    fn micro_batch(&self, training: bool) -> Option<usize> {
+        FastArchitecture::micro_batch(self, training)
+    }
 }
 
 /// A network of the fast path: a forward pass keeping what its backward pass needs.
@@ -598,6 +622,27 @@ pub trait FastNetwork {
         c: &Self::Cache,
         dout: Vec<f32>,
     );
+}
+
+/// `f` over `x` in the network's micro-batches for training or inference
+/// ([`FastArchitecture::micro_batch`]), in order; `x` itself where it is no larger than one.
+fn micro_batches<N: FastArchitecture>(
+    net: &N,
+    training: bool,
+    x: &Inputs,
+    mut f: impl FnMut(&Inputs),
+) {
+    match net.micro_batch(training) {
+        Some(mb) if x.batch > mb => {
+            let mut s = 0;
+            while s < x.batch {
+                let e = (s + mb).min(x.batch);
+                f(&x.slice(s, e));
+                s = e;
+            }
+        }
+        _ => f(x),
+    }
 }
 
 /// Forward, L1 loss, backward: the loss, with the gradient accumulated into `g`.
@@ -722,6 +767,16 @@ impl FastModel {
     }
 
     /// `f` over the batch split into `threads` row blocks (rayon), outputs concatenated.
+    /// Samples per thread for `batch` samples on `threads` threads: a whole number of the
+    /// network's micro-batches for training or inference (the last part takes the rest).
+    fn part_size(&self, batch: usize, threads: usize, training: bool) -> usize {
+        let per = batch.div_ceil(threads);
+        match self.net.as_dyn().micro_batch(training) {
+            Some(mb) if mb > 1 => per.div_ceil(mb) * mb,
+            _ => per,
+        }
+    }
+
     fn split_rows(
         &self,
         x: &Inputs,
@@ -732,9 +787,11 @@ impl FastModel {
         if threads == 1 {
             return f(x);
         }
-        let per = x.batch.div_ceil(threads);
-        let parts: Vec<Inputs> = (0..threads)
-            .map(|t| x.slice((t * per).min(x.batch), ((t + 1) * per).min(x.batch)))
+        // Parts of whole inference micro-batches: each sample is computed in the same
+        // micro-batch (the same product shapes, so the same numbers) on any number of threads.
+        let per = self.part_size(x.batch, threads, false);
+        let parts: Vec<Inputs> = (0..x.batch.div_ceil(per))
+            .map(|t| x.slice(t * per, ((t + 1) * per).min(x.batch)))
             .collect();
         use rayon::prelude::*;
         // The workers compute in the caller's precision.
@@ -768,7 +825,7 @@ impl FastModel {
                 1,
             );
         }
-        let per = x.batch.div_ceil(threads);
+        let per = self.part_size(x.batch, threads, true);
         let parts: Vec<Inputs> = (0..threads)
             .map(|t| x.slice((t * per).min(x.batch), ((t + 1) * per).min(x.batch)))
             .collect();

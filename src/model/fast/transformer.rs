@@ -4,7 +4,7 @@ use std::collections::HashMap;
 
 use super::bf16::to_bf16_vec;
 use super::dnnl::{Batched, matmul_bf16_batched};
-use super::ops::{layer_norm, layer_norm_backward, matmul};
+use super::ops::{layer_norm, layer_norm_backward, matmul, matmul_packed};
 use super::{DenseRef, FastArchitecture, FastNetwork, FlatParams, Inputs, param};
 use crate::model::ModelError;
 use crate::model::layers::{LAYER_NORM_EPS, LayerNorm};
@@ -66,6 +66,9 @@ struct LayerCache {
     k: Vec<f32>,
     v: Vec<f32>,
     p: Vec<f32>,
+    /// The bf16 copies of `q`, `k`, `v` and `p` that the batched attention multiplied (none
+    /// where it did not run), for its backward pass to multiply again.
+    bf16: Option<AttentionBf16>,
     o: Vec<f32>,
     h1: Vec<f32>,
     inv1: Vec<f32>,
@@ -226,11 +229,20 @@ fn chunks(b: usize, mut f: impl FnMut(usize, usize)) {
     }
 }
 
+/// The bf16 operands of a batched attention's products, kept for its backward pass.
+#[derive(Debug, Clone)]
+struct AttentionBf16 {
+    q: Vec<u16>,
+    k: Vec<u16>,
+    v: Vec<u16>,
+    p: Vec<u16>,
+}
+
 /// Attention of `b` samples over all heads at once on the matrix unit (bf16 inputs, f32
 /// accumulation; softmax in f32), a few samples per call, where this thread computes in bf16
 /// on AMX: writes the weights `p` (`[b, h, T, T]`) and the heads' outputs `o` (`[b T, h dk]`)
-/// and returns true. Elsewhere it writes nothing and returns false (the per-head f32 products
-/// do it).
+/// and returns the bf16 operands. Elsewhere it writes nothing and returns `None` (the
+/// per-head f32 products do it).
 #[allow(clippy::too_many_arguments)]
 fn attend_batched(
     b: usize,
@@ -241,61 +253,63 @@ fn attend_batched(
     v: &[f32],
     p: &mut [f32],
     o: &mut [f32],
-) -> bool {
+) -> Option<AttentionBf16> {
     if !batched_ready(b, h, dk) {
-        return false;
+        return None;
     }
     let inner = h * dk;
     let scale = 1.0 / (dk as f32).sqrt();
+    let (q16, k16, v16) = (to_bf16_vec(q), to_bf16_vec(k), to_bf16_vec(v));
+    let mut p16 = vec![0u16; p.len()];
     chunks(b, |s, n| {
         let lay = AttentionLayouts { b: n, h, dk };
         let rows = s * T * inner..(s + n) * T * inner;
         let pr = s * h * T * T..(s + n) * h * T * T;
-        let (q16, k16, v16) = (
-            to_bf16_vec(&q[rows.clone()]),
-            to_bf16_vec(&k[rows.clone()]),
-            to_bf16_vec(&v[rows.clone()]),
-        );
-        let p = &mut p[pr];
-        run(&lay.scores(), &q16, &k16, p);
+        let p = &mut p[pr.clone()];
+        run(&lay.scores(), &q16[rows.clone()], &k16[rows.clone()], p);
         p.iter_mut().for_each(|x| *x *= scale);
         softmax_rows(p, T);
-        run(&lay.mix(), &to_bf16_vec(p), &v16, &mut o[rows]);
+        let p16 = &mut p16[pr];
+        super::bf16::convert_into(p, p16);
+        run(&lay.mix(), p16, &v16[rows.clone()], &mut o[rows]);
     });
-    true
+    Some(AttentionBf16 {
+        q: q16,
+        k: k16,
+        v: v16,
+        p: p16,
+    })
 }
 
-/// The backward pass of [`attend_batched`]: from `d_o` (the loss gradient of the heads'
-/// outputs) the gradients of `q`, `k` and `v`; false where it does not run (as there).
+/// The backward pass of [`attend_batched`] from its bf16 operands `c` and the weights `p`:
+/// from `d_o` (the loss gradient of the heads' outputs) the gradients of `q`, `k` and `v`.
 #[allow(clippy::too_many_arguments)]
 fn attend_batched_backward(
     b: usize,
     h: usize,
     dk: usize,
-    q: &[f32],
-    k: &[f32],
-    v: &[f32],
+    c: &AttentionBf16,
     p: &[f32],
     d_o: &[f32],
     dq: &mut [f32],
     dkk: &mut [f32],
     dv: &mut [f32],
-) -> bool {
-    if !batched_ready(b, h, dk) {
-        return false;
-    }
+) {
     let inner = h * dk;
     let scale = 1.0 / (dk as f32).sqrt();
     let mut dp = vec![0.0f32; CHUNK * h * T * T];
+    let mut ds16 = vec![0u16; CHUNK * h * T * T];
+    let do16 = to_bf16_vec(d_o);
     chunks(b, |s, n| {
         let lay = AttentionLayouts { b: n, h, dk };
         let rows = s * T * inner..(s + n) * T * inner;
-        let p = &p[s * h * T * T..(s + n) * h * T * T];
+        let pr = s * h * T * T..(s + n) * h * T * T;
+        let (p, p16) = (&p[pr.clone()], &c.p[pr]);
         let dp = &mut dp[..n * h * T * T];
-        let do16 = to_bf16_vec(&d_o[rows.clone()]);
+        let do16 = &do16[rows.clone()];
         // dP = dO V^T, dV = P^T dO
-        run(&lay.scores(), &do16, &to_bf16_vec(&v[rows.clone()]), dp);
-        run(&lay.mix_t(), &to_bf16_vec(p), &do16, &mut dv[rows.clone()]);
+        run(&lay.scores(), do16, &c.v[rows.clone()], dp);
+        run(&lay.mix_t(), p16, do16, &mut dv[rows.clone()]);
         // dS = P (dP - rowsum(dP P)) / sqrt(dk)
         for (dr, pr) in dp.chunks_mut(T).zip(p.chunks(T)) {
             let dot: f32 = dr.iter().zip(pr).map(|(a, b)| a * b).sum();
@@ -303,22 +317,12 @@ fn attend_batched_backward(
                 .zip(pr)
                 .for_each(|(a, b)| *a = b * (*a - dot) * scale);
         }
-        let ds16 = to_bf16_vec(dp);
+        let ds16 = &mut ds16[..n * h * T * T];
+        super::bf16::convert_into(dp, ds16);
         // dQ = dS K, dK = dS^T Q
-        run(
-            &lay.mix(),
-            &ds16,
-            &to_bf16_vec(&k[rows.clone()]),
-            &mut dq[rows.clone()],
-        );
-        run(
-            &lay.mix_t(),
-            &ds16,
-            &to_bf16_vec(&q[rows.clone()]),
-            &mut dkk[rows],
-        );
+        run(&lay.mix(), ds16, &c.k[rows.clone()], &mut dq[rows.clone()]);
+        run(&lay.mix_t(), ds16, &c.q[rows.clone()], &mut dkk[rows]);
     });
-    true
 }
 
 /// Row-wise softmax of `rows x n`, in place.
@@ -491,7 +495,7 @@ impl FastTransformer {
                 let project =
                     |xr: &[f32], rows: usize, q: &mut [f32], k: &mut [f32], v: &mut [f32]| {
                         l.q.forward(p, xr, d, rows, q, inner);
-                        matmul(
+                        matmul_packed(
                             rows,
                             inner,
                             d,
@@ -501,6 +505,7 @@ impl FastTransformer {
                             &p.values[l.k],
                             inner,
                             false,
+                            p.packed(l.k),
                             k,
                             inner,
                             false,
@@ -619,7 +624,16 @@ impl FastTransformer {
 }
 
 /// Nothing to share: its first layers mix the state with the move.
-impl FastArchitecture for FastTransformer {}
+impl FastArchitecture for FastTransformer {
+    /// A sample's activations are about 1.4 MB (its attention weights, queries, keys and
+    /// values per layer); two samples at a time keep them in the core's 2 MB L2 cache, where
+    /// a whole thread's part of a batch of 128 streamed 90 MB through memory. Training at
+    /// batch 128: bf16 888 -> 1489 samples/s, f32 732 -> 916 (measured here against 64);
+    /// inference at batch 512 in bf16: 265 -> 126-150 ms (2, 4 and 16 within the noise).
+    fn micro_batch(&self, _training: bool) -> Option<usize> {
+        Some(2)
+    }
+}
 
 impl FastNetwork for FastTransformer {
     type Cache = TransformerCache;
@@ -651,7 +665,7 @@ impl FastNetwork for FastTransformer {
             c.k = vec![0.0; rows * inner];
             c.v = vec![0.0; rows * inner];
             l.q.forward(p, &xs, d, rows, &mut c.q, inner);
-            matmul(
+            matmul_packed(
                 rows,
                 inner,
                 d,
@@ -661,6 +675,7 @@ impl FastNetwork for FastTransformer {
                 &p.values[l.k],
                 inner,
                 false,
+                p.packed(l.k),
                 &mut c.k,
                 inner,
                 false,
@@ -668,8 +683,8 @@ impl FastNetwork for FastTransformer {
             l.v.forward(p, &xs, d, rows, &mut c.v, inner);
             c.p = vec![0.0; b * h * T * T];
             c.o = vec![0.0; rows * inner];
-            let batched = attend_batched(b, h, dk, &c.q, &c.k, &c.v, &mut c.p, &mut c.o);
-            for s in (0..b).filter(|_| !batched) {
+            c.bf16 = attend_batched(b, h, dk, &c.q, &c.k, &c.v, &mut c.p, &mut c.o);
+            for s in (0..b).filter(|_| c.bf16.is_none()) {
                 for hh in 0..h {
                     let off = s * T * inner + hh * dk;
                     let pm = &mut c.p[(s * h + hh) * T * T..(s * h + hh + 1) * T * T];
@@ -857,10 +872,10 @@ impl FastNetwork for FastTransformer {
             let mut dkk = vec![0.0; rows * inner];
             let mut dv = vec![0.0; rows * inner];
             let mut dp = vec![0.0; T * T];
-            let batched = attend_batched_backward(
-                b, h, dk, &lc.q, &lc.k, &lc.v, &lc.p, &d_o, &mut dq, &mut dkk, &mut dv,
-            );
-            for s in (0..b).filter(|_| !batched) {
+            if let Some(c16) = &lc.bf16 {
+                attend_batched_backward(b, h, dk, c16, &lc.p, &d_o, &mut dq, &mut dkk, &mut dv);
+            }
+            for s in (0..b).filter(|_| lc.bf16.is_none()) {
                 for hh in 0..h {
                     let off = s * T * inner + hh * dk;
                     let pm = &lc.p[(s * h + hh) * T * T..(s * h + hh + 1) * T * T];
@@ -952,7 +967,7 @@ impl FastNetwork for FastTransformer {
                 inner,
                 true,
             );
-            matmul(
+            matmul_packed(
                 rows,
                 d,
                 inner,
@@ -962,6 +977,7 @@ impl FastNetwork for FastTransformer {
                 &p.values[l.k],
                 inner,
                 true,
+                p.packed(l.k),
                 &mut dxin,
                 d,
                 true,
@@ -1040,10 +1056,10 @@ mod tests {
         let ran = super::super::bf16::with_precision(bf, || {
             attend_batched(b, h, dk, &q, &k, &vv, &mut pb, &mut ob)
         });
-        if !ran {
+        let Some(c16) = ran else {
             eprintln!("skipped: no AMX bf16 here");
             return;
-        }
+        };
         assert!(
             rel(&pb, &p) < 2e-2 && rel(&ob, &o) < 2e-2,
             "{} {}",
@@ -1053,9 +1069,11 @@ mod tests {
         // Backward: the batched pass against the same formulas per head in f64.
         let mut g = [vec![0.0; q.len()], vec![0.0; q.len()], vec![0.0; q.len()]];
         let [dq, dkk, dv] = &mut g;
-        assert!(super::super::bf16::with_precision(bf, || {
-            attend_batched_backward(b, h, dk, &q, &k, &vv, &p, &d_o, dq, dkk, dv)
-        }));
+        // From the batched forward's own operands and weights (the reference uses the f32
+        // weights).
+        super::super::bf16::with_precision(bf, || {
+            attend_batched_backward(b, h, dk, &c16, &pb, &d_o, dq, dkk, dv)
+        });
         let (mut wq, mut wk, mut wv) = (
             vec![0.0f32; q.len()],
             vec![0.0f32; q.len()],
