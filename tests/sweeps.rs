@@ -1,5 +1,5 @@
 //! Sweeps: a `--quick` run of every kind completes and reports every cell; a sweep killed
-//! mid-run resumes without redoing its done cells; the figures are valid SVG with their series.
+//! mid-run resumes without redoing its done cells; the figures are SVG with PNG twins, naming their series.
 
 use std::path::Path;
 use std::process::{Command, Stdio};
@@ -50,23 +50,39 @@ fn assert_report_has_all_cells(runs: &Path, name: &str, expected: usize) -> Stri
     md
 }
 
-fn assert_svg(path: &Path, series: &[&str]) {
+/// The figure is SVG naming each of `texts` (series in its legend, panel titles), with a PNG
+/// twin of the same size.
+fn assert_svg(path: &Path, texts: &[&str]) {
     let s = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
     assert!(
-        s.starts_with("<svg xmlns=\"http://www.w3.org/2000/svg\"")
-            && s.trim_end().ends_with("</svg>"),
+        s.starts_with("<svg") && s.trim_end().ends_with("</svg>"),
         "{}",
         path.display()
     );
-    // Well-formed enough: every opened group is closed.
-    assert_eq!(s.matches("<g ").count(), s.matches("</g>").count());
-    for name in series {
+    let found: Vec<String> = s
+        .split("<text")
+        .skip(1)
+        .filter_map(|t| Some(t[t.find('>')? + 1..t.find("</text>")?].trim().to_string()))
+        .collect();
+    for t in texts {
         assert!(
-            s.contains(&format!("data-name=\"{name}\"")),
-            "{}: series {name} missing",
+            found.iter().any(|x| x == t),
+            "{}: {t} missing from {found:?}",
             path.display()
         );
     }
+    let png = std::fs::read(path.with_extension("png")).unwrap();
+    assert_eq!(&png[1..4], b"PNG", "{}: PNG twin", path.display());
+    // Width and height in the IHDR chunk, as in the SVG's header.
+    let (w, h) = (
+        u32::from_be_bytes(png[16..20].try_into().unwrap()),
+        u32::from_be_bytes(png[20..24].try_into().unwrap()),
+    );
+    assert!(
+        s.contains(&format!("width=\"{w}\" height=\"{h}\"")),
+        "{}: the twins differ in size ({w}x{h})",
+        path.display()
+    );
 }
 
 #[test]
@@ -109,22 +125,31 @@ fn quick_sweeps_of_every_kind_complete_with_reports_and_figures() {
             "length" => {
                 assert!(md.contains("| two-wire-40 | two-wire-50, scaled |"), "{md}");
                 assert!(md.contains("union-two-wire-50+two-wire-40"));
-                assert_svg(&fig("length_generalisation.svg"), &["MLP", "JacMLP"]);
+                assert_svg(
+                    &fig("length_generalisation.svg"),
+                    &[
+                        "MLP",
+                        "JacMLP",
+                        "trained on two-wire-40",
+                        "trained on two-wire-50, scaled",
+                        "test cable length [cm]",
+                    ],
+                );
             }
             "transfer" => {
                 assert!(
                     md.contains("## Transfer to `braided-50`") && md.contains("only two-wire-50")
                 );
-                let s = std::fs::read_to_string(fig("transfer_braided-50.svg")).unwrap();
-                assert!(
-                    s.contains("stroke-dasharray=\"8 4\"")
-                        && s.contains("stroke-dasharray=\"8 3 2 3\""),
-                    "solid, dashed and dash-dot lines"
-                );
                 assert_svg(
-                    &fig("transfer_braided-50.svg"),
-                    &["MLP scratch", "MLP pretrained", "MLP only two-wire-50"],
+                    &fig("transfer.svg"),
+                    &[
+                        "to braided-50",
+                        "MLP scratch",
+                        "MLP pretrained",
+                        "MLP only two-wire-50",
+                    ],
                 );
+                assert!(md.contains("[transfer](figures/transfer.svg)"), "{md}");
             }
             "timing" => {
                 assert!(
@@ -133,7 +158,12 @@ fn quick_sweeps_of_every_kind_complete_with_reports_and_figures() {
                 );
                 assert_svg(
                     &fig("inference_time.svg"),
-                    &["MLP", "Transformer", "JacMLP", "IN-biLSTM"],
+                    &[
+                        "MLP (f32)",
+                        "Transformer (f32)",
+                        "JacMLP (f32)",
+                        "IN-biLSTM (f32)",
+                    ],
                 );
             }
             "planning" => assert!(md.contains("| MLP | 2 |"), "{md}"),
@@ -239,7 +269,12 @@ fn a_killed_sweep_resumes_without_redoing_done_cells() {
     assert!(md.contains("| MLP | rotmat/end-pose/points |"));
     assert_svg(
         &runs.join("experiments/base/figures/relative_error_by_model.svg"),
-        &["no augmentation", "zero-motion augmentation"],
+        &[
+            "no augmentation",
+            "zero-motion augmentation",
+            "MLP",
+            "JacMLP",
+        ],
     );
     // The figures are in the sweep's recording too.
     assert!(runs.join("experiments/base/sweep.rrd").exists());

@@ -6,7 +6,7 @@ use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
-use super::figures;
+use super::figures::{self, Dash, Figure, Line, Panel};
 use super::paper;
 use super::runner::{
     CellResult, CellState, EvalResult, cell_dir, cell_state, results, stored_spec, sweep_dir,
@@ -147,13 +147,13 @@ pub fn write(runs: &Path, name: &str) -> Result<ReportFiles, ReportError> {
         md,
         "Relative error = L3(gt, pred) / L3(gt, s_0) in %, on the test split; numbers in parentheses are the paper's.\n"
     );
-    let mut figs: Vec<(String, String)> = Vec::new();
+    let mut figs: Vec<(String, Figure)> = Vec::new();
     let mut bars: Vec<(String, Vec<f64>)> = Vec::new();
     match spec.kind {
         Kind::Baseline => baseline(&sweep, &spec, &res, &mut md, &mut figs, &mut bars),
         Kind::Length => length(&spec, &res, &lens, &mut md, &mut figs, &mut bars),
         Kind::Transfer => transfer(&spec, &res, &mut md, &mut figs, &mut bars),
-        Kind::Timing => timing(&res, &mut md, &mut figs, &mut bars),
+        Kind::Timing => timing(&spec, &res, &mut md, &mut figs, &mut bars),
         Kind::Planning => planning(&res, &mut md, &mut bars),
     }
     // Failures, with their errors.
@@ -201,16 +201,34 @@ pub fn write(runs: &Path, name: &str) -> Result<ReportFiles, ReportError> {
                 .unwrap_or_else(|| "-".into())
         );
     }
+    // Figures first: the report says where they are, or why they are missing.
+    let mut fig_paths = Vec::new();
+    let mut drawn = Vec::new();
+    for (n, fig) in &figs {
+        match figures::render(fig) {
+            Ok((svg, png)) => {
+                let p = sweep.join("figures").join(format!("{n}.svg"));
+                write_file(&p, &svg)?;
+                let q = p.with_extension("png");
+                crate::fsutil::write_atomic_bytes(&q, &png).map_err(|source| ReportError::Io {
+                    path: q.clone(),
+                    source,
+                })?;
+                drawn.push(format!("[{n}](figures/{n}.svg) ([PNG](figures/{n}.png))"));
+                fig_paths.extend([p, q]);
+            }
+            Err(e) => {
+                let _ = writeln!(md, "\nFigure `{n}` not drawn: {e}");
+            }
+        }
+    }
+    if !drawn.is_empty() {
+        let _ = writeln!(md, "\nFigures: {}.", drawn.join(", "));
+    }
     let md_path = sweep.join("report.md");
     write_file(&md_path, &md)?;
     let csv_path = sweep.join("results.csv");
     write_file(&csv_path, &csv(&res))?;
-    let mut fig_paths = Vec::new();
-    for (n, svg) in &figs {
-        let p = sweep.join("figures").join(format!("{n}.svg"));
-        write_file(&p, svg)?;
-        fig_paths.push(p);
-    }
     let recording = if bars.is_empty() {
         None
     } else {
@@ -333,7 +351,7 @@ fn baseline(
     spec: &ExperimentSpec,
     res: &[CellResult],
     md: &mut String,
-    figs: &mut Vec<(String, String)>,
+    figs: &mut Vec<(String, Figure)>,
     bars: &mut Vec<(String, Vec<f64>)>,
 ) {
     let _ = writeln!(
@@ -425,15 +443,15 @@ fn baseline(
     }
     figs.push((
         "relative_error_by_model".into(),
-        figures::box_plot(
-            "Relative error on the test set",
-            "relative error [%]",
-            &groups,
-            &[
+        Figure::Boxes {
+            title: format!("Relative error per test sample on {}", spec.dataset),
+            y_label: "relative error [%]".into(),
+            groups,
+            series: vec![
                 ("no augmentation".into(), box_none),
                 ("zero-motion augmentation".into(), box_aug),
             ],
-        ),
+        },
     ));
     bars.push(("baseline_median_relative_error".into(), medians));
 }
@@ -443,7 +461,7 @@ fn length(
     res: &[CellResult],
     lens: &BTreeMap<String, f64>,
     md: &mut String,
-    figs: &mut Vec<(String, String)>,
+    figs: &mut Vec<(String, Figure)>,
     bars: &mut Vec<(String, Vec<f64>)>,
 ) {
     let _ = writeln!(md, "## Length generalisation (median relative error %)\n");
@@ -469,11 +487,15 @@ fn length(
             }
         }
     }
-    let mut categories = Vec::new();
-    let mut series: Vec<(String, Vec<Option<f64>>)> = models
+    // One panel per model: test length on x, one line per training set, scaled dashed.
+    let mut panels: Vec<Panel> = models
         .iter()
-        .map(|m| (m.label().to_string(), vec![]))
+        .map(|m| Panel {
+            title: m.label().to_string(),
+            lines: Vec::new(),
+        })
         .collect();
+    let mut trains: Vec<String> = Vec::new();
     let mut all = Vec::new();
     for (test, train, scaled) in &rows {
         let mut cols = Vec::new();
@@ -498,42 +520,61 @@ fn length(
                 _ => None,
             };
             cols.push(with_paper(&vals, p));
-            series[mi].1.push(vals.first().copied());
+            if let (Some(v), Some(x)) = (vals.first(), dataset_length_cm(test, lens)) {
+                let name = format!(
+                    "trained on {train}{}",
+                    if *scaled { ", scaled" } else { "" }
+                );
+                if !trains.contains(train) {
+                    trains.push(train.clone());
+                }
+                let color = trains.iter().position(|t| t == train).unwrap_or(0);
+                let lines = &mut panels[mi].lines;
+                let line = match lines.iter().position(|l| l.name == name) {
+                    Some(i) => &mut lines[i],
+                    None => {
+                        lines.push(Line {
+                            name,
+                            color,
+                            dash: if *scaled { Dash::Dashed } else { Dash::Solid },
+                            points: Vec::new(),
+                        });
+                        lines.last_mut().expect("just pushed")
+                    }
+                };
+                line.points.push((x as f64, *v));
+            }
             all.extend(vals.first().copied());
         }
         let tr = format!("{train}{}", if *scaled { ", scaled" } else { "" });
         let _ = writeln!(md, "| {test} | {tr} | {} | {n} |", cols.join(" | "));
-        categories.push(format!(
-            "{} / {}{}",
-            short(test),
-            short(train),
-            if *scaled { " s" } else { "" }
-        ));
+    }
+    for l in panels.iter_mut().flat_map(|p| &mut p.lines) {
+        l.points.sort_by(|a, b| a.0.total_cmp(&b.0));
     }
     figs.push((
         "length_generalisation".into(),
-        figures::grouped_bars(
-            "Length generalisation (test / train)",
-            "median relative error [%]",
-            &categories,
-            &series,
-        ),
+        Figure::Lines {
+            title: "Length generalisation (dashed: scaled to the test length)".into(),
+            x_label: "test cable length [cm]".into(),
+            y_label: "median relative error [%]".into(),
+            log_x: false,
+            log_y: false,
+            panels,
+        },
     ));
     bars.push(("length_median_relative_error".into(), all));
-}
-
-fn short(name: &str) -> String {
-    name.replace("two-wire-", "").replace("union-", "u:")
 }
 
 fn transfer(
     spec: &ExperimentSpec,
     res: &[CellResult],
     md: &mut String,
-    figs: &mut Vec<(String, String)>,
+    figs: &mut Vec<(String, Figure)>,
     bars: &mut Vec<(String, Vec<f64>)>,
 ) {
     let mut all = Vec::new();
+    let mut panels = Vec::new();
     for target in &spec.targets {
         let _ = writeln!(md, "## Transfer to `{target}` (median relative error %)\n");
         let mut head = String::from("| model |");
@@ -547,7 +588,7 @@ fn transfer(
             "{head} only {} | test samples |\n{sep}---|---|",
             spec.source
         );
-        let mut series = Vec::new();
+        let mut lines = Vec::new();
         for (mi, &m) in spec.models.iter().enumerate() {
             let mut row = format!("| {} |", m.label());
             let mut n = 0;
@@ -586,37 +627,47 @@ fn transfer(
             md.push_str(&row);
             let label = m.label().to_string();
             let xs: Vec<f64> = spec.fractions.iter().map(|f| 100.0 * f).collect();
-            series.push((format!("{label} scratch"), mi, figures::SOLID, scratch_pts));
-            series.push((format!("{label} pretrained"), mi, figures::DASHED, pre_pts));
+            let line = |name: String, dash, points| Line {
+                name,
+                color: mi,
+                dash,
+                points,
+            };
+            lines.push(line(format!("{label} scratch"), Dash::Solid, scratch_pts));
+            lines.push(line(format!("{label} pretrained"), Dash::Dashed, pre_pts));
             if let Some(o) = only.first() {
-                series.push((
+                lines.push(line(
                     format!("{label} only {}", spec.source),
-                    mi,
-                    figures::DASH_DOT,
+                    Dash::Dotted,
                     xs.iter().map(|x| (*x, *o)).collect(),
                 ));
             }
         }
         let _ = writeln!(md);
-        figs.push((
-            format!("transfer_{target}"),
-            figures::lines(
-                &format!("Transfer to {target}"),
-                "share of the target's training data [%]",
-                "median relative error [%]",
-                true,
-                false,
-                &series,
-            ),
-        ));
+        panels.push(Panel {
+            title: format!("to {target}"),
+            lines,
+        });
     }
+    figs.push((
+        "transfer".into(),
+        Figure::Lines {
+            title: format!("Transfer from {}", spec.source),
+            x_label: "share of the target's training data [%]".into(),
+            y_label: "median relative error [%]".into(),
+            log_x: true,
+            log_y: false,
+            panels,
+        },
+    ));
     bars.push(("transfer_median_relative_error".into(), all));
 }
 
 fn timing(
+    spec: &ExperimentSpec,
     res: &[CellResult],
     md: &mut String,
-    figs: &mut Vec<(String, String)>,
+    figs: &mut Vec<(String, Figure)>,
     bars: &mut Vec<(String, Vec<f64>)>,
 ) {
     let mut batches: Vec<usize> = res
@@ -639,7 +690,7 @@ fn timing(
             .join(" | "),
         "---|".repeat(batches.len())
     );
-    let mut series = Vec::new();
+    let mut lines = Vec::new();
     let mut all = Vec::new();
     for (i, r) in res.iter().enumerate() {
         let CellWork::Timing { model } = &r.work else {
@@ -656,27 +707,27 @@ fn timing(
             })
             .collect();
         let _ = writeln!(md, "| {} | {} |", model.label(), cols.join(" | "));
-        series.push((
-            model.label().to_string(),
-            i,
-            figures::SOLID,
-            r.timing
-                .iter()
-                .map(|(b, ms)| (*b as f64, *ms))
-                .collect::<Vec<_>>(),
-        ));
+        lines.push(Line {
+            name: format!("{} ({})", model.label(), spec.budget.precision),
+            color: i,
+            dash: Dash::Solid,
+            points: r.timing.iter().map(|(b, ms)| (*b as f64, *ms)).collect(),
+        });
         all.extend(r.timing.iter().map(|t| t.1));
     }
     figs.push((
         "inference_time".into(),
-        figures::lines(
-            "Inference time",
-            "batch size",
-            "ms per call",
-            true,
-            true,
-            &series,
-        ),
+        Figure::Lines {
+            title: "Inference time on this machine".into(),
+            x_label: "batch size [samples]".into(),
+            y_label: "time per call [ms]".into(),
+            log_x: true,
+            log_y: true,
+            panels: vec![Panel {
+                title: String::new(),
+                lines,
+            }],
+        },
     ));
     bars.push(("inference_ms".into(), all));
 }
