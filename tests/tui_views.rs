@@ -56,10 +56,12 @@ fn fixture(runs: &Path) {
     );
 }
 
-/// Runs the sweep of spec text `spec` in quick mode into `runs`.
+/// Runs the sweep of spec text `spec` in quick mode into `runs` and writes its report, as
+/// `dlo sweep run` and the TUI's sweep job do.
 fn quick_sweep(runs: &Path, spec: &str) {
+    let spec = dlo::experiment::ExperimentSpec::parse(spec).unwrap();
     dlo::experiment::run(
-        &dlo::experiment::ExperimentSpec::parse(spec).unwrap(),
+        &spec,
         runs,
         &dlo::experiment::RunOptions {
             jobs: 1,
@@ -68,6 +70,7 @@ fn quick_sweep(runs: &Path, spec: &str) {
         &dlo::progress::Reporter::silent(),
     )
     .unwrap();
+    dlo::experiment::report::write(runs, &spec.name).unwrap();
 }
 
 #[test]
@@ -299,6 +302,17 @@ fn tables_fit_at_80_and_160_columns() {
         "{row}"
     );
     app.on_key(key(KeyCode::Down));
+    // Any other finished sweep shows the main table of its report (here the timing sweep's,
+    // with the paper's TensorFlow time beside ours), one line per row at both sizes.
+    for (w, h) in [(80, 24), (160, 48)] {
+        let s = screen(&app, w, h);
+        assert!(s.contains("Inference time [ms per call]"), "{w}x{h}:\n{s}");
+        let row = s
+            .lines()
+            .find(|l| l.contains("│MLP "))
+            .unwrap_or_else(|| panic!("no timing table at {w}x{h}:\n{s}"));
+        assert!(row.contains("(5)"), "{row}");
+    }
     // Experiments: the cells as a table, one row each.
     app.on_key(key(KeyCode::Char('3')));
     for (w, h) in [(80, 24), (160, 48)] {

@@ -187,6 +187,8 @@ pub struct ExperimentEntry {
     pub cells: Vec<CellRow>,
     /// The scheduler's state of submitted cells (when the sweep went to Slurm).
     pub slurm: HashMap<String, String>,
+    /// The main tables of its `report.md` (written when the sweep finished or was reported).
+    pub tables: Vec<crate::tui::cable_view::ReportTable>,
 }
 
 #[derive(Debug, Clone, PartialEq)]
@@ -306,6 +308,9 @@ pub(crate) fn find_experiments(runs: &Path) -> Vec<ExperimentEntry> {
                 name: d
                     .file_name()
                     .map(|n| n.to_string_lossy().into_owned())
+                    .unwrap_or_default(),
+                tables: std::fs::read_to_string(d.join("report.md"))
+                    .map(|md| crate::tui::cable_view::report_tables(&md))
                     .unwrap_or_default(),
                 dir: d,
                 spec,

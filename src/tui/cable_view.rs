@@ -267,6 +267,89 @@ pub fn baseline_table(
     )
 }
 
+/// A table of a sweep's `report.md`: its section's title, header and rows.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ReportTable {
+    pub title: String,
+    pub header: Vec<String>,
+    pub rows: Vec<Vec<String>>,
+}
+
+/// The main tables of a report: the first table of each `## ` section, except the cell list
+/// and the failures (shown from the cells themselves).
+pub fn report_tables(md: &str) -> Vec<ReportTable> {
+    let split = |l: &str| -> Vec<String> {
+        l.trim()
+            .trim_matches('|')
+            .split('|')
+            .map(|c| c.trim().replace('`', ""))
+            .collect()
+    };
+    let mut out = Vec::new();
+    let mut title: Option<String> = None;
+    let mut lines = md.lines().peekable();
+    while let Some(l) = lines.next() {
+        if let Some(t) = l.strip_prefix("## ") {
+            let t = t.trim();
+            title = (t != "Cells" && t != "Failed cells").then(|| t.replace('`', ""));
+            continue;
+        }
+        let Some(t) = &title else { continue };
+        let is_sep = |l: &str| l.starts_with("|-") || l.starts_with("|:");
+        if l.starts_with('|') && lines.peek().is_some_and(|n| is_sep(n)) {
+            let header = split(l);
+            lines.next();
+            let mut rows = Vec::new();
+            while let Some(r) = lines.peek().filter(|r| r.starts_with('|')) {
+                rows.push(split(r));
+                lines.next();
+            }
+            out.push(ReportTable {
+                title: t.clone(),
+                header,
+                rows,
+            });
+            title = None;
+        }
+    }
+    out
+}
+
+/// A report table as a widget: each column as wide as its widest entry (at most 28), so that
+/// a pane too narrow cuts the last columns instead of wrapping rows.
+pub fn report_table_widget(t: &ReportTable) -> Table<'static> {
+    let n = t.header.len();
+    let widths: Vec<Constraint> = (0..n)
+        .map(|c| {
+            let w = std::iter::once(&t.header)
+                .chain(&t.rows)
+                .filter_map(|r| r.get(c))
+                .map(|s| s.chars().count())
+                .max()
+                .unwrap_or(1);
+            Constraint::Length(w.clamp(1, 28) as u16)
+        })
+        .collect();
+    Table::new(
+        t.rows
+            .iter()
+            .map(|r| Row::new(r.clone()))
+            .collect::<Vec<_>>(),
+        widths,
+    )
+    .header(Row::new(t.header.clone()).style(Style::default().add_modifier(Modifier::BOLD)))
+    .column_spacing(1)
+    .block(
+        Block::default()
+            .borders(Borders::ALL)
+            .title(if t.title.contains("paper") {
+                t.title.clone()
+            } else {
+                format!("{}; the paper's in parentheses", t.title)
+            }),
+    )
+}
+
 /// Train and validation loss over the epochs of a history.
 pub fn draw_losses(f: &mut Frame, area: Rect, epochs: &[EpochReport], title: &str) {
     let train: Vec<(f64, f64)> = epochs
@@ -313,6 +396,23 @@ pub fn draw_losses(f: &mut Frame, area: Rect, epochs: &[EpochReport], title: &st
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_report_gives_its_main_tables_without_the_cell_list() {
+        let md = "# Sweep `t` (Transfer)\n\nintro\n\n## Transfer to `solar-50` (median relative error %)\n\n| model | 100 % | 100 % pre |\n|---|---|---|\n| MLP | 20.1 (24.2) | 19.0 |\n| JacMLP | - | 21.5 |\n\n## Transfer to `braided-50` (median relative error %)\n\n| model | 100 % |\n|---|---|\n| MLP | 30.0 |\n\n## Cells\n\n| cell | state |\n|---|---|\n| `a` | Done |\n";
+        let t = report_tables(md);
+        assert_eq!(t.len(), 2, "{t:?}");
+        assert_eq!(t[0].title, "Transfer to solar-50 (median relative error %)");
+        assert_eq!(t[0].header, ["model", "100 %", "100 % pre"]);
+        assert_eq!(
+            t[0].rows,
+            [
+                vec!["MLP", "20.1 (24.2)", "19.0"],
+                vec!["JacMLP", "-", "21.5"]
+            ]
+        );
+        assert_eq!(t[1].rows, [vec!["MLP", "30.0"]]);
+    }
     use ratatui::Terminal;
     use ratatui::backend::TestBackend;
 

@@ -384,28 +384,44 @@ fn experiments(f: &mut Frame, app: &App, area: Rect) {
     if !e.slurm.is_empty() {
         head.push_str("\nsubmitted to Slurm: the scheduler's state in brackets");
     }
-    let main = e
+    // A baseline's table from its cells as they finish; other sweeps' from their report,
+    // as many as leave the cell list a few rows.
+    let mains: Vec<(Table, u16)> = match e
         .spec
         .as_ref()
         .ok()
-        .and_then(|sp| cable_view::baseline_table(sp, &e.cells));
-    let main_rows = match (&main, &e.spec) {
-        (Some(_), Ok(sp)) => sp.models.len() as u16 + 3,
-        _ => 0,
+        .and_then(|sp| cable_view::baseline_table(sp, &e.cells).map(|t| (t, sp)))
+    {
+        Some((t, sp)) => vec![(t, sp.models.len() as u16 + 3)],
+        None => e
+            .tables
+            .iter()
+            .map(|t| (cable_view::report_table_widget(t), t.rows.len() as u16 + 3))
+            .collect(),
     };
+    // The tables that fit whole, leaving the cell list at least six rows; the first one cut
+    // to the room when none does.
+    let mut room = r.height.saturating_sub(3 + head.lines().count() as u16 + 6);
+    let mut shown: Vec<(Table, u16)> = Vec::new();
+    for (i, (t, h)) in mains.into_iter().enumerate() {
+        if h <= room || i == 0 {
+            let h = h.min(room);
+            room -= h;
+            shown.push((t, h));
+        }
+    }
+    let mut constraints = vec![Constraint::Length(2 + head.lines().count() as u16)];
+    constraints.extend(shown.iter().map(|(_, h)| Constraint::Length(*h)));
+    constraints.push(Constraint::Min(3));
     let parts = Layout::default()
         .direction(Direction::Vertical)
-        .constraints([
-            Constraint::Length(2 + head.lines().count() as u16),
-            Constraint::Length(main_rows),
-            Constraint::Min(3),
-        ])
+        .constraints(constraints)
         .split(r);
     detail(f, parts[0], "Sweep", head);
-    if let Some(t) = main {
-        f.render_widget(t, parts[1]);
+    for (i, (t, _)) in shown.into_iter().enumerate() {
+        f.render_widget(t, parts[1 + i]);
     }
-    let parts = [parts[0], parts[2]];
+    let parts = [parts[0], parts[parts.len() - 1]];
     let rows: Vec<Row> = e
         .cells
         .iter()
