@@ -110,6 +110,7 @@ pub fn train_throughput(
 ) -> anyhow::Result<String> {
     use crate::features::Features;
     use crate::model::fast::bf16::{self, Precision};
+    use crate::model::fast::ops::product_counters;
     use crate::model::fast::{FastModel, Inputs};
     use crate::model::{Model, ModelSpec};
     use crate::train::adam::{Adam, AdamParams};
@@ -118,7 +119,7 @@ pub fn train_throughput(
     let f = Features::fit(kind.paper_representation(), &samples);
     let table = f.table(&samples);
     let model = Model::new(ModelSpec::paper(kind), f, 0, &Device::Cpu)?;
-    let run = |p: Precision| -> anyhow::Result<(f64, String)> {
+    let run = |p: Precision| -> anyhow::Result<(f64, String, StepCost)> {
         // As training makes it: in bf16 with the weights' bf16 copies.
         let mut fast = bf16::with_precision(p, || FastModel::of(&model))?;
         let mut opt = Adam::new(&fast.params, AdamParams::default());
@@ -131,12 +132,17 @@ pub fn train_throughput(
             grads[..parts].iter_mut().for_each(|g| g.clear());
         });
         let start = Instant::now();
+        let mut macs = 0;
+        let mut in_products = 0.0;
         for s in 0..steps {
             let idx: Vec<usize> = (0..128).map(|i| (s * 128 + i) % table.len).collect();
             let x = Inputs::gather(&table, &idx);
             let t = Instant::now();
+            product_counters::start();
             let (_, parts) =
                 bf16::with_precision(p, || fast.loss_and_grad(&x, threads, &mut grads));
+            let (m, secs) = product_counters::stop();
+            (macs, in_products) = (macs + m, in_products + secs);
             tg += t.elapsed().as_secs_f64();
             let t = Instant::now();
             opt.step_sum(&mut fast.params, &mut grads[..parts]);
@@ -145,19 +151,29 @@ pub fn train_throughput(
         let total = start.elapsed().as_secs_f64();
         let per = |x: f64| 1e3 * x / steps as f64;
         let rate = (steps * 128) as f64 / total;
+        let cost = StepCost {
+            flops: 2.0 * macs as f64 / steps as f64,
+            in_products: in_products / steps as f64,
+            wall: tg / steps as f64,
+            adam: to / steps as f64,
+            threads: threads.min(128) as f64,
+        };
         let line = format!(
-            "train {} ({p}): {rate:.0} samples/s (batch 128, {threads} threads, {steps} steps; per step: forward+backward {:.2} ms, Adam {:.2} ms)\n",
+            "train {} ({p}): {rate:.0} samples/s (batch 128, {threads} threads, {steps} steps; per step: forward+backward {:.2} ms, Adam {:.2} ms)\n  products: {:.1} GFLOP per step at {:.0} GFLOP/s, {:.0} % of the threads' time\n",
             kind.label(),
             per(tg),
-            per(to)
+            per(to),
+            cost.flops * 1e-9,
+            cost.flops / cost.in_products.max(1e-12) * 1e-9,
+            100.0 * cost.in_products / (cost.threads * cost.wall).max(1e-12),
         );
-        Ok((rate, line))
+        Ok((rate, line, cost))
     };
     let mut out = String::new();
     if precision == Precision::Bf16 {
         out.push_str(&format!("{}\n", bf16::describe(Precision::Bf16)));
-        let (f32_rate, f32_line) = run(Precision::F32)?;
-        let (bf_rate, bf_line) = run(Precision::Bf16)?;
+        let (f32_rate, f32_line, _) = run(Precision::F32)?;
+        let (bf_rate, bf_line, cost) = run(Precision::Bf16)?;
         out.push_str(&f32_line);
         out.push_str(&bf_line);
         out.push_str(&format!(
@@ -165,10 +181,105 @@ pub fn train_throughput(
             bf_rate / f32_rate
         ));
         out.push_str(&square_product_rates());
+        let peak = square_bf16_peak_both_cores();
+        out.push_str(&format!(
+            "the unit's peak: one 1024^3 bf16 product on each core at once: {:.0} GFLOP/s together\n",
+            peak * 1e-9
+        ));
+        if let Some(target) = train_target(kind) {
+            // The floor: the products at the unit's peak, everything else as measured.
+            let rest = ((cost.threads * cost.wall - cost.in_products) / cost.threads).max(0.0);
+            let at_peak = cost.flops / peak;
+            let floor = 128.0 / (at_peak + rest + cost.adam);
+            let met = if bf_rate >= target { "met" } else { "missed" };
+            out.push_str(&format!(
+                "target {target:.0} samples/s: {met}. Floor with today's work outside the products: the products at the unit's peak take {:.2} ms per step, the rest {:.2} ms (elementwise work, softmax, norms, conversions, hand-offs) and Adam {:.2} ms: at most {floor:.0} samples/s\n",
+                1e3 * at_peak,
+                1e3 * rest,
+                1e3 * cost.adam,
+            ));
+        }
     } else {
         out.push_str(&run(Precision::F32)?.1);
     }
     Ok(out)
+}
+
+/// What one training step cost: its products' floating-point work, the threads' time
+/// inside them, and the step's wall time (forward and backward; Adam apart).
+struct StepCost {
+    flops: f64,
+    in_products: f64,
+    wall: f64,
+    adam: f64,
+    threads: f64,
+}
+
+/// The learning issue's bf16 inference targets: (batch, ms per call).
+fn bf16_inference_target(kind: crate::model::ModelKind) -> Option<(usize, f64)> {
+    use crate::model::ModelKind;
+    match kind {
+        ModelKind::Transformer => Some((512, 120.0)),
+        ModelKind::Inbilstm => Some((512, 70.0)),
+        ModelKind::Jacmlp => Some((1, 0.050)),
+        _ => None,
+    }
+}
+
+/// The learning issue's bf16 training targets at batch 128 (samples/s).
+fn train_target(kind: crate::model::ModelKind) -> Option<f64> {
+    use crate::model::ModelKind;
+    match kind {
+        ModelKind::Transformer | ModelKind::Inbilstm => Some(2500.0),
+        ModelKind::Mlp => Some(100_000.0),
+        _ => None,
+    }
+}
+
+/// The bf16 rate (FLOP/s) of both cores together, each multiplying its own 1024^3 bf16
+/// product at the same time (median of six rounds): the unit's peak on this machine.
+fn square_bf16_peak_both_cores() -> f64 {
+    use crate::model::fast::bf16::{self, Precision};
+    use crate::model::fast::ops;
+    let n = 1024;
+    let a: Vec<f32> = (0..n * n)
+        .map(|i| ((i * 7919) % 1000) as f32 * 1e-3 - 0.5)
+        .collect();
+    let b16 = bf16::to_bf16_vec(&a);
+    let mut times = Vec::new();
+    for round in 0..7 {
+        let t = Instant::now();
+        std::thread::scope(|s| {
+            for _ in 0..2 {
+                s.spawn(|| {
+                    let mut c = vec![0.0f32; n * n];
+                    bf16::with_precision(Precision::Bf16, || {
+                        ops::matmul_packed(
+                            n,
+                            n,
+                            n,
+                            &a,
+                            n,
+                            false,
+                            &a,
+                            n,
+                            false,
+                            Some(&b16),
+                            &mut c,
+                            n,
+                            false,
+                        )
+                    });
+                });
+            }
+        });
+        // The first round builds oneDNN's primitive.
+        if round > 0 {
+            times.push(t.elapsed().as_secs_f64());
+        }
+    }
+    times.sort_by(f64::total_cmp);
+    2.0 * 2.0 * (n * n * n) as f64 / times[times.len() / 2]
 }
 
 /// The rate of one large square product (1024^3) on one core in f32 and in bf16: what the
@@ -233,6 +344,7 @@ pub fn inference(
         "ratio",
         if bf { "       bf16  f32/bf16" } else { "" }
     );
+    let mut peak: Option<f64> = None;
     for &kind in kinds {
         let f = Features::fit(kind.paper_representation(), &samples);
         let model = Model::new(ModelSpec::paper(kind), f.clone(), 0, &Device::Cpu)?;
@@ -303,6 +415,57 @@ pub fn inference(
                     ""
                 }
             );
+        }
+        if let (Some(fb), Some((batch, target_ms))) = (&fast_bf, bf16_inference_target(kind)) {
+            // The learning issue's bf16 target, and where it is missed what stops it: the
+            // products at the unit's peak, everything else as measured.
+            let idx: Vec<usize> = (0..batch).collect();
+            let x = Inputs::gather(&table, &idx);
+            // As the rows above: batch 1 splits its products with the helper thread.
+            let t = threads;
+            let calls = if batch == 1 { 300 } else { 3 };
+            let (wall, (macs, in_products)) = bf16::with_precision(Precision::Bf16, || {
+                std::hint::black_box(fb.forward_parallel(&x, t));
+                let start = Instant::now();
+                crate::model::fast::ops::product_counters::start();
+                for _ in 0..calls {
+                    std::hint::black_box(fb.forward_parallel(&x, t));
+                }
+                let c = crate::model::fast::ops::product_counters::stop();
+                (start.elapsed().as_secs_f64() / calls as f64, c)
+            });
+            let peak = *peak.get_or_insert_with(square_bf16_peak_both_cores);
+            let (flops, in_products) =
+                (2.0 * macs as f64 / calls as f64, in_products / calls as f64);
+            let rest = ((t as f64 * wall - in_products) / t as f64).max(0.0);
+            let met = if wall * 1e3 <= target_ms {
+                "met"
+            } else {
+                "missed"
+            };
+            if batch == 1 {
+                // One sample is bound by reading the weights, not by the unit (see below).
+                let _ = writeln!(
+                    out,
+                    "{:<12} bf16 target at batch 1: {target_ms} ms, {met}: {:.4} ms per call",
+                    "",
+                    wall * 1e3
+                );
+            } else {
+                let _ = writeln!(
+                    out,
+                    "{:<12} bf16 target at batch {batch}: {target_ms} ms, {met}: {:.4} ms per call; products {:.2} GFLOP at {:.0} GFLOP/s, {:.0} % of the threads' time; at the unit's peak ({:.0} GFLOP/s, both cores) they would take {:.4} ms and the rest {:.4} ms: at best {:.4} ms",
+                    "",
+                    wall * 1e3,
+                    flops * 1e-9,
+                    flops / in_products.max(1e-12) * 1e-9,
+                    100.0 * in_products / (t as f64 * wall).max(1e-12),
+                    peak * 1e-9,
+                    1e3 * flops / peak,
+                    1e3 * rest,
+                    1e3 * (flops / peak + rest),
+                );
+            }
         }
         if kind == ModelKind::Jacmlp && threads >= 2 {
             // What batch 1 cannot beat: each call reads every weight once, and here the weights

@@ -291,6 +291,35 @@ fn the_inference_benchmark_prints_both_precisions() {
     assert_eq!(rows, 4, "{out}");
 }
 
+#[test]
+fn the_training_benchmark_prints_what_the_products_cost_and_the_floor() {
+    let out = dlo::bench::train_throughput(ModelKind::Mlp, 3, 2, Precision::Bf16).unwrap();
+    assert!(out.contains("bf16 / f32, same process"), "{out}");
+    // Both precisions: the products' work per step, their rate and share of the time.
+    let costs: Vec<&str> = out
+        .lines()
+        .filter(|l| l.starts_with("  products: "))
+        .collect();
+    assert_eq!(costs.len(), 2, "{out}");
+    let gflop = |l: &str| -> f64 {
+        l.trim_start_matches("  products: ")
+            .split(' ')
+            .next()
+            .unwrap()
+            .parse()
+            .unwrap()
+    };
+    // The same network does the same work in both precisions (about 0.4 GFLOP per step of
+    // 128 samples for the paper's MLP).
+    assert_eq!(gflop(costs[0]), gflop(costs[1]), "{out}");
+    assert!(gflop(costs[0]) > 0.1 && gflop(costs[0]) < 1.0, "{out}");
+    assert!(out.contains("the unit's peak"), "{out}");
+    assert!(
+        out.contains("target 100000 samples/s: ") && out.contains("at most "),
+        "{out}"
+    );
+}
+
 /// Weights converted once per step give the bits of weights converted on every call: a
 /// training step in bf16 with the packed copies (refreshed by Adam) equals one without them,
 /// for every network; and a copy left stale by writing the values is caught.

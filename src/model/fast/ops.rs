@@ -18,6 +18,43 @@ pub fn set_matmul_threads(n: usize) {
     MATMUL_THREADS.store(n.max(1), Ordering::Relaxed);
 }
 
+/// What the products cost, for the benchmarks: multiply-adds and the threads' time inside
+/// the products, counted only while [`product_counters::start`] has switched them on (one
+/// relaxed load per product otherwise).
+pub mod product_counters {
+    use std::sync::atomic::{AtomicBool, AtomicU64, Ordering::Relaxed};
+    use std::time::Instant;
+
+    static ON: AtomicBool = AtomicBool::new(false);
+    static MACS: AtomicU64 = AtomicU64::new(0);
+    static NANOS: AtomicU64 = AtomicU64::new(0);
+
+    /// Zeroes the counters and switches them on.
+    pub fn start() {
+        MACS.store(0, Relaxed);
+        NANOS.store(0, Relaxed);
+        ON.store(true, Relaxed);
+    }
+
+    /// Switches them off: (multiply-adds, seconds of thread time inside products).
+    pub fn stop() -> (u64, f64) {
+        ON.store(false, Relaxed);
+        (MACS.load(Relaxed), NANOS.load(Relaxed) as f64 * 1e-9)
+    }
+
+    /// `f`, a product of `macs` multiply-adds, counted when the counters are on.
+    pub(crate) fn count<R>(macs: usize, f: impl FnOnce() -> R) -> R {
+        if !ON.load(Relaxed) {
+            return f();
+        }
+        let t = Instant::now();
+        let r = f();
+        NANOS.fetch_add(t.elapsed().as_nanos() as u64, Relaxed);
+        MACS.fetch_add(macs as u64, Relaxed);
+        r
+    }
+}
+
 /// `c (m x n, row stride ldc) = [c +] op(a) op(b)` where `op(a)` is `m x k` and `op(b)` is
 /// `k x n`; `a` is stored `m x k` with row stride `lda` (or `k x m` if `ta`), `b` likewise.
 ///
@@ -46,6 +83,27 @@ pub fn matmul(
 /// `b` again; the same numbers.
 #[allow(clippy::too_many_arguments)]
 pub fn matmul_packed(
+    m: usize,
+    n: usize,
+    k: usize,
+    a: &[f32],
+    lda: usize,
+    ta: bool,
+    b: &[f32],
+    ldb: usize,
+    tb: bool,
+    b16: Option<&[u16]>,
+    c: &mut [f32],
+    ldc: usize,
+    acc: bool,
+) {
+    product_counters::count(m * n * k, || {
+        product(m, n, k, a, lda, ta, b, ldb, tb, b16, c, ldc, acc)
+    })
+}
+
+#[allow(clippy::too_many_arguments)]
+fn product(
     m: usize,
     n: usize,
     k: usize,
@@ -730,6 +788,18 @@ pub(crate) fn layer_norm_backward(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_product_counters_count_a_product_only_while_on() {
+        let (a, b) = (vec![0.5f32; 64 * 16], vec![0.25f32; 16 * 32]);
+        let mut c = vec![0.0f32; 64 * 32];
+        product_counters::start();
+        matmul(64, 32, 16, &a, 16, false, &b, 32, false, &mut c, 32, false);
+        let (macs, secs) = product_counters::stop();
+        // Other tests' products may land in the same window: at least this one's.
+        assert!(macs >= 64 * 32 * 16 && secs > 0.0, "{macs} {secs}");
+        assert_eq!(c[0], 16.0 * 0.125);
+    }
 
     fn naive(m: usize, n: usize, k: usize, a: &[f32], b: &[f32]) -> Vec<f32> {
         let mut c = vec![0.0; m * n];

@@ -216,7 +216,10 @@ fn batched_ready(b: usize, h: usize, dk: usize) -> bool {
 
 /// One batched product on oneDNN's AMX kernel ([`batched_ready`] has checked that it has one).
 fn run(shape: &Batched, a: &[u16], b: &[u16], c: &mut [f32]) {
-    matmul_bf16_batched(shape, a, b, c).expect("oneDNN has this layout's AMX kernel")
+    let macs = shape.batch[0] * shape.batch[1] * shape.m * shape.n * shape.k;
+    super::ops::product_counters::count(macs, || {
+        matmul_bf16_batched(shape, a, b, c).expect("oneDNN has this layout's AMX kernel")
+    })
 }
 
 /// `f(first sample, samples)` over `b` samples in chunks of [`CHUNK`].
