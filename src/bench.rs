@@ -183,7 +183,7 @@ pub fn train_throughput(
         out.push_str(&square_product_rates());
         let peak = square_bf16_peak_both_cores();
         out.push_str(&format!(
-            "the unit's peak: one 1024^3 bf16 product on each core at once: {:.0} GFLOP/s together\n",
+            "the unit's peak: a 1024^3 product of bf16 operands on each core at once, best of eight: {:.0} GFLOP/s together\n",
             peak * 1e-9
         ));
         if let Some(target) = train_target(kind) {
@@ -236,8 +236,10 @@ fn train_target(kind: crate::model::ModelKind) -> Option<f64> {
     }
 }
 
-/// The bf16 rate (FLOP/s) of both cores together, each multiplying its own 1024^3 bf16
-/// product at the same time (median of six rounds): the unit's peak on this machine.
+/// The bf16 rate (FLOP/s) of both cores together, each multiplying its own 1024^3 product of
+/// bf16 operands at the same time (the best of eight rounds, conversions outside the clock):
+/// the unit's peak on this machine. Without the AMX path, the same with the products as the
+/// bf16 path computes them (its conversions inside).
 fn square_bf16_peak_both_cores() -> f64 {
     use crate::model::fast::bf16::{self, Precision};
     use crate::model::fast::ops;
@@ -245,41 +247,42 @@ fn square_bf16_peak_both_cores() -> f64 {
     let a: Vec<f32> = (0..n * n)
         .map(|i| ((i * 7919) % 1000) as f32 * 1e-3 - 0.5)
         .collect();
-    let b16 = bf16::to_bf16_vec(&a);
-    let mut times = Vec::new();
-    for round in 0..7 {
+    let a16 = bf16::to_bf16_vec(&a);
+    let mut best = f64::INFINITY;
+    for round in 0..9 {
         let t = Instant::now();
         std::thread::scope(|s| {
             for _ in 0..2 {
                 s.spawn(|| {
                     let mut c = vec![0.0f32; n * n];
                     bf16::with_precision(Precision::Bf16, || {
-                        ops::matmul_packed(
-                            n,
-                            n,
-                            n,
-                            &a,
-                            n,
-                            false,
-                            &a,
-                            n,
-                            false,
-                            Some(&b16),
-                            &mut c,
-                            n,
-                            false,
-                        )
+                        if !bf16::square_product_bf16(n, &a16, &a16, &mut c) {
+                            ops::matmul_packed(
+                                n,
+                                n,
+                                n,
+                                &a,
+                                n,
+                                false,
+                                &a,
+                                n,
+                                false,
+                                Some(&a16),
+                                &mut c,
+                                n,
+                                false,
+                            )
+                        }
                     });
                 });
             }
         });
         // The first round builds oneDNN's primitive.
         if round > 0 {
-            times.push(t.elapsed().as_secs_f64());
+            best = best.min(t.elapsed().as_secs_f64());
         }
     }
-    times.sort_by(f64::total_cmp);
-    2.0 * 2.0 * (n * n * n) as f64 / times[times.len() / 2]
+    2.0 * 2.0 * (n * n * n) as f64 / best
 }
 
 /// The rate of one large square product (1024^3) on one core in f32 and in bf16: what the

@@ -309,10 +309,10 @@ fn the_training_benchmark_prints_what_the_products_cost_and_the_floor() {
             .parse()
             .unwrap()
     };
-    // The same network does the same work in both precisions (about 0.4 GFLOP per step of
-    // 128 samples for the paper's MLP).
-    assert_eq!(gflop(costs[0]), gflop(costs[1]), "{out}");
-    assert!(gflop(costs[0]) > 0.1 && gflop(costs[0]) < 1.0, "{out}");
+    // About 0.4 GFLOP per step of 128 samples for the paper's MLP, in both precisions (the
+    // counters are the process's: other tests' products running meanwhile add to them, so
+    // only the lower end is checked here).
+    assert!(costs.iter().all(|c| gflop(c) > 0.2), "{out}");
     assert!(out.contains("the unit's peak"), "{out}");
     assert!(
         out.contains("target 100000 samples/s: ") && out.contains("at most "),

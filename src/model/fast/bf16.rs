@@ -262,6 +262,14 @@ fn convert_block(rows: usize, cols: usize, x: &[f32], ld: usize, buf: &mut Vec<u
     }
 }
 
+/// `c = a b` for square `n x n` operands already in bf16, on the unit this machine's bf16
+/// path uses (the benchmarks' peak: no conversion in the timed part). False where the path
+/// is not AMX (the other paths take f32 operands).
+pub(crate) fn square_product_bf16(n: usize, a: &[u16], b: &[u16], c: &mut [f32]) -> bool {
+    path() == Bf16Path::Amx
+        && super::dnnl::matmul_bf16(n, n, n, a, false, b, false, c, n, false).is_ok()
+}
+
 /// `src` rounded to bf16 into `dst` (the same length).
 pub(crate) fn to_bf16_into(src: &[f32], dst: &mut [u16]) {
     convert_row(src, dst);
@@ -272,12 +280,6 @@ pub(crate) fn to_bf16_vec(src: &[f32]) -> Vec<u16> {
     let mut out = vec![0u16; src.len()];
     convert_row(src, &mut out);
     out
-}
-
-/// `src` rounded to bf16 into `dst` (the same length).
-pub(crate) fn convert_into(src: &[f32], dst: &mut [u16]) {
-    assert_eq!(src.len(), dst.len(), "convert_into: lengths differ");
-    convert_row(src, dst)
 }
 
 fn convert_row(src: &[f32], dst: &mut [u16]) {

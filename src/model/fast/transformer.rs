@@ -273,7 +273,7 @@ fn attend_batched(
         p.iter_mut().for_each(|x| *x *= scale);
         softmax_rows(p, T);
         let p16 = &mut p16[pr];
-        super::bf16::convert_into(p, p16);
+        super::bf16::to_bf16_into(p, p16);
         run(&lay.mix(), p16, &v16[rows.clone()], &mut o[rows]);
     });
     Some(AttentionBf16 {
@@ -321,7 +321,7 @@ fn attend_batched_backward(
                 .for_each(|(a, b)| *a = b * (*a - dot) * scale);
         }
         let ds16 = &mut ds16[..n * h * T * T];
-        super::bf16::convert_into(dp, ds16);
+        super::bf16::to_bf16_into(dp, ds16);
         // dQ = dS K, dK = dS^T Q
         run(&lay.mix(), ds16, &c.k[rows.clone()], &mut dq[rows.clone()]);
         run(&lay.mix_t(), ds16, &c.q[rows.clone()], &mut dkk[rows]);
