@@ -7,6 +7,7 @@ mod common;
 use candle_core::Device;
 use dlo::features::{Features, Representation};
 use dlo::model::fast::FastModel;
+use dlo::model::fast::bf16::{self, Precision};
 use dlo::model::fast::{FastNet, FlatParams, Inputs};
 use dlo::model::{Model, ModelKind, ModelSpec, l1_loss};
 
@@ -285,6 +286,49 @@ fn inference_without_kept_activations_equals_the_training_forward() {
                 net.as_dyn().infer(&p, &x),
                 training,
                 "{kind:?} at batch {batch}"
+            );
+        }
+    }
+}
+
+/// Buffers reused from earlier passes on the same thread (their old values left in place)
+/// give the bits of fresh ones: a pass on one batch, on a thread that has just run another
+/// batch, equals the same pass on a new thread, in outputs and gradients.
+#[test]
+fn passes_on_reused_buffers_equal_passes_on_fresh_ones() {
+    let samples = common::synthetic_samples(10, 21);
+    for kind in ModelKind::learned() {
+        let features = Features::fit(kind.paper_representation(), &samples);
+        let model = common::perturbed_model(kind, &features, 9);
+        let fast = FastModel::of(&model).unwrap();
+        let table = features.table(&samples);
+        let a = Inputs::gather(&table, &(0..5).collect::<Vec<_>>());
+        let b = Inputs::gather(&table, &(5..10).collect::<Vec<_>>());
+        let pass = |x: &Inputs| {
+            let mut g = Vec::new();
+            let (loss, _) = fast.loss_and_grad(x, 1, &mut g);
+            (fast.forward(x), loss.to_bits(), g[0].values.clone())
+        };
+        // Both precisions: bf16 runs the Transformer's attention batched.
+        for precision in [Precision::F32, Precision::Bf16] {
+            let fresh = std::thread::scope(|s| {
+                s.spawn(|| bf16::with_precision(precision, || pass(&a)))
+                    .join()
+                    .unwrap()
+            });
+            let reused = std::thread::scope(|s| {
+                s.spawn(|| {
+                    bf16::with_precision(precision, || {
+                        pass(&b);
+                        pass(&a)
+                    })
+                })
+                .join()
+                .unwrap()
+            });
+            assert!(
+                fresh == reused,
+                "{kind} ({precision}): a pass after another differs"
             );
         }
     }

@@ -82,6 +82,69 @@ struct LayerCache {
     inv3: Vec<f32>,
 }
 
+/// The large buffers go back to this thread's spares when a pass is done with them.
+impl Drop for LayerCache {
+    fn drop(&mut self) {
+        for v in [
+            &mut self.q,
+            &mut self.k,
+            &mut self.v,
+            &mut self.p,
+            &mut self.o,
+            &mut self.f1,
+        ] {
+            spare(std::mem::take(v));
+        }
+    }
+}
+
+thread_local! {
+    /// Buffers of finished passes on this thread, for the next micro-batch's ([`scratch`]).
+    static SPARES: std::cell::RefCell<Vec<Vec<f32>>> = const { std::cell::RefCell::new(Vec::new()) };
+}
+
+/// Spare buffers kept per thread: a micro-batch's passes use a few dozen.
+const MAX_SPARES: usize = 48;
+
+/// A buffer of `n` values for a caller that overwrites it whole (a product's output, the
+/// attention's weights and outputs) before reading it: the smallest spare one that is large
+/// enough, its old values left in place (never read), or a new one. A micro-batch's passes
+/// would otherwise zero a few MB of fresh allocations that the products then overwrite.
+fn scratch(n: usize) -> Vec<f32> {
+    let spare = SPARES.with(|s| {
+        let mut s = s.borrow_mut();
+        let i = (0..s.len())
+            .filter(|&i| s[i].capacity() >= n)
+            .min_by_key(|&i| s[i].capacity())?;
+        Some(s.swap_remove(i))
+    });
+    match spare {
+        Some(mut v) => {
+            if v.len() >= n {
+                v.truncate(n);
+            } else {
+                v.resize(n, 0.0);
+            }
+            v
+        }
+        None => vec![0.0; n],
+    }
+}
+
+/// Gives `v` back to this thread's spares (dropped when they are full, or while the thread
+/// ends).
+fn spare(v: Vec<f32>) {
+    if v.capacity() == 0 {
+        return;
+    }
+    let _ = SPARES.try_with(|s| {
+        let mut s = s.borrow_mut();
+        if s.len() < MAX_SPARES {
+            s.push(v);
+        }
+    });
+}
+
 #[derive(Debug, Clone)]
 pub struct TransformerCache {
     ctx_in: Vec<f32>,
@@ -660,13 +723,12 @@ impl FastNetwork for FastTransformer {
         let eps = LAYER_NORM_EPS as f32;
         let mut caches = Vec::with_capacity(self.layers.len());
         for l in &self.layers {
-            let mut c = LayerCache {
-                x: xs.clone(),
-                ..Default::default()
-            };
-            c.q = vec![0.0; rows * inner];
-            c.k = vec![0.0; rows * inner];
-            c.v = vec![0.0; rows * inner];
+            let mut c = LayerCache::default();
+            c.x = xs.clone();
+            // Written whole by the products and the attention below.
+            c.q = scratch(rows * inner);
+            c.k = scratch(rows * inner);
+            c.v = scratch(rows * inner);
             l.q.forward(p, &xs, d, rows, &mut c.q, inner);
             matmul_packed(
                 rows,
@@ -684,8 +746,8 @@ impl FastNetwork for FastTransformer {
                 false,
             );
             l.v.forward(p, &xs, d, rows, &mut c.v, inner);
-            c.p = vec![0.0; b * h * T * T];
-            c.o = vec![0.0; rows * inner];
+            c.p = scratch(b * h * T * T);
+            c.o = scratch(rows * inner);
             c.bf16 = attend_batched(b, h, dk, &c.q, &c.k, &c.v, &mut c.p, &mut c.o);
             for s in (0..b).filter(|_| c.bf16.is_none()) {
                 for hh in 0..h {
@@ -745,7 +807,7 @@ impl FastNetwork for FastTransformer {
                 &mut c.inv2,
             );
             let ff = l.ff1.fan_out;
-            c.f1 = vec![0.0; rows * ff];
+            c.f1 = scratch(rows * ff);
             l.ff1.forward(p, &c.x2, d, rows, &mut c.f1, ff);
             c.f1.iter_mut().for_each(|v| *v = v.max(0.0));
             let mut r3 = vec![0.0; rows * d];
@@ -815,7 +877,7 @@ impl FastNetwork for FastTransformer {
                 );
             }
             let ff = l.ff1.fan_out;
-            let mut df1 = vec![0.0; rows * ff];
+            let mut df1 = scratch(rows * ff);
             l.ff2
                 .backward(p, g, &lc.f1, ff, rows, &dr3, d, Some((&mut df1, ff)));
             df1.iter_mut().zip(&lc.f1).for_each(|(g, f)| {
@@ -869,11 +931,11 @@ impl FastNetwork for FastTransformer {
                     gb,
                 );
             }
-            let mut d_o = vec![0.0; rows * inner];
+            let mut d_o = scratch(rows * inner);
             l.o.backward(p, g, &lc.o, inner, rows, &dr1, d, Some((&mut d_o, inner)));
-            let mut dq = vec![0.0; rows * inner];
-            let mut dkk = vec![0.0; rows * inner];
-            let mut dv = vec![0.0; rows * inner];
+            let mut dq = scratch(rows * inner);
+            let mut dkk = scratch(rows * inner);
+            let mut dv = scratch(rows * inner);
             let mut dp = vec![0.0; T * T];
             if let Some(c16) = &lc.bf16 {
                 attend_batched_backward(b, h, dk, c16, &lc.p, &d_o, &mut dq, &mut dkk, &mut dv);
@@ -986,6 +1048,9 @@ impl FastNetwork for FastTransformer {
                 true,
             );
             dx = dxin;
+            for v in [df1, d_o, dq, dkk, dv] {
+                spare(v);
+            }
         }
         // Embedding: x0 = (cable W + b) sqrt(d) + pe.
         let scale = (d as f32).sqrt();
