@@ -245,7 +245,8 @@ impl LstmRef {
         let mut dh_next = vec![0.0; b * u];
         let mut dc_next = vec![0.0; b * u];
         let mut dz = vec![0.0; b * g4];
-        let mut h_prev = vec![0.0; b * u];
+        // Each step's previous state (zero before the first), for dW_hh.
+        let mut h_prev = vec![0.0; b * T * u];
         for step in (0..T).rev() {
             let t = if reverse { T - 1 - step } else { step };
             let tp = if reverse { t + 1 } else { t.wrapping_sub(1) };
@@ -277,30 +278,14 @@ impl LstmRef {
                     dz[s * g4 + u + j] = df * f * (1.0 - f);
                     dz[s * g4 + 2 * u + j] = dg * (1.0 - gg * gg);
                     dz[s * g4 + 3 * u + j] = d_o * o * (1.0 - o);
-                    h_prev[s * u + j] = if has_prev {
-                        c.h[(s * T + tp) * u + j]
-                    } else {
-                        0.0
-                    };
+                    if has_prev {
+                        h_prev[(s * T + t) * u + j] = c.h[(s * T + tp) * u + j];
+                    }
                 }
                 dzx[(s * T + t) * g4..(s * T + t + 1) * g4]
                     .copy_from_slice(&dz[s * g4..(s + 1) * g4]);
             }
-            // dW_hh += h_prev^T dz; dh_next = dz W_hh^T
-            matmul(
-                u,
-                g4,
-                b,
-                &h_prev,
-                u,
-                true,
-                &dz,
-                g4,
-                false,
-                &mut g.values[self.recurrent],
-                g4,
-                true,
-            );
+            // dh_next = dz W_hh^T (dW_hh after the loop, in one product)
             matmul(
                 b,
                 u,
@@ -316,6 +301,22 @@ impl LstmRef {
                 false,
             );
         }
+        // dW_hh += sum over the steps of h_prev^T dz: one product over all of them (the same
+        // sum as one per step, in another order).
+        matmul(
+            u,
+            g4,
+            b * T,
+            &h_prev,
+            u,
+            true,
+            &dzx,
+            g4,
+            false,
+            &mut g.values[self.recurrent],
+            g4,
+            true,
+        );
         let dense = DenseRef {
             w: self.kernel,
             b: self.bias,
@@ -396,8 +397,9 @@ impl FastInBiLstm {
 impl FastArchitecture for FastInBiLstm {
     /// Micro-batches keep the activations in cache; smaller ones make the 64 recurrent
     /// steps' products too thin. Training at batch 128, bf16: 1364 samples/s at 64, 1460-1630
-    /// at 4, 1300-1420 at 16, 1120 at 1 (f32 983 -> 1045 at 4). Inference at batch 512,
-    /// bf16: 125 ms whole, 140-190 ms at 4, 93-110 ms at 16 and 32.
+    /// at 4, 1300-1420 at 16, 1120 at 1 (f32 983 -> 1045 at 4); with the recurrent weights'
+    /// gradient in one product, 1600-1810 at 4 against 1670-1710 at 8. Inference at batch
+    /// 512, bf16: 125 ms whole, 140-190 ms at 4, 93-110 ms at 16 and 32.
     fn micro_batch(&self, training: bool) -> Option<usize> {
         Some(if training { 4 } else { 16 })
     }
