@@ -81,6 +81,12 @@ impl Bf16Path {
 /// operands costs more than the unit saves.
 pub(crate) const MIN_BF16_MACS: usize = 1 << 19;
 
+/// The same for a product repeated over the same weights (`ops::matmul_repeated`: an LSTM's
+/// recurrent steps), whose weights are converted once per optimiser step: at inference's
+/// micro-batches of 16 its 16 x 64 x 256 products (2^18) gain on the tiles (IN-biLSTM at
+/// batch 512: 92-93 -> 86-87 ms).
+pub(crate) const MIN_BF16_REPEATED_MACS: usize = 1 << 17;
+
 thread_local! {
     static PRECISION: Cell<Precision> = const { Cell::new(Precision::F32) };
     static FORCED: Cell<Option<Bf16Path>> = const { Cell::new(None) };

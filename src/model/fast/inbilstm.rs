@@ -3,7 +3,7 @@
 
 use std::collections::HashMap;
 
-use super::ops::matmul;
+use super::ops::{matmul, matmul_repeated};
 use super::transformer::exp_f32;
 use super::{
     DenseRef, FastArchitecture, FastNetwork, FlatParams, Inputs, StackCache, StackRef, param,
@@ -195,16 +195,15 @@ impl LstmRef {
                 z[s * g4..(s + 1) * g4]
                     .copy_from_slice(&zx[(s * T + t) * g4..(s * T + t + 1) * g4]);
             }
-            matmul(
+            matmul_repeated(
                 b,
                 g4,
                 u,
                 &h_prev,
                 u,
-                false,
                 &p.values[self.recurrent],
                 g4,
-                false,
+                p.packed(self.recurrent),
                 &mut z,
                 g4,
                 true,

@@ -98,12 +98,65 @@ pub fn matmul_packed(
     acc: bool,
 ) {
     product_counters::count(m * n * k, || {
-        product(m, n, k, a, lda, ta, b, ldb, tb, b16, c, ldc, acc)
+        product(
+            super::bf16::MIN_BF16_MACS,
+            m,
+            n,
+            k,
+            a,
+            lda,
+            ta,
+            b,
+            ldb,
+            tb,
+            b16,
+            c,
+            ldc,
+            acc,
+        )
+    })
+}
+
+/// [`matmul_packed`] for a product repeated many times over the same weights (an LSTM's
+/// recurrent steps): in bf16 from [`super::bf16::MIN_BF16_REPEATED_MACS`] multiply-adds on,
+/// whether or not the weights' copy is given (so that the copy changes no bits).
+#[allow(clippy::too_many_arguments)]
+pub fn matmul_repeated(
+    m: usize,
+    n: usize,
+    k: usize,
+    a: &[f32],
+    lda: usize,
+    b: &[f32],
+    ldb: usize,
+    b16: Option<&[u16]>,
+    c: &mut [f32],
+    ldc: usize,
+    acc: bool,
+) {
+    product_counters::count(m * n * k, || {
+        product(
+            super::bf16::MIN_BF16_REPEATED_MACS,
+            m,
+            n,
+            k,
+            a,
+            lda,
+            false,
+            b,
+            ldb,
+            false,
+            b16,
+            c,
+            ldc,
+            acc,
+        )
     })
 }
 
 #[allow(clippy::too_many_arguments)]
 fn product(
+    min_bf16_macs: usize,
     m: usize,
     n: usize,
     k: usize,
@@ -119,7 +172,7 @@ fn product(
     acc: bool,
 ) {
     let bf16 = super::bf16::current() == super::bf16::Precision::Bf16;
-    if bf16 && m > 4 && n > 0 && k > 0 && m * n * k >= super::bf16::MIN_BF16_MACS {
+    if bf16 && m > 4 && n > 0 && k > 0 && m * n * k >= min_bf16_macs {
         return super::bf16::matmul(m, n, k, a, lda, ta, b, ldb, tb, b16, c, ldc, acc);
     }
     // One row against weights kept in bf16: the product reads half the bytes (what bounds a
