@@ -154,6 +154,8 @@ pub fn matmul_repeated(
     })
 }
 
+/// The product behind [`matmul_packed`] and [`matmul_repeated`]: in bf16 (in a bf16 thread)
+/// from `min_bf16_macs` multiply-adds and five rows on.
 #[allow(clippy::too_many_arguments)]
 fn product(
     min_bf16_macs: usize,
