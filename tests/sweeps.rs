@@ -103,7 +103,7 @@ fn quick_sweeps_of_every_kind_complete_with_reports_and_figures() {
         ),
         (
             "timing",
-            "kind = \"timing\"\nmodels = [\"mlp\", \"transformer\", \"jacmlp\", \"inbilstm\"]\n",
+            "kind = \"timing\"\nmodels = [\"mlp\", \"transformer\", \"jacmlp\", \"inbilstm\"]\n[budget]\nprecision = \"bf16\"\n",
             4,
         ),
         ("planning", "kind = \"planning\"\nmodels = [\"mlp\"]\n", 2),
@@ -158,11 +158,12 @@ fn quick_sweeps_of_every_kind_complete_with_reports_and_figures() {
                 );
                 assert_svg(
                     &fig("inference_time.svg"),
+                    // Timed in the budget's precision, and labelled so.
                     &[
-                        "MLP (f32)",
-                        "Transformer (f32)",
-                        "JacMLP (f32)",
-                        "IN-biLSTM (f32)",
+                        "MLP (bf16)",
+                        "Transformer (bf16)",
+                        "JacMLP (bf16)",
+                        "IN-biLSTM (bf16)",
                     ],
                 );
             }

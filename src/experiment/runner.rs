@@ -422,9 +422,11 @@ fn run_cell(
             } else {
                 spec.batches.clone()
             };
-            result.timing =
+            // In the budget's precision, as the report's figure labels it.
+            result.timing = crate::model::fast::bf16::with_precision(spec.budget.precision, || {
                 crate::measure::inference_times(*model, &batches, if opts.quick { 3 } else { 0 })
-                    .map_err(CellError::Timing)?;
+            })
+            .map_err(CellError::Timing)?;
         }
         CellWork::Planning {
             checkpoint_cell,
