@@ -4,6 +4,7 @@
 use std::collections::HashMap;
 
 use super::ops::{matmul, matmul_repeated};
+use super::spare::{scratch, spare};
 use super::transformer::exp_f32;
 use super::{
     DenseRef, FastArchitecture, FastNetwork, FlatParams, Inputs, StackCache, StackRef, param,
@@ -152,6 +153,15 @@ struct LstmCache {
     h: Vec<f32>,
 }
 
+/// Its buffers go back to this thread's spares when a pass is done with them.
+impl Drop for LstmCache {
+    fn drop(&mut self) {
+        for v in [&mut self.gates, &mut self.c, &mut self.tc, &mut self.h] {
+            spare(std::mem::take(v));
+        }
+    }
+}
+
 impl LstmRef {
     fn of(idx: &HashMap<String, usize>, p: &FlatParams, l: &Lstm) -> Result<LstmRef, ModelError> {
         let kernel = param(idx, &l.kernel_name())?;
@@ -170,7 +180,8 @@ impl LstmRef {
     fn forward(&self, p: &FlatParams, x: &[f32], b: usize, reverse: bool, keep: bool) -> LstmCache {
         let u = self.units;
         let g4 = 4 * u;
-        let mut zx = vec![0.0; b * T * g4];
+        // Written whole: zx by the product, the cache's rows by the steps.
+        let mut zx = scratch(b * T * g4);
         let dense = DenseRef {
             w: self.kernel,
             b: self.bias,
@@ -180,10 +191,10 @@ impl LstmRef {
         dense.forward(p, x, self.input, b * T, &mut zx, g4);
         let kept = if keep { T } else { 1 };
         let mut cache = LstmCache {
-            gates: vec![0.0; b * kept * g4],
-            c: vec![0.0; b * kept * u],
-            tc: vec![0.0; b * kept * u],
-            h: vec![0.0; b * T * u],
+            gates: scratch(b * kept * g4),
+            c: scratch(b * kept * u),
+            tc: scratch(b * kept * u),
+            h: scratch(b * T * u),
         };
         let mut h_prev = vec![0.0; b * u];
         let mut c_prev = vec![0.0; b * u];
@@ -223,6 +234,7 @@ impl LstmRef {
                 cell.step();
             }
         }
+        spare(zx);
         cache
     }
 
@@ -240,7 +252,8 @@ impl LstmRef {
     ) -> Vec<f32> {
         let u = self.units;
         let g4 = 4 * u;
-        let mut dzx = vec![0.0; b * T * g4];
+        // Every step writes its rows.
+        let mut dzx = scratch(b * T * g4);
         let mut dh_next = vec![0.0; b * u];
         let mut dc_next = vec![0.0; b * u];
         let mut dz = vec![0.0; b * g4];
@@ -333,6 +346,7 @@ impl LstmRef {
             g4,
             Some((&mut dx, self.input)),
         );
+        spare(dzx);
         dx
     }
 }

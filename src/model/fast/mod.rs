@@ -9,6 +9,7 @@ mod dnnl;
 pub mod inbilstm;
 pub mod mlp;
 pub mod ops;
+mod spare;
 pub mod transformer;
 
 use std::collections::HashMap;
