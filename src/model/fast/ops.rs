@@ -479,6 +479,22 @@ fn small_rows_local(
             unsafe { one_row_avx512(n, k, a, b, ldb, c, acc) };
             return;
         }
+        if (2..=4).contains(&m)
+            && n >= 64
+            && std::arch::is_x86_feature_detected!("avx512f")
+            && std::arch::is_x86_feature_detected!("avx2")
+            && std::arch::is_x86_feature_detected!("fma")
+        {
+            // SAFETY: the CPU supports the features the functions are compiled for.
+            unsafe {
+                match m {
+                    2 => rows_avx512::<2>(n, k, a, lda, b, ldb, c, ldc, acc),
+                    3 => rows_avx512::<3>(n, k, a, lda, b, ldb, c, ldc, acc),
+                    _ => rows_avx512::<4>(n, k, a, lda, b, ldb, c, ldc, acc),
+                }
+            };
+            return;
+        }
         if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
         {
             // SAFETY: the CPU supports the features the function is compiled for.
@@ -528,6 +544,74 @@ const ONE_ROW_WIDE_MIN: usize = 1 << 18;
 /// while the whole `k` loop runs (each row of `b` is read 512 contiguous bytes at a time);
 /// the last fewer than 128 columns go to [`small_rows_avx2`]. Each output still sums over `k`
 /// in order with fused multiply-adds, so the numbers are those of [`small_rows_avx2`].
+/// `M` (2 to 4) rows at once: each 64-column block of `b` is read once for all of them (the
+/// row-by-row kernel reads it `M` times), with `4 M` accumulators; the last fewer than 64
+/// columns go to [`small_rows_avx2`]. Each output sums over `k` in order with fused
+/// multiply-adds, so the numbers are those of [`small_rows_avx2`] (an LSTM's recurrent step
+/// on a micro-batch of 4 samples is such a product, 64 times per direction).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx2,fma")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn rows_avx512<const M: usize>(
+    n: usize,
+    k: usize,
+    a: &[f32],
+    lda: usize,
+    b: &[f32],
+    ldb: usize,
+    c: &mut [f32],
+    ldc: usize,
+    acc: bool,
+) {
+    use std::arch::x86_64::*;
+    assert!(
+        M >= 1
+            && a.len() >= (M - 1) * lda + k
+            && b.len() >= (k - 1) * ldb + n
+            && c.len() >= (M - 1) * ldc + n
+    );
+    let mut j = 0;
+    // SAFETY: j + 64 <= n keeps every load of b's rows and every load and store of c's M
+    // rows inside the slices (asserted above); a's reads stay within its M rows of k.
+    unsafe {
+        while j + 64 <= n {
+            let mut t = [[_mm512_setzero_ps(); 4]; M];
+            if acc {
+                for (r, tr) in t.iter_mut().enumerate() {
+                    for (q, v) in tr.iter_mut().enumerate() {
+                        *v = _mm512_loadu_ps(c.as_ptr().add(r * ldc + j + 16 * q));
+                    }
+                }
+            }
+            for i in 0..k {
+                let br = b.as_ptr().add(i * ldb + j);
+                let w = [
+                    _mm512_loadu_ps(br),
+                    _mm512_loadu_ps(br.add(16)),
+                    _mm512_loadu_ps(br.add(32)),
+                    _mm512_loadu_ps(br.add(48)),
+                ];
+                for (r, tr) in t.iter_mut().enumerate() {
+                    let x = _mm512_set1_ps(*a.as_ptr().add(r * lda + i));
+                    for (v, wq) in tr.iter_mut().zip(w) {
+                        *v = _mm512_fmadd_ps(x, wq, *v);
+                    }
+                }
+            }
+            for (r, tr) in t.iter().enumerate() {
+                for (q, v) in tr.iter().enumerate() {
+                    _mm512_storeu_ps(c.as_mut_ptr().add(r * ldc + j + 16 * q), *v);
+                }
+            }
+            j += 64;
+        }
+    }
+    if j < n {
+        // SAFETY: the caller's CPU has AVX2 and FMA; the tail's columns are in range.
+        unsafe { small_rows_avx2(M, n - j, k, a, lda, &b[j..], ldb, &mut c[j..], ldc, acc) };
+    }
+}
+
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,avx2,fma")]
 unsafe fn one_row_avx512(
@@ -843,6 +927,43 @@ pub(crate) fn layer_norm_backward(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    #[cfg(target_arch = "x86_64")]
+    fn the_few_row_avx512_kernel_gives_the_bits_of_the_row_by_row_one() {
+        if !(std::arch::is_x86_feature_detected!("avx512f")
+            && std::arch::is_x86_feature_detected!("avx2")
+            && std::arch::is_x86_feature_detected!("fma"))
+        {
+            eprintln!("skipped: no AVX-512 here");
+            return;
+        }
+        let val = |i: usize| ((i * 7919 % 1009) as f32 - 504.0) * 1e-3;
+        for (m, n, k) in [(2, 64, 1), (3, 100, 17), (4, 256, 64), (4, 130, 5)] {
+            let (lda, ldb, ldc) = (k + 3, n + 5, n + 7);
+            let a: Vec<f32> = (0..m * lda).map(val).collect();
+            let b: Vec<f32> = (0..k * ldb).map(|i| val(i + 11)).collect();
+            for acc in [false, true] {
+                let start: Vec<f32> = (0..m * ldc).map(|i| val(i + 29)).collect();
+                let (mut want, mut got) = (start.clone(), start);
+                // SAFETY: the CPU has the features (checked above).
+                unsafe {
+                    small_rows_avx2(m, n, k, &a, lda, &b, ldb, &mut want, ldc, acc);
+                    match m {
+                        2 => rows_avx512::<2>(n, k, &a, lda, &b, ldb, &mut got, ldc, acc),
+                        3 => rows_avx512::<3>(n, k, &a, lda, &b, ldb, &mut got, ldc, acc),
+                        _ => rows_avx512::<4>(n, k, &a, lda, &b, ldb, &mut got, ldc, acc),
+                    }
+                }
+                assert!(
+                    want.iter()
+                        .zip(&got)
+                        .all(|(x, y)| x.to_bits() == y.to_bits()),
+                    "{m}x{n}x{k} acc {acc}"
+                );
+            }
+        }
+    }
 
     #[test]
     fn the_product_counters_count_a_product_only_while_on() {
