@@ -96,6 +96,8 @@ fn dataset_recording_has_arms_cables_scalars_on_the_sample_timeline() {
             "/sample/description",
             "Cylinders3D",
             "LineStrips3D",
+            // +Z up at the 3D views' origin (the root), not only below it.
+            "- / - data columns: [ViewCoordinates:xyz]",
         ],
     );
     assert_has(&verbose, &["index_name: sample"]);

@@ -56,8 +56,13 @@ pub enum ArmPoses {
 /// it, so pictures of recorded data use the rig's standard pose.
 pub(crate) const NOMINAL_RIGHT_TCP: [f64; 3] = [0.3, 0.15, 0.25];
 
+/// +Z up, right-handed (the rig's frame), for the 3D views: at the root, which is their origin
+/// (a view takes the orientation logged at its origin or above it, so one logged at `/world`
+/// alone left them with the viewer's default up axis), and at `/world` for views of it.
 pub(super) fn log_world(rec: &RecordingStream) -> Result<(), RecordError> {
-    rr(rec.log_static("world", &rerun::ViewCoordinates::RIGHT_HAND_Z_UP()))?;
+    for path in ["/", "world"] {
+        rr(rec.log_static(path, &rerun::ViewCoordinates::RIGHT_HAND_Z_UP()))?;
+    }
     Ok(())
 }
 
