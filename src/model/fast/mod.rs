@@ -767,7 +767,6 @@ impl FastModel {
         self.net.as_dyn().uses_helper_only()
     }
 
-    /// `f` over the batch split into `threads` row blocks (rayon), outputs concatenated.
     /// Samples per thread for `batch` samples on `threads` threads: a whole number of the
     /// network's micro-batches for training or inference (the last part takes the rest).
     fn part_size(&self, batch: usize, threads: usize, training: bool) -> usize {
@@ -778,6 +777,7 @@ impl FastModel {
         }
     }
 
+    /// `f` over the batch split into `threads` row blocks (rayon), outputs concatenated.
     fn split_rows(
         &self,
         x: &Inputs,
