@@ -93,8 +93,8 @@ pub enum ReportError {
     Record(#[from] crate::record::RecordError),
 }
 
-fn write_file(path: &Path, text: &str) -> Result<(), ReportError> {
-    crate::fsutil::write_atomic_bytes(path, text.as_bytes()).map_err(|source| ReportError::Io {
+fn write_file(path: &Path, bytes: impl AsRef<[u8]>) -> Result<(), ReportError> {
+    crate::fsutil::write_atomic_bytes(path, bytes.as_ref()).map_err(|source| ReportError::Io {
         path: path.to_path_buf(),
         source,
     })
@@ -210,10 +210,7 @@ pub fn write(runs: &Path, name: &str) -> Result<ReportFiles, ReportError> {
                 let p = sweep.join("figures").join(format!("{n}.svg"));
                 write_file(&p, &svg)?;
                 let q = p.with_extension("png");
-                crate::fsutil::write_atomic_bytes(&q, &png).map_err(|source| ReportError::Io {
-                    path: q.clone(),
-                    source,
-                })?;
+                write_file(&q, &png)?;
                 drawn.push(format!("[{n}](figures/{n}.svg) ([PNG](figures/{n}.png))"));
                 fig_paths.extend([p, q]);
             }
