@@ -225,7 +225,7 @@ pub fn write(runs: &Path, name: &str) -> Result<ReportFiles, ReportError> {
     let md_path = sweep.join("report.md");
     write_file(&md_path, &md)?;
     let csv_path = sweep.join("results.csv");
-    write_file(&csv_path, &csv(&res))?;
+    write_file(&csv_path, csv(&res))?;
     let recording = if bars.is_empty() {
         None
     } else {
