@@ -244,9 +244,7 @@ fn square_bf16_peak_both_cores() -> f64 {
     use crate::model::fast::bf16::{self, Precision};
     use crate::model::fast::ops;
     let n = 1024;
-    let a: Vec<f32> = (0..n * n)
-        .map(|i| ((i * 7919) % 1000) as f32 * 1e-3 - 0.5)
-        .collect();
+    let a = square_operand(n);
     let a16 = bf16::to_bf16_vec(&a);
     let mut best = f64::INFINITY;
     for round in 0..9 {
@@ -285,15 +283,20 @@ fn square_bf16_peak_both_cores() -> f64 {
     2.0 * 2.0 * (n * n * n) as f64 / best
 }
 
+/// The `n x n` operand of the square products that measure the units.
+fn square_operand(n: usize) -> Vec<f32> {
+    (0..n * n)
+        .map(|i| ((i * 7919) % 1000) as f32 * 1e-3 - 0.5)
+        .collect()
+}
+
 /// The rate of one large square product (1024^3) on one core in f32 and in bf16: what the
 /// units give on a shape that suits them, next to the networks' own products.
 pub(crate) fn square_product_rates() -> String {
     use crate::model::fast::bf16::{self, Precision};
     use crate::model::fast::ops;
     let n = 1024;
-    let a: Vec<f32> = (0..n * n)
-        .map(|i| ((i * 7919) % 1000) as f32 * 1e-3 - 0.5)
-        .collect();
+    let a = square_operand(n);
     let mut c = vec![0.0f32; n * n];
     let mut line = String::from("one 1024^3 product on one core:");
     for p in [Precision::F32, Precision::Bf16] {

@@ -97,24 +97,22 @@ pub fn matmul_packed(
     ldc: usize,
     acc: bool,
 ) {
-    product_counters::count(m * n * k, || {
-        product(
-            super::bf16::MIN_BF16_MACS,
-            m,
-            n,
-            k,
-            a,
-            lda,
-            ta,
-            b,
-            ldb,
-            tb,
-            b16,
-            c,
-            ldc,
-            acc,
-        )
-    })
+    product(
+        super::bf16::MIN_BF16_MACS,
+        m,
+        n,
+        k,
+        a,
+        lda,
+        ta,
+        b,
+        ldb,
+        tb,
+        b16,
+        c,
+        ldc,
+        acc,
+    )
 }
 
 /// [`matmul_packed`] for a product repeated many times over the same weights (an LSTM's
@@ -134,28 +132,26 @@ pub fn matmul_repeated(
     ldc: usize,
     acc: bool,
 ) {
-    product_counters::count(m * n * k, || {
-        product(
-            super::bf16::MIN_BF16_REPEATED_MACS,
-            m,
-            n,
-            k,
-            a,
-            lda,
-            false,
-            b,
-            ldb,
-            false,
-            b16,
-            c,
-            ldc,
-            acc,
-        )
-    })
+    product(
+        super::bf16::MIN_BF16_REPEATED_MACS,
+        m,
+        n,
+        k,
+        a,
+        lda,
+        false,
+        b,
+        ldb,
+        false,
+        b16,
+        c,
+        ldc,
+        acc,
+    )
 }
 
 /// The product behind [`matmul_packed`] and [`matmul_repeated`]: in bf16 (in a bf16 thread)
-/// from `min_bf16_macs` multiply-adds and five rows on.
+/// from `min_bf16_macs` multiply-adds and five rows on; counted by [`product_counters`].
 #[allow(clippy::too_many_arguments)]
 fn product(
     min_bf16_macs: usize,
@@ -173,26 +169,28 @@ fn product(
     ldc: usize,
     acc: bool,
 ) {
-    let bf16 = super::bf16::current() == super::bf16::Precision::Bf16;
-    if bf16 && m > 4 && n > 0 && k > 0 && m * n * k >= min_bf16_macs {
-        return super::bf16::matmul(m, n, k, a, lda, ta, b, ldb, tb, b16, c, ldc, acc);
-    }
-    // One row against weights kept in bf16: the product reads half the bytes (what bounds a
-    // matrix-vector product), the row stays f32.
-    #[cfg(target_arch = "x86_64")]
-    if let Some(w) = b16.filter(|w| {
-        bf16 && m == 1
-            && !ta
-            && !tb
-            && ldb == n
-            && w.len() == k * n
-            && n * k >= ONE_ROW_WIDE_MIN
-            && std::arch::is_x86_feature_detected!("avx512f")
-    }) {
-        one_row_bf16(n, k, a, w, c, acc);
-        return;
-    }
-    matmul_f32(m, n, k, a, lda, ta, b, ldb, tb, c, ldc, acc)
+    product_counters::count(m * n * k, || {
+        let bf16 = super::bf16::current() == super::bf16::Precision::Bf16;
+        if bf16 && m > 4 && n > 0 && k > 0 && m * n * k >= min_bf16_macs {
+            return super::bf16::matmul(m, n, k, a, lda, ta, b, ldb, tb, b16, c, ldc, acc);
+        }
+        // One row against weights kept in bf16: the product reads half the bytes (what bounds a
+        // matrix-vector product), the row stays f32.
+        #[cfg(target_arch = "x86_64")]
+        if let Some(w) = b16.filter(|w| {
+            bf16 && m == 1
+                && !ta
+                && !tb
+                && ldb == n
+                && w.len() == k * n
+                && n * k >= ONE_ROW_WIDE_MIN
+                && std::arch::is_x86_feature_detected!("avx512f")
+        }) {
+            one_row_bf16(n, k, a, w, c, acc);
+            return;
+        }
+        matmul_f32(m, n, k, a, lda, ta, b, ldb, tb, c, ldc, acc)
+    })
 }
 
 /// `c[..n] = [c +] a[..k] w` with `w` a dense `k x n` bf16 matrix, split by columns with the
