@@ -150,6 +150,15 @@ fn quick_sweeps_of_every_kind_complete_with_reports_and_figures() {
                     ],
                 );
                 assert!(md.contains("[transfer](figures/transfer.svg)"), "{md}");
+                // A figure of an older layout goes when the report is written again; the
+                // current ones and other files stay.
+                let stale = fig("transfer_braided-50.svg");
+                std::fs::write(&stale, "<svg/>").unwrap();
+                std::fs::write(fig("notes.txt"), "mine").unwrap();
+                let o = dlo(&runs, &["sweep", "report", name]);
+                assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+                assert!(!stale.exists() && fig("transfer.png").exists());
+                assert!(fig("notes.txt").exists());
             }
             "timing" => {
                 assert!(

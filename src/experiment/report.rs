@@ -222,6 +222,20 @@ pub fn write(runs: &Path, name: &str) -> Result<ReportFiles, ReportError> {
     if !drawn.is_empty() {
         let _ = writeln!(md, "\nFigures: {}.", drawn.join(", "));
     }
+    // Figures of earlier reports under names this one no longer has (older layouts) would
+    // sit beside the current ones as if they were current. Those it has stay, drawn or not.
+    if let Ok(dir) = std::fs::read_dir(sweep.join("figures")) {
+        for e in dir.flatten() {
+            let p = e.path();
+            let figure_file = p.extension().is_some_and(|x| x == "svg" || x == "png");
+            let current = p
+                .file_stem()
+                .is_some_and(|stem| figs.iter().any(|(n, _)| stem == n.as_str()));
+            if figure_file && !current {
+                let _ = std::fs::remove_file(&p);
+            }
+        }
+    }
     let md_path = sweep.join("report.md");
     write_file(&md_path, &md)?;
     let csv_path = sweep.join("results.csv");
