@@ -502,6 +502,39 @@ pub fn inference(
                 mb(&head),
                 1e3 * product
             );
+            if let Some(fb) = &fast_bf {
+                // The same in bf16: half the bytes (read as f32 buffers of half the length), and
+                // the head's product against its bf16 copy.
+                let halves: Vec<Vec<f32>> = all.iter().map(|v| vec![0.0; v.len() / 2]).collect();
+                let halves: Vec<&[f32]> = halves.iter().map(|v| &v[..]).collect();
+                let head16 = [halves[hi]];
+                let w16 = fb.params.packed(hi);
+                let product16 = bf16::with_precision(Precision::Bf16, || {
+                    median_time(20, 300, || {
+                        crate::par::with_column_split(|| {
+                            crate::model::fast::ops::matmul_packed(
+                                1, n, k, &hx, k, false, head[0], n, false, w16, &mut hy, n, false,
+                            )
+                        });
+                        std::hint::black_box(&hy);
+                    })
+                });
+                let _ = writeln!(
+                    out,
+                    "{:<12} in bf16: {:.4} ms for all {:.1} MB and {:.4} ms for the head's {:.1} MB (the head's product: {:.4} ms, {})",
+                    "",
+                    1e3 * read_time(&halves),
+                    mb(&halves),
+                    1e3 * read_time(&head16),
+                    mb(&head16),
+                    1e3 * product16,
+                    if bf16::with_precision(Precision::Bf16, bf16::one_row_dots) {
+                        "VDPBF16PS, the row rounded to bf16"
+                    } else {
+                        "the weights widened to f32"
+                    }
+                );
+            }
         }
     }
     Ok(out)

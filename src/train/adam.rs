@@ -127,7 +127,7 @@ impl Adam {
             None => first[0].values.iter().map(|_| None).collect(),
         };
         type Item<'a> = (
-            (&'a mut Vec<f32>, Option<&'a mut Vec<u16>>),
+            (&'a mut Vec<f32>, Option<&'a mut [u16]>),
             &'a mut Vec<f32>,
             &'a mut Vec<f32>,
             &'a mut Vec<f32>,

@@ -276,6 +276,55 @@ pub(crate) fn square_product_bf16(n: usize, a: &[u16], b: &[u16], c: &mut [f32])
         && super::dnnl::matmul_bf16(n, n, n, a, false, b, false, c, n, false).is_ok()
 }
 
+/// bf16 values on whole 64-byte cache lines, so that a weight matrix whose rows hold a
+/// multiple of 32 values has every row start on a line: the products' 64-byte loads then
+/// touch one line each, not two (a `Vec<u16>` of weights starts 32 bytes into a line here,
+/// which cost the batch-1 products a third of their time).
+#[derive(Clone, Default, PartialEq, Eq)]
+pub struct AlignedBf16 {
+    lines: Vec<Line>,
+    len: usize,
+}
+
+#[repr(C, align(64))]
+#[derive(Clone, Copy, PartialEq, Eq)]
+struct Line([u16; 32]);
+
+impl AlignedBf16 {
+    /// `src` rounded to bf16.
+    pub fn of(src: &[f32]) -> AlignedBf16 {
+        let mut out = AlignedBf16 {
+            lines: vec![Line([0; 32]); src.len().div_ceil(32)],
+            len: src.len(),
+        };
+        convert_row(src, &mut out);
+        out
+    }
+}
+
+impl std::ops::Deref for AlignedBf16 {
+    type Target = [u16];
+    fn deref(&self) -> &[u16] {
+        // SAFETY: the lines are `len.div_ceil(32)` arrays of 32 u16 laid out contiguously
+        // (repr(C), no padding: 64 bytes each), so the first `len` u16 are initialised and in
+        // the allocation.
+        unsafe { std::slice::from_raw_parts(self.lines.as_ptr() as *const u16, self.len) }
+    }
+}
+
+impl std::ops::DerefMut for AlignedBf16 {
+    fn deref_mut(&mut self) -> &mut [u16] {
+        // SAFETY: as in `deref`, borrowed mutably through `self`.
+        unsafe { std::slice::from_raw_parts_mut(self.lines.as_mut_ptr() as *mut u16, self.len) }
+    }
+}
+
+impl std::fmt::Debug for AlignedBf16 {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "AlignedBf16({} values)", self.len)
+    }
+}
+
 /// `src` rounded to bf16 into `dst` (the same length).
 pub(crate) fn to_bf16_into(src: &[f32], dst: &mut [u16]) {
     convert_row(src, dst);
@@ -299,6 +348,31 @@ fn convert_row(src: &[f32], dst: &mut [u16]) {
     for (d, s) in dst.iter_mut().zip(src) {
         *d = to_bf16(*s);
     }
+}
+
+/// Whether this thread's one-row products against bf16 weights take [`one_row_dot`] (the
+/// row rounded to bf16, VDPBF16PS): where its path is not f32 and the CPU has AVX-512 BF16.
+/// Elsewhere they widen the weights to f32 and keep the row f32.
+pub fn one_row_dots() -> bool {
+    path() != Bf16Path::F32 && cpu::avx512_bf16()
+}
+
+/// `c[..n] = [c +] a[..k] b`, `b` a row-major `k x n` bf16 matrix (row stride `ldb`), with
+/// `a` rounded to bf16 and f32 accumulation (VDPBF16PS). Only where [`one_row_dots`].
+#[cfg(target_arch = "x86_64")]
+pub(crate) fn one_row_dot(
+    n: usize,
+    k: usize,
+    a: &[f32],
+    b: &[u16],
+    ldb: usize,
+    c: &mut [f32],
+    acc: bool,
+) {
+    assert!(cpu::avx512_bf16(), "one_row_dot needs AVX-512 BF16");
+    // SAFETY: the CPU has AVX-512 BF16, F and BW (checked above); the kernel checks the
+    // slices' lengths.
+    unsafe { avx512::one_row(n, k, a, b, ldb, c, acc) }
 }
 
 /// `c (m x n, row stride ldc) = [c +] op(a) op(b)` with bf16 inputs and f32 accumulation on
@@ -474,6 +548,155 @@ mod avx512 {
         }
     }
 
+    /// `c[..n] = [c +] a[..k] b` for one row `a` (rounded to bf16 here) against `b`, a
+    /// row-major `k x n` bf16 matrix with row stride `ldb`: VDPBF16PS on the rows of `b` as
+    /// they are stored. Two rows of `b` are interleaved into column pairs by word unpacks
+    /// (within each 128-bit lane), so the accumulators hold the columns in a fixed
+    /// permutation that a final two-source permute undoes. Each weight is read once, 64 bytes
+    /// a load: the bytes, not the arithmetic, bound it (as for any matrix-vector product).
+    #[target_feature(enable = "avx512f,avx512bf16,avx512bw")]
+    pub(crate) unsafe fn one_row(
+        n: usize,
+        k: usize,
+        a: &[f32],
+        b: &[u16],
+        ldb: usize,
+        c: &mut [f32],
+        acc: bool,
+    ) {
+        assert!(a.len() >= k && c.len() >= n && (k == 0 || b.len() >= (k - 1) * ldb + n));
+        let pairs = k.div_ceil(2);
+        // The row as bf16 pairs (a zero partner for an odd last one), each broadcast per pair.
+        let mut a16 = [0u16; 2 * 512];
+        let mut heap = Vec::new();
+        let a16: &mut [u16] = if 2 * pairs <= a16.len() {
+            &mut a16[..2 * pairs]
+        } else {
+            heap.resize(2 * pairs, 0u16);
+            &mut heap
+        };
+        // SAFETY: the CPU has AVX-512 BF16 (this function's features).
+        unsafe { convert(&a[..k], &mut a16[..k]) };
+        let a32 = a16.as_ptr() as *const i32;
+        let bp = b.as_ptr() as *const i16;
+        // Output columns 0..16 and 16..32 of a block of 32, from the unpacked low (index < 16)
+        // and high (index >= 16) accumulators: lane L of `lo` holds columns 8L..8L+4, of `hi`
+        // columns 8L+4..8L+8.
+        let first = _mm512_setr_epi32(0, 1, 2, 3, 16, 17, 18, 19, 4, 5, 6, 7, 20, 21, 22, 23);
+        let second =
+            _mm512_setr_epi32(8, 9, 10, 11, 24, 25, 26, 27, 12, 13, 14, 15, 28, 29, 30, 31);
+        // Rows 2p and 2p + 1 of `b`, columns j..j + 32 (masked to `mask`; the second row zero
+        // past the last row).
+        #[inline(always)]
+        unsafe fn rows(
+            bp: *const i16,
+            ldb: usize,
+            k: usize,
+            p: usize,
+            j: usize,
+            mask: __mmask32,
+        ) -> (__m512bh, __m512bh) {
+            // SAFETY: the caller keeps the masked columns below n and 2p < k.
+            unsafe {
+                let x = _mm512_maskz_loadu_epi16(mask, bp.add(2 * p * ldb + j));
+                let y = if 2 * p + 1 < k {
+                    _mm512_maskz_loadu_epi16(mask, bp.add((2 * p + 1) * ldb + j))
+                } else {
+                    _mm512_setzero_si512()
+                };
+                (
+                    std::mem::transmute::<__m512i, __m512bh>(_mm512_unpacklo_epi16(x, y)),
+                    std::mem::transmute::<__m512i, __m512bh>(_mm512_unpackhi_epi16(x, y)),
+                )
+            }
+        }
+        // Stores the 32 columns at j (masked by `mask`) from one block's two accumulators.
+        #[inline(always)]
+        unsafe fn store(
+            cp: *mut f32,
+            j: usize,
+            lo: __m512,
+            hi: __m512,
+            idx: (__m512i, __m512i),
+            mask: __mmask32,
+            acc: bool,
+        ) {
+            // SAFETY: register operations only (the caller has AVX-512F).
+            let halves = unsafe {
+                [
+                    (_mm512_permutex2var_ps(lo, idx.0, hi), mask as __mmask16, 0),
+                    (
+                        _mm512_permutex2var_ps(lo, idx.1, hi),
+                        (mask >> 16) as __mmask16,
+                        16,
+                    ),
+                ]
+            };
+            for (v, m, off) in halves {
+                // SAFETY: the caller keeps the masked columns below n.
+                unsafe {
+                    let out = cp.add(j + off);
+                    let v = if acc {
+                        _mm512_add_ps(v, _mm512_maskz_loadu_ps(m, out))
+                    } else {
+                        v
+                    };
+                    _mm512_mask_storeu_ps(out, m, v);
+                }
+            }
+        }
+        let cp = c.as_mut_ptr();
+        let mut j = 0;
+        // Blocks of 128 columns: eight independent accumulators.
+        while j + 128 <= n {
+            let mut s = [_mm512_setzero_ps(); 8];
+            for p in 0..pairs {
+                // SAFETY: p < pairs, so the pair is inside a16; the block's columns are below n.
+                unsafe {
+                    let va: __m512bh = std::mem::transmute(_mm512_set1_epi32(*a32.add(p)));
+                    for q in 0..4 {
+                        let (lo, hi) = rows(bp, ldb, k, p, j + 32 * q, !0);
+                        s[2 * q] = _mm512_dpbf16_ps(s[2 * q], va, lo);
+                        s[2 * q + 1] = _mm512_dpbf16_ps(s[2 * q + 1], va, hi);
+                    }
+                }
+            }
+            for q in 0..4 {
+                // SAFETY: the block's columns are below n.
+                unsafe {
+                    store(
+                        cp,
+                        j + 32 * q,
+                        s[2 * q],
+                        s[2 * q + 1],
+                        (first, second),
+                        !0,
+                        acc,
+                    )
+                };
+            }
+            j += 128;
+        }
+        // The rest, 32 columns (masked) at a time, in the same order of summation.
+        while j < n {
+            let w = (n - j).min(32);
+            let mask: __mmask32 = if w == 32 { !0 } else { (1u32 << w) - 1 };
+            let (mut lo_s, mut hi_s) = (_mm512_setzero_ps(), _mm512_setzero_ps());
+            for p in 0..pairs {
+                // SAFETY: as above, with the columns masked below n.
+                unsafe {
+                    let va: __m512bh = std::mem::transmute(_mm512_set1_epi32(*a32.add(p)));
+                    let (lo, hi) = rows(bp, ldb, k, p, j, mask);
+                    lo_s = _mm512_dpbf16_ps(lo_s, va, lo);
+                    hi_s = _mm512_dpbf16_ps(hi_s, va, hi);
+                }
+            }
+            // SAFETY: the masked columns are below n.
+            unsafe { store(cp, j, lo_s, hi_s, (first, second), mask, acc) };
+            j += w;
+        }
+    }
+
     /// `c = [c +] a b` with `a` row-major `m x 2 pairs` bf16 (rows of `pairs` u32 pairs) and
     /// `b` in pair layout (`pairs x n` u32 pairs): VDPBF16PS, four rows by 32 columns a block.
     #[allow(clippy::too_many_arguments)]
@@ -530,6 +753,27 @@ mod avx512 {
                 i += rows;
             }
             j += w;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The aligned copy holds the values `to_bf16_vec` gives, starts on a cache line (so rows
+    /// of a multiple of 32 values do too), and writes through its slice.
+    #[test]
+    fn aligned_copies_hold_the_rounded_values_on_whole_lines() {
+        for len in [0usize, 1, 31, 32, 33, 4032 * 3 + 5] {
+            let v: Vec<f32> = (0..len).map(|i| (i as f32 * 0.731).sin() * 3.0).collect();
+            let mut a = AlignedBf16::of(&v);
+            assert_eq!(&a[..], &to_bf16_vec(&v)[..], "length {len}");
+            if len > 0 {
+                assert_eq!(a.as_ptr() as usize % 64, 0, "length {len}");
+                a[len - 1] = to_bf16(7.0);
+                assert_eq!(from_bf16(a[len - 1]), 7.0);
+            }
         }
     }
 }

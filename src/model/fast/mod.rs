@@ -28,7 +28,7 @@ pub struct FlatParams {
     /// bf16 copies of the 2-D tensors (empty where none), made by
     /// [`FlatParams::pack_bf16`] and refreshed by the optimiser after each update, so that
     /// bf16 products convert their weights once per step instead of on every call.
-    packed: Vec<Vec<u16>>,
+    packed: Vec<bf16::AlignedBf16>,
 }
 
 impl FlatParams {
@@ -68,9 +68,9 @@ impl FlatParams {
             .zip(&self.shapes)
             .map(|(v, s)| {
                 if s.len() == 2 {
-                    bf16::to_bf16_vec(v)
+                    bf16::AlignedBf16::of(v)
                 } else {
-                    Vec::new()
+                    bf16::AlignedBf16::default()
                 }
             })
             .collect();
@@ -97,14 +97,14 @@ impl FlatParams {
     }
 
     /// The values and their bf16 copies (`None` where none is kept), for the optimiser.
-    pub(crate) fn values_and_packed(&mut self) -> (&mut [Vec<f32>], Vec<Option<&mut Vec<u16>>>) {
+    pub(crate) fn values_and_packed(&mut self) -> (&mut [Vec<f32>], Vec<Option<&mut [u16]>>) {
         let n = self.values.len();
-        let packed: Vec<Option<&mut Vec<u16>>> = if self.packed.is_empty() {
+        let packed: Vec<Option<&mut [u16]>> = if self.packed.is_empty() {
             (0..n).map(|_| None).collect()
         } else {
             self.packed
                 .iter_mut()
-                .map(|p| (!p.is_empty()).then_some(p))
+                .map(|p| (!p.is_empty()).then_some(&mut p[..]))
                 .collect()
         };
         (&mut self.values, packed)

@@ -175,7 +175,7 @@ fn product(
             return super::bf16::matmul(m, n, k, a, lda, ta, b, ldb, tb, b16, c, ldc, acc);
         }
         // One row against weights kept in bf16: the product reads half the bytes (what bounds a
-        // matrix-vector product), the row stays f32.
+        // matrix-vector product).
         #[cfg(target_arch = "x86_64")]
         if let Some(w) = b16.filter(|w| {
             bf16 && m == 1
@@ -183,7 +183,7 @@ fn product(
                 && !tb
                 && ldb == n
                 && w.len() == k * n
-                && n * k >= ONE_ROW_WIDE_MIN
+                && n * k >= one_row_bf16_min()
                 && std::arch::is_x86_feature_detected!("avx512f")
         }) {
             one_row_bf16(n, k, a, w, c, acc);
@@ -193,22 +193,47 @@ fn product(
     })
 }
 
+/// The fewest weights for which a one-row product reads their bf16 copy: VDPBF16PS
+/// ([`super::bf16::one_row_dots`]) gains from [`ONE_ROW_BF16_DOT_MIN`] on; widening the
+/// weights to f32 costs as many instructions as the bytes it saves, and gains only where the
+/// f32 weights would not stay in L2 ([`ONE_ROW_WIDE_MIN`]).
+fn one_row_bf16_min() -> usize {
+    if super::bf16::one_row_dots() {
+        ONE_ROW_BF16_DOT_MIN
+    } else {
+        ONE_ROW_WIDE_MIN
+    }
+}
+
+/// See [`one_row_bf16_min`] (`dlo bench infer --model jacmlp --precision bf16`).
+const ONE_ROW_BF16_DOT_MIN: usize = 1 << 15;
+
 /// `c[..n] = [c +] a[..k] w` with `w` a dense `k x n` bf16 matrix, split by columns with the
-/// helper thread when splitting is on (as the f32 one-row product is).
+/// helper thread when splitting is on (as the f32 one-row product is): VDPBF16PS with the
+/// row rounded to bf16 where the thread's bf16 path has it ([`super::bf16::one_row_dots`]),
+/// otherwise the weights widened to f32 against the f32 row.
 #[cfg(target_arch = "x86_64")]
 fn one_row_bf16(n: usize, k: usize, a: &[f32], w: &[u16], c: &mut [f32], acc: bool) {
+    let dots = super::bf16::one_row_dots();
+    // A block of `cols` of the columns of `w` (row stride n) into `c`.
+    let kernel = |cols: usize, w: &[u16], c: &mut [f32]| {
+        if dots {
+            super::bf16::one_row_dot(cols, k, a, w, n, c, acc)
+        } else {
+            // SAFETY: the caller checked AVX-512F.
+            unsafe { one_row_bf16_avx512(cols, k, a, w, n, c, acc) }
+        }
+    };
     if n * k >= SPLIT_MIN_MACS && n >= 128 && crate::par::column_split_on() {
         let half = (n / 2).div_ceil(64) * 64;
         let (left, right) = c[..n].split_at_mut(half);
-        // SAFETY (both halves): the caller checked AVX-512F; each half's columns are in range.
         par2(
-            || unsafe { one_row_bf16_avx512(half, k, a, w, n, left, acc) },
-            || unsafe { one_row_bf16_avx512(n - half, k, a, &w[half..], n, right, acc) },
+            || kernel(half, w, left),
+            || kernel(n - half, &w[half..], right),
         );
         return;
     }
-    // SAFETY: the caller checked AVX-512F.
-    unsafe { one_row_bf16_avx512(n, k, a, w, n, c, acc) }
+    kernel(n, w, c)
 }
 
 /// [`one_row_avx512`] with bf16 weights (row stride `ldb`), widened to f32 as they are
@@ -1056,45 +1081,84 @@ mod tests {
         }
     }
 
-    /// One row against bf16 weights equals the f64 product of the same rounded weights (to
-    /// f32 accumulation), with and without the helper's column split, accumulating or not.
+    /// One row against bf16 weights, in both kernels, equals the f64 product of the same
+    /// rounded inputs to f32 accumulation; VDPBF16PS, which rounds the row too, is within
+    /// that rounding's bound of the exact row's product. With and without the helper's
+    /// column split, accumulating or not.
     #[test]
     #[cfg(target_arch = "x86_64")]
     fn one_row_against_bf16_weights_matches_f64() {
         if !std::arch::is_x86_feature_detected!("avx512f") {
             return;
         }
-        use crate::model::fast::bf16::{from_bf16, to_bf16};
-        let (k, n) = (300, 2880 + 40);
-        let a: Vec<f32> = (0..k)
-            .map(|i| ((i * 37 % 101) as f32 - 50.0) / 50.0)
-            .collect();
-        let w: Vec<u16> = (0..k * n)
-            .map(|i| to_bf16(((i * 7919 % 1013) as f32 - 506.0) / 300.0))
-            .collect();
-        let want: Vec<f64> = (0..n)
-            .map(|j| {
-                (0..k)
-                    .map(|i| a[i] as f64 * from_bf16(w[i * n + j]) as f64)
-                    .sum()
-            })
-            .collect();
-        for split in [false, true] {
-            for acc in [false, true] {
-                let mut c = vec![if acc { 1.0 } else { 0.0 }; n];
-                if split {
-                    crate::par::with_column_split(|| one_row_bf16(n, k, &a, &w, &mut c, acc));
-                } else {
-                    one_row_bf16(n, k, &a, &w, &mut c, acc);
-                }
-                for j in 0..n {
-                    let w = want[j] + if acc { 1.0 } else { 0.0 };
-                    assert!(
-                        (c[j] as f64 - w).abs() < 1e-4 * (1.0 + w.abs()),
-                        "{j}: {} {w}",
-                        c[j]
-                    );
-                }
+        use crate::model::fast::bf16::{Bf16Path, from_bf16, to_bf16, with_path};
+        // Odd k (a zero partner for the last row pair) and columns past the last full block.
+        for (k, n) in [(300, 2880 + 40), (301, 128 + 32 + 7)] {
+            let a: Vec<f32> = (0..k)
+                .map(|i| ((i * 37 % 101) as f32 - 50.0) / 50.0)
+                .collect();
+            let w: Vec<u16> = (0..k * n)
+                .map(|i| to_bf16(((i * 7919 % 1013) as f32 - 506.0) / 300.0))
+                .collect();
+            // Exact sums in f64 of a (or a rounded to bf16) times the weights, and of |a w|.
+            let sums = |round: bool| -> Vec<(f64, f64)> {
+                (0..n)
+                    .map(|j| {
+                        (0..k).fold((0.0, 0.0), |(s, abs), i| {
+                            let x = if round {
+                                from_bf16(to_bf16(a[i]))
+                            } else {
+                                a[i]
+                            };
+                            let t = x as f64 * from_bf16(w[i * n + j]) as f64;
+                            (s + t, abs + t.abs())
+                        })
+                    })
+                    .collect()
+            };
+            let (exact, rounded) = (sums(false), sums(true));
+            let f32_sum = k as f64 * f32::EPSILON as f64;
+            // Widened weights against the f32 row (the f32 path's kernel): f32 rounding only.
+            // VDPBF16PS (where the CPU has it): the row's rounding to bf16 (2^-8 relative per
+            // term) against the exact row, f32 rounding against the rounded one.
+            let mut kernels = vec![(Bf16Path::F32, false)];
+            if crate::model::fast::bf16::cpu::avx512_bf16() {
+                kernels.push((Bf16Path::Amx, true));
+            }
+            for (path, dots) in kernels {
+                with_path(path, || {
+                    assert_eq!(crate::model::fast::bf16::one_row_dots(), dots);
+                    for split in [false, true] {
+                        for acc in [false, true] {
+                            let mut c = vec![if acc { 1.0 } else { 0.0 }; n];
+                            if split {
+                                crate::par::with_column_split(|| {
+                                    one_row_bf16(n, k, &a, &w, &mut c, acc)
+                                });
+                            } else {
+                                one_row_bf16(n, k, &a, &w, &mut c, acc);
+                            }
+                            let base = if acc { 1.0 } else { 0.0 };
+                            for j in 0..n {
+                                let got = c[j] as f64 - base;
+                                let (e, abs) = exact[j];
+                                let tight = if dots { rounded[j].0 } else { e };
+                                let f32_bound = 2.0 * f32_sum * abs + 1e-6;
+                                assert!(
+                                    (got - tight).abs() <= f32_bound,
+                                    "{path:?} k {k} col {j}: {got} against {tight}"
+                                );
+                                if dots {
+                                    let bound = abs * 2f64.powi(-8) + f32_bound;
+                                    assert!(
+                                        (got - e).abs() <= bound,
+                                        "k {k} col {j}: {got} against the exact {e} ({bound})"
+                                    );
+                                }
+                            }
+                        }
+                    }
+                });
             }
         }
     }
