@@ -102,6 +102,17 @@ fn dataset_recording_has_arms_cables_scalars_on_the_sample_timeline() {
     );
     assert_has(&verbose, &["index_name: sample"]);
     assert_layout(&rrd, &["motion L3(s1,s0) [cm]", "samples"]);
+    // The 3D view's eye: out on the built-in camera's line to the workspace, +Z up.
+    let all = rerun(&["rrd", "print", "-vvv", rrd.to_str().unwrap()]);
+    assert_has(
+        &all,
+        &[
+            "/EyeControls3D",
+            "[[1.725, 0.35, 0.725]]",
+            "[[0.3, 0.35, 0.2]]",
+            "[[0.0, 0.0, 1.0]]",
+        ],
+    );
     assert!(
         !dir.path().read_dir().unwrap().any(|e| e
             .unwrap()

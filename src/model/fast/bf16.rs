@@ -248,14 +248,12 @@ pub(crate) fn pack(
 
 thread_local! {
     /// Conversion buffers of this thread's products (grown, never shrunk).
-    static SCRATCH: std::cell::RefCell<(Vec<u16>, Vec<u16>)> = const { std::cell::RefCell::new((Vec::new(), Vec::new())) };
+    static SCRATCH: std::cell::RefCell<(AlignedBf16, AlignedBf16)> = std::cell::RefCell::new(Default::default());
 }
 
 /// The `rows x cols` block of `x` (row stride `ld`) as dense bf16 rows in `buf[..rows * cols]`.
-fn convert_block(rows: usize, cols: usize, x: &[f32], ld: usize, buf: &mut Vec<u16>) {
-    if buf.len() < rows * cols {
-        buf.resize(rows * cols, 0);
-    }
+fn convert_block(rows: usize, cols: usize, x: &[f32], ld: usize, buf: &mut AlignedBf16) {
+    buf.grow_to(rows * cols);
     if ld == cols {
         convert_row(&x[..rows * cols], &mut buf[..rows * cols]);
         return;
@@ -291,14 +289,27 @@ pub struct AlignedBf16 {
 struct Line([u16; 32]);
 
 impl AlignedBf16 {
+    /// `len` zeros.
+    pub fn zeroed(len: usize) -> AlignedBf16 {
+        AlignedBf16 {
+            lines: vec![Line([0; 32]); len.div_ceil(32)],
+            len,
+        }
+    }
+
     /// `src` rounded to bf16.
     pub fn of(src: &[f32]) -> AlignedBf16 {
-        let mut out = AlignedBf16 {
-            lines: vec![Line([0; 32]); src.len().div_ceil(32)],
-            len: src.len(),
-        };
+        let mut out = AlignedBf16::zeroed(src.len());
         convert_row(src, &mut out);
         out
+    }
+
+    /// At least `len` values long (the new ones zero; never shorter).
+    fn grow_to(&mut self, len: usize) {
+        if len > self.len {
+            self.lines.resize(len.div_ceil(32), Line([0; 32]));
+            self.len = len;
+        }
     }
 }
 

@@ -2,7 +2,7 @@
 
 use std::collections::HashMap;
 
-use super::bf16::to_bf16_vec;
+use super::bf16::AlignedBf16;
 use super::dnnl::{Batched, matmul_bf16_batched};
 use super::ops::{layer_norm, layer_norm_backward, matmul, matmul_packed};
 use super::spare::{scratch, spare};
@@ -252,10 +252,10 @@ fn chunks(b: usize, mut f: impl FnMut(usize, usize)) {
 /// The bf16 operands of a batched attention's products, kept for its backward pass.
 #[derive(Debug, Clone)]
 struct AttentionBf16 {
-    q: Vec<u16>,
-    k: Vec<u16>,
-    v: Vec<u16>,
-    p: Vec<u16>,
+    q: AlignedBf16,
+    k: AlignedBf16,
+    v: AlignedBf16,
+    p: AlignedBf16,
 }
 
 /// Attention of `b` samples over all heads at once on the matrix unit (bf16 inputs, f32
@@ -279,8 +279,8 @@ fn attend_batched(
     }
     let inner = h * dk;
     let scale = 1.0 / (dk as f32).sqrt();
-    let (q16, k16, v16) = (to_bf16_vec(q), to_bf16_vec(k), to_bf16_vec(v));
-    let mut p16 = vec![0u16; p.len()];
+    let (q16, k16, v16) = (AlignedBf16::of(q), AlignedBf16::of(k), AlignedBf16::of(v));
+    let mut p16 = AlignedBf16::zeroed(p.len());
     chunks(b, |s, n| {
         let lay = AttentionLayouts { b: n, h, dk };
         let rows = s * T * inner..(s + n) * T * inner;
@@ -318,8 +318,8 @@ fn attend_batched_backward(
     let inner = h * dk;
     let scale = 1.0 / (dk as f32).sqrt();
     let mut dp = vec![0.0f32; CHUNK * h * T * T];
-    let mut ds16 = vec![0u16; CHUNK * h * T * T];
-    let do16 = to_bf16_vec(d_o);
+    let mut ds16 = AlignedBf16::zeroed(CHUNK * h * T * T);
+    let do16 = AlignedBf16::of(d_o);
     chunks(b, |s, n| {
         let lay = AttentionLayouts { b: n, h, dk };
         let rows = s * T * inner..(s + n) * T * inner;
