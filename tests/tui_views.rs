@@ -292,15 +292,18 @@ fn tables_fit_at_80_and_160_columns() {
         std::thread::sleep(std::time::Duration::from_millis(10));
     }
     app.on_key(key(KeyCode::Char('3')));
-    let s = screen(&app, 160, 48);
-    let row = s
-        .lines()
-        .find(|l| l.contains("│MLP "))
-        .unwrap_or_else(|| panic!("no main table:\n{s}"));
-    assert!(
-        row.contains("/ 19.13") && row.contains("/ 17.08") && row.contains("(1)"),
-        "{row}"
-    );
+    // Ours and the paper's in full, at 80 columns too.
+    for (w, h) in [(80, 24), (160, 48)] {
+        let s = screen(&app, w, h);
+        let row = s
+            .lines()
+            .find(|l| l.contains("│MLP "))
+            .unwrap_or_else(|| panic!("no main table:\n{s}"));
+        assert!(
+            row.contains("/19.13") && row.contains("/17.08") && row.contains("(1)"),
+            "{w}x{h}: {row}"
+        );
+    }
     app.on_key(key(KeyCode::Down));
     // Any other finished sweep shows the main table of its report (here the timing sweep's,
     // with the paper's TensorFlow time beside ours), one line per row at both sizes.

@@ -231,7 +231,7 @@ pub fn baseline_table(
             _ => "-".into(),
         };
         match paper {
-            Some(p) => format!("{ours} / {p:.2}"),
+            Some(p) => format!("{ours}/{p:.2}"),
             None => ours,
         }
     };
@@ -249,20 +249,21 @@ pub fn baseline_table(
     Some(
         Table::new(
             rows,
+            // "Transformer" and "21.29 (2)/19.13": the three fit a pane 43 wide (80 columns).
             [
-                Constraint::Length(12),
-                Constraint::Min(14),
-                Constraint::Min(14),
+                Constraint::Length(11),
+                Constraint::Min(15),
+                Constraint::Min(15),
             ],
         )
         .header(
-            Row::new(vec!["model", "no augmentation", "zero-motion"])
+            Row::new(vec!["model", "none", "zero-motion"])
                 .style(Style::default().add_modifier(Modifier::BOLD)),
         )
         .block(
             Block::default()
                 .borders(Borders::ALL)
-                .title("test median [%] (seeds done) / paper"),
+                .title("test median [%] (seeds)/paper"),
         ),
     )
 }

@@ -123,12 +123,21 @@ fn split(area: Rect) -> (Rect, Rect) {
     (c[0], c[1])
 }
 
-fn list(f: &mut Frame, area: Rect, title: &str, items: Vec<String>, selected: usize) {
+/// A list of `(name, note)` entries, each shown as `name  note` and fitted to the pane
+/// ([`fit_entry`]): a name too long for it is shortened in the middle (`equ…n-bf16`), so that
+/// the note and the end of the name, where names like `...-bf16` and `...-f32` differ, stay
+/// visible.
+fn list(f: &mut Frame, area: Rect, title: &str, items: Vec<(String, String)>, selected: usize) {
     let empty = items.is_empty();
+    // Inside the borders, less the highlight symbol.
+    let width = (area.width as usize).saturating_sub(4);
     let items: Vec<ListItem> = if empty {
         vec![ListItem::new("(none)")]
     } else {
-        items.into_iter().map(ListItem::new).collect()
+        items
+            .into_iter()
+            .map(|(name, note)| ListItem::new(fit_entry(&name, &note, width)))
+            .collect()
     };
     let mut state = ListState::default();
     if !empty {
@@ -139,6 +148,44 @@ fn list(f: &mut Frame, area: Rect, title: &str, items: Vec<String>, selected: us
         .highlight_style(Style::default().add_modifier(Modifier::REVERSED))
         .highlight_symbol("> ");
     f.render_stateful_widget(l, area, &mut state);
+}
+
+/// `name  note` in at most `width` characters: the name shortened in the middle where
+/// needed (a third of its room for its start, the rest for its end), the note whole, where
+/// that leaves the name at least 6 characters; otherwise, and for entries without a note
+/// (a job's status and what it does), the line is cut at the end.
+pub(crate) fn fit_entry(name: &str, note: &str, width: usize) -> String {
+    let line = if note.is_empty() {
+        name.to_string()
+    } else {
+        format!("{name}  {note}")
+    };
+    let len = |s: &str| s.chars().count();
+    if len(&line) <= width {
+        return line;
+    }
+    let room = width.saturating_sub(len(note) + 2);
+    let shown = if !note.is_empty() && room >= 6 {
+        format!("{}  {note}", shorten_middle(name, room))
+    } else {
+        line
+    };
+    shown.chars().take(width).collect()
+}
+
+/// `s` in at most `width` characters (at least 6): where longer, its middle replaced by `…`,
+/// a third of the room kept for its start and the rest for its end.
+pub(crate) fn shorten_middle(s: &str, width: usize) -> String {
+    let chars: Vec<char> = s.chars().collect();
+    if chars.len() <= width || width < 6 {
+        return s.chars().take(width.max(1)).collect();
+    }
+    let tail = (width - 1) * 2 / 3;
+    let head = width - 1 - tail;
+    let mut out: String = chars[..head].iter().collect();
+    out.push('…');
+    out.extend(&chars[chars.len() - tail..]);
+    out
 }
 
 fn detail(f: &mut Frame, area: Rect, title: &str, text: String) {
@@ -161,7 +208,7 @@ fn datasets(f: &mut Frame, app: &App, area: Rect) {
                     .map(|n| n.to_string())
                     .unwrap_or_else(|| "-".into())
             };
-            format!("{}  {}/{}/{}", d.name, n(0), n(1), n(2))
+            (d.name.clone(), format!("{}/{}/{}", n(0), n(1), n(2)))
         })
         .collect();
     list(
@@ -250,13 +297,15 @@ fn checkpoints(f: &mut Frame, app: &App, area: Rect) {
         .checkpoints
         .iter()
         .map(|c| match &c.manifest {
-            Ok(m) => format!(
-                "{}  {} {:.1}%",
-                c.name,
-                m.model.kind().label(),
-                100.0 * m.val.map(|v| v.median_rel).unwrap_or(f64::NAN)
+            Ok(m) => (
+                c.name.clone(),
+                format!(
+                    "{} {:.1}%",
+                    m.model.kind().label(),
+                    100.0 * m.val.map(|v| v.median_rel).unwrap_or(f64::NAN)
+                ),
             ),
-            Err(_) => format!("{}  (unreadable)", c.name),
+            Err(_) => (c.name.clone(), "(unreadable)".into()),
         })
         .collect();
     list(
@@ -354,7 +403,7 @@ fn experiments(f: &mut Frame, app: &App, area: Rect) {
                 .iter()
                 .filter(|c| c.1 == crate::experiment::CellState::Done)
                 .count();
-            format!("{}  {done}/{}", e.name, e.cells.len())
+            (e.name.clone(), format!("{done}/{}", e.cells.len()))
         })
         .collect();
     list(
@@ -422,6 +471,8 @@ fn experiments(f: &mut Frame, app: &App, area: Rect) {
         f.render_widget(t, parts[1 + i]);
     }
     let parts = [parts[0], parts[parts.len() - 1]];
+    // The cell column: what the pane leaves beside the three others (borders and spacing off).
+    let id_width = (parts[1].width as usize).saturating_sub(2 + 11 + 6 + 6 + 3);
     let rows: Vec<Row> = e
         .cells
         .iter()
@@ -439,7 +490,8 @@ fn experiments(f: &mut Frame, app: &App, area: Rect) {
                 Cell::from(format!("{st:?}").to_lowercase()),
                 Cell::from(a),
                 Cell::from(b),
-                Cell::from(format!("{id}{sl}")),
+                // Cell ids differ at their end (augmentation, seed): keep it.
+                Cell::from(shorten_middle(&format!("{id}{sl}"), id_width)),
             ])
         })
         .collect();
@@ -478,7 +530,7 @@ fn jobs(f: &mut Frame, app: &App, area: Rect) {
                 JobStatus::Failed(_) => "failed".into(),
                 JobStatus::Cancelled => "cancelled".into(),
             };
-            format!("[{st}] {}", j.spec.label())
+            (format!("[{st}] {}", j.spec.label()), String::new())
         })
         .collect();
     list(f, l, "Jobs", items, app.selected[Tab::Jobs]);
@@ -560,4 +612,37 @@ fn help(f: &mut Frame, app: &App, area: Rect) {
         Paragraph::new(lines).block(Block::default().borders(Borders::ALL).title("Help")),
         r,
     );
+}
+
+#[cfg(test)]
+mod tests {
+    use super::fit_entry;
+
+    /// Entries that fit are untouched; a long name loses its middle, not its end or the note;
+    /// no entry is wider than its room.
+    #[test]
+    fn long_entries_are_shortened_in_the_middle_of_the_name() {
+        assert_eq!(fit_entry("two-wire-50", "1/2/3", 30), "two-wire-50  1/2/3");
+        let a = fit_entry(
+            "equiv-transformer-zero-motion-bf16",
+            "Transformer 25.1%",
+            28,
+        );
+        let b = fit_entry("equiv-transformer-zero-motion-f32", "Transformer 25.6%", 28);
+        assert_eq!(a.chars().count(), 28, "{a}");
+        assert!(a.ends_with("bf16  Transformer 25.1%"), "{a}");
+        assert!(b.ends_with("f32  Transformer 25.6%"), "{b}");
+        assert!(a.starts_with("eq") && a.contains('…'), "{a}");
+        // No room for the name beside the note: cut at the end.
+        let c = fit_entry("a-very-long-checkpoint-name", "Transformer 25.1%", 22);
+        assert_eq!(c, "a-very-long-checkpoint", "{c}");
+        // Without a note, cut at the end.
+        let d = fit_entry("[running  50%] train Transformer on two-wire-50", "", 24);
+        assert_eq!(d, "[running  50%] train Tra", "{d}");
+        assert_eq!(
+            super::shorten_middle("mlp-rotmat-end-pose-points-noaug-s0", 18),
+            "mlp-ro…ts-noaug-s0"
+        );
+        assert_eq!(super::shorten_middle("short", 18), "short");
+    }
 }
