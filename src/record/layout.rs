@@ -194,7 +194,10 @@ fn with_eye(
         let LogMsg::ArrowMsg(store, arrow) = msg else {
             continue;
         };
-        let chunk = rr(Chunk::from_arrow_msg(arrow))?;
+        // The SDK's own chunks; one it could not read back would only lose its view's eye.
+        let Ok(chunk) = Chunk::from_arrow_msg(arrow) else {
+            continue;
+        };
         let path = chunk.entity_path();
         let parts = path.as_slice();
         let is_3d = chunk
