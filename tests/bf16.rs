@@ -291,6 +291,32 @@ fn the_inference_benchmark_prints_both_precisions() {
     assert_eq!(rows, 4, "{out}");
 }
 
+/// For the JacMLP the inference benchmark also prints its batch-1 floor in both precisions:
+/// reading its weights once (f32, and half the bytes for bf16) and its head's product, with
+/// the kernel that ran it.
+#[test]
+fn the_jacmlp_benchmark_prints_its_batch_1_floor_in_both_precisions() {
+    let out = dlo::bench::inference(&[ModelKind::Jacmlp], 2, Precision::Bf16).unwrap();
+    let floor = out
+        .lines()
+        .find(|l| l.contains("memory floor at batch 1"))
+        .unwrap_or_else(|| panic!("{out}"));
+    assert!(floor.contains("the Jacobian head's"), "{floor}");
+    let bf = out
+        .lines()
+        .find(|l| l.trim_start().starts_with("in bf16:"))
+        .unwrap_or_else(|| panic!("{out}"));
+    let kernel = if bf16::with_precision(Precision::Bf16, bf16::one_row_dots) {
+        "VDPBF16PS"
+    } else {
+        "widened"
+    };
+    assert!(
+        bf.contains("the head's product") && bf.contains(kernel),
+        "{bf}"
+    );
+}
+
 #[test]
 fn the_training_benchmark_prints_what_the_products_cost_and_the_floor() {
     let out = dlo::bench::train_throughput(ModelKind::Mlp, 3, 2, Precision::Bf16).unwrap();
