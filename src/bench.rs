@@ -450,12 +450,15 @@ pub fn inference(
                 "missed"
             };
             if batch == 1 {
-                // One sample is bound by reading the weights, not by the unit (see below).
+                // One sample is bound by reading the weights, not by the unit (see below). Its
+                // products run on the calling thread (split with the helper inside them), so
+                // their time is that thread's share of the call.
                 let _ = writeln!(
                     out,
-                    "{:<12} bf16 target at batch 1: {target_ms} ms, {met}: {:.4} ms per call",
+                    "{:<12} bf16 target at batch 1: {target_ms} ms, {met}: {:.4} ms per call, {:.4} ms of it inside the products",
                     "",
-                    wall * 1e3
+                    wall * 1e3,
+                    in_products * 1e3
                 );
             } else {
                 let _ = writeln!(
