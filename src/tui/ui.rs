@@ -154,7 +154,7 @@ fn list(f: &mut Frame, area: Rect, title: &str, items: Vec<(String, String)>, se
 /// needed (a third of its room for its start, the rest for its end), the note whole, where
 /// that leaves the name at least 6 characters; otherwise, and for entries without a note
 /// (a job's status and what it does), the line is cut at the end.
-pub(crate) fn fit_entry(name: &str, note: &str, width: usize) -> String {
+fn fit_entry(name: &str, note: &str, width: usize) -> String {
     let line = if note.is_empty() {
         name.to_string()
     } else {
@@ -173,12 +173,12 @@ pub(crate) fn fit_entry(name: &str, note: &str, width: usize) -> String {
     shown.chars().take(width).collect()
 }
 
-/// `s` in at most `width` characters (at least 6): where longer, its middle replaced by `…`,
-/// a third of the room kept for its start and the rest for its end.
-pub(crate) fn shorten_middle(s: &str, width: usize) -> String {
+/// `s` in at most `width` characters: where longer, its middle replaced by `…` (a third of the
+/// room kept for its start, the rest for its end), or below 6 characters of room cut at the end.
+fn shorten_middle(s: &str, width: usize) -> String {
     let chars: Vec<char> = s.chars().collect();
     if chars.len() <= width || width < 6 {
-        return s.chars().take(width.max(1)).collect();
+        return s.chars().take(width).collect();
     }
     let tail = (width - 1) * 2 / 3;
     let head = width - 1 - tail;

@@ -276,8 +276,8 @@ pub(crate) fn square_product_bf16(n: usize, a: &[u16], b: &[u16], c: &mut [f32])
 
 /// bf16 values on whole 64-byte cache lines, so that a weight matrix whose rows hold a
 /// multiple of 32 values has every row start on a line: the products' 64-byte loads then
-/// touch one line each, not two (a `Vec<u16>` of weights starts 32 bytes into a line here,
-/// which cost the batch-1 products a third of their time).
+/// touch one line each, not two (a `Vec<u16>` of weights starts 32 bytes into a line here:
+/// reading the JacMLP's bf16 head once took 1.5-1.7 times as long, `dlo bench infer`).
 #[derive(Clone, Default, PartialEq, Eq)]
 pub struct AlignedBf16 {
     lines: Vec<Line>,
