@@ -245,7 +245,8 @@ fn square_bf16_peak_both_cores() -> f64 {
     use crate::model::fast::ops;
     let n = 1024;
     let a = square_operand(n);
-    let a16 = bf16::to_bf16_vec(&a);
+    // On whole cache lines, as the networks' bf16 operands are.
+    let a16 = bf16::AlignedBf16::of(&a);
     let mut best = f64::INFINITY;
     for round in 0..9 {
         let t = Instant::now();

@@ -341,13 +341,6 @@ pub(crate) fn to_bf16_into(src: &[f32], dst: &mut [u16]) {
     convert_row(src, dst);
 }
 
-/// `src` rounded to bf16 (vectorised where the CPU has AVX-512 BF16).
-pub(crate) fn to_bf16_vec(src: &[f32]) -> Vec<u16> {
-    let mut out = vec![0u16; src.len()];
-    convert_row(src, &mut out);
-    out
-}
-
 fn convert_row(src: &[f32], dst: &mut [u16]) {
     #[cfg(target_arch = "x86_64")]
     if cpu::avx512_bf16() {
@@ -772,14 +765,15 @@ mod avx512 {
 mod tests {
     use super::*;
 
-    /// The aligned copy holds the values `to_bf16_vec` gives, starts on a cache line (so rows
+    /// The aligned copy holds the values `to_bf16` gives, starts on a cache line (so rows
     /// of a multiple of 32 values do too), and writes through its slice.
     #[test]
     fn aligned_copies_hold_the_rounded_values_on_whole_lines() {
         for len in [0usize, 1, 31, 32, 33, 4032 * 3 + 5] {
             let v: Vec<f32> = (0..len).map(|i| (i as f32 * 0.731).sin() * 3.0).collect();
             let mut a = AlignedBf16::of(&v);
-            assert_eq!(&a[..], &to_bf16_vec(&v)[..], "length {len}");
+            let want: Vec<u16> = v.iter().map(|x| to_bf16(*x)).collect();
+            assert_eq!(&a[..], &want[..], "length {len}");
             if len > 0 {
                 assert_eq!(a.as_ptr() as usize % 64, 0, "length {len}");
                 a[len - 1] = to_bf16(7.0);

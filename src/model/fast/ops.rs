@@ -177,28 +177,30 @@ fn product(
         // One row against weights kept in bf16: the product reads half the bytes (what bounds a
         // matrix-vector product).
         #[cfg(target_arch = "x86_64")]
-        if let Some(w) = b16.filter(|w| {
-            bf16 && m == 1
-                && !ta
-                && !tb
-                && ldb == n
-                && w.len() == k * n
-                && n * k >= one_row_bf16_min()
-                && std::arch::is_x86_feature_detected!("avx512f")
-        }) {
-            one_row_bf16(n, k, a, w, c, acc);
-            return;
+        if bf16 && m == 1 {
+            // Which one-row kernel this thread's path takes, decided once for the product.
+            let dots = super::bf16::one_row_dots();
+            if let Some(w) = b16.filter(|w| {
+                !ta && !tb
+                    && ldb == n
+                    && w.len() == k * n
+                    && n * k >= one_row_bf16_min(dots)
+                    && std::arch::is_x86_feature_detected!("avx512f")
+            }) {
+                one_row_bf16(dots, n, k, a, w, c, acc);
+                return;
+            }
         }
         matmul_f32(m, n, k, a, lda, ta, b, ldb, tb, c, ldc, acc)
     })
 }
 
 /// The fewest weights for which a one-row product reads their bf16 copy: VDPBF16PS
-/// ([`super::bf16::one_row_dots`]) gains from [`ONE_ROW_BF16_DOT_MIN`] on; widening the
+/// (`dots`: [`super::bf16::one_row_dots`]) gains from [`ONE_ROW_BF16_DOT_MIN`] on; widening the
 /// weights to f32 costs as many instructions as the bytes it saves, and gains only where the
 /// f32 weights would not stay in L2 ([`ONE_ROW_WIDE_MIN`]).
-fn one_row_bf16_min() -> usize {
-    if super::bf16::one_row_dots() {
+fn one_row_bf16_min(dots: bool) -> usize {
+    if dots {
         ONE_ROW_BF16_DOT_MIN
     } else {
         ONE_ROW_WIDE_MIN
@@ -210,11 +212,10 @@ const ONE_ROW_BF16_DOT_MIN: usize = 1 << 15;
 
 /// `c[..n] = [c +] a[..k] w` with `w` a dense `k x n` bf16 matrix, split by columns with the
 /// helper thread when splitting is on (as the f32 one-row product is): VDPBF16PS with the
-/// row rounded to bf16 where the thread's bf16 path has it ([`super::bf16::one_row_dots`]),
-/// otherwise the weights widened to f32 against the f32 row.
+/// row rounded to bf16 where `dots` (the thread's bf16 path has it,
+/// [`super::bf16::one_row_dots`]), otherwise the weights widened to f32 against the f32 row.
 #[cfg(target_arch = "x86_64")]
-fn one_row_bf16(n: usize, k: usize, a: &[f32], w: &[u16], c: &mut [f32], acc: bool) {
-    let dots = super::bf16::one_row_dots();
+fn one_row_bf16(dots: bool, n: usize, k: usize, a: &[f32], w: &[u16], c: &mut [f32], acc: bool) {
     // A block of `cols` of the columns of `w` (row stride n) into `c`.
     let kernel = |cols: usize, w: &[u16], c: &mut [f32]| {
         if dots {
@@ -1133,10 +1134,10 @@ mod tests {
                             let mut c = vec![if acc { 1.0 } else { 0.0 }; n];
                             if split {
                                 crate::par::with_column_split(|| {
-                                    one_row_bf16(n, k, &a, &w, &mut c, acc)
+                                    one_row_bf16(dots, n, k, &a, &w, &mut c, acc)
                                 });
                             } else {
-                                one_row_bf16(n, k, &a, &w, &mut c, acc);
+                                one_row_bf16(dots, n, k, &a, &w, &mut c, acc);
                             }
                             let base = if acc { 1.0 } else { 0.0 };
                             for j in 0..n {
