@@ -133,6 +133,124 @@ fn cell_loop(
     }
 }
 
+/// One sample's step of back-propagation through time: from the gradient reaching its
+/// output (`dh_out` from above, `dh_next` from the next step) and its cell state
+/// (`dc_next`), the gradients of its gate pre-activations `dz` (i, f, g, o); `dc_next` becomes
+/// the previous step's. `c_prev` is zero before the first step.
+struct CellGrad<'a> {
+    gates: &'a [f32],
+    tc: &'a [f32],
+    c_prev: &'a [f32],
+    dh_out: &'a [f32],
+    dh_next: &'a [f32],
+    dc_next: &'a mut [f32],
+    dz: &'a mut [f32],
+}
+
+impl CellGrad<'_> {
+    fn step(self) {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("avx512f") {
+                // SAFETY: the CPU supports the features the function is compiled for.
+                unsafe { self.step_avx512() };
+                return;
+            }
+            if std::arch::is_x86_feature_detected!("avx2")
+                && std::arch::is_x86_feature_detected!("fma")
+            {
+                // SAFETY: the CPU supports the features the function is compiled for.
+                unsafe { self.step_avx2() };
+                return;
+            }
+        }
+        self.step_scalar();
+    }
+
+    /// The same scalar code 16 lanes wide.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f")]
+    unsafe fn step_avx512(self) {
+        self.step_scalar();
+    }
+
+    /// The same scalar code compiled with AVX2 (no reassociation: the numbers are identical).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn step_avx2(self) {
+        self.step_scalar();
+    }
+
+    #[inline(always)]
+    fn step_scalar(self) {
+        let u = self.dc_next.len();
+        let (gi, rest) = self.gates.split_at(u);
+        let (gf, rest) = rest.split_at(u);
+        let (gg, go) = rest.split_at(u);
+        let (dzi, rest) = self.dz.split_at_mut(u);
+        let (dzf, rest) = rest.split_at_mut(u);
+        let (dzg, dzo) = rest.split_at_mut(u);
+        cell_grad_loop(
+            [gi, gf, gg, &go[..u]],
+            [self.tc, self.c_prev, self.dh_out, self.dh_next],
+            [dzi, dzf, dzg, &mut dzo[..u]],
+            self.dc_next,
+        );
+    }
+}
+
+/// [`CellGrad`]'s update over equal-length slices (arguments, so that the compiler knows
+/// they do not overlap and vectorises).
+#[inline(always)]
+fn cell_grad_loop(
+    [gi, gf, gg, go]: [&[f32]; 4],
+    [tcs, c_prev, dh_out, dh_next]: [&[f32]; 4],
+    [dzi, dzf, dzg, dzo]: [&mut [f32]; 4],
+    dc_next: &mut [f32],
+) {
+    let u = dc_next.len();
+    let (gi, gf, gg, go) = (&gi[..u], &gf[..u], &gg[..u], &go[..u]);
+    let (tcs, c_prev, dh_out, dh_next) = (&tcs[..u], &c_prev[..u], &dh_out[..u], &dh_next[..u]);
+    let (dzi, dzf, dzg, dzo) = (&mut dzi[..u], &mut dzf[..u], &mut dzg[..u], &mut dzo[..u]);
+    for j in 0..u {
+        let (i, f, g, o) = (gi[j], gf[j], gg[j], go[j]);
+        let tc = tcs[j];
+        let dh = dh_out[j] + dh_next[j];
+        let d_o = dh * tc;
+        let dc = dh * o * (1.0 - tc * tc) + dc_next[j];
+        let di = dc * g;
+        let dg = dc * i;
+        let df = dc * c_prev[j];
+        dc_next[j] = dc * f;
+        dzi[j] = di * i * (1.0 - i);
+        dzf[j] = df * f * (1.0 - f);
+        dzg[j] = dg * (1.0 - g * g);
+        dzo[j] = d_o * o * (1.0 - o);
+    }
+}
+
+/// `t (cols x rows) = m^T` for a row-major `m (rows x cols)`, eight rows at a time (each
+/// output row gets eight contiguous values; the reads stream along eight rows).
+fn transpose(m: &[f32], rows: usize, cols: usize, t: &mut [f32]) {
+    assert!(m.len() >= rows * cols && t.len() >= rows * cols);
+    let mut r0 = 0;
+    while r0 + 8 <= rows {
+        let src: [&[f32]; 8] = std::array::from_fn(|q| &m[(r0 + q) * cols..(r0 + q + 1) * cols]);
+        for (j, dst) in t.chunks_exact_mut(rows).take(cols).enumerate() {
+            let dst = &mut dst[r0..r0 + 8];
+            for q in 0..8 {
+                dst[q] = src[q][j];
+            }
+        }
+        r0 += 8;
+    }
+    for r in r0..rows {
+        for j in 0..cols {
+            t[j * rows + r] = m[r * cols + j];
+        }
+    }
+}
+
 #[derive(Debug, Clone)]
 struct LstmRef {
     kernel: usize,
@@ -201,7 +319,8 @@ impl LstmRef {
         let mut z = vec![0.0; b * g4];
         for step in 0..T {
             let t = if reverse { T - 1 - step } else { step };
-            // z = zx[:, t] + h_prev W_hh
+            // z = zx[:, t] + h_prev W_hh (in a buffer of its own: oneDNN's products are slower
+            // into zx's rows in place, at their stride of T 4u)
             for s in 0..b {
                 z[s * g4..(s + 1) * g4]
                     .copy_from_slice(&zx[(s * T + t) * g4..(s * T + t + 1) * g4]);
@@ -252,13 +371,16 @@ impl LstmRef {
     ) -> Vec<f32> {
         let u = self.units;
         let g4 = 4 * u;
-        // Every step writes its rows.
+        // Every step writes its rows: the gate gradients, which the step's product reads in
+        // place (row stride T 4u).
         let mut dzx = scratch(b * T * g4);
         let mut dh_next = vec![0.0; b * u];
         let mut dc_next = vec![0.0; b * u];
-        let mut dz = vec![0.0; b * g4];
-        // Each step's previous state (zero before the first), for dW_hh.
-        let mut h_prev = vec![0.0; b * T * u];
+        let zeros = vec![0.0; u];
+        // W_hh^T, so that the steps' products `dz W_hh^T` take the few-row kernel.
+        let w = &p.values[self.recurrent];
+        let mut wt = scratch(g4 * u);
+        transpose(w, u, g4, &mut wt);
         for step in (0..T).rev() {
             let t = if reverse { T - 1 - step } else { step };
             let tp = if reverse { t + 1 } else { t.wrapping_sub(1) };
@@ -266,52 +388,51 @@ impl LstmRef {
             for s in 0..b {
                 let base = (s * T + t) * g4;
                 let cb = (s * T + t) * u;
-                for j in 0..u {
-                    let (i, f, gg, o) = (
-                        c.gates[base + j],
-                        c.gates[base + u + j],
-                        c.gates[base + 2 * u + j],
-                        c.gates[base + 3 * u + j],
-                    );
-                    let tc = c.tc[cb + j];
-                    let c_prev = if has_prev {
-                        c.c[(s * T + tp) * u + j]
+                CellGrad {
+                    gates: &c.gates[base..base + g4],
+                    tc: &c.tc[cb..cb + u],
+                    c_prev: if has_prev {
+                        &c.c[(s * T + tp) * u..(s * T + tp + 1) * u]
                     } else {
-                        0.0
-                    };
-                    let dh = dh_out[cb + j] + dh_next[s * u + j];
-                    let d_o = dh * tc;
-                    let dc = dh * o * (1.0 - tc * tc) + dc_next[s * u + j];
-                    let di = dc * gg;
-                    let dg = dc * i;
-                    let df = dc * c_prev;
-                    dc_next[s * u + j] = dc * f;
-                    dz[s * g4 + j] = di * i * (1.0 - i);
-                    dz[s * g4 + u + j] = df * f * (1.0 - f);
-                    dz[s * g4 + 2 * u + j] = dg * (1.0 - gg * gg);
-                    dz[s * g4 + 3 * u + j] = d_o * o * (1.0 - o);
-                    if has_prev {
-                        h_prev[(s * T + t) * u + j] = c.h[(s * T + tp) * u + j];
-                    }
+                        &zeros
+                    },
+                    dh_out: &dh_out[cb..cb + u],
+                    dh_next: &dh_next[s * u..(s + 1) * u],
+                    dc_next: &mut dc_next[s * u..(s + 1) * u],
+                    dz: &mut dzx[base..base + g4],
                 }
-                dzx[(s * T + t) * g4..(s * T + t + 1) * g4]
-                    .copy_from_slice(&dz[s * g4..(s + 1) * g4]);
+                .step();
             }
             // dh_next = dz W_hh^T (dW_hh after the loop, in one product)
             matmul(
                 b,
                 u,
                 g4,
-                &dz,
-                g4,
+                &dzx[t * g4..],
+                T * g4,
                 false,
-                &p.values[self.recurrent],
-                g4,
-                true,
+                &wt,
+                u,
+                false,
                 &mut dh_next,
                 u,
                 false,
             );
+        }
+        spare(wt);
+        // Each step's previous state (zero before the first), for dW_hh: the outputs shifted
+        // by one step against the direction of the pass.
+        let mut h_prev = scratch(b * T * u);
+        for s in 0..b {
+            let hs = &c.h[s * T * u..(s + 1) * T * u];
+            let ps = &mut h_prev[s * T * u..(s + 1) * T * u];
+            if reverse {
+                ps[..(T - 1) * u].copy_from_slice(&hs[u..]);
+                ps[(T - 1) * u..].fill(0.0);
+            } else {
+                ps[u..].copy_from_slice(&hs[..(T - 1) * u]);
+                ps[..u].fill(0.0);
+            }
         }
         // dW_hh += sum over the steps of h_prev^T dz: one product over all of them (the same
         // sum as one per step, in another order).
@@ -335,7 +456,8 @@ impl LstmRef {
             fan_in: self.input,
             fan_out: g4,
         };
-        let mut dx = vec![0.0; b * T * self.input];
+        // Written whole by the product.
+        let mut dx = scratch(b * T * self.input);
         dense.backward(
             p,
             g,
@@ -347,6 +469,7 @@ impl LstmRef {
             Some((&mut dx, self.input)),
         );
         spare(dzx);
+        spare(h_prev);
         dx
     }
 }
@@ -588,6 +711,8 @@ impl FastInBiLstm {
             let dxf = fw.backward(p, g, xin, b, false, cf, &dhf);
             let dxb = bw.backward(p, g, xin, b, true, cb, &dhb);
             dl = dxf.iter().zip(&dxb).map(|(a, bb)| a + bb).collect();
+            spare(dxf);
+            spare(dxb);
         }
         // dl is now the gradient of the relation tokens [B, T, l].
         let mut de = vec![0.0; b * ne * l];

@@ -330,6 +330,15 @@ pub(crate) struct StackCache {
     pub outs: Vec<Vec<f32>>,
 }
 
+/// Its buffers go back to this thread's spares when a pass is done with them.
+impl Drop for StackCache {
+    fn drop(&mut self) {
+        for v in self.outs.drain(..) {
+            spare::spare(v);
+        }
+    }
+}
+
 impl StackCache {
     /// The last layer's output (empty for a stack without layers).
     pub fn last(&self) -> &[f32] {
@@ -381,7 +390,8 @@ impl StackRef {
     fn run(&self, p: &FlatParams, x: &[f32], ldx: usize, rows: usize, keep: bool) -> StackCache {
         let mut outs: Vec<Vec<f32>> = Vec::with_capacity(if keep { self.layers.len() } else { 1 });
         for (i, l) in self.layers.iter().enumerate() {
-            let mut y = vec![0.0; rows * l.fan_out];
+            // Written whole by the product.
+            let mut y = spare::scratch(rows * l.fan_out);
             match outs.last() {
                 None => l.forward(p, x, ldx, rows, &mut y, l.fan_out),
                 Some(prev) => l.forward(p, prev, l.fan_in, rows, &mut y, l.fan_out),
@@ -390,7 +400,7 @@ impl StackRef {
                 ops::tanh_inplace(&mut y);
             }
             if !keep {
-                outs.clear();
+                outs.drain(..).for_each(spare::spare);
             }
             outs.push(y);
         }
@@ -417,8 +427,9 @@ impl StackRef {
                 ops::tanh_backward(&mut dy, &cache.outs[i]);
             }
             let need_dx = i > 0 || want_dx;
+            // Written whole by the product.
             let mut dx = if need_dx {
-                vec![0.0; rows * l.fan_in]
+                spare::scratch(rows * l.fan_in)
             } else {
                 Vec::new()
             };
@@ -441,10 +452,10 @@ impl StackRef {
                     None
                 },
             );
+            spare::spare(std::mem::replace(&mut dy, dx));
             if i == 0 {
-                return want_dx.then_some(dx);
+                return want_dx.then_some(dy);
             }
-            dy = dx;
         }
         None
     }

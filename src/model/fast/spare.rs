@@ -8,18 +8,20 @@ thread_local! {
 }
 
 /// Spare buffers kept per thread: a micro-batch's passes use a few dozen.
-const MAX_SPARES: usize = 48;
+const MAX_SPARES: usize = 64;
 
 /// A buffer of `n` values for a caller that overwrites it whole (a product's output, the
 /// attention's weights and outputs) before reading it: the smallest spare one that is large
 /// enough, its old values left in place (never read), or a new one. A micro-batch's passes
 /// would otherwise zero a few MB of fresh allocations that the products then overwrite.
+/// A spare that already holds `n` values goes first (one with fewer is topped up with zeros:
+/// the micro-batches of a step ask for the same sizes, so after the first the top-ups stop).
 pub(crate) fn scratch(n: usize) -> Vec<f32> {
     let spare = SPARES.with(|s| {
         let mut s = s.borrow_mut();
         let i = (0..s.len())
             .filter(|&i| s[i].capacity() >= n)
-            .min_by_key(|&i| s[i].capacity())?;
+            .min_by_key(|&i| (s[i].len() < n, s[i].capacity()))?;
         Some(s.swap_remove(i))
     });
     match spare {
@@ -35,8 +37,8 @@ pub(crate) fn scratch(n: usize) -> Vec<f32> {
     }
 }
 
-/// Gives `v` back to this thread's spares (dropped when they are full, or while the thread
-/// ends).
+/// Gives `v` back to this thread's spares (where they are full, in place of the smallest if
+/// it is larger; dropped while the thread ends).
 pub(crate) fn spare(v: Vec<f32>) {
     if v.capacity() == 0 {
         return;
@@ -45,6 +47,13 @@ pub(crate) fn spare(v: Vec<f32>) {
         let mut s = s.borrow_mut();
         if s.len() < MAX_SPARES {
             s.push(v);
+            return;
+        }
+        // Full: it takes the place of the smallest spare, if it is larger.
+        if let Some(i) = (0..s.len()).min_by_key(|&i| s[i].capacity())
+            && s[i].capacity() < v.capacity()
+        {
+            s[i] = v;
         }
     });
 }
