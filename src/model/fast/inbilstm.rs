@@ -21,6 +21,47 @@ fn sigmoid(x: f32) -> f32 {
     1.0 / (1.0 + exp_f32(-x))
 }
 
+/// A loop over a step's elements, compiled for the widest vector unit the CPU has: the same
+/// scalar code, vectorised by the compiler (no reassociation: the numbers are identical on
+/// every path).
+trait Elementwise: Sized {
+    /// The loop; inlined into each compiled version.
+    fn scalar(self);
+
+    fn run(self) {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("avx512f") {
+                // SAFETY: the CPU supports the features the function is compiled for.
+                unsafe { on_avx512(self) };
+                return;
+            }
+            if std::arch::is_x86_feature_detected!("avx2")
+                && std::arch::is_x86_feature_detected!("fma")
+            {
+                // SAFETY: the CPU supports the features the function is compiled for.
+                unsafe { on_avx2(self) };
+                return;
+            }
+        }
+        self.scalar();
+    }
+}
+
+/// [`Elementwise::scalar`] 16 lanes wide.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn on_avx512<E: Elementwise>(e: E) {
+    e.scalar()
+}
+
+/// [`Elementwise::scalar`] compiled with AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn on_avx2<E: Elementwise>(e: E) {
+    e.scalar()
+}
+
 /// One sample's LSTM cell update at one time step: gate pre-activations `z` (i, f, g, o)
 /// in, gates after their activations, cell state, its tanh and the output out.
 struct Cell<'a> {
@@ -33,43 +74,9 @@ struct Cell<'a> {
     h_prev: &'a mut [f32],
 }
 
-impl Cell<'_> {
-    fn step(self) {
-        #[cfg(target_arch = "x86_64")]
-        {
-            if std::arch::is_x86_feature_detected!("avx512f") {
-                // SAFETY: the CPU supports the features the function is compiled for.
-                unsafe { self.step_avx512() };
-                return;
-            }
-            if std::arch::is_x86_feature_detected!("avx2")
-                && std::arch::is_x86_feature_detected!("fma")
-            {
-                // SAFETY: the CPU supports the features the function is compiled for.
-                unsafe { self.step_avx2() };
-                return;
-            }
-        }
-        self.step_scalar();
-    }
-
-    /// The same scalar code 16 lanes wide.
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx512f")]
-    unsafe fn step_avx512(self) {
-        self.step_scalar();
-    }
-
-    /// The same scalar code compiled with AVX2 so the loop vectorises (no reassociation:
-    /// the numbers are identical).
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2,fma")]
-    unsafe fn step_avx2(self) {
-        self.step_scalar();
-    }
-
+impl Elementwise for Cell<'_> {
     #[inline(always)]
-    fn step_scalar(self) {
+    fn scalar(self) {
         let u = self.c.len();
         // Every slice cut to `u` up front, so the loop carries no bounds checks and vectorises.
         let (zi, rest) = self.z.split_at(u);
@@ -147,42 +154,9 @@ struct CellGrad<'a> {
     dz: &'a mut [f32],
 }
 
-impl CellGrad<'_> {
-    fn step(self) {
-        #[cfg(target_arch = "x86_64")]
-        {
-            if std::arch::is_x86_feature_detected!("avx512f") {
-                // SAFETY: the CPU supports the features the function is compiled for.
-                unsafe { self.step_avx512() };
-                return;
-            }
-            if std::arch::is_x86_feature_detected!("avx2")
-                && std::arch::is_x86_feature_detected!("fma")
-            {
-                // SAFETY: the CPU supports the features the function is compiled for.
-                unsafe { self.step_avx2() };
-                return;
-            }
-        }
-        self.step_scalar();
-    }
-
-    /// The same scalar code 16 lanes wide.
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx512f")]
-    unsafe fn step_avx512(self) {
-        self.step_scalar();
-    }
-
-    /// The same scalar code compiled with AVX2 (no reassociation: the numbers are identical).
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2,fma")]
-    unsafe fn step_avx2(self) {
-        self.step_scalar();
-    }
-
+impl Elementwise for CellGrad<'_> {
     #[inline(always)]
-    fn step_scalar(self) {
+    fn scalar(self) {
         let u = self.dc_next.len();
         let (gi, rest) = self.gates.split_at(u);
         let (gf, rest) = rest.split_at(u);
@@ -350,7 +324,7 @@ impl LstmRef {
                     c_prev: &mut c_prev[s * u..(s + 1) * u],
                     h_prev: &mut h_prev[s * u..(s + 1) * u],
                 };
-                cell.step();
+                cell.run();
             }
         }
         spare(zx);
@@ -401,7 +375,7 @@ impl LstmRef {
                     dc_next: &mut dc_next[s * u..(s + 1) * u],
                     dz: &mut dzx[base..base + g4],
                 }
-                .step();
+                .run();
             }
             // dh_next = dz W_hh^T (dW_hh after the loop, in one product)
             matmul(
