@@ -508,7 +508,8 @@ impl FastArchitecture for FastInBiLstm {
     /// Micro-batches keep the activations in cache; smaller ones make the 64 recurrent
     /// steps' products too thin. Training at batch 128, bf16: 1364 samples/s at 64, 1460-1630
     /// at 4, 1300-1420 at 16, 1120 at 1 (f32 983 -> 1045 at 4); with the recurrent weights'
-    /// gradient in one product, 1600-1810 at 4 against 1670-1710 at 8. Inference at batch
+    /// gradient in one product, 1600-1810 at 4 against 1670-1710 at 8; with the backward step
+    /// vectorised, 2210-2280 at 4 against 2170-2200 at 8 (alternating). Inference at batch
     /// 512, bf16: 125 ms whole, 140-190 ms at 4, 93-110 ms at 16 and 32.
     fn micro_batch(&self, training: bool) -> Option<usize> {
         Some(if training { 4 } else { 16 })
