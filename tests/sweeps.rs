@@ -1,5 +1,5 @@
 //! Sweeps: a `--quick` run of every kind completes and reports every cell; a sweep killed
-//! mid-run resumes without redoing its done cells; the figures are SVG with PNG twins, naming their series.
+//! mid-run resumes without redoing its done cells, and its report sums a resumed cell's training time; the figures are SVG with PNG twins, naming their series.
 
 use std::path::Path;
 use std::process::{Command, Stdio};
@@ -307,4 +307,51 @@ fn a_killed_sweep_resumes_without_redoing_done_cells() {
     );
     let o = dlo(&runs, &["sweep", "run", &other, "--quick"]);
     assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("another spec"));
+}
+
+/// A cell's training time in the report and in results.csv is its training summed over every
+/// resumed part (the checkpoint's resume state), not the wall time of its last run, which the
+/// report gives beside it.
+#[test]
+fn the_report_sums_a_resumed_cells_training_time() {
+    let dir = tempfile::tempdir().unwrap();
+    let runs = dir.path().join("runs");
+    let spec = write_spec(
+        dir.path(),
+        "resumed",
+        "kind = \"baseline\"\nmodels = [\"mlp\"]\naugment = [\"none\"]\n",
+    );
+    let o = dlo(&runs, &["sweep", "run", &spec, "--quick", "--quiet"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let id = cells(&runs, "resumed").pop().unwrap();
+    let sweep = runs.join("experiments/resumed");
+    // As if an earlier part of the training had run 4321.4 s before an interruption.
+    let state = sweep
+        .join("cells")
+        .join(&id)
+        .join("checkpoint/resume/state.json");
+    let mut v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&state).unwrap()).unwrap();
+    let last_run = v["trained_s"].as_f64().unwrap();
+    assert!(last_run < 600.0, "a quick cell trains {last_run} s");
+    v["trained_s"] = serde_json::json!(4321.4);
+    std::fs::write(&state, serde_json::to_string(&v).unwrap()).unwrap();
+    let o = dlo(&runs, &["sweep", "report", "resumed"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let md = std::fs::read_to_string(sweep.join("report.md")).unwrap();
+    let row = md
+        .lines()
+        .find(|l| l.starts_with(&format!("| `{id}` | Done |")))
+        .unwrap();
+    let cols: Vec<&str> = row.split('|').map(str::trim).collect();
+    // | cell | state | epochs | stopped | precision | samples | training s | cell s |
+    assert_eq!(cols[7], "4321", "{row}");
+    let cell_s: f64 = cols[8].parse().unwrap();
+    assert!(cell_s < 600.0, "{row}");
+    let csv = std::fs::read_to_string(sweep.join("results.csv")).unwrap();
+    let head: Vec<&str> = csv.lines().next().unwrap().split(',').collect();
+    let at = head.iter().position(|h| *h == "train_seconds").unwrap();
+    for l in csv.lines().skip(1) {
+        assert_eq!(l.split(',').nth(at), Some("4321.4"), "{l}");
+    }
 }

@@ -180,14 +180,14 @@ pub fn write(runs: &Path, name: &str) -> Result<ReportFiles, ReportError> {
     // Cell list with their training budgets.
     let _ = writeln!(
         md,
-        "\n## Cells\n\n| cell | state | epochs (best) | stopped | precision | train samples | seconds |\n|---|---|---|---|---|---|---|"
+        "\n## Cells\n\nTraining seconds are summed over every resumed part of a cell's training; cell seconds are the wall time of the cell's last run (training, or what was left of it, and the evaluations).\n\n| cell | state | epochs (best) | stopped | precision | train samples | training seconds | cell seconds |\n|---|---|---|---|---|---|---|---|"
     );
     for (c, s) in cells.iter().zip(&states) {
         let r = res.iter().find(|r| r.id == c.id);
         let t = r.and_then(|r| r.train.as_ref());
         let _ = writeln!(
             md,
-            "| `{}` | {:?} | {} | {} | {} | {} | {} |",
+            "| `{}` | {:?} | {} | {} | {} | {} | {} | {} |",
             c.id,
             s,
             t.map(|t| format!("{} ({})", t.epochs, t.best_epoch))
@@ -196,6 +196,9 @@ pub fn write(runs: &Path, name: &str) -> Result<ReportFiles, ReportError> {
             t.map(|t| t.precision.to_string())
                 .unwrap_or_else(|| "-".into()),
             t.map(|t| t.train_samples.to_string())
+                .unwrap_or_else(|| "-".into()),
+            r.and_then(|r| training_seconds(&sweep, r))
+                .map(|t| format!("{t:.0}"))
                 .unwrap_or_else(|| "-".into()),
             r.map(|r| format!("{:.0}", r.seconds))
                 .unwrap_or_else(|| "-".into())
@@ -239,7 +242,7 @@ pub fn write(runs: &Path, name: &str) -> Result<ReportFiles, ReportError> {
     let md_path = sweep.join("report.md");
     write_file(&md_path, &md)?;
     let csv_path = sweep.join("results.csv");
-    write_file(&csv_path, csv(&res))?;
+    write_file(&csv_path, csv(&sweep, &res))?;
     let recording = if bars.is_empty() {
         None
     } else {
@@ -259,7 +262,17 @@ pub fn write(runs: &Path, name: &str) -> Result<ReportFiles, ReportError> {
     })
 }
 
-fn csv(res: &[CellResult]) -> String {
+/// A train cell's training time summed over its resumed parts (its checkpoint's resume
+/// state), or its last run's where that is gone.
+fn training_seconds(sweep: &Path, r: &CellResult) -> Option<f64> {
+    let t = r.train.as_ref()?;
+    Some(
+        crate::train::trained_seconds(&cell_dir(sweep, &r.id).join("checkpoint"))
+            .unwrap_or(t.seconds),
+    )
+}
+
+fn csv(sweep: &Path, res: &[CellResult]) -> String {
     let mut s = String::from(
         "cell,kind,model,representation,augment,train_dataset,fraction,pretrained,seed,eval_dataset,scaled,samples,median_rel,mean_rel,p25_rel,p75_rel,median_l3_cm,epochs,best_epoch,train_seconds,batch,ms_per_call,stopped,precision\n",
     );
@@ -298,7 +311,7 @@ fn csv(res: &[CellResult]) -> String {
                         e.median_l3_cm,
                         t.map(|t| t.epochs).unwrap_or(0),
                         t.map(|t| t.best_epoch).unwrap_or(0),
-                        t.map(|t| t.seconds).unwrap_or(0.0),
+                        training_seconds(sweep, r).unwrap_or(0.0),
                         t.map(|t| t.stopped.replace(',', ";")).unwrap_or_default(),
                         t.map(|t| t.precision).unwrap_or_default()
                     );

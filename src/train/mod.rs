@@ -198,6 +198,15 @@ pub fn history(dir: &Path) -> Vec<EpochReport> {
         .unwrap_or_default()
 }
 
+/// Seconds of training of the run in `dir` (a checkpoint folder) over all its resumed parts,
+/// from its resume state; `None` when it has none.
+pub fn trained_seconds(dir: &Path) -> Option<f64> {
+    std::fs::read_to_string(dir.join("resume").join("state.json"))
+        .ok()
+        .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+        .and_then(|v| v["trained_s"].as_f64())
+}
+
 /// Why a training run stopped.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
