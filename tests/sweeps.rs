@@ -1,5 +1,6 @@
 //! Sweeps: a `--quick` run of every kind completes and reports every cell; a sweep killed
-//! mid-run resumes without redoing its done cells, and its report sums a resumed cell's training time; the figures are SVG with PNG twins, naming their series.
+//! mid-run resumes without redoing its done cells, and its report sums a resumed cell's
+//! training time; the figures are SVG with PNG twins, naming their series.
 
 use std::path::Path;
 use std::process::{Command, Stdio};
