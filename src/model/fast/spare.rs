@@ -14,14 +14,20 @@ const MAX_SPARES: usize = 64;
 /// attention's weights and outputs) before reading it: the smallest spare one that is large
 /// enough, its old values left in place (never read), or a new one. A micro-batch's passes
 /// would otherwise zero a few MB of fresh allocations that the products then overwrite.
-/// A spare that already holds `n` values goes first (one with fewer is topped up with zeros:
-/// the micro-batches of a step ask for the same sizes, so after the first the top-ups stop).
+/// A spare that already holds `n` values goes first, if it is at most twice the size of the
+/// smallest that fits (one with fewer is topped up with zeros: the micro-batches of a step ask
+/// for the same sizes, so after the first the top-ups mostly stop).
 pub(crate) fn scratch(n: usize) -> Vec<f32> {
     let spare = SPARES.with(|s| {
         let mut s = s.borrow_mut();
-        let i = (0..s.len())
-            .filter(|&i| s[i].capacity() >= n)
-            .min_by_key(|&i| (s[i].len() < n, s[i].capacity()))?;
+        let fits = || (0..s.len()).filter(|&i| s[i].capacity() >= n);
+        let smallest = fits().min_by_key(|&i| s[i].capacity())?;
+        // One that holds `n` values already, unless it is more than twice as large (a large
+        // buffer taken for a small request leaves the next large one a fresh allocation).
+        let i = fits()
+            .filter(|&i| s[i].len() >= n && s[i].capacity() <= 2 * s[smallest].capacity())
+            .min_by_key(|&i| s[i].capacity())
+            .unwrap_or(smallest);
         Some(s.swap_remove(i))
     });
     match spare {
