@@ -288,8 +288,10 @@ fn csv(sweep: &Path, res: &[CellResult]) -> String {
                 init_from,
                 ..
             } => {
+                let t = r.train.as_ref();
+                // Read once for all of the cell's evaluations.
+                let trained = training_seconds(sweep, r).unwrap_or(0.0);
                 for e in &r.evals {
-                    let t = r.train.as_ref();
                     let _ = writeln!(
                         s,
                         "{},train,{},{},{},{},{},{},{},{},{},{},{:.6},{:.6},{:.6},{:.6},{:.4},{},{},{:.1},,,{},{}",
@@ -311,7 +313,7 @@ fn csv(sweep: &Path, res: &[CellResult]) -> String {
                         e.median_l3_cm,
                         t.map(|t| t.epochs).unwrap_or(0),
                         t.map(|t| t.best_epoch).unwrap_or(0),
-                        training_seconds(sweep, r).unwrap_or(0.0),
+                        trained,
                         t.map(|t| t.stopped.replace(',', ";")).unwrap_or_default(),
                         t.map(|t| t.precision).unwrap_or_default()
                     );

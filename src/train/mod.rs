@@ -191,9 +191,7 @@ struct ResumeState {
 /// The epoch history of the run in `dir` (a checkpoint folder), from its resume state;
 /// empty when it has none.
 pub fn history(dir: &Path) -> Vec<EpochReport> {
-    std::fs::read_to_string(dir.join("resume").join("state.json"))
-        .ok()
-        .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+    resume_json(dir)
         .and_then(|v| serde_json::from_value(v["history"].clone()).ok())
         .unwrap_or_default()
 }
@@ -201,10 +199,14 @@ pub fn history(dir: &Path) -> Vec<EpochReport> {
 /// Seconds of training of the run in `dir` (a checkpoint folder) over all its resumed parts,
 /// from its resume state; `None` when it has none.
 pub fn trained_seconds(dir: &Path) -> Option<f64> {
-    std::fs::read_to_string(dir.join("resume").join("state.json"))
-        .ok()
-        .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
-        .and_then(|v| v["trained_s"].as_f64())
+    resume_json(dir).and_then(|v| v["trained_s"].as_f64())
+}
+
+/// The resume state of the run in `dir` as plain JSON (read field by field, so that states
+/// written by older versions still give what they hold).
+fn resume_json(dir: &Path) -> Option<serde_json::Value> {
+    let text = std::fs::read_to_string(dir.join(RESUME).join("state.json")).ok()?;
+    serde_json::from_str(&text).ok()
 }
 
 /// Why a training run stopped.
