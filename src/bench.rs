@@ -131,29 +131,36 @@ pub fn train_throughput(
             let (_, parts) = fast.loss_and_grad(&x, threads, &mut grads);
             grads[..parts].iter_mut().for_each(|g| g.clear());
         });
-        let start = Instant::now();
-        let mut macs = 0;
-        let mut in_products = 0.0;
-        for s in 0..steps {
+        // The rate from steps with the product counters off (training runs without them:
+        // their two clock reads a product cost the IN-biLSTM's 16 k small products per step
+        // about 1 %), then what the products cost from a quarter as many counted steps.
+        let step = |s: usize, grads: &mut Vec<_>, fast: &mut FastModel, opt: &mut Adam| {
             let idx: Vec<usize> = (0..128).map(|i| (s * 128 + i) % table.len).collect();
             let x = Inputs::gather(&table, &idx);
             let t = Instant::now();
-            product_counters::start();
-            let (_, parts) =
-                bf16::with_precision(p, || fast.loss_and_grad(&x, threads, &mut grads));
-            let (m, secs) = product_counters::stop();
-            (macs, in_products) = (macs + m, in_products + secs);
-            tg += t.elapsed().as_secs_f64();
+            let (_, parts) = bf16::with_precision(p, || fast.loss_and_grad(&x, threads, grads));
+            let tg = t.elapsed().as_secs_f64();
             let t = Instant::now();
             opt.step_sum(&mut fast.params, &mut grads[..parts]);
-            to += t.elapsed().as_secs_f64();
+            (tg, t.elapsed().as_secs_f64())
+        };
+        let start = Instant::now();
+        for s in 0..steps {
+            let (g, o) = step(s, &mut grads, &mut fast, &mut opt);
+            (tg, to) = (tg + g, to + o);
         }
         let total = start.elapsed().as_secs_f64();
+        let counted = (steps / 4).max(1);
+        product_counters::start();
+        for s in steps..steps + counted {
+            step(s, &mut grads, &mut fast, &mut opt);
+        }
+        let (macs, in_products) = product_counters::stop();
         let per = |x: f64| 1e3 * x / steps as f64;
         let rate = (steps * 128) as f64 / total;
         let cost = StepCost {
-            flops: 2.0 * macs as f64 / steps as f64,
-            in_products: in_products / steps as f64,
+            flops: 2.0 * macs as f64 / counted as f64,
+            in_products: in_products / counted as f64,
             wall: tg / steps as f64,
             adam: to / steps as f64,
             threads: threads.min(128) as f64,

@@ -45,11 +45,11 @@ pub(crate) fn par2(a: impl FnOnce() + Send, b: impl FnOnce() + Send) {
         return;
     }
     let mut b = Some(b);
-    // The helper computes in the caller's precision.
-    let precision = crate::model::fast::bf16::current();
+    // The helper computes in the caller's precision, on its path.
+    let settings = crate::model::fast::bf16::settings();
     let mut call = || {
         if let Some(f) = b.take() {
-            crate::model::fast::bf16::with_precision(precision, f);
+            crate::model::fast::bf16::with_settings(settings, f);
         }
     };
     let dynb: &mut (dyn FnMut() + Send) = &mut call;

@@ -115,6 +115,123 @@ fn every_bf16_path_is_within_the_rounding_bound_of_an_f64_product() {
     }
 }
 
+/// The recurrent steps' products against weights in the tiles' pair layout
+/// (`ops::matmul_repeated` with pairs): within the rounding bound of an f64 product on every
+/// path (the tiles on the AMX path, the other products elsewhere), at the LSTM's shapes (1-16
+/// rows, the backward step's rows read at a stride), past one tile of rows, and for a shape
+/// the tiles do not take (48 columns). oneDNN's products before and after give their own
+/// results: the two kinds of kernel each load their own tile configuration.
+#[test]
+fn the_tiles_few_row_products_are_within_the_rounding_bound_of_an_f64_product() {
+    use dlo::model::fast::amx::Pairs;
+    let mut rng = Rng::new(9);
+    // (m, n, k, row stride of a, transposed weights, accumulate)
+    let cases = [
+        (4, 256, 64, 64, false, true),
+        (4, 64, 256, 64 * 256, true, false),
+        (1, 256, 64, 64, false, true),
+        (16, 256, 64, 70, false, false),
+        (16, 64, 256, 300, true, true),
+        (37, 128, 96, 96, false, true),
+        (4, 48, 64, 64, false, true),
+    ];
+    let (bm, bn, bk) = (64, 64, 64);
+    let (ba, bb) = (random(bm * bk, &mut rng), random(bk * bn, &mut rng));
+    let mut big_want = vec![0.0; bm * bn];
+    let big = |out: &mut Vec<f32>| {
+        bf16::with_precision(Precision::Bf16, || {
+            ops::matmul(bm, bn, bk, &ba, bk, false, &bb, bn, false, out, bn, false)
+        })
+    };
+    for path in paths() {
+        bf16::with_path(path, || big(&mut big_want));
+        for &(m, n, k, lda, transposed, acc) in &cases {
+            let ldc = n + 3;
+            // The weights as stored: `k x n`, or `n x k` when the product reads their transpose.
+            let (rows, cols) = if transposed { (n, k) } else { (k, n) };
+            let w = random(rows * cols, &mut rng);
+            let pairs = Pairs::of(&w, rows, cols, transposed);
+            assert_eq!(pairs.shape(), (k, n));
+            let a = random((m - 1) * lda + k, &mut rng);
+            let c0 = random(m * ldc, &mut rng);
+            let mut c = c0.clone();
+            bf16::with_path(path, || {
+                bf16::with_precision(Precision::Bf16, || {
+                    ops::matmul_repeated(
+                        m,
+                        n,
+                        k,
+                        &a,
+                        lda,
+                        &w,
+                        cols,
+                        transposed,
+                        None,
+                        Some(&pairs),
+                        &mut c,
+                        ldc,
+                        acc,
+                    )
+                })
+            });
+            let wt = |p: usize, j: usize| if transposed { w[j * cols + p] } else { w[p * cols + j] } as f64;
+            for i in 0..m {
+                for j in 0..n {
+                    let c0ij = if acc { c0[i * ldc + j] as f64 } else { 0.0 };
+                    let (mut want, mut mag) = (c0ij, c0ij.abs());
+                    for p in 0..k {
+                        want += a[i * lda + p] as f64 * wt(p, j);
+                        mag += (a[i * lda + p] as f64 * wt(p, j)).abs();
+                    }
+                    let rounding = if path == Bf16Path::F32 {
+                        0.0
+                    } else {
+                        2f64.powi(-7)
+                    };
+                    let bound = (rounding + (k as f64 + 2.0) * 2f64.powi(-24)) * mag;
+                    let err = (c[i * ldc + j] as f64 - want).abs();
+                    assert!(
+                        err <= bound,
+                        "{path:?} {m}x{k}x{n} transposed {transposed} acc {acc}: ({i}, {j}) is {} against {want} (bound {bound:.3e})",
+                        c[i * ldc + j]
+                    );
+                }
+                for j in n..ldc {
+                    assert_eq!(
+                        c[i * ldc + j],
+                        c0[i * ldc + j],
+                        "{path:?}: column {j} written"
+                    );
+                }
+            }
+            // The tiles ran exactly where they take the shape (their rounding differs from
+            // the f32 products'), and oneDNN's next product is unchanged.
+            let on_tiles = bf16::with_path(path, || {
+                bf16::with_precision(Precision::Bf16, || dlo::model::fast::amx::takes(m, n, k))
+            });
+            assert_eq!(
+                on_tiles,
+                path == Bf16Path::Amx && n % 64 == 0,
+                "{path:?} {m}x{k}x{n}"
+            );
+            if on_tiles && m <= 4 {
+                // Four rows and fewer stay f32 off the tiles: these bits are the tiles'.
+                let mut f32c = c0.clone();
+                ops::matmul_repeated(
+                    m, n, k, &a, lda, &w, cols, transposed, None, None, &mut f32c, ldc, acc,
+                );
+                assert_ne!(c, f32c, "{m}x{k}x{n}: the tiles did not run");
+            }
+            let mut big_again = vec![0.0; bm * bn];
+            bf16::with_path(path, || big(&mut big_again));
+            assert_eq!(
+                big_again, big_want,
+                "{path:?}: a large product after {m}x{k}x{n}"
+            );
+        }
+    }
+}
+
 #[test]
 fn products_below_the_threshold_and_f32_precision_stay_exactly_f32() {
     let mut rng = Rng::new(6);

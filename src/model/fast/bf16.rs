@@ -98,8 +98,8 @@ pub fn current() -> Precision {
 }
 
 /// Runs `f` with this thread's products in precision `p` (restored afterwards). Worker
-/// threads that a product's caller starts take the caller's precision ([`current`] is passed
-/// on by the fast path's row splits).
+/// threads that a product's caller starts take the caller's precision and forced path (its
+/// [`settings`] are passed on by the fast path's row splits).
 pub fn with_precision<R>(p: Precision, f: impl FnOnce() -> R) -> R {
     let before = PRECISION.with(|c| c.replace(p));
     let out = f();
@@ -111,6 +111,31 @@ pub fn with_precision<R>(p: Precision, f: impl FnOnce() -> R) -> R {
 pub fn with_path<R>(path: Bf16Path, f: impl FnOnce() -> R) -> R {
     let before = FORCED.with(|c| c.replace(Some(path)));
     let out = f();
+    FORCED.with(|c| c.set(before));
+    out
+}
+
+/// A thread's precision and forced path ([`with_precision`], [`with_path`]), for the worker
+/// threads it hands work to.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Settings {
+    precision: Precision,
+    forced: Option<Bf16Path>,
+}
+
+/// This thread's [`Settings`].
+pub fn settings() -> Settings {
+    Settings {
+        precision: current(),
+        forced: FORCED.with(|f| f.get()),
+    }
+}
+
+/// Runs `f` with this thread's products in `s` (a caller's [`settings`]; restored
+/// afterwards).
+pub fn with_settings<R>(s: Settings, f: impl FnOnce() -> R) -> R {
+    let before = FORCED.with(|c| c.replace(s.forced));
+    let out = with_precision(s.precision, f);
     FORCED.with(|c| c.set(before));
     out
 }

@@ -491,11 +491,14 @@ impl Primitive {
                     memory: self.dst,
                 },
             ];
-            check(
+            let run = check(
                 (l.primitive_execute)(self.primitive, stream, 3, args.as_ptr()),
                 "dnnl_primitive_execute",
-            )?;
-            check((l.stream_wait)(stream), "dnnl_stream_wait")
+            )
+            .and_then(|_| check((l.stream_wait)(stream), "dnnl_stream_wait"));
+            // Its kernels load their own tile configuration on this thread.
+            super::amx::tiles_changed();
+            run
         }
     }
 }

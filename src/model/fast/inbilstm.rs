@@ -291,6 +291,8 @@ impl LstmRef {
         let mut h_prev = vec![0.0; b * u];
         let mut c_prev = vec![0.0; b * u];
         let mut z = vec![0.0; b * g4];
+        // W_hh in the tiles' pair layout where they run the steps' products.
+        let w_pairs = super::amx::takes(b, g4, u).then(|| p.pairs(self.recurrent, false));
         for step in 0..T {
             let t = if reverse { T - 1 - step } else { step };
             // z = zx[:, t] + h_prev W_hh (in a buffer of its own: oneDNN's products are slower
@@ -307,7 +309,9 @@ impl LstmRef {
                 u,
                 &p.values[self.recurrent],
                 g4,
+                false,
                 p.packed(self.recurrent),
+                w_pairs.as_deref(),
                 &mut z,
                 g4,
                 true,
@@ -351,10 +355,18 @@ impl LstmRef {
         let mut dh_next = vec![0.0; b * u];
         let mut dc_next = vec![0.0; b * u];
         let zeros = vec![0.0; u];
-        // W_hh^T, so that the steps' products `dz W_hh^T` take the few-row kernel.
+        // W_hh^T in the tiles' pair layout where they run the steps' products `dz W_hh^T`;
+        // elsewhere an f32 copy of W_hh^T, so that they take the few-row kernel.
         let w = &p.values[self.recurrent];
-        let mut wt = scratch(g4 * u);
-        transpose(w, u, g4, &mut wt);
+        let wt_pairs = super::amx::takes(b, u, g4).then(|| p.pairs(self.recurrent, true));
+        let wt = match &wt_pairs {
+            Some(_) => Vec::new(),
+            None => {
+                let mut wt = scratch(g4 * u);
+                transpose(w, u, g4, &mut wt);
+                wt
+            }
+        };
         for step in (0..T).rev() {
             let t = if reverse { T - 1 - step } else { step };
             let tp = if reverse { t + 1 } else { t.wrapping_sub(1) };
@@ -378,20 +390,38 @@ impl LstmRef {
                 .run();
             }
             // dh_next = dz W_hh^T (dW_hh after the loop, in one product)
-            matmul(
-                b,
-                u,
-                g4,
-                &dzx[t * g4..],
-                T * g4,
-                false,
-                &wt,
-                u,
-                false,
-                &mut dh_next,
-                u,
-                false,
-            );
+            if let Some(wtp) = &wt_pairs {
+                matmul_repeated(
+                    b,
+                    u,
+                    g4,
+                    &dzx[t * g4..],
+                    T * g4,
+                    w,
+                    g4,
+                    true,
+                    None,
+                    Some(wtp),
+                    &mut dh_next,
+                    u,
+                    false,
+                );
+            } else {
+                matmul(
+                    b,
+                    u,
+                    g4,
+                    &dzx[t * g4..],
+                    T * g4,
+                    false,
+                    &wt,
+                    u,
+                    false,
+                    &mut dh_next,
+                    u,
+                    false,
+                );
+            }
         }
         spare(wt);
         // Each step's previous state (zero before the first), for dW_hh: the outputs shifted

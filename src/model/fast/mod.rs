@@ -4,6 +4,7 @@
 //! parameters, so checkpoints are shared; `tests/fast_path.rs` checks that its outputs and
 //! gradients equal the candle models' (which stay the readable reference).
 
+pub mod amx;
 pub mod bf16;
 mod dnnl;
 pub mod inbilstm;
@@ -12,7 +13,9 @@ pub mod ops;
 mod spare;
 pub mod transformer;
 
+use std::borrow::Cow;
 use std::collections::HashMap;
+use std::sync::OnceLock;
 
 use super::layers::ParamStore;
 use super::layers::{Dense, Stack};
@@ -29,6 +32,21 @@ pub struct FlatParams {
     /// [`FlatParams::pack_bf16`] and refreshed by the optimiser after each update, so that
     /// bf16 products convert their weights once per step instead of on every call.
     packed: Vec<bf16::AlignedBf16>,
+    /// Pair-layout copies of weights that the tiles' few-row products read
+    /// ([`FlatParams::pairs`]), made on first use after [`FlatParams::pack_bf16`] and after
+    /// each optimiser step.
+    pairs: PairCache,
+}
+
+/// `op(w)` and `op(w^T)` of each tensor in pair layout, once asked for: a cache of the
+/// values, so equal whatever it holds.
+#[derive(Debug, Clone, Default)]
+struct PairCache(Vec<[OnceLock<amx::Pairs>; 2]>);
+
+impl PartialEq for PairCache {
+    fn eq(&self, _: &PairCache) -> bool {
+        true
+    }
 }
 
 impl FlatParams {
@@ -38,6 +56,7 @@ impl FlatParams {
             shapes: vec![],
             values: vec![],
             packed: vec![],
+            pairs: PairCache::default(),
         };
         for (name, var) in &store.vars {
             p.names.push(name.clone());
@@ -55,6 +74,7 @@ impl FlatParams {
             shapes: self.shapes.clone(),
             values: self.values.iter().map(|v| vec![0.0; v.len()]).collect(),
             packed: vec![],
+            pairs: PairCache::default(),
         }
     }
 
@@ -74,6 +94,7 @@ impl FlatParams {
                 }
             })
             .collect();
+        self.pairs = PairCache(self.values.iter().map(|_| Default::default()).collect());
     }
 
     /// Whether [`FlatParams::pack_bf16`] copies are kept.
@@ -96,8 +117,34 @@ impl FlatParams {
         Some(p)
     }
 
+    /// The 2-D tensor `i` (`rows x cols`), or its transpose, in the tiles' pair layout: kept
+    /// from its first use until the optimiser next writes the values where bf16 copies are
+    /// kept ([`FlatParams::pack_bf16`]), made for the caller otherwise (the same bits). Panics
+    /// if a kept copy no longer matches the values.
+    pub(crate) fn pairs(&self, i: usize, transposed: bool) -> Cow<'_, amx::Pairs> {
+        let (rows, cols) = (self.shapes[i][0], self.shapes[i][1]);
+        let v = &self.values[i];
+        match self.pairs.0.get(i) {
+            Some(cells) => {
+                let p = cells[transposed as usize]
+                    .get_or_init(|| amx::Pairs::of(v, rows, cols, transposed));
+                assert!(
+                    p.matches(v, rows, cols, transposed),
+                    "the pair-layout copy of {} is stale: pack_bf16 after writing the values",
+                    self.names[i]
+                );
+                Cow::Borrowed(p)
+            }
+            None => Cow::Owned(amx::Pairs::of(v, rows, cols, transposed)),
+        }
+    }
+
     /// The values and their bf16 copies (`None` where none is kept), for the optimiser.
+    /// The pair-layout copies are dropped, to be made again from the new values.
     pub(crate) fn values_and_packed(&mut self) -> (&mut [Vec<f32>], Vec<Option<&mut [u16]>>) {
+        for cell in self.pairs.0.iter_mut().flatten() {
+            cell.take();
+        }
         let n = self.values.len();
         let packed: Vec<Option<&mut [u16]>> = if self.packed.is_empty() {
             (0..n).map(|_| None).collect()
@@ -806,11 +853,11 @@ impl FastModel {
             .map(|t| x.slice(t * per, ((t + 1) * per).min(x.batch)))
             .collect();
         use rayon::prelude::*;
-        // The workers compute in the caller's precision.
-        let precision = bf16::current();
+        // The workers compute in the caller's precision, on its path.
+        let settings = bf16::settings();
         let outs: Vec<Vec<f32>> = parts
             .par_iter()
-            .map(|part| bf16::with_precision(precision, || f(part)))
+            .map(|part| bf16::with_settings(settings, || f(part)))
             .collect();
         outs.concat()
     }
@@ -842,7 +889,7 @@ impl FastModel {
             .map(|t| x.slice((t * per).min(x.batch), ((t + 1) * per).min(x.batch)))
             .collect();
         use rayon::prelude::*;
-        let precision = bf16::current();
+        let settings = bf16::settings();
         let losses: Vec<f32> = parts
             .par_iter()
             .zip(grads.par_iter_mut())
@@ -850,7 +897,7 @@ impl FastModel {
                 if part.batch == 0 {
                     0.0
                 } else {
-                    bf16::with_precision(precision, || {
+                    bf16::with_settings(settings, || {
                         self.net
                             .as_dyn()
                             .loss_and_grad(&self.params, g, part, x.batch)

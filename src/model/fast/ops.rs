@@ -116,8 +116,10 @@ pub fn matmul_packed(
 }
 
 /// [`matmul_packed`] for a product repeated many times over the same weights (an LSTM's
-/// recurrent steps): in bf16 from [`super::bf16::MIN_BF16_REPEATED_MACS`] multiply-adds on,
-/// whether or not the weights' copy is given (so that the copy changes no bits).
+/// recurrent steps). With `pairs` (`op(b)` in the tiles' pair layout), in a bf16 thread on the
+/// AMX path ([`super::amx::takes`]), it runs on the tiles at any number of rows; otherwise in
+/// bf16 from [`super::bf16::MIN_BF16_REPEATED_MACS`] multiply-adds on, whether or not the
+/// weights' dense copy `b16` is given (so that the copy changes no bits).
 #[allow(clippy::too_many_arguments)]
 pub fn matmul_repeated(
     m: usize,
@@ -127,11 +129,19 @@ pub fn matmul_repeated(
     lda: usize,
     b: &[f32],
     ldb: usize,
+    tb: bool,
     b16: Option<&[u16]>,
+    pairs: Option<&super::amx::Pairs>,
     c: &mut [f32],
     ldc: usize,
     acc: bool,
 ) {
+    if let Some(pairs) = pairs.filter(|_| super::amx::takes(m, n, k)) {
+        product_counters::count(m * n * k, || {
+            super::amx::product(m, n, k, a, lda, pairs, c, ldc, acc)
+        });
+        return;
+    }
     product(
         super::bf16::MIN_BF16_REPEATED_MACS,
         m,
@@ -142,7 +152,7 @@ pub fn matmul_repeated(
         false,
         b,
         ldb,
-        false,
+        tb,
         b16,
         c,
         ldc,
