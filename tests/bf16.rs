@@ -115,25 +115,37 @@ fn every_bf16_path_is_within_the_rounding_bound_of_an_f64_product() {
     }
 }
 
+/// What the product adds to in [`the_tiles_few_row_products_are_within_the_rounding_bound_of_an_f64_product`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Add {
+    Nothing,
+    Output,
+    /// Another matrix, at this row stride.
+    Other(usize),
+}
+
 /// The recurrent steps' products against weights in the tiles' pair layout
 /// (`ops::matmul_repeated` with pairs): within the rounding bound of an f64 product on every
 /// path (the tiles on the AMX path, the other products elsewhere), at the LSTM's shapes (1-16
-/// rows, the backward step's rows read at a stride), past one tile of rows, and for a shape
-/// the tiles do not take (48 columns). oneDNN's products before and after give their own
-/// results: the two kinds of kernel each load their own tile configuration.
+/// rows, the backward step's rows read at a stride, the forward step's sum started from the
+/// input part at its stride), past one tile of rows, and for a shape the tiles do not take
+/// (48 columns). oneDNN's products before and after give their own results: the two kinds of
+/// kernel each load their own tile configuration.
 #[test]
 fn the_tiles_few_row_products_are_within_the_rounding_bound_of_an_f64_product() {
     use dlo::model::fast::amx::Pairs;
+    use ops::Start;
     let mut rng = Rng::new(9);
-    // (m, n, k, row stride of a, transposed weights, accumulate)
+    // (m, n, k, row stride of a, transposed weights, what it adds to)
     let cases = [
-        (4, 256, 64, 64, false, true),
-        (4, 64, 256, 64 * 256, true, false),
-        (1, 256, 64, 64, false, true),
-        (16, 256, 64, 70, false, false),
-        (16, 64, 256, 300, true, true),
-        (37, 128, 96, 96, false, true),
-        (4, 48, 64, 64, false, true),
+        (4, 256, 64, 64, false, Add::Other(64 * 256)),
+        (4, 256, 64, 64, false, Add::Output),
+        (4, 64, 256, 64 * 256, true, Add::Nothing),
+        (1, 256, 64, 64, false, Add::Other(256)),
+        (16, 256, 64, 70, false, Add::Nothing),
+        (16, 64, 256, 300, true, Add::Output),
+        (37, 128, 96, 96, false, Add::Other(133)),
+        (4, 48, 64, 64, false, Add::Other(50)),
     ];
     let (bm, bn, bk) = (64, 64, 64);
     let (ba, bb) = (random(bm * bk, &mut rng), random(bk * bn, &mut rng));
@@ -145,7 +157,7 @@ fn the_tiles_few_row_products_are_within_the_rounding_bound_of_an_f64_product() 
     };
     for path in paths() {
         bf16::with_path(path, || big(&mut big_want));
-        for &(m, n, k, lda, transposed, acc) in &cases {
+        for &(m, n, k, lda, transposed, add) in &cases {
             let ldc = n + 3;
             // The weights as stored: `k x n`, or `n x k` when the product reads their transpose.
             let (rows, cols) = if transposed { (n, k) } else { (k, n) };
@@ -154,31 +166,46 @@ fn the_tiles_few_row_products_are_within_the_rounding_bound_of_an_f64_product() 
             assert_eq!(pairs.shape(), (k, n));
             let a = random((m - 1) * lda + k, &mut rng);
             let c0 = random(m * ldc, &mut rng);
-            let mut c = c0.clone();
-            bf16::with_path(path, || {
-                bf16::with_precision(Precision::Bf16, || {
-                    ops::matmul_repeated(
-                        m,
-                        n,
-                        k,
-                        &a,
-                        lda,
-                        &w,
-                        cols,
-                        transposed,
-                        None,
-                        Some(&pairs),
-                        &mut c,
-                        ldc,
-                        acc,
-                    )
-                })
-            });
+            let lds = if let Add::Other(l) = add { l } else { 0 };
+            let other = random((m - 1) * lds + n, &mut rng);
+            let start = || match add {
+                Add::Nothing => Start::Zero,
+                Add::Output => Start::Output,
+                Add::Other(l) => Start::From(&other, l),
+            };
+            let added = |i: usize, j: usize| match add {
+                Add::Nothing => 0.0,
+                Add::Output => c0[i * ldc + j] as f64,
+                Add::Other(l) => other[i * l + j] as f64,
+            };
+            let run = |pairs: Option<&Pairs>| {
+                let mut c = c0.clone();
+                bf16::with_path(path, || {
+                    bf16::with_precision(Precision::Bf16, || {
+                        ops::matmul_repeated(
+                            m,
+                            n,
+                            k,
+                            &a,
+                            lda,
+                            &w,
+                            cols,
+                            transposed,
+                            None,
+                            pairs,
+                            start(),
+                            &mut c,
+                            ldc,
+                        )
+                    })
+                });
+                c
+            };
+            let c = run(Some(&pairs));
             let wt = |p: usize, j: usize| if transposed { w[j * cols + p] } else { w[p * cols + j] } as f64;
             for i in 0..m {
                 for j in 0..n {
-                    let c0ij = if acc { c0[i * ldc + j] as f64 } else { 0.0 };
-                    let (mut want, mut mag) = (c0ij, c0ij.abs());
+                    let (mut want, mut mag) = (added(i, j), added(i, j).abs());
                     for p in 0..k {
                         want += a[i * lda + p] as f64 * wt(p, j);
                         mag += (a[i * lda + p] as f64 * wt(p, j)).abs();
@@ -192,7 +219,7 @@ fn the_tiles_few_row_products_are_within_the_rounding_bound_of_an_f64_product() 
                     let err = (c[i * ldc + j] as f64 - want).abs();
                     assert!(
                         err <= bound,
-                        "{path:?} {m}x{k}x{n} transposed {transposed} acc {acc}: ({i}, {j}) is {} against {want} (bound {bound:.3e})",
+                        "{path:?} {m}x{k}x{n} transposed {transposed} {add:?}: ({i}, {j}) is {} against {want} (bound {bound:.3e})",
                         c[i * ldc + j]
                     );
                 }
@@ -205,7 +232,8 @@ fn the_tiles_few_row_products_are_within_the_rounding_bound_of_an_f64_product() 
                 }
             }
             // The tiles ran exactly where they take the shape (their rounding differs from
-            // the f32 products'), and oneDNN's next product is unchanged.
+            // the f32 products' at four rows and fewer), and oneDNN's next product is
+            // unchanged.
             let on_tiles = bf16::with_path(path, || {
                 bf16::with_precision(Precision::Bf16, || dlo::model::fast::amx::takes(m, n, k))
             });
@@ -215,12 +243,7 @@ fn the_tiles_few_row_products_are_within_the_rounding_bound_of_an_f64_product() 
                 "{path:?} {m}x{k}x{n}"
             );
             if on_tiles && m <= 4 {
-                // Four rows and fewer stay f32 off the tiles: these bits are the tiles'.
-                let mut f32c = c0.clone();
-                ops::matmul_repeated(
-                    m, n, k, &a, lda, &w, cols, transposed, None, None, &mut f32c, ldc, acc,
-                );
-                assert_ne!(c, f32c, "{m}x{k}x{n}: the tiles did not run");
+                assert_ne!(c, run(None), "{m}x{k}x{n}: the tiles did not run");
             }
             let mut big_again = vec![0.0; bm * bn];
             bf16::with_path(path, || big(&mut big_again));

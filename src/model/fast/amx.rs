@@ -17,6 +17,7 @@
 use std::cell::{Cell, RefCell};
 
 use super::bf16::{self, AlignedBf16, Bf16Path, Precision};
+use super::ops::Start;
 
 /// A `k x n` matrix of bf16 in the pair layout of TDPBF16PS and VDPBF16PS: element
 /// `(2p + i, j)` at `(p * n + j) * 2 + i` (`k` even).
@@ -131,7 +132,7 @@ pub(crate) fn tiles_changed() {
     CONFIGURED.with(|c| c.set(0));
 }
 
-/// `c (m x n, row stride ldc) = [c +] a b` with `a` (`m x k`, row stride `lda`) rounded to
+/// `c (m x n, row stride ldc) = start + a b` with `a` (`m x k`, row stride `lda`) rounded to
 /// bf16 and `b` in pair layout, f32 accumulation on the tiles. Only where [`takes`].
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn product(
@@ -141,9 +142,9 @@ pub(crate) fn product(
     a: &[f32],
     lda: usize,
     b: &Pairs,
+    start: Start,
     c: &mut [f32],
     ldc: usize,
-    acc: bool,
 ) {
     assert!(takes(m, n, k), "amx::product {m}x{k}x{n}: not on the tiles");
     assert!(
@@ -159,6 +160,12 @@ pub(crate) fn product(
         ldc >= n && c.len() >= (m - 1) * ldc + n,
         "amx::product: output too short"
     );
+    if let Start::From(s, lds) = start {
+        assert!(
+            lds >= n && s.len() >= (m - 1) * lds + n,
+            "amx::product: start too short"
+        );
+    }
     ROWS.with(|rows| {
         let mut rows = rows.borrow_mut();
         if rows.len() < m * k {
@@ -176,22 +183,20 @@ pub(crate) fn product(
             let mr = TILE_ROWS.min(m - r0);
             #[cfg(not(target_arch = "x86_64"))]
             unreachable!("the AMX path is x86_64 only");
+            let out = c[r0 * ldc..].as_mut_ptr();
+            let from = match start {
+                Start::Zero => None,
+                Start::Output => Some((out as *const f32, ldc)),
+                Start::From(s, lds) => Some((s[r0 * lds..].as_ptr(), lds)),
+            };
             // SAFETY: the path is AMX (checked by `takes`): the CPU has AMX-BF16 and Linux
             // granted the tile state. The block's rows `r0..r0 + mr` of the bf16 rows
-            // (`k` values each), of `b` (`k x n`) and of `c` (row stride `ldc >= n`) are in
-            // their slices (checked above); `n.is_multiple_of(64)`, `k.is_multiple_of(32)`.
+            // (`k` values each), of `b` (`k x n`), of `c` (row stride `ldc >= n`) and of the
+            // start (its row stride `>= n`) are in their slices (checked above);
+            // `n.is_multiple_of(64)`, `k.is_multiple_of(32)`.
             #[cfg(target_arch = "x86_64")]
             unsafe {
-                block(
-                    mr,
-                    n,
-                    k,
-                    rows[r0 * k..].as_ptr(),
-                    b,
-                    c[r0 * ldc..].as_mut_ptr(),
-                    ldc,
-                    acc,
-                )
+                block(mr, n, k, rows[r0 * k..].as_ptr(), b, from, out, ldc)
             };
             r0 += mr;
         }
@@ -250,11 +255,13 @@ macro_rules! chunk {
     };
 }
 
-/// `c (m x n) = [c +] a b` for `m <= 16` bf16 rows `a` (`k` values each, dense) against `b`.
+/// `c (m x n) = start + a b` for `m <= 16` bf16 rows `a` (`k` values each, dense) against
+/// `b`, `start` the rows at `from` (row stride in values), or zero.
 ///
 /// # Safety
-/// The CPU has AMX-BF16 with the tile state granted; `a` holds `m * k` values, `c` reaches
-/// `(m - 1) * ldc + n` values; `b` is `k x n`; `n.is_multiple_of(64)`, `k.is_multiple_of(32)`, `1 <= m <= 16`.
+/// The CPU has AMX-BF16 with the tile state granted; `a` holds `m * k` values, `c` and
+/// `from` reach `(m - 1) * stride + n` values; `b` is `k x n`; `n.is_multiple_of(64)`,
+/// `k.is_multiple_of(32)`, `1 <= m <= 16`.
 #[cfg(target_arch = "x86_64")]
 #[allow(clippy::too_many_arguments)]
 unsafe fn block(
@@ -263,9 +270,9 @@ unsafe fn block(
     k: usize,
     a: *const u16,
     b: &Pairs,
+    from: Option<(*const f32, usize)>,
     c: *mut f32,
     ldc: usize,
-    acc: bool,
 ) {
     use std::arch::asm;
     debug_assert!((1..=TILE_ROWS).contains(&m) && n.is_multiple_of(64) && k.is_multiple_of(32));
@@ -274,7 +281,7 @@ unsafe fn block(
     // SAFETY (all blocks below): within the bounds the caller guarantees. The rows' chunk
     // `kc` starts at value `32 kc` of each row; the weights' pair rows `16 kc..16 kc + 16`
     // at value `16 kc * 2n`, columns `j..j + 64` at `2j` in each; the output's columns
-    // `j..j + 64` of each of the `m` rows.
+    // `j..j + 64` of each of the `m` rows, and the same of the start's.
     unsafe {
         if CONFIGURED.with(|c| c.replace(m)) != m {
             let cfg = TileConfig::rows(m);
@@ -283,11 +290,12 @@ unsafe fn block(
         let mut j = 0;
         while j < n {
             let cp = c.add(j);
-            if acc {
-                load!("tmm0", cp, sc);
-                load!("tmm1", cp.add(16), sc);
-                load!("tmm2", cp.add(32), sc);
-                load!("tmm3", cp.add(48), sc);
+            if let Some((s, lds)) = from {
+                let (sp, ss) = (s.add(j), lds * 4);
+                load!("tmm0", sp, ss);
+                load!("tmm1", sp.add(16), ss);
+                load!("tmm2", sp.add(32), ss);
+                load!("tmm3", sp.add(48), ss);
             } else {
                 asm!(
                     "tilezero tmm0",

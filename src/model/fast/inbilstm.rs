@@ -3,7 +3,7 @@
 
 use std::collections::HashMap;
 
-use super::ops::{matmul, matmul_repeated};
+use super::ops::{Start, matmul, matmul_repeated};
 use super::spare::{scratch, spare};
 use super::transformer::exp_f32;
 use super::{
@@ -296,11 +296,8 @@ impl LstmRef {
         for step in 0..T {
             let t = if reverse { T - 1 - step } else { step };
             // z = zx[:, t] + h_prev W_hh (in a buffer of its own: oneDNN's products are slower
-            // into zx's rows in place, at their stride of T 4u)
-            for s in 0..b {
-                z[s * g4..(s + 1) * g4]
-                    .copy_from_slice(&zx[(s * T + t) * g4..(s * T + t + 1) * g4]);
-            }
+            // into zx's rows in place, at their stride of T 4u; the tiles read zx's rows as
+            // they load the sum, the other products copy them first)
             matmul_repeated(
                 b,
                 g4,
@@ -312,9 +309,9 @@ impl LstmRef {
                 false,
                 p.packed(self.recurrent),
                 w_pairs.as_deref(),
+                Start::From(&zx[t * g4..], T * g4),
                 &mut z,
                 g4,
-                true,
             );
             for s in 0..b {
                 let kt = if keep { s * T + t } else { s };
@@ -402,9 +399,9 @@ impl LstmRef {
                     true,
                     None,
                     Some(wtp),
+                    Start::Zero,
                     &mut dh_next,
                     u,
-                    false,
                 );
             } else {
                 matmul(

@@ -115,11 +115,24 @@ pub fn matmul_packed(
     )
 }
 
+/// What [`matmul_repeated`] adds its product to.
+#[derive(Debug, Clone, Copy)]
+pub enum Start<'a> {
+    /// Nothing: `c = a op(b)`.
+    Zero,
+    /// The output's own values: `c += a op(b)`.
+    Output,
+    /// Another matrix's rows (`m x n`, row stride given): `c = s + a op(b)`. The tiles read
+    /// them in the same pass (an LSTM's input part of the gates, at its stride `T 4u`); the
+    /// other products copy them into `c` first.
+    From(&'a [f32], usize),
+}
+
 /// [`matmul_packed`] for a product repeated many times over the same weights (an LSTM's
-/// recurrent steps). With `pairs` (`op(b)` in the tiles' pair layout), in a bf16 thread on the
-/// AMX path ([`super::amx::takes`]), it runs on the tiles at any number of rows; otherwise in
-/// bf16 from [`super::bf16::MIN_BF16_REPEATED_MACS`] multiply-adds on, whether or not the
-/// weights' dense copy `b16` is given (so that the copy changes no bits).
+/// recurrent steps), added to `start`. With `pairs` (`op(b)` in the tiles' pair layout), in a
+/// bf16 thread on the AMX path ([`super::amx::takes`]), it runs on the tiles at any number of
+/// rows; otherwise in bf16 from [`super::bf16::MIN_BF16_REPEATED_MACS`] multiply-adds on,
+/// whether or not the weights' dense copy `b16` is given (so that the copy changes no bits).
 #[allow(clippy::too_many_arguments)]
 pub fn matmul_repeated(
     m: usize,
@@ -132,15 +145,20 @@ pub fn matmul_repeated(
     tb: bool,
     b16: Option<&[u16]>,
     pairs: Option<&super::amx::Pairs>,
+    start: Start,
     c: &mut [f32],
     ldc: usize,
-    acc: bool,
 ) {
     if let Some(pairs) = pairs.filter(|_| super::amx::takes(m, n, k)) {
         product_counters::count(m * n * k, || {
-            super::amx::product(m, n, k, a, lda, pairs, c, ldc, acc)
+            super::amx::product(m, n, k, a, lda, pairs, start, c, ldc)
         });
         return;
+    }
+    if let Start::From(s, lds) = start {
+        for r in 0..m {
+            c[r * ldc..r * ldc + n].copy_from_slice(&s[r * lds..r * lds + n]);
+        }
     }
     product(
         super::bf16::MIN_BF16_REPEATED_MACS,
@@ -156,7 +174,7 @@ pub fn matmul_repeated(
         b16,
         c,
         ldc,
-        acc,
+        !matches!(start, Start::Zero),
     )
 }
 
