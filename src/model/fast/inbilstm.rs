@@ -140,6 +140,63 @@ fn cell_loop(
     }
 }
 
+/// One inference step's cell update for all `b` rows of a micro-batch in one call: only what
+/// the next step and the output read (the cell state and the output), not the gates and the
+/// state's tanh that training keeps for the backward pass. The same operations in the same
+/// order as [`cell_loop`], so the same numbers.
+struct CellsInfer<'a> {
+    /// Gate pre-activations `[b, 4u]`.
+    z: &'a [f32],
+    /// The layer's outputs `[b, T, u]`; this step writes step `t`'s rows.
+    h: &'a mut [f32],
+    t: usize,
+    u: usize,
+    /// The running cell states and outputs, `[b, u]`.
+    c_prev: &'a mut [f32],
+    h_prev: &'a mut [f32],
+}
+
+impl Elementwise for CellsInfer<'_> {
+    #[inline(always)]
+    fn scalar(self) {
+        let u = self.u;
+        for s in 0..self.c_prev.len() / u {
+            let z = &self.z[s * 4 * u..(s + 1) * 4 * u];
+            let (zi, rest) = z.split_at(u);
+            let (zf, rest) = rest.split_at(u);
+            let (zg, zo) = rest.split_at(u);
+            let hb = (s * T + self.t) * u;
+            infer_loop(
+                [zi, zf, zg, &zo[..u]],
+                [
+                    &mut self.c_prev[s * u..(s + 1) * u],
+                    &mut self.h_prev[s * u..(s + 1) * u],
+                    &mut self.h[hb..hb + u],
+                ],
+            );
+        }
+    }
+}
+
+/// [`cell_loop`] without the values only the backward pass reads.
+#[inline(always)]
+fn infer_loop([zi, zf, zg, zo]: [&[f32]; 4], [c_prev, h_prev, hs]: [&mut [f32]; 3]) {
+    let u = c_prev.len();
+    let (zi, zf, zg, zo) = (&zi[..u], &zf[..u], &zg[..u], &zo[..u]);
+    let (h_prev, hs) = (&mut h_prev[..u], &mut hs[..u]);
+    for j in 0..u {
+        let i = sigmoid(zi[j]);
+        let f = sigmoid(zf[j]);
+        let g = tanh_f32(zg[j]);
+        let o = sigmoid(zo[j]);
+        let c = f * c_prev[j] + i * g;
+        let tc = tanh_f32(c);
+        c_prev[j] = c;
+        hs[j] = o * tc;
+        h_prev[j] = o * tc;
+    }
+}
+
 /// One sample's step of back-propagation through time: from the gradient reaching its
 /// output (`dh_out` from above, `dh_next` from the next step) and its cell state
 /// (`dc_next`), the gradients of its gate pre-activations `dz` (i, f, g, o); `dc_next` becomes
@@ -267,8 +324,9 @@ impl LstmRef {
     }
 
     /// `x [B, T, input]` -> cache with outputs `[B, T, u]`. Without `keep` (inference) only
-    /// the outputs are kept: the gates and cell states of a step go to scratch rows that the
-    /// next step overwrites (the same numbers, a fraction of the memory traffic).
+    /// the outputs are kept: a step's cell ([`CellsInfer`], all rows in one call) writes no
+    /// gates and no cell states beyond the running ones (the same numbers, a fraction of the
+    /// memory traffic).
     fn forward(&self, p: &FlatParams, x: &[f32], b: usize, reverse: bool, keep: bool) -> LstmCache {
         let u = self.units;
         let g4 = 4 * u;
@@ -281,7 +339,7 @@ impl LstmRef {
             fan_out: g4,
         };
         dense.forward(p, x, self.input, b * T, &mut zx, g4);
-        let kept = if keep { T } else { 1 };
+        let kept = if keep { T } else { 0 };
         let mut cache = LstmCache {
             gates: scratch(b * kept * g4),
             c: scratch(b * kept * u),
@@ -313,8 +371,20 @@ impl LstmRef {
                 &mut z,
                 g4,
             );
+            if !keep {
+                CellsInfer {
+                    z: &z,
+                    h: &mut cache.h,
+                    t,
+                    u,
+                    c_prev: &mut c_prev,
+                    h_prev: &mut h_prev,
+                }
+                .run();
+                continue;
+            }
             for s in 0..b {
-                let kt = if keep { s * T + t } else { s };
+                let kt = s * T + t;
                 let (base, cb, hb) = (kt * g4, kt * u, (s * T + t) * u);
                 let cell = Cell {
                     z: &z[s * g4..(s + 1) * g4],
