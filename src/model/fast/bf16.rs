@@ -273,7 +273,70 @@ pub(crate) fn pack(
 
 thread_local! {
     /// Conversion buffers of this thread's products (grown, never shrunk).
-    static SCRATCH: std::cell::RefCell<(AlignedBf16, AlignedBf16)> = std::cell::RefCell::new(Default::default());
+    static SCRATCH: std::cell::RefCell<Scratch> = std::cell::RefCell::new(Default::default());
+    /// The operand [`sharing`] designates on this thread: its address range.
+    static SHARED: Cell<Option<(usize, usize)>> = const { Cell::new(None) };
+}
+
+/// A thread's conversion buffers: one per operand, and the shared operand's with what it
+/// holds (address, rows, columns, row stride), valid while [`sharing`] runs.
+#[derive(Default)]
+struct Scratch {
+    a: AlignedBf16,
+    b: AlignedBf16,
+    shared: AlignedBf16,
+    holds: Option<(usize, usize, usize, usize)>,
+}
+
+/// Runs `f` with the AMX path's products converting `operand` once: a product that reads a
+/// block of it already converted in this call (the same start, rows, columns and stride)
+/// reads that conversion again (the same bits). A dense layer's backward pass reads its
+/// output gradient in two products (`dW += x^T dy`, `dx = dy W^T`); an LSTM's reads its gates'
+/// gradients in three. `operand` is borrowed for the whole call, so it cannot change under
+/// the kept conversion. Nested calls for another operand hand the designation back after.
+pub(crate) fn sharing<R>(operand: &[f32], f: impl FnOnce() -> R) -> R {
+    let range = (operand.as_ptr() as usize, operand.len());
+    let before = SHARED.with(|s| s.replace(Some(range)));
+    if before != Some(range) {
+        SCRATCH.with(|s| s.borrow_mut().holds = None);
+    }
+    let out = f();
+    SHARED.with(|s| s.set(before));
+    if before != Some(range) {
+        SCRATCH.with(|s| s.borrow_mut().holds = None);
+    }
+    out
+}
+
+/// The `rows x cols` block of `x` (row stride `ld`) in bf16: from the shared buffer where `x`
+/// lies in the operand [`sharing`] designates and the buffer is still free for this product
+/// (converted there on first use), else converted into `own`.
+fn operand<'s>(
+    rows: usize,
+    cols: usize,
+    x: &[f32],
+    ld: usize,
+    own: &'s mut AlignedBf16,
+    shared: &mut Option<&'s mut AlignedBf16>,
+    holds: &mut Option<(usize, usize, usize, usize)>,
+) -> &'s [u16] {
+    let at = x.as_ptr() as usize;
+    let inside = SHARED
+        .with(|s| s.get())
+        .is_some_and(|(start, len)| at >= start && at + x.len() * 4 <= start + len * 4);
+    if inside && let Some(buf) = shared.take() {
+        let key = (at, rows, cols, ld);
+        if *holds != Some(key) {
+            convert_block(rows, cols, x, ld, buf);
+            *holds = Some(key);
+        } else {
+            #[cfg(test)]
+            tests::REUSED.with(|r| r.set(r.get() + 1));
+        }
+        return &buf[..rows * cols];
+    }
+    convert_block(rows, cols, x, ld, own);
+    &own[..rows * cols]
 }
 
 /// The `rows x cols` block of `x` (row stride `ld`) as dense bf16 rows in `buf[..rows * cols]`.
@@ -429,20 +492,21 @@ pub(crate) fn matmul(
         Bf16Path::Amx => SCRATCH.with(|scratch| {
             // Each operand converted as it is stored (rows of contiguous values, vectorised);
             // oneDNN reads a transposed one through its strides.
-            let (sa, sb) = &mut *scratch.borrow_mut();
+            let Scratch {
+                a: sa,
+                b: sb,
+                shared,
+                holds,
+            } = &mut *scratch.borrow_mut();
+            let mut shared = Some(shared);
             let (ar, ac) = if ta { (k, m) } else { (m, k) };
             let (br, bc) = if tb { (n, k) } else { (k, n) };
-            convert_block(ar, ac, a, lda, sa);
+            let aa = operand(ar, ac, a, lda, sa, &mut shared, holds);
             let bb: &[u16] = match b16.filter(|p| ldb == bc && p.len() == br * bc) {
                 Some(p) => p,
-                None => {
-                    convert_block(br, bc, b, ldb, sb);
-                    &sb[..br * bc]
-                }
+                None => operand(br, bc, b, ldb, sb, &mut shared, holds),
             };
-            if let Err(e) =
-                super::dnnl::matmul_bf16(m, n, k, &sa[..ar * ac], ta, bb, tb, c, ldc, acc)
-            {
+            if let Err(e) = super::dnnl::matmul_bf16(m, n, k, aa, ta, bb, tb, c, ldc, acc) {
                 panic!("oneDNN's bf16 product {m}x{k}x{n} failed: {e}");
             }
         }),
@@ -789,6 +853,71 @@ mod avx512 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    thread_local! {
+        /// Conversions of a shared operand read again.
+        pub(super) static REUSED: Cell<usize> = const { Cell::new(0) };
+    }
+
+    /// Products inside [`sharing`] give the bits they give outside it: the shared operand
+    /// read as either side, in blocks of other shapes (each converted for itself), next to
+    /// operands outside it, and after a product that rewrote the scratch buffers.
+    #[test]
+    fn a_shared_operand_gives_the_same_bits() {
+        if path() != Bf16Path::Amx {
+            return;
+        }
+        let (rows, n, k) = (96, 64, 48);
+        let val = |i: usize, f: f32| (i as f32 * f).sin() * 2.0;
+        let dy: Vec<f32> = (0..rows * n).map(|i| val(i, 0.37)).collect();
+        let x: Vec<f32> = (0..rows * k).map(|i| val(i, 0.71)).collect();
+        let w: Vec<f32> = (0..k * n).map(|i| val(i, 1.13)).collect();
+        let run = || {
+            let mut dw = vec![0.0; k * n];
+            let mut dx = vec![0.0; rows * k];
+            let mut half = vec![0.0; rows / 2 * k];
+            let mut other = vec![0.0; rows * n];
+            with_precision(Precision::Bf16, || {
+                // dW = x^T dy (dy as b), dx = dy W^T (dy as a), half of dy's rows, and a
+                // product of other operands in between.
+                matmul(
+                    k, n, rows, &x, k, true, &dy, n, false, None, &mut dw, n, false,
+                );
+                matmul(
+                    rows, n, k, &x, k, false, &w, n, false, None, &mut other, n, false,
+                );
+                matmul(
+                    rows, k, n, &dy, n, false, &w, n, true, None, &mut dx, k, false,
+                );
+                matmul(
+                    rows / 2,
+                    k,
+                    n,
+                    &dy[n..],
+                    2 * n,
+                    false,
+                    &w,
+                    n,
+                    true,
+                    None,
+                    &mut half,
+                    k,
+                    false,
+                );
+            });
+            (dw, dx, half, other)
+        };
+        let reused = || REUSED.with(|r| r.get());
+        let outside = run();
+        assert_eq!(reused(), 0);
+        let inside = sharing(&dy, run);
+        assert_eq!(outside, inside);
+        // The second whole-dy product read the first one's conversion.
+        assert_eq!(reused(), 1);
+        let nested = sharing(&x, || sharing(&dy, run));
+        assert_eq!(outside, nested);
+        assert_eq!(reused(), 2);
+    }
 
     /// The aligned copy holds the values `to_bf16` gives, starts on a cache line (so rows
     /// of a multiple of 32 values do too), and writes through its slice.

@@ -505,16 +505,36 @@ impl LstmRef {
                 ps[..u].fill(0.0);
             }
         }
+        // The gates' gradients are read by three products (dW_hh here, dW and dx in the
+        // dense backward): converted to bf16 once where they run in bf16.
+        let dx = super::bf16::sharing(&dzx, || self.weight_grads(p, g, x, b, &dzx, &h_prev));
+        spare(dzx);
+        spare(h_prev);
+        dx
+    }
+
+    /// The gradients of `W_hh` (from the steps' previous states `h_prev`), of the input
+    /// kernel and bias, and the input's, from the gates' gradients `dzx`.
+    fn weight_grads(
+        &self,
+        p: &FlatParams,
+        g: &mut FlatParams,
+        x: &[f32],
+        b: usize,
+        dzx: &[f32],
+        h_prev: &[f32],
+    ) -> Vec<f32> {
+        let (u, g4) = (self.units, 4 * self.units);
         // dW_hh += sum over the steps of h_prev^T dz: one product over all of them (the same
         // sum as one per step, in another order).
         matmul(
             u,
             g4,
             b * T,
-            &h_prev,
+            h_prev,
             u,
             true,
-            &dzx,
+            dzx,
             g4,
             false,
             &mut g.values[self.recurrent],
@@ -535,12 +555,10 @@ impl LstmRef {
             x,
             self.input,
             b * T,
-            &dzx,
+            dzx,
             g4,
             Some((&mut dx, self.input)),
         );
-        spare(dzx);
-        spare(h_prev);
         dx
     }
 }

@@ -329,6 +329,24 @@ impl DenseRef {
         ldy: usize,
         dx: Option<(&mut [f32], usize)>,
     ) {
+        // dy is read by both products: converted to bf16 once where they run in bf16.
+        bf16::sharing(dy, || {
+            self.backward_products(p, g, x, ldx, rows, dy, ldy, dx)
+        })
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn backward_products(
+        &self,
+        p: &FlatParams,
+        g: &mut FlatParams,
+        x: &[f32],
+        ldx: usize,
+        rows: usize,
+        dy: &[f32],
+        ldy: usize,
+        dx: Option<(&mut [f32], usize)>,
+    ) {
         ops::matmul(
             self.fan_in,
             self.fan_out,
