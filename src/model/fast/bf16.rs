@@ -392,11 +392,31 @@ impl AlignedBf16 {
         out
     }
 
+    /// Values it holds without reallocating.
+    pub(crate) fn capacity(&self) -> usize {
+        self.lines.len() * 32
+    }
+
+    /// Exactly `len` values long, for a caller that overwrites them: cut (the lines kept), or
+    /// lengthened within the lines it has (the values past the old length are zeros or
+    /// earlier values), or grown with zeros.
+    pub(crate) fn set_len(&mut self, len: usize) {
+        if len <= self.capacity() {
+            self.len = len;
+        } else {
+            self.grow_to(len);
+        }
+    }
+
     /// At least `len` values long (the new ones zero; never shorter).
     fn grow_to(&mut self, len: usize) {
         if len > self.len {
-            self.lines.resize(len.div_ceil(32), Line([0; 32]));
+            let old = self.len;
+            let lines = self.lines.len().max(len.div_ceil(32));
+            self.lines.resize(lines, Line([0; 32]));
             self.len = len;
+            // Lines kept from a longer past (`set_len`) may hold earlier values.
+            self[old..len].fill(0);
         }
     }
 }

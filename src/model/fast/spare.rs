@@ -2,13 +2,72 @@
 //! next micro-batch's passes, so that they need not zero fresh allocations a product is about
 //! to overwrite.
 
+use std::cell::RefCell;
+use std::thread::LocalKey;
+
+use super::bf16::AlignedBf16;
+
 thread_local! {
     /// Buffers of finished passes on this thread, for the next micro-batch's ([`scratch`]).
-    static SPARES: std::cell::RefCell<Vec<Vec<f32>>> = const { std::cell::RefCell::new(Vec::new()) };
+    static SPARES: RefCell<Vec<Vec<f32>>> = const { RefCell::new(Vec::new()) };
+    /// The same for bf16 operands ([`scratch16`]).
+    static SPARES16: RefCell<Vec<AlignedBf16>> = const { RefCell::new(Vec::new()) };
 }
 
-/// Spare buffers kept per thread: a micro-batch's passes use a few dozen.
+/// Spare buffers kept per thread and kind: a micro-batch's passes use a few dozen.
 const MAX_SPARES: usize = 64;
+
+/// A buffer kind kept spare.
+trait Buffer: Sized + 'static {
+    fn capacity(&self) -> usize;
+    fn len(&self) -> usize;
+    /// `n` values long: cut, or topped up with zeros.
+    fn fit(self, n: usize) -> Self;
+    fn zeroed(n: usize) -> Self;
+    fn pool() -> &'static LocalKey<RefCell<Vec<Self>>>;
+}
+
+impl Buffer for Vec<f32> {
+    fn capacity(&self) -> usize {
+        Vec::capacity(self)
+    }
+    fn len(&self) -> usize {
+        Vec::len(self)
+    }
+    fn fit(mut self, n: usize) -> Self {
+        if self.len() >= n {
+            self.truncate(n);
+        } else {
+            self.resize(n, 0.0);
+        }
+        self
+    }
+    fn zeroed(n: usize) -> Self {
+        vec![0.0; n]
+    }
+    fn pool() -> &'static LocalKey<RefCell<Vec<Self>>> {
+        &SPARES
+    }
+}
+
+impl Buffer for AlignedBf16 {
+    fn capacity(&self) -> usize {
+        AlignedBf16::capacity(self)
+    }
+    fn len(&self) -> usize {
+        <[u16]>::len(self)
+    }
+    fn fit(mut self, n: usize) -> Self {
+        self.set_len(n);
+        self
+    }
+    fn zeroed(n: usize) -> Self {
+        AlignedBf16::zeroed(n)
+    }
+    fn pool() -> &'static LocalKey<RefCell<Vec<Self>>> {
+        &SPARES16
+    }
+}
 
 /// A buffer of `n` values for a caller that overwrites it whole (a product's output, the
 /// attention's weights and outputs) before reading it: the smallest spare one that is large
@@ -18,7 +77,27 @@ const MAX_SPARES: usize = 64;
 /// smallest that fits (one with fewer is topped up with zeros: the micro-batches of a step ask
 /// for the same sizes, so after the first the top-ups mostly stop).
 pub(crate) fn scratch(n: usize) -> Vec<f32> {
-    let spare = SPARES.with(|s| {
+    take(n)
+}
+
+/// [`scratch`] for bf16 values (the batched attention's operands).
+pub(crate) fn scratch16(n: usize) -> AlignedBf16 {
+    take(n)
+}
+
+/// Gives `v` back to this thread's spares (where they are full, in place of the smallest if
+/// it is larger; dropped while the thread ends).
+pub(crate) fn spare(v: Vec<f32>) {
+    give(v)
+}
+
+/// [`spare`] for bf16 values.
+pub(crate) fn spare16(v: AlignedBf16) {
+    give(v)
+}
+
+fn take<B: Buffer>(n: usize) -> B {
+    let spare = B::pool().with(|s| {
         let mut s = s.borrow_mut();
         let fits = || (0..s.len()).filter(|&i| s[i].capacity() >= n);
         let smallest = fits().min_by_key(|&i| s[i].capacity())?;
@@ -31,25 +110,16 @@ pub(crate) fn scratch(n: usize) -> Vec<f32> {
         Some(s.swap_remove(i))
     });
     match spare {
-        Some(mut v) => {
-            if v.len() >= n {
-                v.truncate(n);
-            } else {
-                v.resize(n, 0.0);
-            }
-            v
-        }
-        None => vec![0.0; n],
+        Some(v) => v.fit(n),
+        None => B::zeroed(n),
     }
 }
 
-/// Gives `v` back to this thread's spares (where they are full, in place of the smallest if
-/// it is larger; dropped while the thread ends).
-pub(crate) fn spare(v: Vec<f32>) {
+fn give<B: Buffer>(v: B) {
     if v.capacity() == 0 {
         return;
     }
-    let _ = SPARES.try_with(|s| {
+    let _ = B::pool().try_with(|s| {
         let mut s = s.borrow_mut();
         if s.len() < MAX_SPARES {
             s.push(v);

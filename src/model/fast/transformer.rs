@@ -5,7 +5,7 @@ use std::collections::HashMap;
 use super::bf16::AlignedBf16;
 use super::dnnl::{Batched, matmul_bf16_batched};
 use super::ops::{layer_norm, layer_norm_backward, matmul, matmul_packed};
-use super::spare::{scratch, spare};
+use super::spare::{scratch, scratch16, spare, spare16};
 use super::{DenseRef, FastArchitecture, FastNetwork, FlatParams, Inputs, param};
 use crate::model::ModelError;
 use crate::model::layers::{LAYER_NORM_EPS, LayerNorm};
@@ -146,8 +146,7 @@ fn attend(
 ) {
     let inv_sqrt_dk = 1.0 / (dk as f32).sqrt();
     matmul(m, T, dk, q, ld, false, k, ld, true, pm, T, false);
-    pm.iter_mut().for_each(|v| *v *= inv_sqrt_dk);
-    softmax_rows(pm, T);
+    softmax_rows(pm, T, inv_sqrt_dk);
     matmul(m, dk, T, pm, T, false, v, ld, false, o, ldo, false);
 }
 
@@ -258,6 +257,15 @@ struct AttentionBf16 {
     p: AlignedBf16,
 }
 
+/// Its buffers go back to this thread's spares when a pass is done with them.
+impl Drop for AttentionBf16 {
+    fn drop(&mut self) {
+        for v in [&mut self.q, &mut self.k, &mut self.v, &mut self.p] {
+            spare16(std::mem::take(v));
+        }
+    }
+}
+
 /// Attention of `b` samples over all heads at once on the matrix unit (bf16 inputs, f32
 /// accumulation; softmax in f32), a few samples per call, where this thread computes in bf16
 /// on AMX: writes the weights `p` (`[b, h, T, T]`) and the heads' outputs `o` (`[b T, h dk]`)
@@ -279,16 +287,22 @@ fn attend_batched(
     }
     let inner = h * dk;
     let scale = 1.0 / (dk as f32).sqrt();
-    let (q16, k16, v16) = (AlignedBf16::of(q), AlignedBf16::of(k), AlignedBf16::of(v));
-    let mut p16 = AlignedBf16::zeroed(p.len());
+    // Converted into this thread's spare buffers (each written whole), given back when the
+    // backward pass is done with them.
+    let convert = |x: &[f32]| {
+        let mut y = scratch16(x.len());
+        super::bf16::to_bf16_into(x, &mut y);
+        y
+    };
+    let (q16, k16, v16) = (convert(q), convert(k), convert(v));
+    let mut p16 = scratch16(p.len());
     chunks(b, |s, n| {
         let lay = AttentionLayouts { b: n, h, dk };
         let rows = s * T * inner..(s + n) * T * inner;
         let pr = s * h * T * T..(s + n) * h * T * T;
         let p = &mut p[pr.clone()];
         run(&lay.scores(), &q16[rows.clone()], &k16[rows.clone()], p);
-        p.iter_mut().for_each(|x| *x *= scale);
-        softmax_rows(p, T);
+        softmax_rows(p, T, scale);
         let p16 = &mut p16[pr];
         super::bf16::to_bf16_into(p, p16);
         run(&lay.mix(), p16, &v16[rows.clone()], &mut o[rows]);
@@ -317,9 +331,11 @@ fn attend_batched_backward(
 ) {
     let inner = h * dk;
     let scale = 1.0 / (dk as f32).sqrt();
-    let mut dp = vec![0.0f32; CHUNK * h * T * T];
-    let mut ds16 = AlignedBf16::zeroed(CHUNK * h * T * T);
-    let do16 = AlignedBf16::of(d_o);
+    // Each chunk's part written whole (by the products, by the conversions) before it is read.
+    let mut dp = scratch(CHUNK * h * T * T);
+    let mut ds16 = scratch16(CHUNK * h * T * T);
+    let mut do16 = scratch16(d_o.len());
+    super::bf16::to_bf16_into(d_o, &mut do16);
     chunks(b, |s, n| {
         let lay = AttentionLayouts { b: n, h, dk };
         let rows = s * T * inner..(s + n) * T * inner;
@@ -331,51 +347,93 @@ fn attend_batched_backward(
         run(&lay.scores(), do16, &c.v[rows.clone()], dp);
         run(&lay.mix_t(), p16, do16, &mut dv[rows.clone()]);
         // dS = P (dP - rowsum(dP P)) / sqrt(dk)
-        for (dr, pr) in dp.chunks_mut(T).zip(p.chunks(T)) {
-            let dot: f32 = dr.iter().zip(pr).map(|(a, b)| a * b).sum();
-            dr.iter_mut()
-                .zip(pr)
-                .for_each(|(a, b)| *a = b * (*a - dot) * scale);
-        }
+        softmax_backward_rows(dp, p, T, scale);
         let ds16 = &mut ds16[..n * h * T * T];
         super::bf16::to_bf16_into(dp, ds16);
         // dQ = dS K, dK = dS^T Q
         run(&lay.mix(), ds16, &c.k[rows.clone()], &mut dq[rows.clone()]);
         run(&lay.mix_t(), ds16, &c.q[rows.clone()], &mut dkk[rows]);
     });
+    spare(dp);
+    spare16(ds16);
+    spare16(do16);
 }
 
-/// Row-wise softmax of `rows x n`, in place.
-fn softmax_rows(s: &mut [f32], n: usize) {
+/// Row-wise softmax of `scale` times `rows x n`, in place (the scores scaled as the maximum is
+/// taken: the same numbers as scaling them first).
+fn softmax_rows(s: &mut [f32], n: usize, scale: f32) {
     #[cfg(target_arch = "x86_64")]
     {
         if std::arch::is_x86_feature_detected!("avx512f") {
             // SAFETY: the CPU supports the features the function is compiled for.
-            unsafe { softmax_rows_avx512(s, n) };
+            unsafe { softmax_rows_avx512(s, n, scale) };
             return;
         }
         if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
         {
             // SAFETY: the CPU supports the features the function is compiled for.
-            unsafe { softmax_rows_avx2(s, n) };
+            unsafe { softmax_rows_avx2(s, n, scale) };
             return;
         }
     }
-    softmax_rows_scalar(s, n);
+    softmax_rows_scalar(s, n, scale);
 }
 
 /// The same code compiled for AVX-512 and for AVX2 (the numbers are identical to the
 /// portable build's).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
-unsafe fn softmax_rows_avx512(s: &mut [f32], n: usize) {
-    softmax_rows_scalar(s, n);
+unsafe fn softmax_rows_avx512(s: &mut [f32], n: usize, scale: f32) {
+    softmax_rows_scalar(s, n, scale);
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-unsafe fn softmax_rows_avx2(s: &mut [f32], n: usize) {
-    softmax_rows_scalar(s, n);
+unsafe fn softmax_rows_avx2(s: &mut [f32], n: usize, scale: f32) {
+    softmax_rows_scalar(s, n, scale);
+}
+
+/// The softmax's backward pass over rows of `n`, in place: `dp` becomes
+/// `p (dp - rowsum(dp p)) scale`. The row sums run over [`LANES`] interleaved partial sums
+/// (another order than one running sum, so bf16's batched attention only: the per-head f32
+/// path keeps the reference's order).
+fn softmax_backward_rows(dp: &mut [f32], p: &[f32], n: usize, scale: f32) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx512f") {
+        // SAFETY: the CPU supports the features the function is compiled for.
+        unsafe { softmax_backward_rows_avx512(dp, p, n, scale) };
+        return;
+    }
+    softmax_backward_rows_scalar(dp, p, n, scale);
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn softmax_backward_rows_avx512(dp: &mut [f32], p: &[f32], n: usize, scale: f32) {
+    softmax_backward_rows_scalar(dp, p, n, scale);
+}
+
+#[inline(always)]
+fn softmax_backward_rows_scalar(dp: &mut [f32], p: &[f32], n: usize, scale: f32) {
+    for (dr, pr) in dp.chunks_mut(n).zip(p.chunks(n)) {
+        let body = n - n % LANES;
+        let mut acc = [0.0f32; LANES];
+        for (a, b) in dr[..body]
+            .chunks_exact(LANES)
+            .zip(pr[..body].chunks_exact(LANES))
+        {
+            for i in 0..LANES {
+                acc[i] += a[i] * b[i];
+            }
+        }
+        let dot = dr[body..]
+            .iter()
+            .zip(&pr[body..])
+            .fold(fold_lanes(acc, |a, b| a + b), |s, (a, b)| s + a * b);
+        dr.iter_mut()
+            .zip(pr)
+            .for_each(|(a, b)| *a = b * (*a - dot) * scale);
+    }
 }
 
 /// Lanes of the row reductions: the maximum and the sum run over 16 interleaved partial
@@ -395,15 +453,17 @@ fn fold_lanes(mut acc: [f32; LANES], f: impl Fn(f32, f32) -> f32) -> f32 {
 }
 
 #[inline(always)]
-fn softmax_rows_scalar(s: &mut [f32], n: usize) {
+fn softmax_rows_scalar(s: &mut [f32], n: usize, scale: f32) {
     for row in s.chunks_mut(n) {
         let (body, tail) = row.split_at_mut(n - n % LANES);
         let mut mx = [f32::NEG_INFINITY; LANES];
-        for c in body.chunks_exact(LANES) {
+        for c in body.chunks_exact_mut(LANES) {
             for i in 0..LANES {
+                c[i] *= scale;
                 mx[i] = mx[i].max(c[i]);
             }
         }
+        tail.iter_mut().for_each(|v| *v *= scale);
         let m = tail.iter().fold(fold_lanes(mx, f32::max), |a, v| a.max(*v));
         row.iter_mut().for_each(|v| *v = exp_f32(*v - m));
         let (body, tail) = row.split_at(n - n % LANES);
