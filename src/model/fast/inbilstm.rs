@@ -102,6 +102,18 @@ impl Elementwise for Cell<'_> {
     }
 }
 
+/// One unit's gates (i, f, g, o after their activations), cell state and its tanh from its
+/// gate pre-activations and previous cell state.
+#[inline(always)]
+fn gate_math(zi: f32, zf: f32, zg: f32, zo: f32, c_prev: f32) -> [f32; 6] {
+    let i = sigmoid(zi);
+    let f = sigmoid(zf);
+    let g = tanh_f32(zg);
+    let o = sigmoid(zo);
+    let c = f * c_prev + i * g;
+    [i, f, g, o, c, tanh_f32(c)]
+}
+
 /// The cell update over equal-length slices. The slices are arguments (not fields of a
 /// struct) so the compiler knows they do not overlap and vectorises without run-time checks.
 #[inline(always)]
@@ -121,12 +133,7 @@ fn cell_loop(
     );
     {
         for j in 0..u {
-            let i = sigmoid(zi[j]);
-            let f = sigmoid(zf[j]);
-            let g = tanh_f32(zg[j]);
-            let o = sigmoid(zo[j]);
-            let c = f * c_prev[j] + i * g;
-            let tc = tanh_f32(c);
+            let [i, f, g, o, c, tc] = gate_math(zi[j], zf[j], zg[j], zo[j], c_prev[j]);
             gi[j] = i;
             gf[j] = f;
             gg[j] = g;
@@ -185,12 +192,7 @@ fn infer_loop([zi, zf, zg, zo]: [&[f32]; 4], [c_prev, h_prev, hs]: [&mut [f32]; 
     let (zi, zf, zg, zo) = (&zi[..u], &zf[..u], &zg[..u], &zo[..u]);
     let (h_prev, hs) = (&mut h_prev[..u], &mut hs[..u]);
     for j in 0..u {
-        let i = sigmoid(zi[j]);
-        let f = sigmoid(zf[j]);
-        let g = tanh_f32(zg[j]);
-        let o = sigmoid(zo[j]);
-        let c = f * c_prev[j] + i * g;
-        let tc = tanh_f32(c);
+        let [_, _, _, o, c, tc] = gate_math(zi[j], zf[j], zg[j], zo[j], c_prev[j]);
         c_prev[j] = c;
         hs[j] = o * tc;
         h_prev[j] = o * tc;

@@ -331,54 +331,39 @@ impl DenseRef {
     ) {
         // dy is read by both products: converted to bf16 once where they run in bf16.
         bf16::sharing(dy, || {
-            self.backward_products(p, g, x, ldx, rows, dy, ldy, dx)
-        })
-    }
-
-    #[allow(clippy::too_many_arguments)]
-    fn backward_products(
-        &self,
-        p: &FlatParams,
-        g: &mut FlatParams,
-        x: &[f32],
-        ldx: usize,
-        rows: usize,
-        dy: &[f32],
-        ldy: usize,
-        dx: Option<(&mut [f32], usize)>,
-    ) {
-        ops::matmul(
-            self.fan_in,
-            self.fan_out,
-            rows,
-            x,
-            ldx,
-            true,
-            dy,
-            ldy,
-            false,
-            &mut g.values[self.w],
-            self.fan_out,
-            true,
-        );
-        ops::bias_grad(dy, rows, self.fan_out, ldy, &mut g.values[self.b]);
-        if let Some((dx, lddx)) = dx {
-            ops::matmul_packed(
-                rows,
+            ops::matmul(
                 self.fan_in,
                 self.fan_out,
+                rows,
+                x,
+                ldx,
+                true,
                 dy,
                 ldy,
                 false,
-                &p.values[self.w],
+                &mut g.values[self.w],
                 self.fan_out,
                 true,
-                p.packed(self.w),
-                dx,
-                lddx,
-                false,
             );
-        }
+            ops::bias_grad(dy, rows, self.fan_out, ldy, &mut g.values[self.b]);
+            if let Some((dx, lddx)) = dx {
+                ops::matmul_packed(
+                    rows,
+                    self.fan_in,
+                    self.fan_out,
+                    dy,
+                    ldy,
+                    false,
+                    &p.values[self.w],
+                    self.fan_out,
+                    true,
+                    p.packed(self.w),
+                    dx,
+                    lddx,
+                    false,
+                );
+            }
+        })
     }
 }
 
