@@ -1,12 +1,12 @@
 //! Few-row products on the AMX tiles, for products repeated many times over the same weights:
-//! an LSTM's recurrent steps (`h W_hh` forward, `dz W_hh^T` backward), 1-16 rows each.
+//! an LSTM's recurrent steps (`h W_hh` forward, `dz W_hh^T` backward), 1-16 rows each (more
+//! rows run in blocks of 16).
 //!
 //! oneDNN pays microseconds of set-up per call, which the recurrent steps' 4 x 64 x 256
 //! products (0.07 MFLOP) cannot carry: in training they stayed on the f32 four-row kernel
-//! (1.18-1.34 us each). Here the weights wait in the tiles' pair layout ([`Pairs`], made once
-//! per optimiser step), the rows are rounded to bf16 per call, and TDPBF16PS accumulates in
-//! f32: 0.34-0.40 us a product with the tile configuration loaded per call
-//! (`scripts/probes/amx_few_rows.rs`).
+//! (1.18-1.34 us each). Here the weights wait in the tiles' pair layout ([`Pairs`], made on
+//! first use after each optimiser step), the rows are rounded to bf16 per call, and
+//! TDPBF16PS accumulates in f32: 0.26-0.40 us a product (`scripts/probes/amx_few_rows.rs`).
 //!
 //! The kernel is written with `asm!` (Rust's AMX intrinsics are nightly-only). Tiles 0-3 hold
 //! 64 output columns (m rows of 16 f32), tiles 4-5 the rows' 32-value chunks, tiles 6-7 the
