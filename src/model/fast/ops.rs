@@ -914,6 +914,10 @@ pub fn sigmoid(x: f32) -> f32 {
 
 /// Layer norm over rows of width `n`: `y = (x - mean) / sqrt(var + eps) * gamma + beta`;
 /// keeps the normalised values and the inverse deviations for the backward pass.
+///
+/// In a bf16 thread the rows' sums run over [`LANES`] interleaved partial sums, compiled for
+/// AVX-512 (a row's two sums of 64 values in one running sum each wait on every add: 7 % of
+/// the Transformer's training); in f32 they keep the reference's order, one running sum.
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn layer_norm(
     x: &[f32],
@@ -925,14 +929,105 @@ pub(crate) fn layer_norm(
     xhat: &mut [f32],
     inv: &mut [f32],
 ) {
+    #[cfg(target_arch = "x86_64")]
+    if lanes_wanted() {
+        // SAFETY: the CPU supports the features the function is compiled for.
+        unsafe { layer_norm_avx512(x, n, gamma, beta, eps, y, xhat, inv) };
+        return;
+    }
+    layer_norm_rows::<false>(x, n, gamma, beta, eps, y, xhat, inv)
+}
+
+/// Whether this thread's row sums take [`LANES`] partial sums: in bf16, where AVX-512 runs them.
+fn lanes_wanted() -> bool {
+    super::bf16::current() == super::bf16::Precision::Bf16
+        && cfg!(target_arch = "x86_64")
+        && std::arch::is_x86_feature_detected!("avx512f")
+}
+
+/// Partial sums of the row reductions in bf16 threads.
+const LANES: usize = 16;
+
+/// `sum f(x_0[i], x_1[i], x_2[i])` over the rows' common length: one running sum from `init`
+/// (`LANES_SUM` false), or [`LANES`] interleaved partial sums folded pairwise, then the tail.
+/// Unused inputs are empty (`f` ignores them).
+#[inline(always)]
+fn row_sum<const LANES_SUM: bool>(
+    n: usize,
+    init: f32,
+    [a, b, c]: [&[f32]; 3],
+    f: impl Fn(f32, f32, f32) -> f32,
+) -> f32 {
+    let at = |x: &[f32], i: usize| if x.is_empty() { 0.0 } else { x[i] };
+    if !LANES_SUM {
+        return (0..n).fold(init, |s, i| s + f(at(a, i), at(b, i), at(c, i)));
+    }
+    let body = n - n % LANES;
+    let lanes = |x: &[f32], c0: usize| -> [f32; LANES] {
+        if x.is_empty() {
+            [0.0; LANES]
+        } else {
+            x[c0..c0 + LANES].try_into().expect("LANES values")
+        }
+    };
+    let mut acc = [0.0f32; LANES];
+    for c0 in (0..body).step_by(LANES) {
+        let (xa, xb, xc) = (lanes(a, c0), lanes(b, c0), lanes(c, c0));
+        for l in 0..LANES {
+            acc[l] += f(xa[l], xb[l], xc[l]);
+        }
+    }
+    let mut w = LANES;
+    while w > 1 {
+        w /= 2;
+        for l in 0..w {
+            acc[l] += acc[l + w];
+        }
+    }
+    (body..n).fold(acc[0], |s, i| s + f(at(a, i), at(b, i), at(c, i)))
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn layer_norm_avx512(
+    x: &[f32],
+    n: usize,
+    gamma: &[f32],
+    beta: &[f32],
+    eps: f32,
+    y: &mut [f32],
+    xhat: &mut [f32],
+    inv: &mut [f32],
+) {
+    layer_norm_rows::<true>(x, n, gamma, beta, eps, y, xhat, inv)
+}
+
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn layer_norm_rows<const LANES_SUM: bool>(
+    x: &[f32],
+    n: usize,
+    gamma: &[f32],
+    beta: &[f32],
+    eps: f32,
+    y: &mut [f32],
+    xhat: &mut [f32],
+    inv: &mut [f32],
+) {
+    let (gamma, beta) = (&gamma[..n], &beta[..n]);
     for (r, ((xr, yr), hr)) in x
         .chunks(n)
         .zip(y.chunks_mut(n))
         .zip(xhat.chunks_mut(n))
         .enumerate()
     {
-        let mean = xr.iter().sum::<f32>() / n as f32;
-        let var = xr.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / n as f32;
+        let (xr, yr, hr) = (&xr[..n], &mut yr[..n], &mut hr[..n]);
+        // `Iterator::sum`'s start, as the reference sums.
+        let zero = [0.0f32; 0].iter().sum::<f32>();
+        let mean = row_sum::<LANES_SUM>(n, zero, [xr, &[], &[]], |x, _, _| x) / n as f32;
+        let var = row_sum::<LANES_SUM>(n, zero, [xr, &[], &[]], |x, _, _| (x - mean) * (x - mean))
+            / n as f32;
         let s = 1.0 / (var + eps).sqrt();
         inv[r] = s;
         for i in 0..n {
@@ -942,7 +1037,8 @@ pub(crate) fn layer_norm(
     }
 }
 
-/// Backward of [`layer_norm`]: `dx` from `dy`; accumulates `dgamma`, `dbeta`.
+/// Backward of [`layer_norm`]: `dx` from `dy`; accumulates `dgamma`, `dbeta` (the row sums as
+/// in [`layer_norm`]).
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn layer_norm_backward(
     dy: &[f32],
@@ -954,18 +1050,54 @@ pub(crate) fn layer_norm_backward(
     dgamma: &mut [f32],
     dbeta: &mut [f32],
 ) {
+    #[cfg(target_arch = "x86_64")]
+    if lanes_wanted() {
+        // SAFETY: the CPU supports the features the function is compiled for.
+        unsafe { layer_norm_backward_avx512(dy, xhat, inv, n, gamma, dx, dgamma, dbeta) };
+        return;
+    }
+    layer_norm_backward_rows::<false>(dy, xhat, inv, n, gamma, dx, dgamma, dbeta)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn layer_norm_backward_avx512(
+    dy: &[f32],
+    xhat: &[f32],
+    inv: &[f32],
+    n: usize,
+    gamma: &[f32],
+    dx: &mut [f32],
+    dgamma: &mut [f32],
+    dbeta: &mut [f32],
+) {
+    layer_norm_backward_rows::<true>(dy, xhat, inv, n, gamma, dx, dgamma, dbeta)
+}
+
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn layer_norm_backward_rows<const LANES_SUM: bool>(
+    dy: &[f32],
+    xhat: &[f32],
+    inv: &[f32],
+    n: usize,
+    gamma: &[f32],
+    dx: &mut [f32],
+    dgamma: &mut [f32],
+    dbeta: &mut [f32],
+) {
+    let (gamma, dgamma, dbeta) = (&gamma[..n], &mut dgamma[..n], &mut dbeta[..n]);
     for (r, ((dyr, hr), dxr)) in dy
         .chunks(n)
         .zip(xhat.chunks(n))
         .zip(dx.chunks_mut(n))
         .enumerate()
     {
-        let mut sum_g = 0.0f32;
-        let mut sum_gh = 0.0f32;
+        let (dyr, hr, dxr) = (&dyr[..n], &hr[..n], &mut dxr[..n]);
+        let sum_g = row_sum::<LANES_SUM>(n, 0.0, [dyr, gamma, &[]], |d, g, _| d * g);
+        let sum_gh = row_sum::<LANES_SUM>(n, 0.0, [dyr, gamma, hr], |d, g, h| d * g * h);
         for i in 0..n {
-            let g = dyr[i] * gamma[i];
-            sum_g += g;
-            sum_gh += g * hr[i];
             dgamma[i] += dyr[i] * hr[i];
             dbeta[i] += dyr[i];
         }
@@ -979,6 +1111,68 @@ pub(crate) fn layer_norm_backward(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// In f32 the layer norm and its backward give the bits of the reference's order (one
+    /// running sum per row, as written out here); in a bf16 thread (partial sums) they stay
+    /// within a few f32 roundings of them.
+    #[test]
+    fn layer_norm_keeps_the_reference_order_in_f32_and_its_values_in_bf16() {
+        use super::super::bf16::{Precision, with_precision};
+        let (rows, n) = (7, 70);
+        let val = |i: usize, f: f32| (i as f32 * f).sin() + 0.3;
+        let x: Vec<f32> = (0..rows * n).map(|i| val(i, 0.37)).collect();
+        let dy: Vec<f32> = (0..rows * n).map(|i| val(i, 0.91)).collect();
+        let gamma: Vec<f32> = (0..n).map(|i| 1.0 + val(i, 1.7) * 0.1).collect();
+        let beta: Vec<f32> = (0..n).map(|i| val(i, 2.3) * 0.1).collect();
+        let run = |p: Precision| {
+            with_precision(p, || {
+                let (mut y, mut h, mut inv) =
+                    (vec![0.0; rows * n], vec![0.0; rows * n], vec![0.0; rows]);
+                layer_norm(&x, n, &gamma, &beta, 1e-5, &mut y, &mut h, &mut inv);
+                let (mut dx, mut dg, mut db) = (vec![0.0; rows * n], vec![0.0; n], vec![0.0; n]);
+                layer_norm_backward(&dy, &h, &inv, n, &gamma, &mut dx, &mut dg, &mut db);
+                [y, dx, dg, db]
+            })
+        };
+        // The reference's order.
+        let mut want = [
+            vec![0.0; rows * n],
+            vec![0.0; rows * n],
+            vec![0.0; n],
+            vec![0.0; n],
+        ];
+        for r in 0..rows {
+            let xr = &x[r * n..(r + 1) * n];
+            let mean = xr.iter().sum::<f32>() / n as f32;
+            let var = xr.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / n as f32;
+            let s = 1.0 / (var + 1e-5).sqrt();
+            let h: Vec<f32> = xr.iter().map(|v| (v - mean) * s).collect();
+            let (mut sg, mut sgh) = (0.0f32, 0.0f32);
+            for i in 0..n {
+                want[0][r * n + i] = h[i] * gamma[i] + beta[i];
+                let g = dy[r * n + i] * gamma[i];
+                sg += g;
+                sgh += g * h[i];
+                want[2][i] += dy[r * n + i] * h[i];
+                want[3][i] += dy[r * n + i];
+            }
+            for i in 0..n {
+                want[1][r * n + i] =
+                    s * (dy[r * n + i] * gamma[i] - sg / n as f32 - h[i] * (sgh / n as f32));
+            }
+        }
+        assert_eq!(run(Precision::F32), want);
+        let lanes = run(Precision::Bf16);
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            assert_ne!(lanes, want, "the partial sums did not run");
+        }
+        for (got, w) in lanes.iter().zip(&want) {
+            for (a, b) in got.iter().zip(w) {
+                assert!((a - b).abs() <= 1e-5 * (1.0 + b.abs()), "{a} against {b}");
+            }
+        }
+    }
 
     #[test]
     #[cfg(target_arch = "x86_64")]
