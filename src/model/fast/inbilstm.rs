@@ -3,7 +3,7 @@
 
 use std::collections::HashMap;
 
-use super::ops::{Start, matmul, matmul_repeated};
+use super::ops::{Elementwise, Start, matmul, matmul_repeated};
 use super::spare::{scratch, spare};
 use super::transformer::exp_f32;
 use super::{
@@ -19,47 +19,6 @@ const T: usize = 64;
 #[inline(always)]
 fn sigmoid(x: f32) -> f32 {
     1.0 / (1.0 + exp_f32(-x))
-}
-
-/// A loop over a step's elements, compiled for the widest vector unit the CPU has: the same
-/// scalar code, vectorised by the compiler (no reassociation: the numbers are identical on
-/// every path).
-trait Elementwise: Sized {
-    /// The loop; inlined into each compiled version.
-    fn scalar(self);
-
-    fn run(self) {
-        #[cfg(target_arch = "x86_64")]
-        {
-            if std::arch::is_x86_feature_detected!("avx512f") {
-                // SAFETY: the CPU supports the features the function is compiled for.
-                unsafe { on_avx512(self) };
-                return;
-            }
-            if std::arch::is_x86_feature_detected!("avx2")
-                && std::arch::is_x86_feature_detected!("fma")
-            {
-                // SAFETY: the CPU supports the features the function is compiled for.
-                unsafe { on_avx2(self) };
-                return;
-            }
-        }
-        self.scalar();
-    }
-}
-
-/// [`Elementwise::scalar`] 16 lanes wide.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-unsafe fn on_avx512<E: Elementwise>(e: E) {
-    e.scalar()
-}
-
-/// [`Elementwise::scalar`] compiled with AVX2.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-unsafe fn on_avx2<E: Elementwise>(e: E) {
-    e.scalar()
 }
 
 /// One sample's LSTM cell update at one time step: gate pre-activations `z` (i, f, g, o)

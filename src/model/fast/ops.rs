@@ -912,12 +912,53 @@ pub fn sigmoid(x: f32) -> f32 {
     0.5 * (crate::model::layers::tanh_f32(0.5 * x) + 1.0)
 }
 
+/// A loop over elements (an LSTM step's, a layer norm's rows, a softmax's rows), compiled
+/// for the widest vector unit the CPU has: the same scalar code, vectorised by the compiler
+/// (no reassociation: the numbers are identical on every path).
+pub(crate) trait Elementwise: Sized {
+    /// The loop; inlined into each compiled version.
+    fn scalar(self);
+
+    fn run(self) {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("avx512f") {
+                // SAFETY: the CPU supports the features the function is compiled for.
+                unsafe { on_avx512(self) };
+                return;
+            }
+            if std::arch::is_x86_feature_detected!("avx2")
+                && std::arch::is_x86_feature_detected!("fma")
+            {
+                // SAFETY: the CPU supports the features the function is compiled for.
+                unsafe { on_avx2(self) };
+                return;
+            }
+        }
+        self.scalar();
+    }
+}
+
+/// [`Elementwise::scalar`] 16 lanes wide.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn on_avx512<E: Elementwise>(e: E) {
+    e.scalar()
+}
+
+/// [`Elementwise::scalar`] compiled with AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn on_avx2<E: Elementwise>(e: E) {
+    e.scalar()
+}
+
 /// Layer norm over rows of width `n`: `y = (x - mean) / sqrt(var + eps) * gamma + beta`;
 /// keeps the normalised values and the inverse deviations for the backward pass.
 ///
-/// In a bf16 thread the rows' sums run over [`LANES`] interleaved partial sums, compiled for
-/// AVX-512 (a row's two sums of 64 values in one running sum each wait on every add: 7 % of
-/// the Transformer's training); in f32 they keep the reference's order, one running sum.
+/// In a bf16 thread the rows' sums run over [`LANES`] interleaved partial sums (a row's two
+/// sums of 64 values in one running sum each wait on every add: 7 % of the Transformer's
+/// training); in f32 they keep the reference's order, one running sum.
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn layer_norm(
     x: &[f32],
@@ -929,24 +970,45 @@ pub(crate) fn layer_norm(
     xhat: &mut [f32],
     inv: &mut [f32],
 ) {
-    #[cfg(target_arch = "x86_64")]
+    let rows = LayerNormRows {
+        x,
+        n,
+        gamma,
+        beta,
+        eps,
+        y,
+        xhat,
+        inv,
+    };
     if lanes_wanted() {
-        // SAFETY: the CPU supports the features the function is compiled for.
-        unsafe { layer_norm_avx512(x, n, gamma, beta, eps, y, xhat, inv) };
-        return;
+        Lanes::<_, true>(rows).run()
+    } else {
+        Lanes::<_, false>(rows).run()
     }
-    layer_norm_rows::<false>(x, n, gamma, beta, eps, y, xhat, inv)
 }
 
-/// Whether this thread's row sums take [`LANES`] partial sums: in bf16, where AVX-512 runs them.
+/// Whether this thread's row sums take [`LANES`] partial sums: in bf16.
 fn lanes_wanted() -> bool {
     super::bf16::current() == super::bf16::Precision::Bf16
-        && cfg!(target_arch = "x86_64")
-        && std::arch::is_x86_feature_detected!("avx512f")
 }
 
 /// Partial sums of the row reductions in bf16 threads.
 const LANES: usize = 16;
+
+/// A loop whose row sums run over [`LANES`] partial sums (`true`) or one running sum.
+struct Lanes<L, const LANES_SUM: bool>(L);
+
+/// A loop with row sums, in either order of summation.
+trait RowSums {
+    fn rows<const LANES_SUM: bool>(self);
+}
+
+impl<L: RowSums, const LANES_SUM: bool> Elementwise for Lanes<L, LANES_SUM> {
+    #[inline(always)]
+    fn scalar(self) {
+        self.0.rows::<LANES_SUM>()
+    }
+}
 
 /// `sum f(x_0[i], x_1[i], x_2[i])` over the rows' common length: one running sum from `init`
 /// (`LANES_SUM` false), or [`LANES`] interleaved partial sums folded pairwise, then the tail.
@@ -987,52 +1049,43 @@ fn row_sum<const LANES_SUM: bool>(
     (body..n).fold(acc[0], |s, i| s + f(at(a, i), at(b, i), at(c, i)))
 }
 
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-#[allow(clippy::too_many_arguments)]
-unsafe fn layer_norm_avx512(
-    x: &[f32],
+/// The arguments of [`layer_norm`].
+struct LayerNormRows<'a> {
+    x: &'a [f32],
     n: usize,
-    gamma: &[f32],
-    beta: &[f32],
+    gamma: &'a [f32],
+    beta: &'a [f32],
     eps: f32,
-    y: &mut [f32],
-    xhat: &mut [f32],
-    inv: &mut [f32],
-) {
-    layer_norm_rows::<true>(x, n, gamma, beta, eps, y, xhat, inv)
+    y: &'a mut [f32],
+    xhat: &'a mut [f32],
+    inv: &'a mut [f32],
 }
 
-#[inline(always)]
-#[allow(clippy::too_many_arguments)]
-fn layer_norm_rows<const LANES_SUM: bool>(
-    x: &[f32],
-    n: usize,
-    gamma: &[f32],
-    beta: &[f32],
-    eps: f32,
-    y: &mut [f32],
-    xhat: &mut [f32],
-    inv: &mut [f32],
-) {
-    let (gamma, beta) = (&gamma[..n], &beta[..n]);
-    for (r, ((xr, yr), hr)) in x
-        .chunks(n)
-        .zip(y.chunks_mut(n))
-        .zip(xhat.chunks_mut(n))
-        .enumerate()
-    {
-        let (xr, yr, hr) = (&xr[..n], &mut yr[..n], &mut hr[..n]);
+impl RowSums for LayerNormRows<'_> {
+    #[inline(always)]
+    fn rows<const LANES_SUM: bool>(self) {
+        let n = self.n;
+        let (gamma, beta) = (&self.gamma[..n], &self.beta[..n]);
         // `Iterator::sum`'s start, as the reference sums.
         let zero = [0.0f32; 0].iter().sum::<f32>();
-        let mean = row_sum::<LANES_SUM>(n, zero, [xr, &[], &[]], |x, _, _| x) / n as f32;
-        let var = row_sum::<LANES_SUM>(n, zero, [xr, &[], &[]], |x, _, _| (x - mean) * (x - mean))
-            / n as f32;
-        let s = 1.0 / (var + eps).sqrt();
-        inv[r] = s;
-        for i in 0..n {
-            hr[i] = (xr[i] - mean) * s;
-            yr[i] = hr[i] * gamma[i] + beta[i];
+        for (r, ((xr, yr), hr)) in self
+            .x
+            .chunks(n)
+            .zip(self.y.chunks_mut(n))
+            .zip(self.xhat.chunks_mut(n))
+            .enumerate()
+        {
+            let (xr, yr, hr) = (&xr[..n], &mut yr[..n], &mut hr[..n]);
+            let mean = row_sum::<LANES_SUM>(n, zero, [xr, &[], &[]], |x, _, _| x) / n as f32;
+            let var =
+                row_sum::<LANES_SUM>(n, zero, [xr, &[], &[]], |x, _, _| (x - mean) * (x - mean))
+                    / n as f32;
+            let s = 1.0 / (var + self.eps).sqrt();
+            self.inv[r] = s;
+            for i in 0..n {
+                hr[i] = (xr[i] - mean) * s;
+                yr[i] = hr[i] * gamma[i] + beta[i];
+            }
         }
     }
 }
@@ -1050,60 +1103,62 @@ pub(crate) fn layer_norm_backward(
     dgamma: &mut [f32],
     dbeta: &mut [f32],
 ) {
-    #[cfg(target_arch = "x86_64")]
+    let rows = LayerNormBackRows {
+        dy,
+        xhat,
+        inv,
+        n,
+        gamma,
+        dx,
+        dgamma,
+        dbeta,
+    };
     if lanes_wanted() {
-        // SAFETY: the CPU supports the features the function is compiled for.
-        unsafe { layer_norm_backward_avx512(dy, xhat, inv, n, gamma, dx, dgamma, dbeta) };
-        return;
+        Lanes::<_, true>(rows).run()
+    } else {
+        Lanes::<_, false>(rows).run()
     }
-    layer_norm_backward_rows::<false>(dy, xhat, inv, n, gamma, dx, dgamma, dbeta)
 }
 
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-#[allow(clippy::too_many_arguments)]
-unsafe fn layer_norm_backward_avx512(
-    dy: &[f32],
-    xhat: &[f32],
-    inv: &[f32],
+/// The arguments of [`layer_norm_backward`].
+struct LayerNormBackRows<'a> {
+    dy: &'a [f32],
+    xhat: &'a [f32],
+    inv: &'a [f32],
     n: usize,
-    gamma: &[f32],
-    dx: &mut [f32],
-    dgamma: &mut [f32],
-    dbeta: &mut [f32],
-) {
-    layer_norm_backward_rows::<true>(dy, xhat, inv, n, gamma, dx, dgamma, dbeta)
+    gamma: &'a [f32],
+    dx: &'a mut [f32],
+    dgamma: &'a mut [f32],
+    dbeta: &'a mut [f32],
 }
 
-#[inline(always)]
-#[allow(clippy::too_many_arguments)]
-fn layer_norm_backward_rows<const LANES_SUM: bool>(
-    dy: &[f32],
-    xhat: &[f32],
-    inv: &[f32],
-    n: usize,
-    gamma: &[f32],
-    dx: &mut [f32],
-    dgamma: &mut [f32],
-    dbeta: &mut [f32],
-) {
-    let (gamma, dgamma, dbeta) = (&gamma[..n], &mut dgamma[..n], &mut dbeta[..n]);
-    for (r, ((dyr, hr), dxr)) in dy
-        .chunks(n)
-        .zip(xhat.chunks(n))
-        .zip(dx.chunks_mut(n))
-        .enumerate()
-    {
-        let (dyr, hr, dxr) = (&dyr[..n], &hr[..n], &mut dxr[..n]);
-        let sum_g = row_sum::<LANES_SUM>(n, 0.0, [dyr, gamma, &[]], |d, g, _| d * g);
-        let sum_gh = row_sum::<LANES_SUM>(n, 0.0, [dyr, gamma, hr], |d, g, h| d * g * h);
-        for i in 0..n {
-            dgamma[i] += dyr[i] * hr[i];
-            dbeta[i] += dyr[i];
-        }
-        let (mg, mgh) = (sum_g / n as f32, sum_gh / n as f32);
-        for i in 0..n {
-            dxr[i] = inv[r] * (dyr[i] * gamma[i] - mg - hr[i] * mgh);
+impl RowSums for LayerNormBackRows<'_> {
+    #[inline(always)]
+    fn rows<const LANES_SUM: bool>(self) {
+        let n = self.n;
+        let (gamma, dgamma, dbeta) = (
+            &self.gamma[..n],
+            &mut self.dgamma[..n],
+            &mut self.dbeta[..n],
+        );
+        for (r, ((dyr, hr), dxr)) in self
+            .dy
+            .chunks(n)
+            .zip(self.xhat.chunks(n))
+            .zip(self.dx.chunks_mut(n))
+            .enumerate()
+        {
+            let (dyr, hr, dxr) = (&dyr[..n], &hr[..n], &mut dxr[..n]);
+            let sum_g = row_sum::<LANES_SUM>(n, 0.0, [dyr, gamma, &[]], |d, g, _| d * g);
+            let sum_gh = row_sum::<LANES_SUM>(n, 0.0, [dyr, gamma, hr], |d, g, h| d * g * h);
+            for i in 0..n {
+                dgamma[i] += dyr[i] * hr[i];
+                dbeta[i] += dyr[i];
+            }
+            let (mg, mgh) = (sum_g / n as f32, sum_gh / n as f32);
+            for i in 0..n {
+                dxr[i] = self.inv[r] * (dyr[i] * gamma[i] - mg - hr[i] * mgh);
+            }
         }
     }
 }

@@ -4,7 +4,7 @@ use std::collections::HashMap;
 
 use super::bf16::AlignedBf16;
 use super::dnnl::{Batched, matmul_bf16_batched};
-use super::ops::{layer_norm, layer_norm_backward, matmul, matmul_packed};
+use super::ops::{Elementwise, layer_norm, layer_norm_backward, matmul, matmul_packed};
 use super::spare::{scratch, scratch16, spare, spare16};
 use super::{DenseRef, FastArchitecture, FastNetwork, FlatParams, Inputs, param};
 use crate::model::ModelError;
@@ -360,37 +360,23 @@ fn attend_batched_backward(
 }
 
 /// Row-wise softmax of `scale` times `rows x n`, in place (the scores scaled as the maximum is
-/// taken: the same numbers as scaling them first).
+/// taken: the same numbers as scaling them first), compiled for the widest vector unit
+/// ([`Elementwise`]: the same numbers on every path).
 fn softmax_rows(s: &mut [f32], n: usize, scale: f32) {
-    #[cfg(target_arch = "x86_64")]
-    {
-        if std::arch::is_x86_feature_detected!("avx512f") {
-            // SAFETY: the CPU supports the features the function is compiled for.
-            unsafe { softmax_rows_avx512(s, n, scale) };
-            return;
-        }
-        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
-        {
-            // SAFETY: the CPU supports the features the function is compiled for.
-            unsafe { softmax_rows_avx2(s, n, scale) };
-            return;
-        }
+    Softmax { s, n, scale }.run()
+}
+
+struct Softmax<'a> {
+    s: &'a mut [f32],
+    n: usize,
+    scale: f32,
+}
+
+impl Elementwise for Softmax<'_> {
+    #[inline(always)]
+    fn scalar(self) {
+        softmax_rows_scalar(self.s, self.n, self.scale)
     }
-    softmax_rows_scalar(s, n, scale);
-}
-
-/// The same code compiled for AVX-512 and for AVX2 (the numbers are identical to the
-/// portable build's).
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-unsafe fn softmax_rows_avx512(s: &mut [f32], n: usize, scale: f32) {
-    softmax_rows_scalar(s, n, scale);
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-unsafe fn softmax_rows_avx2(s: &mut [f32], n: usize, scale: f32) {
-    softmax_rows_scalar(s, n, scale);
 }
 
 /// The softmax's backward pass over rows of `n`, in place: `dp` becomes
@@ -398,41 +384,39 @@ unsafe fn softmax_rows_avx2(s: &mut [f32], n: usize, scale: f32) {
 /// (another order than one running sum, so bf16's batched attention only: the per-head f32
 /// path keeps the reference's order).
 fn softmax_backward_rows(dp: &mut [f32], p: &[f32], n: usize, scale: f32) {
-    #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx512f") {
-        // SAFETY: the CPU supports the features the function is compiled for.
-        unsafe { softmax_backward_rows_avx512(dp, p, n, scale) };
-        return;
-    }
-    softmax_backward_rows_scalar(dp, p, n, scale);
+    SoftmaxBackward { dp, p, n, scale }.run()
 }
 
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-unsafe fn softmax_backward_rows_avx512(dp: &mut [f32], p: &[f32], n: usize, scale: f32) {
-    softmax_backward_rows_scalar(dp, p, n, scale);
+struct SoftmaxBackward<'a> {
+    dp: &'a mut [f32],
+    p: &'a [f32],
+    n: usize,
+    scale: f32,
 }
 
-#[inline(always)]
-fn softmax_backward_rows_scalar(dp: &mut [f32], p: &[f32], n: usize, scale: f32) {
-    for (dr, pr) in dp.chunks_mut(n).zip(p.chunks(n)) {
-        let body = n - n % LANES;
-        let mut acc = [0.0f32; LANES];
-        for (a, b) in dr[..body]
-            .chunks_exact(LANES)
-            .zip(pr[..body].chunks_exact(LANES))
-        {
-            for i in 0..LANES {
-                acc[i] += a[i] * b[i];
+impl Elementwise for SoftmaxBackward<'_> {
+    #[inline(always)]
+    fn scalar(self) {
+        let n = self.n;
+        for (dr, pr) in self.dp.chunks_mut(n).zip(self.p.chunks(n)) {
+            let body = n - n % LANES;
+            let mut acc = [0.0f32; LANES];
+            for (a, b) in dr[..body]
+                .chunks_exact(LANES)
+                .zip(pr[..body].chunks_exact(LANES))
+            {
+                for i in 0..LANES {
+                    acc[i] += a[i] * b[i];
+                }
             }
+            let dot = dr[body..]
+                .iter()
+                .zip(&pr[body..])
+                .fold(fold_lanes(acc, |a, b| a + b), |s, (a, b)| s + a * b);
+            dr.iter_mut()
+                .zip(pr)
+                .for_each(|(a, b)| *a = b * (*a - dot) * self.scale);
         }
-        let dot = dr[body..]
-            .iter()
-            .zip(&pr[body..])
-            .fold(fold_lanes(acc, |a, b| a + b), |s, (a, b)| s + a * b);
-        dr.iter_mut()
-            .zip(pr)
-            .for_each(|(a, b)| *a = b * (*a - dot) * scale);
     }
 }
 
