@@ -55,6 +55,10 @@ fn every_bf16_path_is_within_the_rounding_bound_of_an_f64_product() {
         (96, 40, 257, true, false, true),
         (200, 33, 48, false, true, false),
         (65, 300, 7, true, true, false),
+        // Sums of at most four terms: row updates in bf16 threads.
+        (512, 64, 2, true, false, true),
+        (128, 64, 3, false, false, false),
+        (9, 33, 1, true, false, false),
         (512, 192, 256, false, false, false),
     ];
     for path in paths() {

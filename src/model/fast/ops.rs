@@ -202,6 +202,27 @@ fn product(
         if bf16 && m > 4 && n > 0 && k > 0 && m * n * k >= min_bf16_macs {
             return super::bf16::matmul(m, n, k, a, lda, ta, b, ldb, tb, b16, c, ldc, acc);
         }
+        // A sum over at most four terms (a dense layer's weight gradient from a micro-batch of
+        // two context rows, the 3-wide input of the cable's points): row updates, where gemm's
+        // set-up would cost more than the arithmetic. bf16 threads only (f32 keeps gemm's
+        // order, the reference's).
+        if bf16 && k <= SMALL_K && !tb && m > 4 {
+            SmallK {
+                m,
+                n,
+                k,
+                a,
+                lda,
+                ta,
+                b,
+                ldb,
+                c,
+                ldc,
+                acc,
+            }
+            .run();
+            return;
+        }
         // One row against weights kept in bf16: the product reads half the bytes (what bounds a
         // matrix-vector product).
         #[cfg(target_arch = "x86_64")]
@@ -221,6 +242,55 @@ fn product(
         }
         matmul_f32(m, n, k, a, lda, ta, b, ldb, tb, c, ldc, acc)
     })
+}
+
+/// The longest sums that [`SmallK`] takes.
+const SMALL_K: usize = 4;
+
+/// `c (m x n) = [c +] op(a) b` for `k <= SMALL_K` (b not transposed): each output row the
+/// sum of `k` scaled rows of `b`, in the order of `p`.
+struct SmallK<'a> {
+    m: usize,
+    n: usize,
+    k: usize,
+    a: &'a [f32],
+    lda: usize,
+    ta: bool,
+    b: &'a [f32],
+    ldb: usize,
+    c: &'a mut [f32],
+    ldc: usize,
+    acc: bool,
+}
+
+impl Elementwise for SmallK<'_> {
+    #[inline(always)]
+    fn scalar(self) {
+        let (n, k) = (self.n, self.k);
+        let brows: [&[f32]; SMALL_K] = std::array::from_fn(|p| {
+            if p < k {
+                &self.b[p * self.ldb..p * self.ldb + n]
+            } else {
+                &[]
+            }
+        });
+        for i in 0..self.m {
+            let row = &mut self.c[i * self.ldc..i * self.ldc + n];
+            if !self.acc {
+                row.fill(0.0);
+            }
+            for (p, br) in brows[..k].iter().enumerate() {
+                let s = if self.ta {
+                    self.a[p * self.lda + i]
+                } else {
+                    self.a[i * self.lda + p]
+                };
+                for (c, b) in row.iter_mut().zip(&br[..n]) {
+                    *c += s * b;
+                }
+            }
+        }
+    }
 }
 
 /// The fewest weights for which a one-row product reads their bf16 copy: VDPBF16PS
