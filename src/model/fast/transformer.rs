@@ -841,7 +841,49 @@ impl FastNetwork for FastTransformer {
         )
     }
 
+    /// Its elementwise loops (residual sums, the ReLU's mask, the context's sums) compiled for
+    /// the widest vector unit ([`Elementwise`]: the same numbers).
     fn backward(
+        &self,
+        p: &FlatParams,
+        g: &mut FlatParams,
+        x: &Inputs,
+        c: &TransformerCache,
+        dout: Vec<f32>,
+    ) {
+        Backward {
+            net: self,
+            p,
+            g,
+            x,
+            c,
+            dout,
+        }
+        .run()
+    }
+}
+
+/// The arguments of [`FastTransformer`]'s backward pass.
+struct Backward<'a> {
+    net: &'a FastTransformer,
+    p: &'a FlatParams,
+    g: &'a mut FlatParams,
+    x: &'a Inputs,
+    c: &'a TransformerCache,
+    dout: Vec<f32>,
+}
+
+impl Elementwise for Backward<'_> {
+    #[inline(always)]
+    fn scalar(self) {
+        self.net
+            .backward_pass(self.p, self.g, self.x, self.c, self.dout)
+    }
+}
+
+impl FastTransformer {
+    #[inline(always)]
+    fn backward_pass(
         &self,
         p: &FlatParams,
         g: &mut FlatParams,
@@ -878,11 +920,10 @@ impl FastNetwork for FastTransformer {
             let mut df1 = scratch(rows * ff);
             l.ff2
                 .backward(p, g, &lc.f1, ff, rows, &dr3, d, Some((&mut df1, ff)));
-            df1.iter_mut().zip(&lc.f1).for_each(|(g, f)| {
-                if *f <= 0.0 {
-                    *g = 0.0
-                }
-            });
+            // A select, not a branch: it vectorises (the same values, NaN kept as before).
+            df1.iter_mut()
+                .zip(&lc.f1)
+                .for_each(|(g, f)| *g = if *f <= 0.0 { 0.0 } else { *g });
             let mut dx2 = vec![0.0; rows * d];
             l.ff1
                 .backward(p, g, &lc.x2, d, rows, &df1, ff, Some((&mut dx2, d)));
