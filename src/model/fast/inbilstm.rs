@@ -300,11 +300,12 @@ impl LstmRef {
             fan_out: g4,
         };
         dense.forward(p, x, self.input, b * T, &mut zx, g4);
-        let kept = if keep { T } else { 0 };
+        // Without `keep` nothing but the outputs (no spare taken for an empty buffer).
+        let kept = |n: usize| if keep { scratch(n) } else { Vec::new() };
         let mut cache = LstmCache {
-            gates: scratch(b * kept * g4),
-            c: scratch(b * kept * u),
-            tc: scratch(b * kept * u),
+            gates: kept(b * T * g4),
+            c: kept(b * T * u),
+            tc: kept(b * T * u),
             h: scratch(b * T * u),
         };
         let mut h_prev = vec![0.0; b * u];
