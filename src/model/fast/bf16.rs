@@ -366,11 +366,20 @@ pub(crate) fn square_product_bf16(n: usize, a: &[u16], b: &[u16], c: &mut [f32])
 /// multiple of 32 values has every row start on a line: the products' 64-byte loads then
 /// touch one line each, not two (a `Vec<u16>` of weights starts 32 bytes into a line here:
 /// reading the JacMLP's bf16 head once took 1.5-1.7 times as long, `dlo bench infer`).
-#[derive(Clone, Default, PartialEq, Eq)]
+#[derive(Clone, Default)]
 pub struct AlignedBf16 {
     lines: Vec<Line>,
     len: usize,
 }
+
+/// Equal values, whatever the lines past them hold (a spare buffer's earlier values).
+impl PartialEq for AlignedBf16 {
+    fn eq(&self, other: &AlignedBf16) -> bool {
+        self[..] == other[..]
+    }
+}
+
+impl Eq for AlignedBf16 {}
 
 #[repr(C, align(64))]
 #[derive(Clone, Copy, PartialEq, Eq)]
