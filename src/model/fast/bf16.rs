@@ -225,12 +225,18 @@ pub fn describe(precision: Precision) -> String {
     }
 }
 
-/// `x` rounded to the nearest bf16 (ties to even), as its 16 bits. NaN stays NaN.
+/// `x` rounded to the nearest bf16 (ties to even), as its 16 bits. NaN stays NaN; a subnormal
+/// `x` becomes a zero of its sign, as VCVTNE2PS2BF16 makes it (the vector conversion treats
+/// subnormal inputs as zero), so that the scalar and the vector conversion give the same bits
+/// (a weight decayed to a subnormal value once failed the stale-copy check between them).
 #[inline]
 pub fn to_bf16(x: f32) -> u16 {
     let b = x.to_bits();
     if x.is_nan() {
         return ((b >> 16) | 0x40) as u16;
+    }
+    if x.is_subnormal() {
+        return ((b >> 16) & 0x8000) as u16;
     }
     let round = 0x7fff + ((b >> 16) & 1);
     (b.wrapping_add(round) >> 16) as u16
@@ -886,6 +892,34 @@ mod tests {
     thread_local! {
         /// Conversions of a shared operand read again.
         pub(super) static REUSED: Cell<usize> = const { Cell::new(0) };
+    }
+
+    /// The scalar and the vector conversion give the same bits for every kind of value:
+    /// normal, tiny normal, subnormal (a zero of its sign), zero, infinite, NaN.
+    #[test]
+    fn scalar_and_vector_conversions_agree() {
+        let kinds = [
+            1.0f32,
+            -3.7,
+            1e-30,
+            -1.9e-28,
+            f32::MIN_POSITIVE,
+            1e-39,
+            -1e-40,
+            f32::from_bits(1),
+            0.0,
+            -0.0,
+            f32::INFINITY,
+            f32::NEG_INFINITY,
+            1e38,
+        ];
+        let src: Vec<f32> = (0..64).map(|i| kinds[i % kinds.len()]).collect();
+        let mut vector = vec![0u16; 64];
+        to_bf16_into(&src, &mut vector);
+        let scalar: Vec<u16> = src.iter().map(|x| to_bf16(*x)).collect();
+        assert_eq!(vector, scalar);
+        assert_eq!(to_bf16(1e-39), 0);
+        assert_eq!(to_bf16(-1e-40), 0x8000);
     }
 
     /// Products inside [`sharing`] give the bits they give outside it: the shared operand
