@@ -156,6 +156,7 @@ pub fn train_throughput(
             step(s, &mut grads, &mut fast, &mut opt);
         }
         let (macs, in_products) = product_counters::stop();
+        let shapes = costliest_shapes(&product_counters::by_shape(), counted, in_products);
         let per = |x: f64| 1e3 * x / steps as f64;
         let rate = (steps * 128) as f64 / total;
         let cost = StepCost {
@@ -174,7 +175,7 @@ pub fn train_throughput(
             cost.flops / cost.in_products.max(1e-12) * 1e-9,
             100.0 * cost.in_products / (cost.threads * cost.wall).max(1e-12),
         );
-        Ok((rate, line, cost))
+        Ok((rate, line + &shapes, cost))
     };
     let mut out = String::new();
     if precision == Precision::Bf16 {
@@ -210,6 +211,36 @@ pub fn train_throughput(
         out.push_str(&run(Precision::F32)?.1);
     }
     Ok(out)
+}
+
+/// The product shapes of `steps` counted steps (whose products took `in_products` seconds of
+/// thread time) that took at least 1 % of that time, at most 12, the costliest first, one
+/// line each: calls per step, time per call, rate, and share of the products' time.
+fn costliest_shapes(
+    shapes: &[crate::model::fast::ops::product_counters::ShapeCost],
+    steps: usize,
+    in_products: f64,
+) -> String {
+    let shown = shapes
+        .iter()
+        .take(12)
+        .take_while(|s| s.seconds >= 0.01 * in_products);
+    let mut out = format!(
+        "  product shapes from 1 % of the products' time (of {}; calls per step, time per call, rate, share):\n",
+        shapes.len()
+    );
+    for s in shown {
+        let calls = s.calls.max(1) as f64;
+        out.push_str(&format!(
+            "    {}: {:.0} calls, {:.1} us each, {:.0} GFLOP/s, {:.1} %\n",
+            s.shape,
+            calls / steps.max(1) as f64,
+            1e6 * s.seconds / calls,
+            2.0 * s.shape.macs() as f64 * calls / s.seconds.max(1e-12) * 1e-9,
+            100.0 * s.seconds / in_products.max(1e-12),
+        ));
+    }
+    out
 }
 
 /// What one training step cost: its products' floating-point work, the threads' time

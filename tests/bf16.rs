@@ -483,6 +483,32 @@ fn the_training_benchmark_prints_what_the_products_cost_and_the_floor() {
     // counters are the process's: other tests' products running meanwhile add to them, so
     // only the lower end is checked here).
     assert!(costs.iter().all(|c| gflop(c) > 0.2), "{out}");
+    // And by shape, after each: calls per step, time per call, rate and share, with the
+    // kernel that ran them (oneDNN's where the bf16 run took the AMX path). The MLP's
+    // products in a thread's half of the batch have 64 rows or 64 terms.
+    let headers = out
+        .lines()
+        .filter(|l| l.starts_with("  product shapes from 1 % of the products' time"))
+        .count();
+    assert_eq!(headers, 2, "{out}");
+    let shape_lines: Vec<&str> = out
+        .lines()
+        .filter(|l| l.starts_with("    ") && l.contains(" calls, ") && l.contains(" us each, "))
+        .collect();
+    assert!(shape_lines.len() >= 2, "{out}");
+    assert!(
+        shape_lines
+            .iter()
+            .all(|l| l.contains("64") && l.ends_with(" %")),
+        "{out}"
+    );
+    assert!(shape_lines.iter().any(|l| l.contains(", f32: ")), "{out}");
+    if bf16::path() == Bf16Path::Amx {
+        assert!(
+            shape_lines.iter().any(|l| l.contains(", oneDNN AMX: ")),
+            "{out}"
+        );
+    }
     assert!(out.contains("the unit's peak"), "{out}");
     assert!(
         out.contains("target 100000 samples/s: ") && out.contains("at most "),

@@ -22,17 +22,90 @@ pub fn set_matmul_threads(n: usize) {
 /// the products, counted only while [`product_counters::start`] has switched them on (one
 /// relaxed load per product otherwise).
 pub mod product_counters {
+    use std::collections::HashMap;
+    use std::sync::Mutex;
     use std::sync::atomic::{AtomicBool, AtomicU64, Ordering::Relaxed};
     use std::time::Instant;
 
     static ON: AtomicBool = AtomicBool::new(false);
     static MACS: AtomicU64 = AtomicU64::new(0);
     static NANOS: AtomicU64 = AtomicU64::new(0);
+    /// Calls and nanoseconds per shape, while on.
+    static SHAPES: Mutex<Option<HashMap<Shape, (u64, u64)>>> = Mutex::new(None);
+
+    /// A product as the counters group it: its shape and the kernel that ran it.
+    #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+    pub struct Shape {
+        /// Products in one call (a batched product's batch; 1 otherwise).
+        pub batch: usize,
+        pub m: usize,
+        pub n: usize,
+        pub k: usize,
+        /// `a` stored transposed (`k x m`).
+        pub ta: bool,
+        /// `b` stored transposed (`n x k`).
+        pub tb: bool,
+        /// Added to the output instead of overwriting it.
+        pub acc: bool,
+        pub kernel: &'static str,
+    }
+
+    impl Shape {
+        /// A single product's shape.
+        pub fn of(m: usize, n: usize, k: usize, ta: bool, tb: bool, acc: bool) -> Shape {
+            Shape {
+                batch: 1,
+                m,
+                n,
+                k,
+                ta,
+                tb,
+                acc,
+                kernel: "",
+            }
+        }
+
+        pub fn macs(&self) -> u64 {
+            (self.batch * self.m * self.n * self.k) as u64
+        }
+    }
+
+    /// `[batch x] (m x k)[^T] (k x n)[^T] [+=], kernel`.
+    impl std::fmt::Display for Shape {
+        fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+            if self.batch > 1 {
+                write!(f, "{} x ", self.batch)?;
+            }
+            let t = |b: bool| if b { "^T" } else { "" };
+            write!(
+                f,
+                "{}x{}{} . {}x{}{}{}, {}",
+                self.m,
+                self.k,
+                t(self.ta),
+                self.k,
+                self.n,
+                t(self.tb),
+                if self.acc { " +=" } else { "" },
+                self.kernel
+            )
+        }
+    }
+
+    /// What the products of one shape cost between [`start`] and [`stop`].
+    #[derive(Debug, Clone, Copy)]
+    pub struct ShapeCost {
+        pub shape: Shape,
+        pub calls: u64,
+        /// Thread time inside them.
+        pub seconds: f64,
+    }
 
     /// Zeroes the counters and switches them on.
     pub fn start() {
         MACS.store(0, Relaxed);
         NANOS.store(0, Relaxed);
+        *SHAPES.lock().unwrap_or_else(|e| e.into_inner()) = Some(HashMap::new());
         ON.store(true, Relaxed);
     }
 
@@ -42,15 +115,38 @@ pub mod product_counters {
         (MACS.load(Relaxed), NANOS.load(Relaxed) as f64 * 1e-9)
     }
 
-    /// `f`, a product of `macs` multiply-adds, counted when the counters are on.
-    pub(crate) fn count<R>(macs: usize, f: impl FnOnce() -> R) -> R {
+    /// The products counted between the last [`start`] and [`stop`] by shape and kernel, the
+    /// costliest first.
+    pub fn by_shape() -> Vec<ShapeCost> {
+        let shapes = SHAPES.lock().unwrap_or_else(|e| e.into_inner());
+        let mut v: Vec<ShapeCost> = shapes
+            .iter()
+            .flatten()
+            .map(|(shape, &(calls, nanos))| ShapeCost {
+                shape: *shape,
+                calls,
+                seconds: nanos as f64 * 1e-9,
+            })
+            .collect();
+        v.sort_by(|a, b| b.seconds.total_cmp(&a.seconds));
+        v
+    }
+
+    /// `f`, a product of this shape, counted when the counters are on.
+    pub(crate) fn count<R>(shape: Shape, f: impl FnOnce() -> R) -> R {
         if !ON.load(Relaxed) {
             return f();
         }
         let t = Instant::now();
         let r = f();
-        NANOS.fetch_add(t.elapsed().as_nanos() as u64, Relaxed);
-        MACS.fetch_add(macs as u64, Relaxed);
+        let nanos = t.elapsed().as_nanos() as u64;
+        NANOS.fetch_add(nanos, Relaxed);
+        MACS.fetch_add(shape.macs(), Relaxed);
+        if let Some(m) = SHAPES.lock().unwrap_or_else(|e| e.into_inner()).as_mut() {
+            let e = m.entry(shape).or_default();
+            e.0 += 1;
+            e.1 += nanos;
+        }
         r
     }
 }
@@ -150,7 +246,11 @@ pub fn matmul_repeated(
     ldc: usize,
 ) {
     if let Some(pairs) = pairs.filter(|_| super::amx::takes(m, n, k)) {
-        product_counters::count(m * n * k, || {
+        let shape = product_counters::Shape {
+            kernel: "own tiles",
+            ..product_counters::Shape::of(m, n, k, false, tb, !matches!(start, Start::Zero))
+        };
+        product_counters::count(shape, || {
             super::amx::product(m, n, k, a, lda, pairs, start, c, ldc)
         });
         return;
@@ -197,49 +297,60 @@ fn product(
     ldc: usize,
     acc: bool,
 ) {
-    product_counters::count(m * n * k, || {
-        let bf16 = super::bf16::current() == super::bf16::Precision::Bf16;
-        if bf16 && m > 4 && n > 0 && k > 0 && m * n * k >= min_bf16_macs {
-            return super::bf16::matmul(m, n, k, a, lda, ta, b, ldb, tb, b16, c, ldc, acc);
+    let shape = |kernel| product_counters::Shape {
+        kernel,
+        ..product_counters::Shape::of(m, n, k, ta, tb, acc)
+    };
+    let bf16 = super::bf16::current() == super::bf16::Precision::Bf16;
+    if bf16 && m > 4 && n > 0 && k > 0 && m * n * k >= min_bf16_macs {
+        let kernel = match super::bf16::path() {
+            super::bf16::Bf16Path::Amx => "oneDNN AMX",
+            super::bf16::Bf16Path::Avx512Bf16 => "VDPBF16PS",
+            super::bf16::Bf16Path::F32 => "f32 (no bf16 unit)",
+        };
+        return product_counters::count(shape(kernel), || {
+            super::bf16::matmul(m, n, k, a, lda, ta, b, ldb, tb, b16, c, ldc, acc)
+        });
+    }
+    // A sum over at most four terms (a dense layer's weight gradient from a micro-batch of
+    // two context rows, the 3-wide input of the cable's points): row updates, where gemm's
+    // set-up would cost more than the arithmetic. bf16 threads only (f32 keeps gemm's
+    // order, the reference's).
+    if bf16 && k <= SMALL_K && !tb && m > 4 {
+        let rows = SmallK {
+            m,
+            n,
+            k,
+            a,
+            lda,
+            ta,
+            b,
+            ldb,
+            c,
+            ldc,
+            acc,
+        };
+        return product_counters::count(shape("row updates"), || rows.run());
+    }
+    // One row against weights kept in bf16: the product reads half the bytes (what bounds a
+    // matrix-vector product).
+    #[cfg(target_arch = "x86_64")]
+    if bf16 && m == 1 {
+        // Which one-row kernel this thread's path takes, decided once for the product.
+        let dots = super::bf16::one_row_dots();
+        if let Some(w) = b16.filter(|w| {
+            !ta && !tb
+                && ldb == n
+                && w.len() == k * n
+                && n * k >= one_row_bf16_min(dots)
+                && std::arch::is_x86_feature_detected!("avx512f")
+        }) {
+            return product_counters::count(shape("one row, bf16 weights"), || {
+                one_row_bf16(dots, n, k, a, w, c, acc)
+            });
         }
-        // A sum over at most four terms (a dense layer's weight gradient from a micro-batch of
-        // two context rows, the 3-wide input of the cable's points): row updates, where gemm's
-        // set-up would cost more than the arithmetic. bf16 threads only (f32 keeps gemm's
-        // order, the reference's).
-        if bf16 && k <= SMALL_K && !tb && m > 4 {
-            SmallK {
-                m,
-                n,
-                k,
-                a,
-                lda,
-                ta,
-                b,
-                ldb,
-                c,
-                ldc,
-                acc,
-            }
-            .run();
-            return;
-        }
-        // One row against weights kept in bf16: the product reads half the bytes (what bounds a
-        // matrix-vector product).
-        #[cfg(target_arch = "x86_64")]
-        if bf16 && m == 1 {
-            // Which one-row kernel this thread's path takes, decided once for the product.
-            let dots = super::bf16::one_row_dots();
-            if let Some(w) = b16.filter(|w| {
-                !ta && !tb
-                    && ldb == n
-                    && w.len() == k * n
-                    && n * k >= one_row_bf16_min(dots)
-                    && std::arch::is_x86_feature_detected!("avx512f")
-            }) {
-                one_row_bf16(dots, n, k, a, w, c, acc);
-                return;
-            }
-        }
+    }
+    product_counters::count(shape("f32"), || {
         matmul_f32(m, n, k, a, lda, ta, b, ldb, tb, c, ldc, acc)
     })
 }
@@ -1342,10 +1453,39 @@ mod tests {
         let mut c = vec![0.0f32; 64 * 32];
         product_counters::start();
         matmul(64, 32, 16, &a, 16, false, &b, 32, false, &mut c, 32, false);
+        matmul(64, 32, 16, &a, 16, false, &b, 32, false, &mut c, 32, true);
         let (macs, secs) = product_counters::stop();
         // Other tests' products may land in the same window: at least this one's.
-        assert!(macs >= 64 * 32 * 16 && secs > 0.0, "{macs} {secs}");
-        assert_eq!(c[0], 16.0 * 0.125);
+        assert!(macs >= 2 * 64 * 32 * 16 && secs > 0.0, "{macs} {secs}");
+        assert_eq!(c[0], 2.0 * 16.0 * 0.125);
+        // Grouped by shape: each of the two once (this thread's precision is f32).
+        let shapes = product_counters::by_shape();
+        for acc in [false, true] {
+            let want = product_counters::Shape {
+                kernel: "f32",
+                ..product_counters::Shape::of(64, 32, 16, false, false, acc)
+            };
+            let got = shapes.iter().find(|s| s.shape == want);
+            assert!(
+                got.is_some_and(|s| s.calls >= 1 && s.seconds > 0.0),
+                "{want}: {got:?}"
+            );
+        }
+        assert_eq!(
+            product_counters::Shape {
+                batch: 16,
+                kernel: "oneDNN AMX",
+                ..product_counters::Shape::of(64, 64, 64, false, true, true)
+            }
+            .to_string(),
+            "16 x 64x64 . 64x64^T +=, oneDNN AMX"
+        );
+        // Off: nothing more is counted.
+        let before = product_counters::by_shape();
+        matmul(64, 32, 16, &a, 16, false, &b, 32, false, &mut c, 32, false);
+        let after = product_counters::by_shape();
+        let calls = |v: &[product_counters::ShapeCost]| v.iter().map(|s| s.calls).sum::<u64>();
+        assert_eq!(calls(&before), calls(&after));
     }
 
     fn naive(m: usize, n: usize, k: usize, a: &[f32], b: &[f32]) -> Vec<f32> {

@@ -232,8 +232,19 @@ fn batched_ready(b: usize, h: usize, dk: usize) -> bool {
 
 /// One batched product on oneDNN's AMX kernel ([`batched_ready`] has checked that it has one).
 fn run(shape: &Batched, a: &[u16], b: &[u16], c: &mut [f32]) {
-    let macs = shape.batch[0] * shape.batch[1] * shape.m * shape.n * shape.k;
-    super::ops::product_counters::count(macs, || {
+    let counted = super::ops::product_counters::Shape {
+        batch: shape.batch[0] * shape.batch[1],
+        kernel: "oneDNN AMX, batched",
+        ..super::ops::product_counters::Shape::of(
+            shape.m,
+            shape.n,
+            shape.k,
+            shape.a[3] != 1,
+            shape.b[3] != 1,
+            shape.acc,
+        )
+    };
+    super::ops::product_counters::count(counted, || {
         matmul_bf16_batched(shape, a, b, c).expect("oneDNN has this layout's AMX kernel")
     })
 }
