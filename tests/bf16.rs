@@ -485,7 +485,8 @@ fn the_training_benchmark_prints_what_the_products_cost_and_the_floor() {
     assert!(costs.iter().all(|c| gflop(c) > 0.2), "{out}");
     // And by shape, after each: calls per step, time per call, rate and share, with the
     // kernel that ran them (oneDNN's where the bf16 run took the AMX path). The MLP's
-    // products in a thread's half of the batch have 64 rows or 64 terms.
+    // products in a thread's half of the batch have 64 rows or 64 terms (other tests'
+    // products may be listed beside them).
     let headers = out
         .lines()
         .filter(|l| l.starts_with("  product shapes from 1 % of the products' time"))
@@ -496,12 +497,8 @@ fn the_training_benchmark_prints_what_the_products_cost_and_the_floor() {
         .filter(|l| l.starts_with("    ") && l.contains(" calls, ") && l.contains(" us each, "))
         .collect();
     assert!(shape_lines.len() >= 2, "{out}");
-    assert!(
-        shape_lines
-            .iter()
-            .all(|l| l.contains("64") && l.ends_with(" %")),
-        "{out}"
-    );
+    assert!(shape_lines.iter().all(|l| l.ends_with(" %")), "{out}");
+    assert!(shape_lines.iter().any(|l| l.contains("64x")), "{out}");
     assert!(shape_lines.iter().any(|l| l.contains(", f32: ")), "{out}");
     if bf16::path() == Bf16Path::Amx {
         assert!(
