@@ -156,7 +156,7 @@ pub fn train_throughput(
             step(s, &mut grads, &mut fast, &mut opt);
         }
         let (macs, in_products) = product_counters::stop();
-        let shapes = costliest_shapes(&product_counters::by_shape(), counted, in_products);
+        let shapes = costliest_shapes(&product_counters::by_shape(), counted, "step", in_products);
         let per = |x: f64| 1e3 * x / steps as f64;
         let rate = (steps * 128) as f64 / total;
         let cost = StepCost {
@@ -213,12 +213,14 @@ pub fn train_throughput(
     Ok(out)
 }
 
-/// The product shapes of `steps` counted steps (whose products took `in_products` seconds of
-/// thread time) that took at least 1 % of that time, at most 12, the costliest first, one
-/// line each: calls per step, time per call, rate, and share of the products' time.
+/// The product shapes of `steps` counted steps (or calls: `per` names them), whose products
+/// took `in_products` seconds of thread time, that took at least 1 % of that time, at most 12,
+/// the costliest first, one line each: calls per step, time per call, rate, and share of the
+/// products' time.
 fn costliest_shapes(
     shapes: &[crate::model::fast::ops::product_counters::ShapeCost],
     steps: usize,
+    per: &str,
     in_products: f64,
 ) -> String {
     let shown = shapes
@@ -226,7 +228,7 @@ fn costliest_shapes(
         .take(12)
         .take_while(|s| s.seconds >= 0.01 * in_products);
     let mut out = format!(
-        "  product shapes from 1 % of the products' time (of {}; calls per step, time per call, rate, share):\n",
+        "  product shapes from 1 % of the products' time (of {}; calls per {per}, time per call, rate, share):\n",
         shapes.len()
     );
     for s in shown {
@@ -514,6 +516,12 @@ pub fn inference(
                     1e3 * (flops / peak + rest),
                 );
             }
+            out.push_str(&costliest_shapes(
+                &crate::model::fast::ops::product_counters::by_shape(),
+                calls,
+                "model call",
+                in_products * calls as f64,
+            ));
         }
         if kind == ModelKind::Jacmlp && threads >= 2 {
             // What batch 1 cannot beat: each call reads every weight once, and here the weights

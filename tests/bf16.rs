@@ -459,6 +459,23 @@ fn the_jacmlp_benchmark_prints_its_batch_1_floor_in_both_precisions() {
         bf.contains("the head's product") && bf.contains(kernel),
         "{bf}"
     );
+    // After its bf16 target line, what its products cost by shape, per model call.
+    let lines: Vec<&str> = out.lines().collect();
+    let at = lines
+        .iter()
+        .position(|l| l.contains("bf16 target at batch 1"))
+        .unwrap_or_else(|| panic!("{out}"));
+    assert!(
+        lines[at + 1].contains("product shapes from 1 % of the products' time")
+            && lines[at + 1].contains("calls per model call"),
+        "{out}"
+    );
+    // Its one-row products among them (other tests' products may be listed beside them).
+    let block = lines[at + 2..]
+        .iter()
+        .take_while(|l| l.starts_with("    ") && l.contains(" us each, "));
+    assert!(block.clone().count() >= 1, "{out}");
+    assert!(block.clone().any(|l| l.starts_with("    1x")), "{out}");
 }
 
 #[test]
