@@ -3,6 +3,7 @@
 
 use std::collections::HashMap;
 
+use super::bf16::{Precision, with_precision};
 use super::ops::{Elementwise, Start, matmul, matmul_repeated};
 use super::spare::{scratch, spare};
 use super::transformer::exp_f32;
@@ -311,54 +312,64 @@ impl LstmRef {
         let mut h_prev = vec![0.0; b * u];
         let mut c_prev = vec![0.0; b * u];
         let mut z = vec![0.0; b * g4];
-        // W_hh in the tiles' pair layout where they run the steps' products.
-        let w_pairs = super::amx::takes(b, g4, u).then(|| p.pairs(self.recurrent, false));
-        for step in 0..T {
-            let t = if reverse { T - 1 - step } else { step };
-            // z = zx[:, t] + h_prev W_hh (in a buffer of its own: oneDNN's products are slower
-            // into zx's rows in place, at their stride of T 4u; the tiles read zx's rows as
-            // they load the sum, the other products copy them first)
-            matmul_repeated(
-                b,
-                g4,
-                u,
-                &h_prev,
-                u,
-                &p.values[self.recurrent],
-                g4,
-                false,
-                p.packed(self.recurrent),
-                w_pairs.as_deref(),
-                Start::From(&zx[t * g4..], T * g4),
-                &mut z,
-                g4,
-            );
-            if !keep {
-                CellsInfer {
-                    z: &z,
-                    h: &mut cache.h,
-                    t,
+        // The recurrence. In inference its products run in this thread's precision, on the
+        // tiles where they take them (W_hh in their pair layout). Training keeps them in f32:
+        // trained with the bf16 recurrence on the tiles, the IN-biLSTM stopped earlier and
+        // ended 0.9 points worse over two seeds (experiments/measured/bf16-equivalence.md).
+        let mut steps = || {
+            let w_pairs = super::amx::takes(b, g4, u).then(|| p.pairs(self.recurrent, false));
+            for step in 0..T {
+                let t = if reverse { T - 1 - step } else { step };
+                // z = zx[:, t] + h_prev W_hh (in a buffer of its own: oneDNN's products are slower
+                // into zx's rows in place, at their stride of T 4u; the tiles read zx's rows as
+                // they load the sum, the other products copy them first)
+                matmul_repeated(
+                    b,
+                    g4,
                     u,
-                    c_prev: &mut c_prev,
-                    h_prev: &mut h_prev,
+                    &h_prev,
+                    u,
+                    &p.values[self.recurrent],
+                    g4,
+                    false,
+                    p.packed(self.recurrent),
+                    w_pairs.as_deref(),
+                    Start::From(&zx[t * g4..], T * g4),
+                    &mut z,
+                    g4,
+                );
+                if !keep {
+                    CellsInfer {
+                        z: &z,
+                        h: &mut cache.h,
+                        t,
+                        u,
+                        c_prev: &mut c_prev,
+                        h_prev: &mut h_prev,
+                    }
+                    .run();
+                    continue;
                 }
-                .run();
-                continue;
+                for s in 0..b {
+                    let kt = s * T + t;
+                    let (base, cb, hb) = (kt * g4, kt * u, (s * T + t) * u);
+                    let cell = Cell {
+                        z: &z[s * g4..(s + 1) * g4],
+                        gates: &mut cache.gates[base..base + g4],
+                        c: &mut cache.c[cb..cb + u],
+                        tc: &mut cache.tc[cb..cb + u],
+                        h: &mut cache.h[hb..hb + u],
+                        c_prev: &mut c_prev[s * u..(s + 1) * u],
+                        h_prev: &mut h_prev[s * u..(s + 1) * u],
+                    };
+                    cell.run();
+                }
             }
-            for s in 0..b {
-                let kt = s * T + t;
-                let (base, cb, hb) = (kt * g4, kt * u, (s * T + t) * u);
-                let cell = Cell {
-                    z: &z[s * g4..(s + 1) * g4],
-                    gates: &mut cache.gates[base..base + g4],
-                    c: &mut cache.c[cb..cb + u],
-                    tc: &mut cache.tc[cb..cb + u],
-                    h: &mut cache.h[hb..hb + u],
-                    c_prev: &mut c_prev[s * u..(s + 1) * u],
-                    h_prev: &mut h_prev[s * u..(s + 1) * u],
-                };
-                cell.run();
-            }
+        };
+        if keep {
+            with_precision(Precision::F32, steps);
+        } else {
+            steps();
         }
         spare(zx);
         cache
@@ -384,58 +395,35 @@ impl LstmRef {
         let mut dh_next = vec![0.0; b * u];
         let mut dc_next = vec![0.0; b * u];
         let zeros = vec![0.0; u];
-        // W_hh^T in the tiles' pair layout where they run the steps' products `dz W_hh^T`;
-        // elsewhere an f32 copy of W_hh^T, so that they take the few-row kernel.
+        // The steps' products `dz W_hh^T` in f32, as the forward pass's in training, against
+        // an f32 copy of W_hh^T (the few-row kernel).
         let w = &p.values[self.recurrent];
-        let wt_pairs = super::amx::takes(b, u, g4).then(|| p.pairs(self.recurrent, true));
-        let wt = match &wt_pairs {
-            Some(_) => Vec::new(),
-            None => {
-                let mut wt = scratch(g4 * u);
-                transpose(w, u, g4, &mut wt);
-                wt
-            }
-        };
-        for step in (0..T).rev() {
-            let t = if reverse { T - 1 - step } else { step };
-            let tp = if reverse { t + 1 } else { t.wrapping_sub(1) };
-            let has_prev = step > 0;
-            for s in 0..b {
-                let base = (s * T + t) * g4;
-                let cb = (s * T + t) * u;
-                CellGrad {
-                    gates: &c.gates[base..base + g4],
-                    tc: &c.tc[cb..cb + u],
-                    c_prev: if has_prev {
-                        &c.c[(s * T + tp) * u..(s * T + tp + 1) * u]
-                    } else {
-                        &zeros
-                    },
-                    dh_out: &dh_out[cb..cb + u],
-                    dh_next: &dh_next[s * u..(s + 1) * u],
-                    dc_next: &mut dc_next[s * u..(s + 1) * u],
-                    dz: &mut dzx[base..base + g4],
+        let mut wt = scratch(g4 * u);
+        transpose(w, u, g4, &mut wt);
+        let steps = || {
+            for step in (0..T).rev() {
+                let t = if reverse { T - 1 - step } else { step };
+                let tp = if reverse { t + 1 } else { t.wrapping_sub(1) };
+                let has_prev = step > 0;
+                for s in 0..b {
+                    let base = (s * T + t) * g4;
+                    let cb = (s * T + t) * u;
+                    CellGrad {
+                        gates: &c.gates[base..base + g4],
+                        tc: &c.tc[cb..cb + u],
+                        c_prev: if has_prev {
+                            &c.c[(s * T + tp) * u..(s * T + tp + 1) * u]
+                        } else {
+                            &zeros
+                        },
+                        dh_out: &dh_out[cb..cb + u],
+                        dh_next: &dh_next[s * u..(s + 1) * u],
+                        dc_next: &mut dc_next[s * u..(s + 1) * u],
+                        dz: &mut dzx[base..base + g4],
+                    }
+                    .run();
                 }
-                .run();
-            }
-            // dh_next = dz W_hh^T (dW_hh after the loop, in one product)
-            if let Some(wtp) = &wt_pairs {
-                matmul_repeated(
-                    b,
-                    u,
-                    g4,
-                    &dzx[t * g4..],
-                    T * g4,
-                    w,
-                    g4,
-                    true,
-                    None,
-                    Some(wtp),
-                    Start::Zero,
-                    &mut dh_next,
-                    u,
-                );
-            } else {
+                // dh_next = dz W_hh^T (dW_hh after the loop, in one product)
                 matmul(
                     b,
                     u,
@@ -451,7 +439,8 @@ impl LstmRef {
                     false,
                 );
             }
-        }
+        };
+        with_precision(Precision::F32, steps);
         spare(wt);
         // Each step's previous state (zero before the first), for dW_hh: the outputs shifted
         // by one step against the direction of the pass.
@@ -795,5 +784,99 @@ impl FastInBiLstm {
             .backward(p, g, &c.left, &c.left_in, 2 * rd + 6, b, dleft, false);
         self.right_move
             .backward(p, g, &c.right, &c.right_in, 2 * rd, b, dright, false);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::bf16::{self, Bf16Path, Precision, with_precision};
+    use super::*;
+
+    /// A layer of 64 units on 64 inputs whose input part `x W + b` is exact in bf16 and in
+    /// f32 alike (every input, weight and bias a small multiple of a power of two, every sum
+    /// exact), so that the two precisions part only where the recurrence is rounded.
+    fn exact_input_layer(b: usize) -> (LstmRef, FlatParams, Vec<f32>) {
+        let (input, u) = (64, 64);
+        let mut state = 12345u32;
+        let mut next = move || {
+            state = state.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+            (state >> 16) as i32 % 17 - 8
+        };
+        let kernel: Vec<f32> = (0..input * 4 * u).map(|_| next() as f32 / 64.0).collect();
+        let recurrent: Vec<f32> = (0..u * 4 * u)
+            .map(|i| ((i as f32 * 0.618).sin() * 0.3).tanh() / 3.0)
+            .collect();
+        let bias: Vec<f32> = (0..4 * u).map(|_| next() as f32 / 16.0).collect();
+        let x: Vec<f32> = (0..b * T * input)
+            .map(|_| (next() % 3) as f32 / 2.0)
+            .collect();
+        let mut p = FlatParams {
+            names: vec!["kernel".into(), "recurrent".into(), "bias".into()],
+            shapes: vec![vec![input, 4 * u], vec![u, 4 * u], vec![4 * u]],
+            values: vec![kernel, recurrent, bias],
+            packed: vec![],
+            pairs: Default::default(),
+        };
+        p.pack_bf16();
+        let layer = LstmRef {
+            kernel: 0,
+            recurrent: 1,
+            bias: 2,
+            input,
+            units: u,
+        };
+        (layer, p, x)
+    }
+
+    /// Training keeps the recurrence in f32 in a bf16 thread: with an exact input part, its
+    /// forward pass and the gates' gradients (the bias gradient sums them) are the f32
+    /// thread's bits. Inference rounds the recurrence on the tiles where they run.
+    #[test]
+    fn training_keeps_the_recurrence_in_f32_and_inference_runs_it_on_the_tiles() {
+        let b = 4;
+        let (layer, p, x) = exact_input_layer(b);
+        let dh: Vec<f32> = (0..b * T * layer.units)
+            .map(|i| (i as f32 * 0.37).cos() * 0.01)
+            .collect();
+        let pass = |precision: Precision, keep: bool| {
+            with_precision(precision, || {
+                let mut out = Vec::new();
+                for reverse in [false, true] {
+                    let cache = layer.forward(&p, &x, b, reverse, keep);
+                    let mut g = p.zeros_like();
+                    if keep {
+                        layer.backward(&p, &mut g, &x, b, reverse, &cache, &dh);
+                    }
+                    out.push((cache.h.clone(), g.values[2].clone()));
+                }
+                out
+            })
+        };
+        let f32_training = pass(Precision::F32, true);
+        assert!(
+            f32_training
+                .iter()
+                .all(|(_, db)| db.iter().any(|v| *v != 0.0))
+        );
+        assert!(
+            pass(Precision::Bf16, true) == f32_training,
+            "training's recurrence in a bf16 thread is not the f32 thread's"
+        );
+        let f32_inference = pass(Precision::F32, false);
+        for ((h, _), (want, _)) in f32_inference.iter().zip(&f32_training) {
+            assert!(h == want, "inference's outputs are not training's in f32");
+        }
+        if bf16::path() == Bf16Path::Amx {
+            let tiles = pass(Precision::Bf16, false);
+            for ((h, _), (want, _)) in tiles.iter().zip(&f32_inference) {
+                assert!(h != want, "inference's recurrence did not run in bf16");
+                let worst = h
+                    .iter()
+                    .zip(want)
+                    .map(|(a, b)| (a - b).abs())
+                    .fold(0.0, f32::max);
+                assert!(worst < 2e-2, "bf16 recurrence off by {worst}");
+            }
+        }
     }
 }
