@@ -159,9 +159,18 @@ pub fn train_throughput(
         let shapes = costliest_shapes(&product_counters::by_shape(), counted, "step", in_products);
         let per = |x: f64| 1e3 * x / steps as f64;
         let rate = (steps * 128) as f64 / total;
+        // The products that stay f32 by design: their thread time and multiply-adds.
+        let (f32_seconds, f32_macs) = product_counters::by_shape()
+            .iter()
+            .filter(|s| s.shape.runs_in_f32())
+            .fold((0.0, 0.0), |(t, m), s| {
+                (t + s.seconds, m + (s.shape.macs() * s.calls) as f64)
+            });
         let cost = StepCost {
             flops: 2.0 * macs as f64 / counted as f64,
             in_products: in_products / counted as f64,
+            in_f32_products: f32_seconds / counted as f64,
+            in_f32_flops: 2.0 * f32_macs / counted as f64,
             wall: tg / steps as f64,
             adam: to / steps as f64,
             threads: threads.min(128) as f64,
@@ -195,14 +204,17 @@ pub fn train_throughput(
             peak * 1e-9
         ));
         if let Some(target) = train_target(kind) {
-            // The floor: the products at the unit's peak, everything else as measured.
+            // The floor: the bf16 products at the unit's peak, everything else as measured
+            // (the products that stay f32 too, at their share of the step's wall time).
             let rest = ((cost.threads * cost.wall - cost.in_products) / cost.threads).max(0.0);
-            let at_peak = cost.flops / peak;
-            let floor = 128.0 / (at_peak + rest + cost.adam);
+            let in_f32 = cost.in_f32_products / cost.threads;
+            let at_peak = (cost.flops - cost.in_f32_flops).max(0.0) / peak;
+            let floor = 128.0 / (at_peak + in_f32 + rest + cost.adam);
             let met = if bf_rate >= target { "met" } else { "missed" };
             out.push_str(&format!(
-                "target {target:.0} samples/s: {met}. Floor with today's work outside the products: the products at the unit's peak take {:.2} ms per step, the rest {:.2} ms (elementwise work, softmax, norms, conversions, hand-offs) and Adam {:.2} ms: at most {floor:.0} samples/s\n",
+                "target {target:.0} samples/s: {met}. Floor with today's work outside the bf16 products: those at the unit's peak take {:.2} ms per step, the products kept in f32 {:.2} ms as measured, the rest {:.2} ms (elementwise work, softmax, norms, conversions, hand-offs) and Adam {:.2} ms: at most {floor:.0} samples/s\n",
                 1e3 * at_peak,
+                1e3 * in_f32,
                 1e3 * rest,
                 1e3 * cost.adam,
             ));
@@ -246,10 +258,13 @@ fn costliest_shapes(
 }
 
 /// What one training step cost: its products' floating-point work, the threads' time
-/// inside them, and the step's wall time (forward and backward; Adam apart).
+/// inside them (and inside those kept in f32, with their work), and the step's wall time
+/// (forward and backward; Adam apart).
 struct StepCost {
     flops: f64,
     in_products: f64,
+    in_f32_products: f64,
+    in_f32_flops: f64,
     wall: f64,
     adam: f64,
     threads: f64,

@@ -528,6 +528,8 @@ fn the_training_benchmark_prints_what_the_products_cost_and_the_floor() {
         out.contains("target 100000 samples/s: ") && out.contains("at most "),
         "{out}"
     );
+    // The floor counts the products kept in f32 (the MLP's listed above) as measured.
+    assert!(out.contains("the products kept in f32 "), "{out}");
 }
 
 /// Weights converted once per step give the bits of weights converted on every call: a

@@ -68,6 +68,13 @@ pub mod product_counters {
         pub fn macs(&self) -> u64 {
             (self.batch * self.m * self.n * self.k) as u64
         }
+
+        /// Whether its kernel computes in f32 in a bf16 thread by design (the few-row and
+        /// short-sum products, the IN-biLSTM's training recurrence), not for want of a
+        /// bf16 unit.
+        pub fn runs_in_f32(&self) -> bool {
+            matches!(self.kernel, "f32" | "row updates")
+        }
     }
 
     /// `[batch x] (m x k)[^T] (k x n)[^T] [+=], kernel`.
