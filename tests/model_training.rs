@@ -225,6 +225,41 @@ fn a_killed_run_resumes_and_ends_exactly_where_an_uninterrupted_one_does() {
             .to_string()
             .contains("a run with other settings is there")
     );
+    // Killed after its first epoch's checkpoint, before that epoch's resume state: the same
+    // spec starts over and writes the same checkpoint; another spec is still refused.
+    let mut one = s.clone();
+    one.epochs = 1;
+    let first = out.path().join("first-epoch");
+    train(&one, &first, &Reporter::silent()).unwrap();
+    let written = std::fs::read(first.join("model.safetensors")).unwrap();
+    std::fs::remove_dir_all(first.join("resume")).unwrap();
+    let mut other = one.clone();
+    other.seed = 9;
+    assert!(
+        train(&other, &first, &Reporter::silent())
+            .unwrap_err()
+            .to_string()
+            .contains("a finished checkpoint without resume state")
+    );
+    let again = train(&one, &first, &Reporter::silent()).unwrap();
+    assert_eq!(again.epochs, 1);
+    assert_eq!(
+        std::fs::read(first.join("model.safetensors")).unwrap(),
+        written,
+        "the run started over writes the same checkpoint"
+    );
+    // A later epoch's checkpoint without resume state is not this run's first: refused.
+    assert!(
+        resumed.best_epoch > 1,
+        "the three-epoch run's checkpoint is a later epoch's"
+    );
+    std::fs::remove_dir_all(dir.join("resume")).unwrap();
+    assert!(
+        train(&s, &dir, &Reporter::silent())
+            .unwrap_err()
+            .to_string()
+            .contains("a finished checkpoint without resume state")
+    );
 }
 
 #[test]

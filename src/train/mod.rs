@@ -202,6 +202,16 @@ pub fn trained_seconds(dir: &Path) -> Option<f64> {
     resume_json(dir).and_then(|v| v["trained_s"].as_f64())
 }
 
+/// Whether the checkpoint in `dir` is epoch 1 of a run of `spec`: what a run killed between
+/// its first epoch's checkpoint and that epoch's resume state leaves (the one way a run of
+/// this version leaves a checkpoint without resume state). Such a run starts over; it writes
+/// the same epoch again.
+fn first_epoch_of(dir: &Path, spec: &TrainSpec) -> bool {
+    checkpoint::read_manifest(dir).is_ok_and(|m| {
+        m.epoch == 1 && serde_json::from_value::<TrainSpec>(m.train).is_ok_and(|t| t == *spec)
+    })
+}
+
 /// The resume state of the run in `dir` as plain JSON (read field by field, so that states
 /// written by older versions still give what they hold).
 fn resume_json(dir: &Path) -> Option<serde_json::Value> {
@@ -407,7 +417,7 @@ fn train_in_precision(
             prev.epoch
         ));
         state = prev;
-    } else if out.join(checkpoint::MANIFEST).exists() {
+    } else if out.join(checkpoint::MANIFEST).exists() && !first_epoch_of(out, spec) {
         return Err(TrainError::OtherRun {
             path: out.to_path_buf(),
             message: "a finished checkpoint without resume state".into(),
