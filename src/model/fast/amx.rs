@@ -1,8 +1,8 @@
 //! Few-row products on the AMX tiles, for products repeated many times over the same weights:
 //! an LSTM's recurrent steps (`h W_hh`), 1-16 rows each (more rows run in blocks of 16), in
 //! inference. (Training keeps the recurrence in f32: trained with it on the tiles, forward
-//! and backward `dz W_hh^T`, the IN-biLSTM ended 0.9 points worse at convergence; the
-//! transposed layout stays for products that read `W^T`.)
+//! and backward `dz W_hh^T`, the IN-biLSTM ended 0.9 points worse at convergence. The
+//! transposed layout that the backward read stays, tested; no product reads it now.)
 //!
 //! oneDNN pays microseconds of set-up per call, which the recurrent steps' 4 x 64 x 256
 //! products (0.07 MFLOP) cannot carry: in training they stayed on the f32 four-row kernel
