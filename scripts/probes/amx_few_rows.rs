@@ -7,7 +7,10 @@
 //! It prints the time of one `m x 64 x 256` product (c += a b, the recurrent step's shape)
 //! with a hand-written AMX tile kernel (bf16 inputs, f32 accumulation), with and without the
 //! tile configuration per call, against the f32 4-row AVX-512 kernel the fast path uses;
-//! checks the AMX result against an f64 sum of the same bf16 inputs; and compares the
+//! checks the AMX result against an f64 sum of the same bf16 inputs; at 4 rows, times the
+//! same product with both operands split into two bf16 parts (`x = hi + lo`, three tile
+//! products `hi hi + lo hi + hi lo`, the rounding close to f32's) and checks it and the f32
+//! kernel against an f64 product of the f32 inputs; and compares the
 //! throughput of VDPBF16PS with that of FMA in a loop of 12 independent accumulators.
 use std::arch::asm;
 use std::arch::x86_64::*;
@@ -72,6 +75,51 @@ unsafe fn amx<const CONFIGURE: bool>(m: usize, n: usize, a: &[u16], bv: &[u16], 
         }
         if CONFIGURE {
             asm!("tilerelease");
+        }
+    }
+}
+
+
+/// `c (rows as configured, row stride ldc) += ah bh + al bh + ah bl`: both operands split into
+/// two bf16 parts (`ah`, `al`: rows x 64; `bh`, `bl`: pair layout `[32][n][2]`).
+unsafe fn amx_split(n: usize, ah: &[u16], al: &[u16], bh: &[u16], bl: &[u16], c: &mut [f32], ldc: usize) {
+    unsafe {
+        let sa = 128usize;
+        let (sb, sc) = (n * 4, ldc * 4);
+        let mut j = 0;
+        while j < n {
+            let cp = c.as_mut_ptr().add(j);
+            asm!("tileloadd tmm0, [{p} + {s}*1]", p = in(reg) cp, s = in(reg) sc);
+            asm!("tileloadd tmm1, [{p} + {s}*1]", p = in(reg) cp.add(16), s = in(reg) sc);
+            asm!("tileloadd tmm2, [{p} + {s}*1]", p = in(reg) cp.add(32), s = in(reg) sc);
+            asm!("tileloadd tmm3, [{p} + {s}*1]", p = in(reg) cp.add(48), s = in(reg) sc);
+            for ks in 0..2 {
+                asm!("tileloadd tmm4, [{p} + {s}*1]", p = in(reg) ah.as_ptr().add(32 * ks), s = in(reg) sa);
+                asm!("tileloadd tmm5, [{p} + {s}*1]", p = in(reg) al.as_ptr().add(32 * ks), s = in(reg) sa);
+                for half in 0..2 {
+                    let off = 16 * ks * n * 2 + j * 2 + 64 * half;
+                    let (ph, pl) = (bh.as_ptr().add(off), bl.as_ptr().add(off));
+                    asm!("tileloadd tmm6, [{p} + {s}*1]", p = in(reg) ph, s = in(reg) sb);
+                    asm!("tileloadd tmm7, [{p} + {s}*1]", p = in(reg) ph.add(32), s = in(reg) sb);
+                    if half == 0 {
+                        asm!("tdpbf16ps tmm0, tmm4, tmm6", "tdpbf16ps tmm1, tmm4, tmm7", "tdpbf16ps tmm0, tmm5, tmm6", "tdpbf16ps tmm1, tmm5, tmm7");
+                    } else {
+                        asm!("tdpbf16ps tmm2, tmm4, tmm6", "tdpbf16ps tmm3, tmm4, tmm7", "tdpbf16ps tmm2, tmm5, tmm6", "tdpbf16ps tmm3, tmm5, tmm7");
+                    }
+                    asm!("tileloadd tmm6, [{p} + {s}*1]", p = in(reg) pl, s = in(reg) sb);
+                    asm!("tileloadd tmm7, [{p} + {s}*1]", p = in(reg) pl.add(32), s = in(reg) sb);
+                    if half == 0 {
+                        asm!("tdpbf16ps tmm0, tmm4, tmm6", "tdpbf16ps tmm1, tmm4, tmm7");
+                    } else {
+                        asm!("tdpbf16ps tmm2, tmm4, tmm6", "tdpbf16ps tmm3, tmm4, tmm7");
+                    }
+                }
+            }
+            asm!("tilestored [{p} + {s}*1], tmm0", p = in(reg) cp, s = in(reg) sc);
+            asm!("tilestored [{p} + {s}*1], tmm1", p = in(reg) cp.add(16), s = in(reg) sc);
+            asm!("tilestored [{p} + {s}*1], tmm2", p = in(reg) cp.add(32), s = in(reg) sc);
+            asm!("tilestored [{p} + {s}*1], tmm3", p = in(reg) cp.add(48), s = in(reg) sc);
+            j += 64;
         }
     }
 }
@@ -192,6 +240,31 @@ fn main() {
             let mut c = vec![0.0f32; m * n];
             let f32_us = per_call_us(it, || unsafe { rows4(n, k, std::hint::black_box(&a), &b, &mut c) });
             print!("; f32 4-row kernel {f32_us:.3} us");
+            // The split parts: hi = bf16(x), lo = bf16(x - hi).
+            let lo = |x: f32, h: u16| bf(x - fb(h));
+            let al16: Vec<u16> = a.iter().zip(&a16).map(|(&x, &h)| lo(x, h)).collect();
+            let mut bl = vec![0u16; k * n];
+            for p in 0..k / 2 { for i in 0..2 { for j in 0..n {
+                let x = b[(2 * p + i) * n + j];
+                bl[(p * n + j) * 2 + i] = lo(x, b16[(2 * p + i) * n + j]);
+            } } }
+            let cf = cfg(m);
+            unsafe { asm!("ldtilecfg [{0}]", in(reg) cf.0.as_ptr()) };
+            let mut cs = vec![0.0f32; m * n];
+            unsafe { amx_split(n, &a16, &al16, &bv, &bl, &mut cs, n) };
+            let mut serr = 0.0f64; let mut ferr = 0.0f64; let mut scale = 0.0f64;
+            let mut cf32 = vec![0.0f32; m * n];
+            unsafe { rows4(n, k, &a, &b, &mut cf32) };
+            for r in 0..m { for j in 0..n {
+                let want: f64 = (0..k).map(|i| a[r * k + i] as f64 * b[i * n + j] as f64).sum();
+                let sc: f64 = (0..k).map(|i| (a[r * k + i] as f64 * b[i * n + j] as f64).abs()).sum();
+                scale = scale.max(sc);
+                serr = serr.max((want - cs[r * n + j] as f64).abs() / sc);
+                ferr = ferr.max((want - cf32[r * n + j] as f64).abs() / sc);
+            } }
+            let split_us = per_call_us(it, || unsafe { amx_split(n, &a16, &al16, &bv, &bl, &mut cs, n) });
+            unsafe { asm!("tilerelease") };
+            print!("; split AMX {split_us:.3} us (rel. error {serr:.1e}, f32 kernel {ferr:.1e})");
         }
         println!();
     }
