@@ -262,6 +262,111 @@ fn a_killed_run_resumes_and_ends_exactly_where_an_uninterrupted_one_does() {
     );
 }
 
+/// `s` trained into `dir` and cancelled once `epochs` epochs have finished (what a kill
+/// between two epochs leaves).
+fn train_cancelled_after(s: &TrainSpec, dir: &std::path::Path, epochs: usize) {
+    let (rep, rx) = Reporter::channel();
+    let r2 = rep.clone();
+    let watcher = std::thread::spawn(move || {
+        let mut seen = 0;
+        for ev in rx {
+            if matches!(ev, Event::Epoch(_)) {
+                seen += 1;
+                if seen == epochs {
+                    r2.cancel();
+                    break;
+                }
+            }
+        }
+    });
+    let cut = train(s, dir, &rep).unwrap();
+    drop(rep);
+    let _ = watcher.join();
+    assert_eq!((cut.epochs, cut.stopped), (epochs, Stopped::Cancelled));
+}
+
+/// The weight files in a run's resume folder, by name.
+fn resume_files(dir: &std::path::Path) -> Vec<String> {
+    let mut v: Vec<String> = std::fs::read_dir(dir.join("resume"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| n.ends_with(".safetensors"))
+        .collect();
+    v.sort();
+    v
+}
+
+#[test]
+fn a_run_killed_while_writing_its_resume_state_resumes_from_the_last_whole_one() {
+    let out = tempfile::tempdir().unwrap();
+    let s = spec(tiny_dir(), ModelKind::Mlp, 3);
+    let whole = train(&s, &out.path().join("whole"), &Reporter::silent()).unwrap();
+    let untimed = |h: &[dlo::progress::EpochReport]| {
+        h.iter()
+            .map(|r| (r.epoch, r.step, r.train_loss, r.val_loss, r.val_median_rel))
+            .collect::<Vec<_>>()
+    };
+    let final_weights = std::fs::read(out.path().join("whole/model.safetensors")).unwrap();
+    // Killed after epoch 2's weights and moments were written, before its state: epoch 2's
+    // files (taken from a run cut after epoch 2) lie beside epoch 1's state and files.
+    let dir = out.path().join("killed");
+    train_cancelled_after(&s, &dir, 1);
+    let later = out.path().join("later");
+    train_cancelled_after(&s, &later, 2);
+    for name in resume_files(&later) {
+        std::fs::copy(
+            later.join("resume").join(&name),
+            dir.join("resume").join(&name),
+        )
+        .unwrap();
+    }
+    let resumed = train(&s, &dir, &Reporter::silent()).unwrap();
+    assert_eq!(untimed(&resumed.history), untimed(&whole.history));
+    assert_eq!(
+        std::fs::read(dir.join("model.safetensors")).unwrap(),
+        final_weights,
+        "resumed from epoch 1's state, it ends where the uninterrupted run does"
+    );
+    assert_eq!(
+        resume_files(&dir),
+        ["model-e3.safetensors", "optimizer-e3.safetensors"],
+        "only the last epoch's files are kept"
+    );
+    // A resume state of the earlier layout (fixed file names, none in the state) resumes.
+    let legacy = out.path().join("legacy");
+    train_cancelled_after(&s, &legacy, 1);
+    let r = legacy.join("resume");
+    std::fs::rename(r.join("model-e1.safetensors"), r.join("model.safetensors")).unwrap();
+    std::fs::rename(
+        r.join("optimizer-e1.safetensors"),
+        r.join("optimizer.safetensors"),
+    )
+    .unwrap();
+    let mut state: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(r.join("state.json")).unwrap()).unwrap();
+    assert!(state.as_object_mut().unwrap().remove("files").is_some());
+    std::fs::write(r.join("state.json"), state.to_string()).unwrap();
+    let resumed = train(&s, &legacy, &Reporter::silent()).unwrap();
+    assert_eq!(untimed(&resumed.history), untimed(&whole.history));
+    assert_eq!(
+        std::fs::read(legacy.join("model.safetensors")).unwrap(),
+        final_weights
+    );
+    assert_eq!(
+        resume_files(&legacy),
+        ["model-e3.safetensors", "optimizer-e3.safetensors"]
+    );
+    // A state naming a file outside its folder is refused, naming the file and the field.
+    let mut state: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(r.join("state.json")).unwrap()).unwrap();
+    state["files"]["model"] = "../model.safetensors".into();
+    std::fs::write(r.join("state.json"), state.to_string()).unwrap();
+    let e = train(&s, &legacy, &Reporter::silent())
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("state.json") && e.contains("field files"), "{e}");
+}
+
 #[test]
 fn the_time_limit_cuts_an_epoch_after_the_batch_under_way() {
     let out = tempfile::tempdir().unwrap();

@@ -186,6 +186,71 @@ struct ResumeState {
     since_best: usize,
     trained_s: f64,
     history: Vec<EpochReport>,
+    /// The files in the resume folder that hold this epoch's weights and optimiser state.
+    /// States written before these were named per epoch have none: [`ResumeFiles::LEGACY`].
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    files: Option<ResumeFiles>,
+}
+
+/// An epoch's weights and optimiser state in the resume folder, named for their epoch and
+/// written before the state that names them: a run killed while writing them leaves the
+/// previous epoch's files, which its state names, whole.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+struct ResumeFiles {
+    model: String,
+    optimizer: String,
+}
+
+impl ResumeFiles {
+    /// The fixed names of states written before: each epoch overwrote them before writing
+    /// its state, so a kill between the two could pair one epoch's weights with the
+    /// previous epoch's state.
+    const LEGACY: (&'static str, &'static str) = ("model.safetensors", "optimizer.safetensors");
+
+    fn of_epoch(epoch: usize) -> ResumeFiles {
+        ResumeFiles {
+            model: format!("model-e{epoch}.safetensors"),
+            optimizer: format!("optimizer-e{epoch}.safetensors"),
+        }
+    }
+
+    /// The two paths in `resume_dir` that `state` names.
+    fn paths(state: &ResumeState, resume_dir: &Path) -> Result<(PathBuf, PathBuf), TrainError> {
+        let (model, optimizer) = match &state.files {
+            Some(f) => (f.model.as_str(), f.optimizer.as_str()),
+            None => Self::LEGACY,
+        };
+        for name in [model, optimizer] {
+            if name.is_empty() || name.contains(['/', '\\']) || name.starts_with('.') {
+                return Err(TrainError::Invalid(format!(
+                    "{}: field files: {name:?} is not a file name in the resume folder",
+                    resume_dir.join("state.json").display()
+                )));
+            }
+        }
+        Ok((resume_dir.join(model), resume_dir.join(optimizer)))
+    }
+}
+
+/// Removes the weight files in `resume_dir` that `state` does not name: an earlier epoch's,
+/// or those of an epoch whose state a kill kept from being written.
+fn remove_stale_resume_files(state: &ResumeState, resume_dir: &Path) -> Result<(), TrainError> {
+    let (model, optimizer) = ResumeFiles::paths(state, resume_dir)?;
+    let entries = std::fs::read_dir(resume_dir).map_err(|source| TrainError::Io {
+        path: resume_dir.to_path_buf(),
+        source,
+    })?;
+    for entry in entries.flatten() {
+        let path = entry.path();
+        let weights = path.extension().is_some_and(|e| e == "safetensors");
+        if weights && path != model && path != optimizer {
+            std::fs::remove_file(&path).map_err(|source| TrainError::Io {
+                path: path.clone(),
+                source,
+            })?;
+        }
+    }
+    Ok(())
 }
 
 /// The epoch history of the run in `dir` (a checkpoint folder), from its resume state;
@@ -393,6 +458,7 @@ fn train_in_precision(
         since_best: 0,
         trained_s: 0.0,
         history: vec![],
+        files: None,
     };
     let resume_dir = out.join(RESUME);
     if let Some(prev) = read_resume(out) {
@@ -402,13 +468,14 @@ fn train_in_precision(
                 message: "its train spec differs".into(),
             });
         }
-        let weights = checkpoint::read_tensors(&resume_dir.join("model.safetensors"), None)?;
+        let (model_file, optimizer_file) = ResumeFiles::paths(&prev, &resume_dir)?;
+        let weights = checkpoint::read_tensors(&model_file, None)?;
         model
             .params
             .load(&weights)
             .map_err(|m| TrainError::Invalid(format!("{}: {m}", resume_dir.display())))?;
         fast = FastModel::of(&model)?;
-        let ost = checkpoint::read_tensors(&resume_dir.join("optimizer.safetensors"), None)?;
+        let ost = checkpoint::read_tensors(&optimizer_file, None)?;
         opt.load_state(&ost)
             .map_err(|m| TrainError::Invalid(format!("{}: {m}", resume_dir.display())))?;
         reporter.log(format!(
@@ -559,10 +626,13 @@ fn train_in_precision(
             eta_s: per_epoch * (spec.epochs - epoch) as f64,
         };
         state.history.push(report.clone());
-        // Resume state: weights and moments first, then the state that points at them.
+        // Resume state: this epoch's weights and moments first, in files of their own, then
+        // the state that names them; the previous epoch's files go after it.
         let weights: std::collections::HashMap<_, _> = model.params.tensors().into_iter().collect();
-        checkpoint::write_tensors(&resume_dir.join("model.safetensors"), &weights)?;
-        checkpoint::write_tensors(&resume_dir.join("optimizer.safetensors"), &opt.state()?)?;
+        state.files = Some(ResumeFiles::of_epoch(epoch));
+        let (model_file, optimizer_file) = ResumeFiles::paths(&state, &resume_dir)?;
+        checkpoint::write_tensors(&model_file, &weights)?;
+        checkpoint::write_tensors(&optimizer_file, &opt.state()?)?;
         let sp = resume_dir.join("state.json");
         let text = serde_json::to_string(&state).map_err(|source| TrainError::Json {
             path: sp.clone(),
@@ -574,6 +644,7 @@ fn train_in_precision(
                 source,
             }
         })?;
+        remove_stale_resume_files(&state, &resume_dir)?;
         reporter.emit(Event::Epoch(report));
         reporter.progress(epoch as u64, spec.epochs as u64);
         if stopped == Stopped::TimeLimit {
