@@ -187,22 +187,8 @@ fn a_killed_run_resumes_and_ends_exactly_where_an_uninterrupted_one_does() {
     let s = spec(tiny_dir(), ModelKind::Mlp, 3);
     let whole = train(&s, &out.path().join("whole"), &Reporter::silent()).unwrap();
     // Kill after the first epoch.
-    let (rep, rx) = Reporter::channel();
-    let r2 = rep.clone();
-    let watcher = std::thread::spawn(move || {
-        for ev in rx {
-            if matches!(ev, Event::Epoch(_)) {
-                r2.cancel();
-                break;
-            }
-        }
-    });
     let dir = out.path().join("killed");
-    let first = train(&s, &dir, &rep).unwrap();
-    drop(rep);
-    let _ = watcher.join();
-    assert_eq!(first.epochs, 1);
-    assert_eq!(first.stopped, Stopped::Cancelled);
+    train_cancelled_after(&s, &dir, 1);
     let resumed = train(&s, &dir, &Reporter::silent()).unwrap();
     assert_eq!(resumed.epochs, 3);
     assert_eq!(resumed.history.len(), 3);
