@@ -193,11 +193,6 @@ fn a_killed_run_resumes_and_ends_exactly_where_an_uninterrupted_one_does() {
     assert_eq!(resumed.epochs, 3);
     assert_eq!(resumed.history.len(), 3);
     // Same losses and metrics epoch by epoch (timings aside).
-    let untimed = |h: &[dlo::progress::EpochReport]| {
-        h.iter()
-            .map(|r| (r.epoch, r.step, r.train_loss, r.val_loss, r.val_median_rel))
-            .collect::<Vec<_>>()
-    };
     assert_eq!(untimed(&resumed.history), untimed(&whole.history));
     let a = std::fs::read(out.path().join("whole/model.safetensors")).unwrap();
     let b = std::fs::read(dir.join("model.safetensors")).unwrap();
@@ -248,6 +243,13 @@ fn a_killed_run_resumes_and_ends_exactly_where_an_uninterrupted_one_does() {
     );
 }
 
+/// A run's epochs without their timings: what a resumed run must repeat exactly.
+fn untimed(h: &[dlo::progress::EpochReport]) -> Vec<(usize, u64, f64, f64, f64)> {
+    h.iter()
+        .map(|r| (r.epoch, r.step, r.train_loss, r.val_loss, r.val_median_rel))
+        .collect()
+}
+
 /// `s` trained into `dir` and cancelled once `epochs` epochs have finished (what a kill
 /// between two epochs leaves).
 fn train_cancelled_after(s: &TrainSpec, dir: &std::path::Path, epochs: usize) {
@@ -287,11 +289,6 @@ fn a_run_killed_while_writing_its_resume_state_resumes_from_the_last_whole_one()
     let out = tempfile::tempdir().unwrap();
     let s = spec(tiny_dir(), ModelKind::Mlp, 3);
     let whole = train(&s, &out.path().join("whole"), &Reporter::silent()).unwrap();
-    let untimed = |h: &[dlo::progress::EpochReport]| {
-        h.iter()
-            .map(|r| (r.epoch, r.step, r.train_loss, r.val_loss, r.val_median_rel))
-            .collect::<Vec<_>>()
-    };
     let final_weights = std::fs::read(out.path().join("whole/model.safetensors")).unwrap();
     // Killed after epoch 2's weights and moments were written, before its state: epoch 2's
     // files (taken from a run cut after epoch 2) lie beside epoch 1's state and files.
