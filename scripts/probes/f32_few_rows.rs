@@ -78,11 +78,10 @@ fn main() {
         let t42 = time(it, || unsafe { rows::<4, 2>(n, k, &a, k, &b, n, &mut c, n) });
         let t82 = time(it, || unsafe { rows::<8, 2>(n, k, &a, k, &b, n, &mut c, n) });
         let t63 = time(it, || unsafe { rows::<6, 4>(n, k, &a, k, &b, n, &mut c, n) });
-        let t83 = time(it, || unsafe { rows::<8, 3>(n, k, &a, k, &b, n, &mut c, n) });
         let t16 = time(it, || unsafe { rows::<16, 1>(n, k, &a, k, &b, n, &mut c, n) });
         let fl = |m: usize, t: f64| 2.0 * (m * n * k) as f64 / t / 1e3;
         println!(
-            "k {k} n {n}: M4xW4 {t44:.3} us ({:.0} GF/s); M4xW2 {t42:.3} ({:.0}); M8xW2 {t82:.3} ({:.0}); M6xW4 {t63:.3} ({:.0}); M8xW3(partial) {t83:.3}; M16xW1 {t16:.3} ({:.0})",
+            "k {k} n {n}: M4xW4 {t44:.3} us ({:.0} GF/s); M4xW2 {t42:.3} ({:.0}); M8xW2 {t82:.3} ({:.0}); M6xW4 {t63:.3} ({:.0}); M16xW1 {t16:.3} ({:.0})",
             fl(4, t44), fl(4, t42), fl(8, t82), fl(6, t63), fl(16, t16)
         );
     }
