@@ -595,8 +595,10 @@ pub fn inference(
                     1e3 * product16,
                     if bf16::with_precision(Precision::Bf16, bf16::one_row_dots) {
                         "VDPBF16PS, the row rounded to bf16"
-                    } else {
+                    } else if crate::model::fast::ops::widening_kernel() {
                         "the weights widened to f32"
+                    } else {
+                        "no kernel here widens bf16: the f32 weights"
                     }
                 );
             }
@@ -626,11 +628,21 @@ fn read_time(tensors: &[&[f32]]) -> f64 {
     unsafe fn sum_avx512(v: &[f32]) -> f32 {
         sum_generic(v)
     }
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn sum_avx2(v: &[f32]) -> f32 {
+        sum_generic(v)
+    }
     fn sum(v: &[f32]) -> f32 {
         #[cfg(target_arch = "x86_64")]
         if std::arch::is_x86_feature_detected!("avx512f") {
             // SAFETY: the CPU supports the feature the function is compiled for.
             return unsafe { sum_avx512(v) };
+        }
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU supports the feature the function is compiled for.
+            return unsafe { sum_avx2(v) };
         }
         sum_generic(v)
     }

@@ -582,15 +582,17 @@ fn packed_bf16_weights_give_the_same_bits_and_follow_the_optimiser() {
         assert_eq!(fresh, packed.params, "{kind}: copies after two steps");
         // One sample against the bf16 weights (both threads, its products split by columns):
         // within bf16 rounding of f32, and different from it where the weights are read in
-        // bf16: one-row products of at least 2^18 multiply-adds (the JacMLP's head), and from
-        // 2^15 on where VDPBF16PS runs them (the MLP's trunk too).
+        // bf16: one-row products of at least 2^18 multiply-adds (the JacMLP's head) where a
+        // kernel widens them (AVX-512F, or AVX2 with FMA), and from 2^15 on where VDPBF16PS
+        // runs them (the MLP's trunk too).
         let x1 = Inputs::gather(&table, &[0]);
         let want = plain.forward(&x1);
         let got = bf16::with_precision(Precision::Bf16, || packed.forward_parallel(&x1, 2));
         let e = rel_norm(&got, &want);
         assert!(e < OUT_TOL, "{kind} batch 1: {e:.2e}");
         let dots = bf16::with_precision(Precision::Bf16, bf16::one_row_dots);
-        if kind == ModelKind::Jacmlp || (kind == ModelKind::Mlp && dots) {
+        if (kind == ModelKind::Jacmlp && ops::widening_kernel()) || (kind == ModelKind::Mlp && dots)
+        {
             assert!(e > 0.0, "{kind} batch 1: the bf16 weights were not read");
         }
     }

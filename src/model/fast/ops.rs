@@ -350,7 +350,7 @@ fn product(
                 && ldb == n
                 && w.len() == k * n
                 && n * k >= one_row_bf16_min(dots)
-                && std::arch::is_x86_feature_detected!("avx512f")
+                && widening_kernel()
         }) {
             return product_counters::count(shape("one row, bf16 weights"), || {
                 one_row_bf16(dots, n, k, a, w, c, acc)
@@ -436,9 +436,12 @@ fn one_row_bf16(dots: bool, n: usize, k: usize, a: &[f32], w: &[u16], c: &mut [f
     let kernel = |cols: usize, w: &[u16], c: &mut [f32]| {
         if dots {
             super::bf16::one_row_dot(cols, k, a, w, n, c, acc)
-        } else {
-            // SAFETY: the caller checked AVX-512F.
+        } else if std::arch::is_x86_feature_detected!("avx512f") {
+            // SAFETY: the CPU has AVX-512F.
             unsafe { one_row_bf16_avx512(cols, k, a, w, n, c, acc) }
+        } else {
+            // SAFETY: the caller checked `widening_kernel`: without AVX-512F, AVX2 and FMA.
+            unsafe { one_row_bf16_avx2(cols, k, a, w, n, c, acc) }
         }
     };
     if n * k >= SPLIT_MIN_MACS && n >= 128 && crate::par::column_split_on() {
@@ -451,6 +454,84 @@ fn one_row_bf16(dots: bool, n: usize, k: usize, a: &[f32], w: &[u16], c: &mut [f
         return;
     }
     kernel(n, w, c)
+}
+
+/// Whether this CPU has a kernel that widens bf16 weights to f32 as it loads them (AVX-512F,
+/// or AVX2 with FMA): a one-row product against bf16 weights then reads half the bytes even
+/// where the CPU has no bf16 arithmetic, in the same order of summation as the f32 kernels.
+pub fn widening_kernel() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("avx512f")
+            || (std::arch::is_x86_feature_detected!("avx2")
+                && std::arch::is_x86_feature_detected!("fma"))
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    false
+}
+
+/// [`one_row_bf16_avx512`] for AVX2: 64 columns a step in eight 8-lane sums, each column's
+/// sum in the same order (one fused multiply-add per row, from the first), so both give the
+/// same bits.
+///
+/// # Safety
+/// The CPU must have AVX2 and FMA.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn one_row_bf16_avx2(
+    n: usize,
+    k: usize,
+    a: &[f32],
+    b: &[u16],
+    ldb: usize,
+    c: &mut [f32],
+    acc: bool,
+) {
+    use std::arch::x86_64::*;
+    assert!(a.len() >= k && b.len() >= (k - 1) * ldb + n && c.len() >= n);
+    let (ap, bp, cp) = (a.as_ptr(), b.as_ptr(), c.as_mut_ptr());
+    // 8 bf16 at `p` as 8 f32 (a bf16 is the upper half of its f32).
+    #[inline(always)]
+    unsafe fn load(p: *const u16) -> __m256 {
+        // SAFETY: the caller keeps the 16 bytes at p in range.
+        unsafe {
+            _mm256_castsi256_ps(_mm256_slli_epi32(
+                _mm256_cvtepu16_epi32(_mm_loadu_si128(p as *const __m128i)),
+                16,
+            ))
+        }
+    }
+    let mut j = 0;
+    // SAFETY: j + 64 <= n keeps every load and store inside c and the rows of b.
+    unsafe {
+        while j + 64 <= n {
+            let mut v = [_mm256_setzero_ps(); 8];
+            if acc {
+                for (q, x) in v.iter_mut().enumerate() {
+                    *x = _mm256_loadu_ps(cp.add(j + 8 * q));
+                }
+            }
+            for i in 0..k {
+                let x = _mm256_set1_ps(*ap.add(i));
+                let br = bp.add(i * ldb + j);
+                for (q, acc) in v.iter_mut().enumerate() {
+                    *acc = _mm256_fmadd_ps(x, load(br.add(8 * q)), *acc);
+                }
+            }
+            for (q, x) in v.into_iter().enumerate() {
+                _mm256_storeu_ps(cp.add(j + 8 * q), x);
+            }
+            j += 64;
+        }
+    }
+    // The last columns, in the same order of summation.
+    for col in j..n {
+        let mut s = if acc { c[col] } else { 0.0 };
+        for i in 0..k {
+            s = a[i].mul_add(super::bf16::from_bf16(b[i * ldb + col]), s);
+        }
+        c[col] = s;
+    }
 }
 
 /// [`one_row_avx512`] with bf16 weights (row stride `ldb`), widened to f32 as they are
@@ -1583,7 +1664,8 @@ mod tests {
     #[test]
     #[cfg(target_arch = "x86_64")]
     fn one_row_against_bf16_weights_matches_f64() {
-        if !std::arch::is_x86_feature_detected!("avx512f") {
+        if !widening_kernel() {
+            eprintln!("skipped: no kernel widens bf16 here (AVX-512F, or AVX2 with FMA)");
             return;
         }
         use crate::model::fast::bf16::{Bf16Path, from_bf16, to_bf16, with_path};
@@ -1654,6 +1736,57 @@ mod tests {
                         }
                     }
                 });
+            }
+        }
+    }
+
+    /// Each kernel that widens bf16 weights as it loads them gives, column by column, the bits
+    /// of one fused multiply-add per row in order (the scalar formula of their last columns):
+    /// past and inside the 64- and 128-column blocks, at a row stride wider than the columns,
+    /// accumulating or not.
+    #[test]
+    #[cfg(target_arch = "x86_64")]
+    fn the_widening_kernels_give_the_bits_of_the_scalar_sum() {
+        use crate::model::fast::bf16::{from_bf16, to_bf16};
+        type Kernel = unsafe fn(usize, usize, &[f32], &[u16], usize, &mut [f32], bool);
+        let mut kernels: Vec<(&str, Kernel)> = Vec::new();
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            kernels.push(("AVX-512", one_row_bf16_avx512));
+        }
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+        {
+            kernels.push(("AVX2", one_row_bf16_avx2));
+        }
+        if kernels.is_empty() {
+            eprintln!("skipped: no kernel widens bf16 here");
+            return;
+        }
+        for (k, n) in [(1, 64), (17, 200), (256, 4032), (3, 7)] {
+            let ldb = n + 9;
+            let a: Vec<f32> = (0..k)
+                .map(|i| ((i * 37 % 101) as f32 - 50.0) / 50.0)
+                .collect();
+            let w: Vec<u16> = (0..k * ldb)
+                .map(|i| to_bf16(((i * 7919 % 1013) as f32 - 506.0) / 300.0))
+                .collect();
+            for acc in [false, true] {
+                let start: Vec<f32> = (0..n).map(|j| (j % 13) as f32 * 0.25 - 1.0).collect();
+                let want: Vec<f32> = (0..n)
+                    .map(|j| {
+                        (0..k).fold(if acc { start[j] } else { 0.0 }, |s, i| {
+                            a[i].mul_add(from_bf16(w[i * ldb + j]), s)
+                        })
+                    })
+                    .collect();
+                for (name, kernel) in &kernels {
+                    let mut c = start.clone();
+                    // SAFETY: the CPU has the kernel's features (checked above).
+                    unsafe { kernel(n, k, &a, &w, ldb, &mut c, acc) };
+                    assert!(
+                        c.iter().zip(&want).all(|(x, y)| x.to_bits() == y.to_bits()),
+                        "{name} {k}x{n} acc {acc}"
+                    );
+                }
             }
         }
     }
