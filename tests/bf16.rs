@@ -353,7 +353,15 @@ fn the_path_that_runs_is_described() {
         Bf16Path::Avx512Bf16 => assert!(d.contains("AVX-512 BF16"), "{d}"),
         Bf16Path::F32 => assert!(d.contains("no bf16 unit"), "{d}"),
     }
-    assert!(bf16::describe(Precision::F32).starts_with("precision f32"));
+    let f32_line = bf16::describe(Precision::F32);
+    assert!(f32_line.starts_with("precision f32"), "{f32_line}");
+    // It names the vector unit this CPU has, not one it lacks.
+    #[cfg(target_arch = "x86_64")]
+    assert_eq!(
+        f32_line.contains("AVX-512"),
+        std::arch::is_x86_feature_detected!("avx512f"),
+        "{f32_line}"
+    );
     let _ = Model::new(
         ModelSpec::paper(ModelKind::Mlp),
         Features::fit(

@@ -192,10 +192,28 @@ pub fn path() -> Bf16Path {
     Bf16Path::F32
 }
 
+/// The vector unit that this CPU's f32 products run on (the widest that the `gemm` crate and
+/// our own kernels take).
+fn f32_unit() -> &'static str {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            return "AVX-512 FMA";
+        }
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+        {
+            return "AVX2 FMA";
+        }
+        "SSE2, no FMA"
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    "this CPU's vector unit"
+}
+
 /// One line on what runs the products in `precision`, with the reason for any fallback.
 pub fn describe(precision: Precision) -> String {
     if precision == Precision::F32 {
-        return "precision f32: f32 products (gemm, AVX-512 FMA)".into();
+        return format!("precision f32: f32 products (gemm, {})", f32_unit());
     }
     let caps = capabilities();
     let why_not_amx = caps

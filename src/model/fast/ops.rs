@@ -818,8 +818,14 @@ fn small_rows_local(
         }
         if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
         {
-            // SAFETY: the CPU supports the features the function is compiled for.
-            unsafe { small_rows_avx2(m, n, k, a, lda, b, ldb, c, ldc, acc) };
+            // SAFETY: the CPU supports the features the functions are compiled for.
+            unsafe {
+                if (2..=4).contains(&m) && n >= 16 {
+                    rows_avx2(m, n, k, a, lda, b, ldb, c, ldc, acc)
+                } else {
+                    small_rows_avx2(m, n, k, a, lda, b, ldb, c, ldc, acc)
+                }
+            };
             return;
         }
     }
@@ -925,6 +931,108 @@ unsafe fn rows_avx512<const M: usize>(
                 }
             }
             j += 64;
+        }
+    }
+    if j < n {
+        // SAFETY: the caller's CPU has AVX2 and FMA; the tail's columns are in range.
+        unsafe { small_rows_avx2(M, n - j, k, a, lda, &b[j..], ldb, &mut c[j..], ldc, acc) };
+    }
+}
+
+/// [`rows_avx2_block`] for `m` (2 to 4) rows, with the block width that keeps at least eight
+/// accumulator chains (the FMA latency) and all of them in the sixteen AVX2 registers: 32,
+/// 24 and 16 columns for 2, 3 and 4 rows.
+///
+/// # Safety
+/// The CPU must have AVX2 and FMA.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn rows_avx2(
+    m: usize,
+    n: usize,
+    k: usize,
+    a: &[f32],
+    lda: usize,
+    b: &[f32],
+    ldb: usize,
+    c: &mut [f32],
+    ldc: usize,
+    acc: bool,
+) {
+    // SAFETY: the caller's CPU has AVX2 and FMA.
+    unsafe {
+        match m {
+            2 => rows_avx2_block::<2, 4>(n, k, a, lda, b, ldb, c, ldc, acc),
+            3 => rows_avx2_block::<3, 3>(n, k, a, lda, b, ldb, c, ldc, acc),
+            4 => rows_avx2_block::<4, 2>(n, k, a, lda, b, ldb, c, ldc, acc),
+            _ => small_rows_avx2(m, n, k, a, lda, b, ldb, c, ldc, acc),
+        }
+    }
+}
+
+/// [`rows_avx512`] for AVX2: `M` rows at once, `8 V` output columns a block in `M V`
+/// accumulators, so each block of `b` is read once for all rows (the row-by-row kernel reads
+/// it `M` times, from L2 where `b` does not fit L1: an LSTM's recurrent weights, 64 kB). The
+/// last fewer than `8 V` columns go to [`small_rows_avx2`]. Each output sums over `k` in order
+/// with fused multiply-adds, so the numbers are those of [`small_rows_avx2`].
+///
+/// # Safety
+/// The CPU must have AVX2 and FMA.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn rows_avx2_block<const M: usize, const V: usize>(
+    n: usize,
+    k: usize,
+    a: &[f32],
+    lda: usize,
+    b: &[f32],
+    ldb: usize,
+    c: &mut [f32],
+    ldc: usize,
+    acc: bool,
+) {
+    use std::arch::x86_64::*;
+    assert!(
+        M >= 1
+            && a.len() >= (M - 1) * lda + k
+            && b.len() >= (k - 1) * ldb + n
+            && c.len() >= (M - 1) * ldc + n
+    );
+    let width = 8 * V;
+    let mut j = 0;
+    // SAFETY: j + width <= n keeps every load of b's rows and every load and store of c's M
+    // rows inside the slices (asserted above); a's reads stay within its M rows of k.
+    unsafe {
+        while j + width <= n {
+            let mut t = [[_mm256_setzero_ps(); V]; M];
+            if acc {
+                for (r, tr) in t.iter_mut().enumerate() {
+                    for (q, v) in tr.iter_mut().enumerate() {
+                        *v = _mm256_loadu_ps(c.as_ptr().add(r * ldc + j + 8 * q));
+                    }
+                }
+            }
+            for i in 0..k {
+                let br = b.as_ptr().add(i * ldb + j);
+                let mut w = [_mm256_setzero_ps(); V];
+                for (q, wq) in w.iter_mut().enumerate() {
+                    *wq = _mm256_loadu_ps(br.add(8 * q));
+                }
+                for (r, tr) in t.iter_mut().enumerate() {
+                    let x = _mm256_set1_ps(*a.as_ptr().add(r * lda + i));
+                    for (v, wq) in tr.iter_mut().zip(w) {
+                        *v = _mm256_fmadd_ps(x, wq, *v);
+                    }
+                }
+            }
+            for (r, tr) in t.iter().enumerate() {
+                for (q, v) in tr.iter().enumerate() {
+                    _mm256_storeu_ps(c.as_mut_ptr().add(r * ldc + j + 8 * q), *v);
+                }
+            }
+            j += width;
         }
     }
     if j < n {
@@ -1494,6 +1602,47 @@ mod tests {
         for (got, w) in lanes.iter().zip(&want) {
             for (a, b) in got.iter().zip(w) {
                 assert!((a - b).abs() <= 1e-5 * (1.0 + b.abs()), "{a} against {b}");
+            }
+        }
+    }
+
+    #[test]
+    #[cfg(target_arch = "x86_64")]
+    fn the_few_row_avx2_kernel_gives_the_bits_of_the_row_by_row_one() {
+        if !(std::arch::is_x86_feature_detected!("avx2")
+            && std::arch::is_x86_feature_detected!("fma"))
+        {
+            eprintln!("skipped: no AVX2 here");
+            return;
+        }
+        let val = |i: usize| ((i * 7919 % 1009) as f32 - 504.0) * 1e-3;
+        // Whole blocks only, blocks and a tail, fewer columns than a block, a long sum.
+        for (m, n, k) in [
+            (2, 64, 1),
+            (3, 100, 17),
+            (4, 256, 64),
+            (4, 130, 5),
+            (2, 20, 3),
+            (3, 256, 256),
+            (4, 64, 256),
+        ] {
+            let (lda, ldb, ldc) = (k + 3, n + 5, n + 7);
+            let a: Vec<f32> = (0..m * lda).map(val).collect();
+            let b: Vec<f32> = (0..k * ldb).map(|i| val(i + 11)).collect();
+            for acc in [false, true] {
+                let start: Vec<f32> = (0..m * ldc).map(|i| val(i + 29)).collect();
+                let (mut want, mut got) = (start.clone(), start);
+                // SAFETY: the CPU has the features (checked above).
+                unsafe {
+                    small_rows_avx2(m, n, k, &a, lda, &b, ldb, &mut want, ldc, acc);
+                    rows_avx2(m, n, k, &a, lda, &b, ldb, &mut got, ldc, acc);
+                }
+                assert!(
+                    want.iter()
+                        .zip(&got)
+                        .all(|(x, y)| x.to_bits() == y.to_bits()),
+                    "{m}x{n}x{k} acc {acc}"
+                );
             }
         }
     }
