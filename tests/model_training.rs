@@ -194,6 +194,19 @@ fn a_killed_run_resumes_and_ends_exactly_where_an_uninterrupted_one_does() {
     assert_eq!(resumed.history.len(), 3);
     // Same losses and metrics epoch by epoch (timings aside).
     assert_eq!(untimed(&resumed.history), untimed(&whole.history));
+    // Resumed once more, the finished run trains nothing, and reports its epochs' rate.
+    let again = train(&s, &dir, &Reporter::silent()).unwrap();
+    assert_eq!(untimed(&again.history), untimed(&whole.history));
+    let h = &again.history;
+    let want = h.iter().map(|e| e.samples as f64).sum::<f64>()
+        / h.iter()
+            .map(|e| e.samples as f64 / e.samples_per_s)
+            .sum::<f64>();
+    assert!(
+        again.samples_per_s > 0.0 && (again.samples_per_s - want).abs() <= 1e-9 * want,
+        "{} against {want}",
+        again.samples_per_s
+    );
     let a = std::fs::read(out.path().join("whole/model.safetensors")).unwrap();
     let b = std::fs::read(dir.join("model.safetensors")).unwrap();
     assert_eq!(a, b, "resumed training reaches the same weights");

@@ -318,6 +318,9 @@ pub struct TrainOutcome {
     pub best: ValMetrics,
     pub history: Vec<EpochReport>,
     pub stopped: Stopped,
+    /// Training samples per second of this run (its validation and data handling included),
+    /// or, where it had nothing left to train (a finished run resumed), the rate of the
+    /// recorded epochs' training.
     pub samples_per_s: f64,
     /// Training samples per epoch.
     pub epoch_samples: usize,
@@ -659,6 +662,11 @@ fn train_in_precision(
         .best
         .ok_or_else(|| TrainError::Invalid("stopped before the first epoch finished".into()))?;
     let secs = started.elapsed().as_secs_f64();
+    let samples_per_s = if samples_seen > 0 && secs > 0.0 {
+        samples_seen as f64 / secs
+    } else {
+        recorded_rate(&state.history)
+    };
     reporter.emit(Event::Finished {
         summary: format!(
             "{}: best epoch {best_epoch} of {}, val loss {:.5}, val median relative error {:.2} % ({stopped})",
@@ -675,13 +683,33 @@ fn train_in_precision(
         best,
         history: state.history,
         stopped,
-        samples_per_s: if secs > 0.0 {
-            samples_seen as f64 / secs
-        } else {
-            0.0
-        },
+        samples_per_s,
         epoch_samples: n,
     })
+}
+
+/// The training rate of the epochs in `history`: their samples over their training time,
+/// or the mean of their rates where the samples were not recorded (older states); 0 for none.
+fn recorded_rate(history: &[EpochReport]) -> f64 {
+    let timed = history
+        .iter()
+        .filter(|e| e.samples > 0 && e.samples_per_s > 0.0);
+    let (samples, secs) = timed.fold((0.0, 0.0), |(n, t), e| {
+        (n + e.samples as f64, t + e.samples as f64 / e.samples_per_s)
+    });
+    if secs > 0.0 {
+        return samples / secs;
+    }
+    let rates: Vec<f64> = history
+        .iter()
+        .map(|e| e.samples_per_s)
+        .filter(|r| *r > 0.0)
+        .collect();
+    if rates.is_empty() {
+        0.0
+    } else {
+        rates.iter().sum::<f64>() / rates.len() as f64
+    }
 }
 
 /// Default checkpoint folder name.
