@@ -525,7 +525,24 @@ unsafe fn one_row_bf16_avx2(
         }
     }
     // The last columns, in the same order of summation.
-    for col in j..n {
+    one_row_bf16_scalar(j, n, k, a, b, ldb, c, acc);
+}
+
+/// Columns `from..n` of the one-row product against bf16 weights (row stride `ldb`), one
+/// fused multiply-add per row in order: the sums of the vector kernels' columns.
+#[cfg(target_arch = "x86_64")]
+#[allow(clippy::too_many_arguments)]
+fn one_row_bf16_scalar(
+    from: usize,
+    n: usize,
+    k: usize,
+    a: &[f32],
+    b: &[u16],
+    ldb: usize,
+    c: &mut [f32],
+    acc: bool,
+) {
+    for col in from..n {
         let mut s = if acc { c[col] } else { 0.0 };
         for i in 0..k {
             s = a[i].mul_add(super::bf16::from_bf16(b[i * ldb + col]), s);
@@ -588,13 +605,7 @@ unsafe fn one_row_bf16_avx512(
         }
     }
     // The last columns, in the same order of summation.
-    for col in j..n {
-        let mut s = if acc { c[col] } else { 0.0 };
-        for i in 0..k {
-            s = a[i].mul_add(super::bf16::from_bf16(b[i * ldb + col]), s);
-        }
-        c[col] = s;
-    }
+    one_row_bf16_scalar(j, n, k, a, b, ldb, c, acc);
 }
 
 /// [`matmul`] in f32, whatever the thread's precision.
