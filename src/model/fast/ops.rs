@@ -1900,6 +1900,63 @@ mod tests {
         }
     }
 
+    /// What the README's account of f32 repeatability across machines rests on: the `gemm`
+    /// crate sums each output in blocks, each one chain of fused multiply-adds in order, added
+    /// in order; on AVX2 up to 512 terms are one chain. How long the blocks
+    /// are depends on the machine (`gemm-common`'s `kernel_params` sizes them from the L1
+    /// cache) and on the shape: on the AMD EPYC of the README, 4 032 terms are eight blocks of
+    /// 504 in a 256-column product (the JacMLP's head) and blocks of 512 with a last of 448 in
+    /// a 64-column one. The test finds the blocks among those two kinds (of any length) and
+    /// prints them.
+    #[test]
+    fn gemm_sums_in_one_chain_up_to_512_terms_and_in_ordered_blocks_beyond() {
+        let val = |i: usize| ((i * 7919 % 1009) as f32 - 504.0) * 1e-3;
+        // Output (i, j) of a (m x k) b^T (n x k), summed in blocks of `block` terms (the last
+        // may be shorter), each one ordered chain from zero, added in order.
+        let blocked = |a: &[f32], b: &[f32], k: usize, block: usize, i: usize, j: usize| {
+            let mut d = 0f32;
+            let mut l0 = 0;
+            while l0 < k {
+                let s = (l0..(l0 + block).min(k))
+                    .fold(0f32, |s, l| a[i * k + l].mul_add(b[j * k + l], s));
+                d = if l0 == 0 { s } else { d + s };
+                l0 += block;
+            }
+            d
+        };
+        // The shapes of the Transformer's attention and of the JacMLP's head.
+        for (m, n) in [(64usize, 64usize), (64, 256)] {
+            for k in [64, 300, 512, 4032] {
+                let a: Vec<f32> = (0..m * k).map(val).collect();
+                let b: Vec<f32> = (0..n * k).map(|i| val(i + 5)).collect();
+                let mut c = vec![0f32; m * n];
+                // `b` transposed, as the JacMLP's backward products read it.
+                matmul_f32(m, n, k, &a, k, false, &b, k, true, &mut c, n, false);
+                let matches = |block: usize| {
+                    (0..m).all(|i| {
+                        (0..n).all(|j| {
+                            blocked(&a, &b, k, block, i, j).to_bits() == c[i * n + j].to_bits()
+                        })
+                    })
+                };
+                // One chain, blocks of a fixed length (a multiple of 64) with a shorter last,
+                // or the sum split evenly: whichever this machine's `gemm` takes.
+                let found = std::iter::once(k)
+                    .chain((64..k).step_by(64))
+                    .chain((2..=k.div_ceil(64)).map(|blocks| k.div_ceil(blocks)))
+                    .find(|&block| matches(block));
+                let block = found.unwrap_or_else(|| panic!("{m}x{n}x{k}: not in ordered blocks"));
+                // Up to 512 terms, one chain: measured where `gemm` runs its AVX2 kernels (on
+                // AVX-512 machines its blocks may differ; the test then only prints them).
+                #[cfg(target_arch = "x86_64")]
+                if k <= 512 && !std::arch::is_x86_feature_detected!("avx512f") {
+                    assert_eq!(block, k, "{m}x{n}x{k}: not one ordered chain");
+                }
+                eprintln!("{m}x{n}x{k}: blocks of {block}");
+            }
+        }
+    }
+
     /// Each kernel that widens bf16 weights as it loads them gives, column by column, the bits
     /// of one fused multiply-add per row in order (the scalar formula of their last columns):
     /// past and inside the 64- and 128-column blocks, at a row stride wider than the columns,
