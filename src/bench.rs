@@ -33,8 +33,44 @@ fn synthetic_sample(k: usize) -> Sample {
     }
 }
 
+/// What a benchmark printed, and its figures for `--json` (a `Deref` to the text).
+#[derive(Debug, Clone)]
+pub struct BenchOutput {
+    /// The lines `dlo bench` prints.
+    pub text: String,
+    /// The same figures as one JSON object (times in ms unless a key says otherwise).
+    pub json: serde_json::Value,
+}
+
+impl std::ops::Deref for BenchOutput {
+    type Target = String;
+    fn deref(&self) -> &String {
+        &self.text
+    }
+}
+
+impl std::fmt::Display for BenchOutput {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.text)
+    }
+}
+
+fn cpu_json() -> serde_json::Value {
+    serde_json::json!({
+        "cpu": crate::provenance::cpu_model(),
+        "git_commit": crate::provenance::commit(),
+    })
+}
+
+fn with_machine(mut v: serde_json::Value) -> serde_json::Value {
+    if let (Some(o), serde_json::Value::Object(m)) = (v.as_object_mut(), cpu_json()) {
+        o.extend(m);
+    }
+    v
+}
+
 /// Writes a synthetic split of about `megabytes` MB and times writing and reading it.
-pub fn dataset_io(megabytes: f64) -> std::io::Result<String> {
+pub fn dataset_io(megabytes: f64) -> std::io::Result<BenchOutput> {
     let dir = std::env::temp_dir().join(format!("dlo-bench-io-{}", std::process::id()));
     std::fs::create_dir_all(&dir)?;
     let path = dir.join("train.tsv");
@@ -51,18 +87,29 @@ pub fn dataset_io(megabytes: f64) -> std::io::Result<String> {
     });
     let back = read_split(&path).map_err(std::io::Error::other)?;
     let _ = std::fs::remove_dir_all(&dir);
-    Ok(format!(
+    let text = format!(
         "dataset io: {n} samples, {size:.1} MB split\n  write {write_s:.3} s ({:.0} MB/s)\n  read + validate (median of 5) {read_s:.3} s ({:.0} MB/s), {} samples read back\n",
         size / write_s,
         size / read_s,
         back.len()
-    ))
+    );
+    let json = with_machine(serde_json::json!({
+        "bench": "io",
+        "samples": n,
+        "megabytes": size,
+        "write_s": write_s,
+        "write_mb_per_s": size / write_s,
+        "read_s": read_s,
+        "read_mb_per_s": size / read_s,
+        "read_back": back.len(),
+    }));
+    Ok(BenchOutput { text, json })
 }
 
 /// Median time of one equilibrium solve of the two-wire 50 cable from a warm start: the
 /// cable is settled at a standard pose, then each solve follows a small random gripper
 /// move (one continuation sub-step: up to 1 cm and 6 degrees).
-pub fn sim_solve(rig: &crate::robot::Rig, solves: usize) -> anyhow::Result<String> {
+pub fn sim_solve(rig: &crate::robot::Rig, solves: usize) -> anyhow::Result<BenchOutput> {
     use crate::sim::{Cable, Grip, preset};
     use nalgebra::{Isometry3, UnitQuaternion};
     let p = preset("two-wire-50").map_err(anyhow::Error::msg)?;
@@ -90,14 +137,24 @@ pub fn sim_solve(rig: &crate::robot::Rig, solves: usize) -> anyhow::Result<Strin
     }
     times.sort_by(|a, b| a.total_cmp(b));
     let median = times[times.len() / 2];
-    Ok(format!(
+    let p90 = times[times.len() * 9 / 10];
+    let text = format!(
         "sim: two-wire 50 ({} edges), {} warm-start solves\n  median {:.2} ms per solve (p90 {:.2} ms), {:.1} Newton iterations per solve (target <= 5 ms)\n",
         p.edges(),
         solves,
         median * 1e3,
-        times[times.len() * 9 / 10] * 1e3,
+        p90 * 1e3,
         iters as f64 / solves as f64
-    ))
+    );
+    let json = with_machine(serde_json::json!({
+        "bench": "sim",
+        "edges": p.edges(),
+        "solves": solves,
+        "median_ms": median * 1e3,
+        "p90_ms": p90 * 1e3,
+        "newton_iterations_per_solve": iters as f64 / solves as f64,
+    }));
+    Ok(BenchOutput { text, json })
 }
 
 /// Training throughput (samples/s) of a model at batch 128 in `precision`; with bf16, the
@@ -107,7 +164,7 @@ pub fn train_throughput(
     steps: usize,
     threads: usize,
     precision: crate::model::fast::bf16::Precision,
-) -> anyhow::Result<String> {
+) -> anyhow::Result<BenchOutput> {
     use crate::features::Features;
     use crate::model::fast::bf16::{self, Precision};
     use crate::model::fast::ops::product_counters;
@@ -119,6 +176,7 @@ pub fn train_throughput(
     let f = Features::fit(kind.paper_representation(), &samples);
     let table = f.table(&samples);
     let model = Model::new(ModelSpec::paper(kind), f, 0, &Device::Cpu)?;
+    let runs = std::cell::RefCell::new(Vec::new());
     let run = |p: Precision| -> anyhow::Result<(f64, String, StepCost)> {
         // As training makes it: in bf16 with the weights' bf16 copies.
         let mut fast = bf16::with_precision(p, || FastModel::of(&model))?;
@@ -184,6 +242,15 @@ pub fn train_throughput(
             cost.flops / cost.in_products.max(1e-12) * 1e-9,
             100.0 * cost.in_products / (cost.threads * cost.wall).max(1e-12),
         );
+        runs.borrow_mut().push(serde_json::json!({
+            "precision": p.to_string(),
+            "samples_per_s": rate,
+            "forward_backward_ms": per(tg),
+            "adam_ms": per(to),
+            "gflop_per_step": cost.flops * 1e-9,
+            "products_gflops": cost.flops / cost.in_products.max(1e-12) * 1e-9,
+            "products_share_of_threads_time": cost.in_products / (cost.threads * cost.wall).max(1e-12),
+        }));
         Ok((rate, line + &shapes, cost))
     };
     let mut out = String::new();
@@ -222,7 +289,15 @@ pub fn train_throughput(
     } else {
         out.push_str(&run(Precision::F32)?.1);
     }
-    Ok(out)
+    let json = with_machine(serde_json::json!({
+        "bench": "train",
+        "model": kind.label(),
+        "batch": 128,
+        "threads": threads,
+        "steps": steps,
+        "runs": runs.take(),
+    }));
+    Ok(BenchOutput { text: out, json })
 }
 
 /// The product shapes of `steps` counted steps (or calls: `per` names them), whose products
@@ -379,7 +454,7 @@ pub fn inference(
     kinds: &[crate::model::ModelKind],
     threads: usize,
     precision: crate::model::fast::bf16::Precision,
-) -> anyhow::Result<String> {
+) -> anyhow::Result<BenchOutput> {
     use crate::features::Features;
     use crate::model::fast::bf16::{self, Precision};
     use crate::model::fast::{FastModel, Inputs};
@@ -407,6 +482,7 @@ pub fn inference(
         if bf { "       bf16  f32/bf16" } else { "" }
     );
     let mut peak: Option<f64> = None;
+    let mut rows = Vec::new();
     for &kind in kinds {
         let f = Features::fit(kind.paper_representation(), &samples);
         let model = Model::new(ModelSpec::paper(kind), f.clone(), 0, &Device::Cpu)?;
@@ -453,16 +529,25 @@ pub fn inference(
                 std::hint::black_box(model.forward(&b).ok());
             });
             // bf16 in the same process, right after its f32 baseline.
+            let mut bf_ms = None;
             let bf_col = if let Some(fb) = &fast_bf {
                 let s = bf16::with_precision(Precision::Bf16, || {
                     median_time(2, reps, || {
                         std::hint::black_box(fb.forward_parallel(&x, t));
                     })
                 });
+                bf_ms = Some(s * 1e3);
                 format!(" {:>10.4} {:>8.2}x", s * 1e3, fast_s / s)
             } else {
                 String::new()
             };
+            rows.push(serde_json::json!({
+                "model": kind.label(),
+                "batch": batch,
+                "fast_ms": fast_s * 1e3,
+                "candle_ms": candle_s * 1e3,
+                "bf16_ms": bf_ms,
+            }));
             let _ = writeln!(
                 out,
                 "{:<12} {:>6} {:>10.4} {:>10.4} {:>7.1}x{bf_col}   {}",
@@ -604,7 +689,13 @@ pub fn inference(
             }
         }
     }
-    Ok(out)
+    let json = with_machine(serde_json::json!({
+        "bench": "infer",
+        "threads": threads,
+        "precision": precision.to_string(),
+        "rows": rows,
+    }));
+    Ok(BenchOutput { text: out, json })
 }
 
 /// Median time to read `tensors` once, the first half of each on this thread and the second
@@ -665,7 +756,7 @@ pub fn plan_time(
     plans: usize,
     checkpoint: Option<&std::path::Path>,
     precision: crate::model::fast::bf16::Precision,
-) -> anyhow::Result<String> {
+) -> anyhow::Result<BenchOutput> {
     use crate::features::Features;
     use crate::model::fast::FastModel;
     use crate::model::fast::bf16::{self, Precision};
@@ -753,6 +844,17 @@ pub fn plan_time(
         1e3 * reference,
         reference / fast
     );
+    let mut json = serde_json::json!({
+        "bench": "plan",
+        "model": what,
+        "plans": plans,
+        "samples": 64,
+        "elites": 8,
+        "iterations": 10,
+        "median_ms": 1e3 * fast,
+        "predictions_ms": 1e3 * fast_predict,
+        "candle_reference_ms": 1e3 * reference,
+    });
     if precision == Precision::Bf16 {
         // The same plans with bf16 products, in the same process.
         // A model made for bf16 (its weights converted once), as `dlo plan --precision bf16`
@@ -774,8 +876,13 @@ pub fn plan_time(
             1e3 * b_predict,
             fast / b
         ));
+        json["bf16_median_ms"] = (1e3 * b).into();
+        json["bf16_predictions_ms"] = (1e3 * b_predict).into();
     }
-    Ok(out)
+    Ok(BenchOutput {
+        text: out,
+        json: with_machine(json),
+    })
 }
 
 /// The network's forward pass alone on one CEM population (64 candidates sharing the start,

@@ -6,6 +6,7 @@
 //! The library holds all the work; the `dlo` binary only parses arguments and calls it.
 
 pub mod bench;
+pub mod children;
 pub mod cli;
 pub mod dataset;
 pub mod eval;
@@ -18,6 +19,7 @@ pub mod model;
 pub mod par;
 pub mod plan;
 pub mod progress;
+pub mod provenance;
 pub mod record;
 pub mod rng;
 pub mod robot;

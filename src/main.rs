@@ -11,7 +11,7 @@ use dlo::robot::ArmSide;
 #[derive(Parser)]
 #[command(
     name = "dlo",
-    version,
+    version = dlo::provenance::version(),
     about = "Workbench for learned quasi-static 3D cable models held by two robot arms"
 )]
 struct Args {
@@ -47,14 +47,19 @@ enum Command {
     Eval(EvalCli),
     /// Predict one sample with a checkpoint.
     Predict {
+        /// Checkpoint folder (runs/checkpoints/...).
         #[arg(long)]
         checkpoint: PathBuf,
+        /// Dataset folder, or the name of one under runs/datasets/.
         #[arg(long)]
         dataset: String,
+        /// Split: train, val or test.
         #[arg(long, default_value = "test")]
         split: dlo::dataset::Split,
+        /// The sample's index in the split (0-based).
         #[arg(long)]
         index: usize,
+        /// Print JSON instead of text.
         #[arg(long)]
         json: bool,
     },
@@ -90,6 +95,52 @@ enum Command {
     /// Benchmarks that print timings.
     #[command(subcommand)]
     Bench(BenchCmd),
+    /// Shell completions for bash, zsh or fish, generated from this command tree.
+    Completions {
+        /// The shell.
+        shell: clap_complete::Shell,
+    },
+    /// The manual page (roff), generated from this command tree: `dlo man | man -l -`.
+    Man {
+        /// Write one page per command (dlo.1, dlo-train.1, ...) into this folder instead of
+        /// printing the top page.
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
+    /// Pages generated from the repository's committed files.
+    #[command(subcommand)]
+    Docs(DocsCmd),
+}
+
+#[derive(Subcommand)]
+enum DocsCmd {
+    /// docs/results.md's tables and README.md's results at a glance, from the committed
+    /// experiments/measured/*/results.csv (and the command table from this command tree).
+    Results {
+        /// The repository's root.
+        #[arg(long, default_value = ".")]
+        root: PathBuf,
+        /// Write nothing; fail when a committed page differs from what would be generated.
+        #[arg(long)]
+        check: bool,
+    },
+}
+
+/// A dataset, named by `--dataset D` or, as before, by the positional argument.
+#[derive(ClapArgs, Clone)]
+struct DatasetArg {
+    /// Dataset folder, or the name of one under runs/datasets/ (the same as --dataset).
+    #[arg(value_name = "DATASET", required_unless_present = "dataset")]
+    dir: Option<String>,
+    /// Dataset folder, or the name of one under runs/datasets/.
+    #[arg(long = "dataset", value_name = "DATASET", conflicts_with = "dir")]
+    dataset: Option<String>,
+}
+
+impl DatasetArg {
+    fn get(self) -> String {
+        self.dataset.or(self.dir).unwrap_or_default()
+    }
 }
 
 /// Cable parameters that override a preset's (SI units): one option per
@@ -164,10 +215,13 @@ struct RrdArgs {
 
 #[derive(ClapArgs)]
 struct PlanCli {
+    /// The model's checkpoint folder (runs/checkpoints/...).
     #[arg(long)]
     checkpoint: PathBuf,
+    /// Dataset folder, or the name of one under runs/datasets/ (its samples are the targets).
     #[arg(long)]
     dataset: String,
+    /// Split the targets come from: train, val or test.
     #[arg(long, default_value = "test")]
     split: dlo::dataset::Split,
     /// Targets: the s_1 of these samples (start: their s_0); indices or ranges that include
@@ -177,10 +231,13 @@ struct PlanCli {
     /// CEM population.
     #[arg(long, default_value_t = 64, value_parser = dlo::cli::values::at_least_one)]
     samples: usize,
+    /// CEM elites: the best candidates the next iteration's distribution is fitted to.
     #[arg(long, default_value_t = 8, value_parser = dlo::cli::values::at_least_one)]
     elites: usize,
+    /// CEM iterations per plan.
     #[arg(long, default_value_t = 10, value_parser = dlo::cli::values::at_least_one)]
     iterations: usize,
+    /// Random seed of the CEM sampling.
     #[arg(long, default_value_t = 0)]
     seed: u64,
     /// Closed loop (`shape`): most plans per target.
@@ -195,6 +252,7 @@ struct PlanCli {
     /// Output folder (default runs/plans/<checkpoint>-<dataset>-<split>).
     #[arg(long)]
     out: Option<PathBuf>,
+    /// Print the summary as JSON.
     #[arg(long)]
     json: bool,
     /// The arithmetic of the model's products: f32, or bf16 (bf16 inputs, f32 accumulation).
@@ -240,12 +298,13 @@ enum SweepCmd {
     Run {
         /// Experiment spec (TOML; examples in experiments/).
         spec: PathBuf,
-        /// Cells at once (each gets cores / jobs threads).
+        /// Parallel work units: sweep cells run at once (each gets cores / jobs threads).
         #[arg(long, default_value_t = 1, value_parser = dlo::cli::values::at_least_one)]
         jobs: usize,
         /// Tiny datasets and 2 epochs per cell: the whole sweep in minutes.
         #[arg(long)]
         quick: bool,
+        /// No progress bars.
         #[arg(long)]
         quiet: bool,
     },
@@ -254,30 +313,41 @@ enum SweepCmd {
     Status {
         /// The sweep's name, or its spec file.
         name: String,
+        /// Print JSON instead of text.
+        #[arg(long)]
+        json: bool,
     },
     /// Run exactly one cell (what each Slurm array task runs).
     Cell {
+        /// Experiment spec (TOML).
         spec: PathBuf,
+        /// The cell's index in the spec's cell list (0-based).
         #[arg(long)]
         index: usize,
+        /// The --quick variant of the sweep.
         #[arg(long)]
         quick: bool,
     },
     /// Submit the cells as Slurm job arrays (one task per cell).
     Submit {
+        /// Experiment spec (TOML).
         spec: PathBuf,
         /// Use Slurm (the only scheduler supported).
         #[arg(long, required = true)]
         slurm: bool,
+        /// Slurm partition (sbatch --partition).
         #[arg(long)]
         partition: Option<String>,
         /// Time limit per task, HH:MM:SS.
         #[arg(long)]
         time: Option<String>,
+        /// Cores per task (sbatch --cpus-per-task).
         #[arg(long, value_parser = dlo::cli::values::at_least_one)]
         cpus_per_task: Option<usize>,
+        /// Memory per task (sbatch --mem, e.g. 8G).
         #[arg(long)]
         mem: Option<String>,
+        /// Generic resources per task (sbatch --gres).
         #[arg(long)]
         gres: Option<String>,
         /// The dlo binary the nodes run (default: this one).
@@ -289,6 +359,7 @@ enum SweepCmd {
         /// Only cells that are not done, pending or running (after failures or timeouts).
         #[arg(long)]
         missing: bool,
+        /// The --quick variant of the sweep.
         #[arg(long)]
         quick: bool,
     },
@@ -303,7 +374,9 @@ enum SweepCmd {
 enum RecordCmd {
     /// Dataset samples: both arms, s_0 and s_1.
     Dataset {
-        dir: String,
+        #[command(flatten)]
+        dataset: DatasetArg,
+        /// Split: train, val or test.
         #[arg(long, default_value = "test")]
         split: dlo::dataset::Split,
         /// The first N samples (default 20).
@@ -312,24 +385,31 @@ enum RecordCmd {
         /// These samples (indices or ranges that include their end, e.g. 0..9).
         #[arg(long, num_args = 1.., value_parser = dlo::cli::values::indices)]
         indices: Vec<Vec<usize>>,
+        /// Recording file (default: in the dataset's folder).
         #[arg(long)]
         rrd: Option<PathBuf>,
+        /// Also stream the recording to a running viewer (default rerun+http://127.0.0.1:9876/proxy).
         #[arg(long, num_args = 0..=1)]
         connect: Option<Option<String>>,
     },
     /// The best, median and worst (5th / 50th / 95th percentile) samples of an evaluation.
     Eval {
+        /// Checkpoint folder (runs/checkpoints/...).
         #[arg(long)]
         checkpoint: PathBuf,
+        /// Dataset folder, or the name of one under runs/datasets/.
         #[arg(long)]
         dataset: String,
+        /// Split: train, val or test.
         #[arg(long, default_value = "test")]
         split: dlo::dataset::Split,
         /// Further samples to include (indices or ranges that include their end).
         #[arg(long, num_args = 1.., value_parser = dlo::cli::values::indices)]
         indices: Vec<Vec<usize>>,
+        /// Recording file (default: in the checkpoint's folder).
         #[arg(long)]
         rrd: Option<PathBuf>,
+        /// Also stream the recording to a running viewer (default rerun+http://127.0.0.1:9876/proxy).
         #[arg(long, num_args = 0..=1)]
         connect: Option<Option<String>>,
     },
@@ -340,6 +420,7 @@ struct TrainCli {
     /// Dataset folder or name under runs/datasets/.
     #[arg(long)]
     dataset: String,
+    /// Architecture: mlp, transformer, jacmlp or inbilstm.
     #[arg(long)]
     model: dlo::model::ModelKind,
     /// Orientation representation (default: the paper's best for the model).
@@ -354,16 +435,19 @@ struct TrainCli {
     /// Data augmentation: none or zero-motion.
     #[arg(long, default_value = "none")]
     augment: dlo::train::Augment,
+    /// Most epochs (the cap; early stopping usually ends training first).
     #[arg(long, default_value_t = 100, value_parser = dlo::cli::values::at_least_one)]
     epochs: usize,
     /// Epochs without validation improvement before stopping.
     #[arg(long, default_value_t = 10, value_parser = dlo::cli::values::at_least_one)]
     patience: usize,
+    /// Samples per optimiser step.
     #[arg(long, default_value_t = 128, value_parser = dlo::cli::values::at_least_one)]
     batch_size: usize,
     /// Adam's learning rate.
     #[arg(long, default_value_t = 5e-4, value_parser = dlo::cli::values::positive)]
     learning_rate: f64,
+    /// Random seed (initial weights, batch order, training subset).
     #[arg(long, default_value_t = 0)]
     seed: u64,
     /// Train on this fraction of the training split (a seeded subset).
@@ -378,8 +462,12 @@ struct TrainCli {
     /// Checkpoint folder (default runs/checkpoints/<dataset>-<model>-<representation>[-aug]-seed<N>).
     #[arg(long)]
     out: Option<PathBuf>,
+    /// No progress bar or epoch lines.
     #[arg(long)]
     quiet: bool,
+    /// Print the final summary as JSON (progress stays on stderr).
+    #[arg(long)]
+    json: bool,
     /// The arithmetic of the matrix products: f32, or bf16 (bf16 inputs, f32 accumulation,
     /// on the AMX tiles or AVX-512 BF16 where the CPU has them; f32 elsewhere, with a note).
     #[arg(long, default_value = "f32")]
@@ -393,13 +481,16 @@ struct TrainCli {
 
 #[derive(ClapArgs)]
 struct EvalCli {
+    /// Checkpoint folder (runs/checkpoints/...).
     #[arg(long, required_unless_present = "no_motion")]
     checkpoint: Option<PathBuf>,
     /// Evaluate the no-motion baseline (predicts that the cable does not move).
     #[arg(long)]
     no_motion: bool,
+    /// Dataset folder, or the name of one under runs/datasets/.
     #[arg(long)]
     dataset: String,
+    /// Split: train, val or test.
     #[arg(long, default_value = "test")]
     split: dlo::dataset::Split,
     /// Test-time length scaling to a cable of this length [m] (from the checkpoint's).
@@ -408,6 +499,7 @@ struct EvalCli {
     /// Output folder (default <checkpoint>/eval/<dataset>-<split>).
     #[arg(long)]
     out: Option<PathBuf>,
+    /// Print the summary as JSON.
     #[arg(long)]
     json: bool,
     /// The arithmetic of the model's products: f32, or bf16 (bf16 inputs, f32 accumulation).
@@ -423,18 +515,28 @@ struct EvalCli {
 enum DatasetCmd {
     /// Validate every split of a dataset folder; exits non-zero at the first bad file.
     Check {
-        /// Dataset folder, or the name of one under runs/datasets/.
-        dir: String,
+        #[command(flatten)]
+        dataset: DatasetArg,
+        /// Print JSON instead of text.
+        #[arg(long)]
+        json: bool,
     },
     /// Sample counts, cable length and motion statistics of a dataset.
     Info {
-        dir: String,
+        #[command(flatten)]
+        dataset: DatasetArg,
         /// Print JSON instead of a table.
         #[arg(long)]
         json: bool,
     },
     /// Datasets under runs/datasets/ and any folders given.
-    List { dirs: Vec<PathBuf> },
+    List {
+        /// Further dataset folders to list.
+        dirs: Vec<PathBuf>,
+        /// Print JSON instead of a table.
+        #[arg(long)]
+        json: bool,
+    },
     /// Simulate a dataset of the paper's form (written atomically, resumable).
     Generate {
         /// Cable preset (see `dlo sim presets`).
@@ -446,12 +548,13 @@ enum DatasetCmd {
         /// Size factor on the paper's split sizes (1 = the paper's).
         #[arg(long, default_value_t = 1.0, value_parser = dlo::cli::values::positive)]
         scale: f64,
+        /// Random seed of the generator (start states, moves, sensing noise).
         #[arg(long, default_value_t = 0)]
         seed: u64,
         /// Output folder (default runs/datasets/<preset>[-x<scale>][-seed<seed>]).
         #[arg(long)]
         out: Option<PathBuf>,
-        /// Parallel sequences (default: all cores).
+        /// Parallel work units: sequences simulated at once (default: all cores).
         #[arg(long, value_parser = dlo::cli::values::at_least_one)]
         jobs: Option<usize>,
         /// Replace an existing dataset or a partial run with other parameters.
@@ -471,6 +574,7 @@ enum DatasetCmd {
 enum SimCmd {
     /// The cable presets and their physical parameters.
     Presets {
+        /// Print JSON instead of a table.
         #[arg(long)]
         json: bool,
         /// Solve each preset at the standard pose and print its mid-span sag.
@@ -479,6 +583,7 @@ enum SimCmd {
     },
     /// Equilibrium of a cable held at two TCP poses (right arm base frame, dataset convention).
     Solve {
+        /// Cable preset (see `dlo sim presets`).
         #[arg(long, default_value = "two-wire-50")]
         preset: String,
         /// Right TCP pose "x y z qx qy qz qw".
@@ -487,6 +592,7 @@ enum SimCmd {
         /// Left TCP pose "x y z qx qy qz qw".
         #[arg(long, allow_hyphen_values = true)]
         left_tcp: String,
+        /// Print JSON instead of text.
         #[arg(long)]
         json: bool,
         #[command(flatten)]
@@ -498,16 +604,19 @@ enum SimCmd {
 enum RobotCmd {
     /// Flange and TCP pose for joint values.
     Fk {
+        /// Which arm: left or right.
         #[arg(long)]
         arm: ArmSide,
         /// Six joint values [rad], base to wrist 3.
         #[arg(long, num_args = 6, allow_hyphen_values = true)]
         joints: Vec<f64>,
+        /// Print JSON instead of text.
         #[arg(long)]
         json: bool,
     },
     /// Joint values for a TCP (or flange) pose in the arm's base frame.
     Ik {
+        /// Which arm: left or right.
         #[arg(long)]
         arm: ArmSide,
         /// Target pose "x y z qx qy qz qw".
@@ -519,9 +628,10 @@ enum RobotCmd {
         /// The pose is the flange's, not the TCP's.
         #[arg(long)]
         flange: bool,
-        /// Joint values to stay close to.
+        /// Joint values [rad] to start from and stay close to (six, base to wrist 3).
         #[arg(long, num_args = 6, allow_hyphen_values = true)]
-        seed: Option<Vec<f64>>,
+        start_joints: Option<Vec<f64>>,
+        /// Print JSON instead of text.
         #[arg(long)]
         json: bool,
     },
@@ -530,41 +640,64 @@ enum RobotCmd {
 #[derive(Subcommand)]
 enum MetricCmd {
     /// L3 distance between two point lists (files with one `x y z` per line).
-    L3 { a: PathBuf, b: PathBuf },
+    L3 {
+        /// The first point file.
+        a: PathBuf,
+        /// The second point file (as many points as the first).
+        b: PathBuf,
+        /// Print JSON instead of the number alone.
+        #[arg(long)]
+        json: bool,
+    },
 }
 
 #[derive(Subcommand)]
 enum BenchCmd {
     /// Write and read a synthetic split of the given size.
     Io {
+        /// Size of the synthetic split [MB].
         #[arg(long, default_value_t = 30.0, value_parser = dlo::cli::values::positive)]
         megabytes: f64,
+        /// Print JSON instead of text.
+        #[arg(long)]
+        json: bool,
     },
     /// Training throughput (samples/s) of a model at batch 128.
     Train {
+        /// Architecture: mlp, transformer, jacmlp or inbilstm.
         #[arg(long, default_value = "mlp")]
         model: dlo::model::ModelKind,
+        /// Timed optimiser steps.
         #[arg(long, default_value_t = 100, value_parser = dlo::cli::values::at_least_one)]
         steps: usize,
+        /// Threads a step is split over.
         #[arg(long, default_value_t = 2, value_parser = dlo::cli::values::at_least_one)]
         threads: usize,
         /// f32, or bf16 (which also runs f32 in the same process and prints the ratio).
         #[arg(long, default_value = "f32")]
         precision: dlo::model::fast::bf16::Precision,
+        /// Print JSON instead of text.
+        #[arg(long)]
+        json: bool,
     },
     /// Inference time per call of each model at batch 1, 16, 128, 512.
     Infer {
         /// One model (default: all four).
         #[arg(long)]
         model: Option<dlo::model::ModelKind>,
+        /// Threads a call is split over (at batch 1 and from batch 16).
         #[arg(long, default_value_t = 2, value_parser = dlo::cli::values::at_least_one)]
         threads: usize,
         /// f32, or bf16 (which also times f32 in the same process and prints the ratio).
         #[arg(long, default_value = "f32")]
         precision: dlo::model::fast::bf16::Precision,
+        /// Print JSON instead of text.
+        #[arg(long)]
+        json: bool,
     },
     /// CEM plan time with an MLP at the paper's settings.
     Plan {
+        /// Timed plans.
         #[arg(long, default_value_t = 50, value_parser = dlo::cli::values::at_least_one)]
         plans: usize,
         /// A trained MLP checkpoint (default: an untrained one of the same size).
@@ -573,11 +706,18 @@ enum BenchCmd {
         /// f32, or bf16 (which also times f32 in the same process and prints the ratio).
         #[arg(long, default_value = "f32")]
         precision: dlo::model::fast::bf16::Precision,
+        /// Print JSON instead of text.
+        #[arg(long)]
+        json: bool,
     },
     /// Equilibrium solves of the two-wire 50 cable from a warm start.
     Sim {
+        /// Timed solves.
         #[arg(long, default_value_t = 200, value_parser = dlo::cli::values::at_least_one)]
         solves: usize,
+        /// Print JSON instead of text.
+        #[arg(long)]
+        json: bool,
     },
 }
 
@@ -611,9 +751,13 @@ fn run(args: Args) -> anyhow::Result<()> {
             },
         ),
         Command::Demo => cli::demo::demo(&g, &g.rig()?),
-        Command::Dataset(DatasetCmd::Check { dir }) => cli::dataset_check(&g, &dir),
-        Command::Dataset(DatasetCmd::Info { dir, json }) => cli::dataset_info(&g, &dir, json),
-        Command::Dataset(DatasetCmd::List { dirs }) => cli::dataset_list(&g, &dirs),
+        Command::Dataset(DatasetCmd::Check { dataset, json }) => {
+            cli::dataset_check(&g, &dataset.get(), json)
+        }
+        Command::Dataset(DatasetCmd::Info { dataset, json }) => {
+            cli::dataset_info(&g, &dataset.get(), json)
+        }
+        Command::Dataset(DatasetCmd::List { dirs, json }) => cli::dataset_list(&g, &dirs, json),
         Command::Dataset(DatasetCmd::Generate {
             preset,
             all,
@@ -665,7 +809,7 @@ fn run(args: Args) -> anyhow::Result<()> {
             pose,
             dataset_frame,
             flange,
-            seed,
+            start_joints,
             json,
         }) => cli::robot::ik(
             &g.rig()?,
@@ -673,7 +817,7 @@ fn run(args: Args) -> anyhow::Result<()> {
             &pose,
             dataset_frame,
             flange,
-            seed.as_deref(),
+            start_joints.as_deref(),
             json,
         ),
         Command::Train(t) => cli::learn::train_cmd(
@@ -694,7 +838,8 @@ fn run(args: Args) -> anyhow::Result<()> {
                 time_limit_s: t.time_limit,
                 init_from: t.init_from,
                 out: t.out,
-                quiet: t.quiet,
+                quiet: t.quiet || t.json,
+                json: t.json,
                 precision: t.precision,
                 record_samples: t.record_samples,
                 rrd: (!t.rrd.no_rrd)
@@ -723,7 +868,7 @@ fn run(args: Args) -> anyhow::Result<()> {
             quick,
             quiet,
         }) => cli::sweep::run(&g, &spec, jobs, quick, quiet),
-        Command::Sweep(SweepCmd::Status { name }) => cli::sweep::status(&g, &name),
+        Command::Sweep(SweepCmd::Status { name, json }) => cli::sweep::status(&g, &name, json),
         Command::Sweep(SweepCmd::Cell { spec, index, quick }) => {
             cli::sweep::cell(&g, &spec, index, quick)
         }
@@ -760,7 +905,7 @@ fn run(args: Args) -> anyhow::Result<()> {
         Command::Plan(p) => cli::plan::run(&g, &p.args(false)).map(|_| ()),
         Command::Shape(p) => cli::plan::run(&g, &p.args(true)).map(|_| ()),
         Command::Record(RecordCmd::Dataset {
-            dir,
+            dataset,
             split,
             samples,
             indices,
@@ -768,7 +913,7 @@ fn run(args: Args) -> anyhow::Result<()> {
             connect,
         }) => cli::record::record_dataset_cmd(
             &g,
-            &dir,
+            &dataset.get(),
             split,
             samples,
             &indices.concat(),
@@ -800,50 +945,108 @@ fn run(args: Args) -> anyhow::Result<()> {
             index,
             json,
         } => cli::learn::predict_cmd(&g, &checkpoint, &dataset, split, index, json),
-        Command::Metric(MetricCmd::L3 { a, b }) => cli::metric_l3(&a, &b),
-        Command::Bench(BenchCmd::Io { megabytes }) => {
-            print!("{}", dlo::bench::dataset_io(megabytes)?);
-            Ok(())
+        Command::Metric(MetricCmd::L3 { a, b, json }) => cli::metric_l3(&a, &b, json),
+        Command::Bench(BenchCmd::Io { megabytes, json }) => {
+            bench_out(dlo::bench::dataset_io(megabytes)?, json)
         }
         Command::Bench(BenchCmd::Train {
             model,
             steps,
             threads,
             precision,
-        }) => {
-            print!(
-                "{}",
-                dlo::bench::train_throughput(model, steps, threads, precision)?
-            );
-            Ok(())
-        }
+            json,
+        }) => bench_out(
+            dlo::bench::train_throughput(model, steps, threads, precision)?,
+            json,
+        ),
         Command::Bench(BenchCmd::Infer {
             model,
             threads,
             precision,
+            json,
         }) => {
             let kinds = model
                 .map(|m| vec![m])
                 .unwrap_or_else(dlo::model::ModelKind::learned);
-            print!("{}", dlo::bench::inference(&kinds, threads, precision)?);
-            Ok(())
+            bench_out(dlo::bench::inference(&kinds, threads, precision)?, json)
         }
         Command::Bench(BenchCmd::Plan {
             plans,
             checkpoint,
             precision,
-        }) => {
-            print!(
-                "{}",
-                dlo::bench::plan_time(plans, checkpoint.as_deref(), precision)?
-            );
+            json,
+        }) => bench_out(
+            dlo::bench::plan_time(plans, checkpoint.as_deref(), precision)?,
+            json,
+        ),
+        Command::Bench(BenchCmd::Sim { solves, json }) => {
+            bench_out(dlo::bench::sim_solve(&g.rig()?, solves)?, json)
+        }
+        Command::Completions { shell } => {
+            clap_complete::generate(shell, &mut command_tree(), "dlo", &mut std::io::stdout());
             Ok(())
         }
-        Command::Bench(BenchCmd::Sim { solves }) => {
-            print!("{}", dlo::bench::sim_solve(&g.rig()?, solves)?);
-            Ok(())
+        Command::Man { out } => man_pages(out.as_deref()),
+        Command::Docs(DocsCmd::Results { root, check }) => {
+            let commands = command_table();
+            cli::docs::results(&root, &commands, check)
         }
     }
+}
+
+/// A benchmark's text, or its figures as JSON.
+fn bench_out(out: dlo::bench::BenchOutput, json: bool) -> anyhow::Result<()> {
+    if json {
+        println!("{}", serde_json::to_string_pretty(&out.json)?);
+    } else {
+        print!("{}", out.text);
+    }
+    Ok(())
+}
+
+/// The whole command tree, as `dlo` parses it.
+fn command_tree() -> clap::Command {
+    use clap::CommandFactory;
+    cli::values::allow_negative_numbers(Args::command())
+}
+
+/// `dlo man`: the top page on stdout, or a page per command into a folder.
+fn man_pages(out: Option<&std::path::Path>) -> anyhow::Result<()> {
+    let cmd = command_tree();
+    match out {
+        None => {
+            clap_mangen::Man::new(cmd).render(&mut std::io::stdout())?;
+        }
+        Some(dir) => {
+            std::fs::create_dir_all(dir)?;
+            clap_mangen::generate_to(cmd, dir)?;
+            println!("{}", dir.display());
+        }
+    }
+    Ok(())
+}
+
+/// The README's command table: each command (and subcommand) with its one-line help, from
+/// the command tree, so that it lists every command there is.
+fn command_table() -> String {
+    let mut rows = String::from("| command | what it does |\n|---|---|\n");
+    fn walk(cmd: &clap::Command, prefix: &str, rows: &mut String) {
+        for sub in cmd.get_subcommands() {
+            if sub.is_hide_set() || sub.get_name() == "help" {
+                continue;
+            }
+            let name = format!("{prefix} {}", sub.get_name());
+            if sub.has_subcommands() {
+                walk(sub, &name, rows);
+            } else {
+                let about = sub.get_about().map(|a| a.to_string()).unwrap_or_default();
+                let first = about.lines().next().unwrap_or("").replace('|', "\\|");
+                rows.push_str(&format!("| `{}` | {first} |\n", name.trim()));
+            }
+        }
+    }
+    walk(&command_tree(), "dlo", &mut rows);
+    rows
 }
 
 fn main() -> ExitCode {
@@ -858,4 +1061,110 @@ fn main() -> ExitCode {
             ExitCode::FAILURE
         }
     }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_command_tree_is_consistent() {
+        command_tree().debug_assert();
+    }
+
+    /// Every option and positional argument of every command says what it is.
+    #[test]
+    fn every_flag_has_help_text() {
+        fn walk(cmd: &clap::Command, path: &str, missing: &mut Vec<String>) {
+            for a in cmd.get_arguments() {
+                let id = a.get_id().as_str();
+                if matches!(id, "help" | "version") {
+                    continue;
+                }
+                if a.get_help().is_none() && a.get_long_help().is_none() {
+                    missing.push(format!("{path} {id}"));
+                }
+            }
+            for sub in cmd.get_subcommands() {
+                walk(sub, &format!("{path} {}", sub.get_name()), missing);
+            }
+        }
+        let mut missing = Vec::new();
+        walk(&command_tree(), "dlo", &mut missing);
+        assert!(missing.is_empty(), "without help: {missing:?}");
+    }
+
+    /// Every command that names a dataset takes `--dataset`.
+    #[test]
+    fn every_command_that_takes_a_dataset_takes_dash_dash_dataset() {
+        fn walk(cmd: &clap::Command, path: &str, bad: &mut Vec<String>) {
+            let names_dataset = cmd.get_arguments().any(|a| {
+                a.get_value_names()
+                    .is_some_and(|v| v.iter().any(|n| n.as_str() == "DATASET"))
+                    || a.get_id().as_str() == "dataset"
+            });
+            let has_long = cmd.get_arguments().any(|a| a.get_long() == Some("dataset"));
+            if names_dataset && !has_long {
+                bad.push(path.to_string());
+            }
+            for sub in cmd.get_subcommands() {
+                walk(sub, &format!("{path} {}", sub.get_name()), bad);
+            }
+        }
+        let mut bad = Vec::new();
+        walk(&command_tree(), "dlo", &mut bad);
+        assert!(bad.is_empty(), "no --dataset: {bad:?}");
+        // The positional form still works where it was.
+        for argv in [
+            ["dlo", "dataset", "check", "D"],
+            ["dlo", "dataset", "info", "D"],
+        ] {
+            let m = command_tree().try_get_matches_from(argv).unwrap();
+            let a = Args::from_arg_matches(&m).unwrap();
+            let Some(Command::Dataset(
+                DatasetCmd::Check { dataset, .. } | DatasetCmd::Info { dataset, .. },
+            )) = a.command
+            else {
+                panic!("{argv:?}");
+            };
+            assert_eq!(dataset.get(), "D");
+        }
+        let m = command_tree()
+            .try_get_matches_from(["dlo", "dataset", "check", "--dataset", "E"])
+            .unwrap();
+        let Some(Command::Dataset(DatasetCmd::Check { dataset, .. })) =
+            Args::from_arg_matches(&m).unwrap().command
+        else {
+            panic!()
+        };
+        assert_eq!(dataset.get(), "E");
+        assert!(
+            command_tree()
+                .try_get_matches_from(["dlo", "dataset", "check"])
+                .is_err()
+        );
+    }
+
+    /// `--seed` is a random seed wherever it appears: `robot ik`'s joint start is
+    /// `--start-joints`.
+    #[test]
+    fn seed_is_a_random_seed_everywhere() {
+        fn walk(cmd: &clap::Command, path: &str, bad: &mut Vec<String>) {
+            for a in cmd.get_arguments() {
+                if a.get_long() == Some("seed")
+                    && a.get_num_args().is_some_and(|n| n.max_values() > 1)
+                {
+                    bad.push(path.to_string());
+                }
+            }
+            for sub in cmd.get_subcommands() {
+                walk(sub, &format!("{path} {}", sub.get_name()), bad);
+            }
+        }
+        let mut bad = Vec::new();
+        walk(&command_tree(), "dlo", &mut bad);
+        assert!(bad.is_empty(), "--seed takes several values: {bad:?}");
+    }
+
+    use clap::FromArgMatches;
 }

@@ -182,6 +182,44 @@ fn quick_sweeps_of_every_kind_complete_with_reports_and_figures() {
         }
         let status = dlo(&runs, &["sweep", "status", name]);
         assert!(String::from_utf8_lossy(&status.stdout).contains(&format!("{n} done")));
+        // The same as JSON.
+        let status = dlo(&runs, &["sweep", "status", name, "--json"]);
+        let v: serde_json::Value = serde_json::from_slice(&status.stdout).unwrap();
+        assert_eq!(v["sweep"], name);
+        assert_eq!(v["counts"]["done"], n, "{v}");
+        assert_eq!(v["cells"].as_array().unwrap().len(), n);
+        assert!(
+            v["cells"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .all(|c| c["state"] == "done")
+        );
+        // Provenance: each train cell's results name the commit, the data's hash, the CPU,
+        // the product path and the threads.
+        let csv = std::fs::read_to_string(runs.join("experiments").join(name).join("results.csv"))
+            .unwrap();
+        let head: Vec<&str> = csv.lines().next().unwrap().split(',').collect();
+        let col = |c: &str| head.iter().position(|h| *h == c).unwrap();
+        for l in csv
+            .lines()
+            .skip(1)
+            .filter(|l| l.split(',').nth(1) == Some("train"))
+        {
+            let f: Vec<&str> = l.split(',').collect();
+            assert_eq!(f.len(), head.len(), "{l}");
+            assert!(!f[col("git_commit")].is_empty(), "{l}");
+            let hash = f[col("dataset_sha256")];
+            assert!(
+                hash.len() == 64 && hash.chars().all(|c| c.is_ascii_hexdigit()),
+                "{l}"
+            );
+            assert!(
+                !f[col("cpu")].is_empty() && f[col("product_path")].contains("products"),
+                "{l}"
+            );
+            assert!(f[col("threads")].parse::<usize>().unwrap() >= 1, "{l}");
+        }
     }
 }
 

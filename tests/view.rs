@@ -142,3 +142,86 @@ fn view_refuses_what_it_cannot_show_in_one_line() {
         assert!(err.contains(want), "{args:?}: {err}");
     }
 }
+
+/// Whether process `pid` is gone or a zombie (which a machine whose init does not reap keeps).
+fn ended(pid: u32) -> bool {
+    match std::fs::read_to_string(format!("/proc/{pid}/stat")) {
+        Err(_) => true,
+        Ok(stat) => {
+            let state = stat.rsplit_once(") ").map(|(_, r)| &r[..1]);
+            matches!(state, Some("Z" | "X"))
+        }
+    }
+}
+
+/// `dlo view` ended by SIGTERM, SIGINT or SIGHUP (an SSH connection that drops) leaves none of
+/// its children running: neither the viewer it started nor the helper that one started in turn
+/// (as the `rerun` script starts the viewer's binary). A stand-in viewer (`DLO_RERUN`) records
+/// both pids.
+#[test]
+fn view_ended_by_a_signal_ends_the_viewer_and_its_helpers() {
+    let dir = tempfile::tempdir().unwrap();
+    let rrd = dir.path().join("x.rrd");
+    std::fs::write(&rrd, b"not read by the stand-in").unwrap();
+    let fake = dir.path().join("fake-rerun");
+    std::fs::write(
+        &fake,
+        "#!/bin/sh\nsleep 300 &\necho $! > \"$PIDS.helper\"\necho $$ > \"$PIDS.viewer\"\nwait\n",
+    )
+    .unwrap();
+    std::fs::set_permissions(&fake, std::os::unix::fs::PermissionsExt::from_mode(0o755)).unwrap();
+    for (name, sig) in [("TERM", 15), ("INT", 2), ("HUP", 1)] {
+        let pids = dir.path().join(format!("pids-{name}"));
+        let read = |what: &str| -> Option<u32> {
+            std::fs::read_to_string(format!("{}.{what}", pids.display()))
+                .ok()?
+                .trim()
+                .parse()
+                .ok()
+        };
+        let mut child = dlo()
+            .args(["view", "--web"])
+            .arg(&rrd)
+            .env("DLO_RERUN", &fake)
+            .env("PIDS", &pids)
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap();
+        let deadline = Instant::now() + Duration::from_secs(30);
+        let (viewer, helper) = loop {
+            if let (Some(v), Some(h)) = (read("viewer"), read("helper")) {
+                break (v, h);
+            }
+            assert!(
+                Instant::now() < deadline,
+                "SIG{name}: the stand-in viewer did not start"
+            );
+            std::thread::sleep(Duration::from_millis(50));
+        };
+        let status = Command::new("kill")
+            .args([&format!("-{sig}"), &child.id().to_string()])
+            .status()
+            .unwrap();
+        assert!(status.success());
+        let exit = child.wait().unwrap();
+        assert!(!exit.success(), "SIG{name}: dlo view exited successfully");
+        let deadline = Instant::now() + Duration::from_secs(10);
+        while !(ended(viewer) && ended(helper)) && Instant::now() < deadline {
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        let left: Vec<String> = [("viewer", viewer), ("helper", helper)]
+            .iter()
+            .filter(|(_, p)| !ended(*p))
+            .map(|(w, p)| format!("{w} {p}"))
+            .collect();
+        for (_, p) in [("viewer", viewer), ("helper", helper)] {
+            let _ = Command::new("kill").args(["-9", &p.to_string()]).status();
+        }
+        assert!(
+            left.is_empty(),
+            "SIG{name}: still running after dlo view ended: {}",
+            left.join(", ")
+        );
+    }
+}

@@ -70,6 +70,7 @@ pub fn demo(g: &Globals, rig: &Rig) -> Result<()> {
         train_cmd(
             g,
             &TrainArgs {
+                json: false,
                 dataset: dir.display().to_string(),
                 model: ModelKind::Mlp,
                 rotation: None,

@@ -30,6 +30,8 @@ pub struct TrainArgs {
     pub init_from: Option<PathBuf>,
     pub out: Option<PathBuf>,
     pub quiet: bool,
+    /// Print the final summary as JSON (on stdout; progress stays on stderr).
+    pub json: bool,
     /// The arithmetic of the matrix products.
     pub precision: crate::model::fast::bf16::Precision,
     /// Validation samples drawn into the recording after training.
@@ -111,6 +113,7 @@ pub fn train_cmd(g: &Globals, a: &TrainArgs) -> Result<()> {
     drop(reporter);
     let _ = drawer.join();
     let o = res.with_context(|| format!("training into {}", out.display()))?;
+    let mut recording = None;
     if let Some(r) = recorder {
         let rec =
             std::sync::Arc::try_unwrap(r).map_err(|_| anyhow::anyhow!("recorder still in use"))?;
@@ -130,7 +133,26 @@ pub fn train_cmd(g: &Globals, a: &TrainArgs) -> Result<()> {
             &|i| format!("validation sample {i}, best epoch {}", o.best_epoch),
         )?;
         let path = rec.finish()?;
-        println!("recording: {}", path.display());
+        if !a.json {
+            println!("recording: {}", path.display());
+        }
+        recording = Some(path);
+    }
+    if a.json {
+        let summary = serde_json::json!({
+            "checkpoint": o.dir,
+            "epochs": o.epochs,
+            "stopped": o.stopped_detail(),
+            "best_epoch": o.best_epoch,
+            "val_loss": o.best.loss,
+            "val_median_rel": o.best.median_rel,
+            "val_mean_rel": o.best.mean_rel,
+            "samples_per_s": o.samples_per_s,
+            "precision": a.precision.to_string(),
+            "recording": recording,
+        });
+        println!("{}", serde_json::to_string_pretty(&summary)?);
+        return Ok(());
     }
     println!(
         "{}: {} epochs ({}), best epoch {} with val loss {:.5} and val median relative error {:.2} % (mean {:.2} %), {:.0} samples/s",

@@ -2,6 +2,7 @@
 //! Argument parsing lives in `main.rs`; the work lives in the library modules.
 
 pub mod demo;
+pub mod docs;
 pub mod learn;
 pub mod plan;
 pub mod progress_bar;
@@ -37,9 +38,25 @@ impl Globals {
 }
 
 /// `dlo dataset check DIR`.
-pub fn dataset_check(g: &Globals, dir: &str) -> Result<()> {
+pub fn dataset_check(g: &Globals, dir: &str, json: bool) -> Result<()> {
     let dir = registry::resolve(dir, &g.runs);
     let (meta, counts) = dataset::check(&dir)?;
+    if json {
+        let splits: serde_json::Map<String, serde_json::Value> = counts
+            .iter()
+            .map(|(split, n)| (split.name().to_string(), (*n).into()))
+            .collect();
+        let v = serde_json::json!({
+            "dataset": dir,
+            "ok": true,
+            "cable": meta.as_ref().map(|m| m.cable.clone()),
+            "length_m": meta.as_ref().map(|m| m.length_m),
+            "origin": meta.as_ref().map(|m| format!("{:?}", m.origin).to_lowercase()),
+            "samples": splits,
+        });
+        println!("{}", serde_json::to_string_pretty(&v)?);
+        return Ok(());
+    }
     println!("{}: ok", dir.display());
     if let Some(m) = meta {
         println!(
@@ -69,8 +86,27 @@ pub fn dataset_info(g: &Globals, dir: &str, json: bool) -> Result<()> {
 }
 
 /// `dlo dataset list [DIR...]`.
-pub fn dataset_list(g: &Globals, extra: &[PathBuf]) -> Result<()> {
+pub fn dataset_list(g: &Globals, extra: &[PathBuf], json: bool) -> Result<()> {
     let found = registry::discover(&g.runs, extra);
+    if json {
+        let v: Vec<serde_json::Value> = found
+            .iter()
+            .map(|e| {
+                serde_json::json!({
+                    "name": e.name,
+                    "dir": e.dir,
+                    "train": e.lines[0],
+                    "val": e.lines[1],
+                    "test": e.lines[2],
+                    "cable": e.meta.as_ref().map(|m| m.cable.clone()),
+                    "length_m": e.meta.as_ref().map(|m| m.length_m),
+                    "origin": e.meta.as_ref().map(|m| format!("{:?}", m.origin).to_lowercase()),
+                })
+            })
+            .collect();
+        println!("{}", serde_json::to_string_pretty(&v)?);
+        return Ok(());
+    }
     if found.is_empty() {
         println!(
             "no datasets under {}",
@@ -107,11 +143,16 @@ pub fn dataset_list(g: &Globals, extra: &[PathBuf]) -> Result<()> {
 }
 
 /// `dlo metric l3 A B`.
-pub fn metric_l3(a: &Path, b: &Path) -> Result<()> {
+pub fn metric_l3(a: &Path, b: &Path, json: bool) -> Result<()> {
     let pa = dataset::points::read_points(a)?;
     let pb = dataset::points::read_points(b)?;
     let d = l3(&pa, &pb);
-    println!("{d:.9}");
+    if json {
+        let v = serde_json::json!({ "a": a, "b": b, "points": pa.len(), "l3_m": d });
+        println!("{}", serde_json::to_string_pretty(&v)?);
+    } else {
+        println!("{d:.9}");
+    }
     Ok(())
 }
 

@@ -112,23 +112,23 @@ fn sweep_name(name: &str) -> Result<String> {
     Ok(name.to_string())
 }
 
-pub fn status(g: &Globals, name: &str) -> Result<()> {
+pub fn status(g: &Globals, name: &str, json: bool) -> Result<()> {
     let name = &sweep_name(name)?;
     let dir = sweep_dir(&g.runs, name);
     let spec = runner::stored_spec(&dir)?;
     let cells = spec.cells();
     let slurm = crate::experiment::slurm::slurm_states(&dir);
     let mut counts = std::collections::BTreeMap::new();
-    println!(
-        "sweep {name} ({:?}{}), {} cells:",
-        spec.kind,
-        if dir.join("quick").exists() {
-            ", quick"
-        } else {
-            ""
-        },
-        cells.len()
-    );
+    let quick = dir.join("quick").exists();
+    let mut rows = Vec::new();
+    if !json {
+        println!(
+            "sweep {name} ({:?}{}), {} cells:",
+            spec.kind,
+            if quick { ", quick" } else { "" },
+            cells.len()
+        );
+    }
     for c in &cells {
         let st = runner::cell_state(&dir, &c.id);
         // Merge the scheduler's view: a cell that is not done may be queued or running on
@@ -149,7 +149,7 @@ pub fn status(g: &Globals, name: &str) -> Result<()> {
             (s, _) => format!("{s:?}").to_lowercase(),
         };
         let key = label.split(' ').next().unwrap_or("").to_string();
-        *counts.entry(key).or_insert(0) += 1;
+        *counts.entry(key.clone()).or_insert(0) += 1;
         let mut extra = match st {
             CellState::Failed => {
                 std::fs::read_to_string(runner::cell_dir(&dir, &c.id).join("failed.json"))
@@ -165,7 +165,27 @@ pub fn status(g: &Globals, name: &str) -> Result<()> {
         {
             extra.push_str(&format!(" (log {})", log.display()));
         }
-        println!("  {label:<18} {}{extra}", c.id);
+        if json {
+            rows.push(serde_json::json!({
+                "cell": c.id,
+                "state": key,
+                "label": label,
+                "detail": extra.trim_start_matches([':', ' ']),
+            }));
+        } else {
+            println!("  {label:<18} {}{extra}", c.id);
+        }
+    }
+    if json {
+        let v = serde_json::json!({
+            "sweep": name,
+            "kind": format!("{:?}", spec.kind).to_lowercase(),
+            "quick": quick,
+            "cells": rows,
+            "counts": counts,
+        });
+        println!("{}", serde_json::to_string_pretty(&v)?);
+        return Ok(());
     }
     println!(
         "{}",

@@ -3,6 +3,7 @@
 pub mod figures;
 pub mod paper;
 pub mod report;
+pub mod results_page;
 pub mod runner;
 pub mod slurm;
 pub mod spec;

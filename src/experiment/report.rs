@@ -274,7 +274,7 @@ fn training_seconds(sweep: &Path, r: &CellResult) -> Option<f64> {
 
 fn csv(sweep: &Path, res: &[CellResult]) -> String {
     let mut s = String::from(
-        "cell,kind,model,representation,augment,train_dataset,fraction,pretrained,seed,eval_dataset,scaled,samples,median_rel,mean_rel,p25_rel,p75_rel,median_l3_cm,epochs,best_epoch,train_seconds,batch,ms_per_call,stopped,precision\n",
+        "cell,kind,model,representation,augment,train_dataset,fraction,pretrained,seed,eval_dataset,scaled,samples,median_rel,mean_rel,p25_rel,p75_rel,median_l3_cm,epochs,best_epoch,train_seconds,batch,ms_per_call,stopped,precision,git_commit,dataset_sha256,cpu,product_path,threads\n",
     );
     for r in res {
         match &r.work {
@@ -291,10 +291,11 @@ fn csv(sweep: &Path, res: &[CellResult]) -> String {
                 let t = r.train.as_ref();
                 // Read once for all of the cell's evaluations.
                 let trained = training_seconds(sweep, r).unwrap_or(0.0);
+                let made_by = provenance_columns(sweep, r);
                 for e in &r.evals {
                     let _ = writeln!(
                         s,
-                        "{},train,{},{},{},{},{},{},{},{},{},{},{:.6},{:.6},{:.6},{:.6},{:.4},{},{},{:.1},,,{},{}",
+                        "{},train,{},{},{},{},{},{},{},{},{},{},{:.6},{:.6},{:.6},{:.6},{:.4},{},{},{:.1},,,{},{},{made_by}",
                         r.id,
                         model,
                         representation,
@@ -323,7 +324,7 @@ fn csv(sweep: &Path, res: &[CellResult]) -> String {
                 for (b, ms) in &r.timing {
                     let _ = writeln!(
                         s,
-                        "{},timing,{},,,,,,,,,,,,,,,,,,{b},{ms:.5},,",
+                        "{},timing,{},,,,,,,,,,,,,,,,,,{b},{ms:.5},,,,,,,",
                         r.id, model
                     );
                 }
@@ -337,7 +338,7 @@ fn csv(sweep: &Path, res: &[CellResult]) -> String {
                 let p = r.planning.clone().unwrap_or_default();
                 let _ = writeln!(
                     s,
-                    "{},planning,{},,,{},,,{},{},,{},,,,,{},,,,,,,",
+                    "{},planning,{},,,{},,,{},{},,{},,,,,{},,,,,,,,,,,,",
                     r.id,
                     model,
                     dataset,
@@ -350,6 +351,23 @@ fn csv(sweep: &Path, res: &[CellResult]) -> String {
         }
     }
     s
+}
+
+/// The provenance columns of a train cell (`git_commit,dataset_sha256,cpu,product_path,threads`)
+/// from its checkpoint's manifest; empty where the checkpoint predates them.
+fn provenance_columns(sweep: &Path, r: &CellResult) -> String {
+    let m = crate::train::checkpoint::read_manifest(&cell_dir(sweep, &r.id).join("checkpoint"));
+    match m.ok().and_then(|m| m.provenance) {
+        Some(p) => format!(
+            "{},{},{},{},{}",
+            p.git_commit,
+            p.dataset_sha256.unwrap_or_default(),
+            p.cpu.replace(',', ";"),
+            p.product_path.replace(',', ";"),
+            p.threads
+        ),
+        None => ",,,,".into(),
+    }
 }
 
 fn train_parts(r: &CellResult) -> Option<(ModelKind, Augment, f64, bool, String)> {

@@ -4,7 +4,9 @@
 //! version this workbench writes), found on PATH or named by `DLO_RERUN`.
 
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
+
+use crate::children::ChildGroup;
 
 /// The `rerun-sdk` version whose viewer reads what this workbench writes.
 pub const RERUN_VERSION: &str = "0.36.3";
@@ -50,7 +52,8 @@ pub enum ViewError {
 /// A viewer that was started: its process and what to tell the user.
 #[derive(Debug)]
 pub struct Viewer {
-    pub child: Child,
+    /// The viewer's process group, ended when this is dropped or `dlo` ends by a signal.
+    pub child: ChildGroup,
     /// Where to look (the URL, or that the native window opened).
     pub instructions: String,
     /// The web viewer's URL (web mode only).
@@ -116,14 +119,15 @@ pub fn open(rrd: &Path, opts: &ViewOptions) -> Result<Viewer, ViewError> {
     }
     let program = viewer_program()?;
     let start = |cmd: &mut Command| {
-        cmd.stdin(Stdio::null())
-            .stdout(Stdio::null())
-            .stderr(Stdio::null())
-            .spawn()
-            .map_err(|source| ViewError::Start {
-                program: program.display().to_string(),
-                source,
-            })
+        ChildGroup::spawn(
+            cmd.stdin(Stdio::null())
+                .stdout(Stdio::null())
+                .stderr(Stdio::null()),
+        )
+        .map_err(|source| ViewError::Start {
+            program: program.display().to_string(),
+            source,
+        })
     };
     if !opts.web && has_display() {
         let child = start(Command::new(&program).arg(rrd))?;

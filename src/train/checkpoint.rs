@@ -66,6 +66,10 @@ pub struct Manifest {
     #[serde(default)]
     pub precision: crate::model::fast::bf16::Precision,
     pub weights: WeightsRef,
+    /// What trained it: the binary's commit, the training set's content hash, the CPU, the
+    /// product path and the threads (older checkpoints: none).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub provenance: Option<crate::provenance::Provenance>,
 }
 
 /// Checkpoint problems, each naming the file.

@@ -509,6 +509,11 @@ fn train_in_precision(
         }
     })?;
 
+    let provenance = crate::provenance::Provenance::now(
+        Some(&ds.dir),
+        crate::model::fast::bf16::describe(spec.precision),
+        spec.threads,
+    );
     let table = model.features.table(&train_samples);
     let mut grads: Vec<FlatParams> = Vec::new();
     let n = train_samples.len();
@@ -609,6 +614,7 @@ fn train_in_precision(
                     fnv64: String::new(),
                     parameters: 0,
                 },
+                provenance: Some(provenance.clone()),
             };
             checkpoint::save(out, &model, manifest)?;
         } else {

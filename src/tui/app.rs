@@ -216,7 +216,7 @@ pub struct App {
     /// The sample the cable picture shows (`[` and `]` step through them).
     pub sample: usize,
     /// The recording viewer started with `v` (stopped when the next starts and on exit).
-    viewer: Option<std::process::Child>,
+    viewer: Option<crate::children::ChildGroup>,
     pub message: String,
     pub quit: bool,
     job_counter: usize,
@@ -622,8 +622,7 @@ impl App {
     /// Stops the viewer `v` started, if it still runs.
     pub fn close_viewer(&mut self) {
         if let Some(mut c) = self.viewer.take() {
-            let _ = c.kill();
-            let _ = c.wait();
+            c.kill();
         }
     }
 
