@@ -537,6 +537,46 @@ enum DatasetCmd {
         #[arg(long)]
         json: bool,
     },
+    /// Download the paper's real recordings and install each set under runs/datasets/
+    /// (recorded-two-wire-50, ...): resumable, checked, atomic.
+    Fetch {
+        /// The archive: `paper` (the authors' recordings; DLO_PAPER_DATA_URL overrides the address).
+        what: String,
+        /// Install only these sets (e.g. recorded-two-wire-50); default all.
+        #[arg(long, num_args = 1..)]
+        only: Vec<String>,
+        /// Download again and replace the sets already installed.
+        #[arg(long)]
+        force: bool,
+        /// No progress bar.
+        #[arg(long)]
+        quiet: bool,
+    },
+    /// Install the paper's sets from an archive or a folder copied by hand (no internet).
+    Import {
+        /// The zip archive, or a folder holding the sets' folders.
+        path: PathBuf,
+        /// Install only these sets (e.g. recorded-two-wire-50); default all.
+        #[arg(long, num_args = 1..)]
+        only: Vec<String>,
+        /// Replace the sets already installed.
+        #[arg(long)]
+        force: bool,
+    },
+    /// Two datasets side by side: sizes, sequences, motion, TCP distance, sag, curvature, wrist
+    /// rotations, and coverage (each val/test state's distance to the nearest training state).
+    Compare {
+        /// The first dataset (folder or name under runs/datasets/).
+        a: String,
+        /// The second dataset.
+        b: String,
+        /// Print JSON instead of a table.
+        #[arg(long)]
+        json: bool,
+        /// Also draw the distributions overlaid, as PATH.svg and PATH.png.
+        #[arg(long)]
+        figure: Option<PathBuf>,
+    },
     /// Simulate a dataset of the paper's form (written atomically, resumable).
     Generate {
         /// Cable preset (see `dlo sim presets`).
@@ -758,6 +798,18 @@ fn run(args: Args) -> anyhow::Result<()> {
             cli::dataset_info(&g, &dataset.get(), json)
         }
         Command::Dataset(DatasetCmd::List { dirs, json }) => cli::dataset_list(&g, &dirs, json),
+        Command::Dataset(DatasetCmd::Fetch {
+            what,
+            only,
+            force,
+            quiet,
+        }) => cli::recorded::fetch(&g, &what, &only, force, quiet),
+        Command::Dataset(DatasetCmd::Import { path, only, force }) => {
+            cli::recorded::import(&g, &path, &only, force)
+        }
+        Command::Dataset(DatasetCmd::Compare { a, b, json, figure }) => {
+            cli::recorded::compare(&g, &a, &b, json, figure.as_ref())
+        }
         Command::Dataset(DatasetCmd::Generate {
             preset,
             all,

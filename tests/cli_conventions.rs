@@ -219,6 +219,16 @@ fn train_prints_its_summary_as_json_and_records_provenance() {
         "{p}"
     );
     assert_eq!(p["threads"], 2);
+    // A manifest from before provenance was recorded still loads.
+    let mut old = m.clone();
+    old.as_object_mut().unwrap().remove("provenance");
+    std::fs::write(
+        out.join("manifest.json"),
+        serde_json::to_string_pretty(&old).unwrap(),
+    )
+    .unwrap();
+    let (_, loaded) = dlo::train::checkpoint::load(&out).unwrap();
+    assert!(loaded.provenance.is_none());
 }
 
 /// Copies what `dlo docs results` reads and writes into a scratch root.

@@ -48,6 +48,7 @@ fn write_valid_dataset(dir: &Path) {
             generator: Some(serde_json::json!({"preset": "test"})),
             seed: Some(7),
             notes: None,
+            source: None,
         }),
         train: (0..5).map(sample).collect(),
         val: (5..7).map(sample).collect(),

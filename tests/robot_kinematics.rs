@@ -338,8 +338,20 @@ fn cli_fk_and_ik_agree() {
         pos[0], pos[1], pos[2], q[0], q[1], q[2], q[3]
     );
     let out = dlo(&[
-        "robot", "ik", "--arm", "left", "--pose", &pose, "--seed", "0.3", "-1.2", "1.4", "-0.5",
-        "1.1", "0.7", "--json",
+        "robot",
+        "ik",
+        "--arm",
+        "left",
+        "--pose",
+        &pose,
+        "--start-joints",
+        "0.3",
+        "-1.2",
+        "1.4",
+        "-0.5",
+        "1.1",
+        "0.7",
+        "--json",
     ]);
     assert!(
         out.status.success(),

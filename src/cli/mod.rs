@@ -7,6 +7,7 @@ pub mod learn;
 pub mod plan;
 pub mod progress_bar;
 pub mod record;
+pub mod recorded;
 pub mod robot;
 pub mod sim;
 pub mod sweep;

@@ -84,6 +84,22 @@ pub struct Meta {
     /// Free-text notes.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub notes: Option<String>,
+    /// Where recorded sets were installed from (`dlo dataset fetch` and `import`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub source: Option<RecordedSource>,
+}
+
+/// Where a recorded set came from: the address it was downloaded from, the archive's SHA-256
+/// and the folder it was in there.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RecordedSource {
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub url: Option<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub archive_sha256: Option<String>,
+    /// The set's folder in the archive (or the folder given), as the authors named it.
+    pub folder: String,
 }
 
 impl Meta {

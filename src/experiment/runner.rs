@@ -260,6 +260,7 @@ pub(crate) fn prepare_datasets(
                     origin: Origin::Simulated,
                     generator: None,
                     seed: None,
+                    source: None,
                     notes: Some(format!(
                         "union of {}; length_m is the mean of their lengths",
                         spec.train_sets.join(", ")

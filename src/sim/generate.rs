@@ -736,6 +736,7 @@ pub fn generate(
         origin: Origin::Simulated,
         generator: Some(generator.clone()),
         seed: Some(spec.seed),
+        source: None,
         notes: Some(format!(
             "{} simulated by dlo {} (physics revision {}); states as sensed by the tracker model; noise-free states in exact/, joint values in joints/, the sequence and states of each sample in provenance/",
             spec.cable.name, spec.generator_version, spec.physics_revision
