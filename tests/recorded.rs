@@ -8,12 +8,11 @@
 
 mod common;
 
-use std::io::{BufRead, BufReader, Write};
-use std::net::TcpListener;
+use common::archive::{ALL, Mode, archive, paper_sets, serve};
+
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
-use std::sync::Arc;
-use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::atomic::Ordering;
 
 fn dlo(runs: &Path, url: &str, args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_dlo"))
@@ -39,130 +38,6 @@ fn text(o: &Output) -> String {
     )
 }
 
-/// One valid row of the paper's format (a synthetic sample, as numpy writes it).
-fn row() -> &'static str {
-    static ROW: std::sync::OnceLock<String> = std::sync::OnceLock::new();
-    ROW.get_or_init(|| {
-        let d = tempfile::tempdir().unwrap();
-        let p = d.path().join("x.tsv");
-        dlo::dataset::tsv::write_split(&p, &common::synthetic_samples(1, 3)).unwrap();
-        std::fs::read_to_string(&p).unwrap()
-    })
-}
-
-/// A split of `n` rows (the same valid row repeated).
-fn split(n: usize) -> String {
-    row().repeat(n)
-}
-
-/// An archive in the authors' layout: `prepared_datasets/<folder>/{train,val,test}.tsv`.
-fn archive(sets: &[(&str, [usize; 3])], bad_row: Option<&str>) -> Vec<u8> {
-    let mut z = zip::ZipWriter::new(std::io::Cursor::new(Vec::new()));
-    let opts = zip::write::SimpleFileOptions::default()
-        .compression_method(zip::CompressionMethod::Deflated);
-    for (folder, sizes) in sets {
-        for (f, n) in ["train.tsv", "val.tsv", "test.tsv"].iter().zip(sizes) {
-            z.start_file(format!("prepared_datasets/{folder}/{f}"), opts)
-                .unwrap();
-            let mut body = split(*n);
-            if bad_row == Some(folder) && *f == "val.tsv" {
-                // A row of 425 columns on line 3.
-                let mut lines: Vec<String> = body.lines().map(str::to_string).collect();
-                let cut = lines[2].rfind('\t').unwrap();
-                lines[2].truncate(cut);
-                body = lines.join("\n") + "\n";
-            }
-            z.write_all(body.as_bytes()).unwrap();
-        }
-    }
-    z.finish().unwrap().into_inner()
-}
-
-/// The paper's sets: the two-wire ones small (identified by name), solar and braided at the
-/// sizes that identify them.
-fn paper_sets() -> Vec<(&'static str, [usize; 3])> {
-    vec![
-        ("06_09_final_off3cm_50cm", [30, 8, 6]),
-        ("06_09_final_off3cm_45cm", [12, 4, 4]),
-        ("06_09_final_off3cm_40cm", [10, 4, 4]),
-        ("04_17_final_off3cm_55cm", [10, 3, 3]),
-        ("06_09_final_off3cm_p2", [3378, 708, 1258]),
-        ("06_09_final_off3cm_p3", [3674, 1042, 1420]),
-    ]
-}
-
-#[derive(Clone, Copy)]
-enum Mode {
-    /// Serve the archive (ranges honoured).
-    Serve,
-    /// The first request gets half the body, then the connection drops; later ones are served.
-    DropFirst,
-    /// 404 for everything.
-    NotFound,
-}
-
-/// A loopback HTTP server for `body` on an ephemeral port; returns its URL and the count of
-/// requests that asked for a range.
-fn serve(body: Vec<u8>, mode: Mode) -> (String, Arc<AtomicUsize>) {
-    let l = TcpListener::bind("127.0.0.1:0").unwrap();
-    let url = format!(
-        "http://127.0.0.1:{}/download",
-        l.local_addr().unwrap().port()
-    );
-    let ranges = Arc::new(AtomicUsize::new(0));
-    let r = ranges.clone();
-    std::thread::spawn(move || {
-        for (n, stream) in l.incoming().enumerate() {
-            let Ok(mut s) = stream else { continue };
-            let mut reader = BufReader::new(s.try_clone().unwrap());
-            let mut start = 0usize;
-            loop {
-                let mut line = String::new();
-                if reader.read_line(&mut line).unwrap_or(0) == 0 || line == "\r\n" {
-                    break;
-                }
-                let lower = line.to_ascii_lowercase();
-                if let Some(v) = lower.strip_prefix("range: bytes=") {
-                    start = v.trim().trim_end_matches('-').parse().unwrap_or(0);
-                    r.fetch_add(1, Ordering::SeqCst);
-                }
-            }
-            match mode {
-                Mode::NotFound => {
-                    let _ = s.write_all(
-                        b"HTTP/1.1 404 Not Found\r\nContent-Length: 9\r\nConnection: close\r\n\r\nnot found",
-                    );
-                }
-                _ => {
-                    let rest = &body[start.min(body.len())..];
-                    let head = if start > 0 {
-                        format!(
-                            "HTTP/1.1 206 Partial Content\r\nContent-Length: {}\r\nContent-Range: bytes {start}-{}/{}\r\nConnection: close\r\n\r\n",
-                            rest.len(),
-                            body.len() - 1,
-                            body.len()
-                        )
-                    } else {
-                        format!(
-                            "HTTP/1.1 200 OK\r\nContent-Length: {}\r\nConnection: close\r\n\r\n",
-                            rest.len()
-                        )
-                    };
-                    let _ = s.write_all(head.as_bytes());
-                    if matches!(mode, Mode::DropFirst) && n == 0 {
-                        let _ = s.write_all(&rest[..rest.len() / 2]);
-                        let _ = s.flush();
-                        let _ = s.shutdown(std::net::Shutdown::Both);
-                        continue;
-                    }
-                    let _ = s.write_all(rest);
-                }
-            }
-        }
-    });
-    (url, ranges)
-}
-
 fn installed(runs: &Path) -> Vec<String> {
     let mut v: Vec<String> = std::fs::read_dir(runs.join("datasets"))
         .map(|rd| {
@@ -183,14 +58,7 @@ fn sha256(bytes: &[u8]) -> String {
         .collect()
 }
 
-const ALL: [&str; 6] = [
-    "recorded-braided-50",
-    "recorded-solar-50",
-    "recorded-two-wire-40",
-    "recorded-two-wire-45",
-    "recorded-two-wire-50",
-    "recorded-two-wire-55",
-];
+
 
 #[test]
 fn fetch_installs_every_set_and_a_second_run_says_what_is_there() {
@@ -495,4 +363,54 @@ fn compare_moves_each_statistic_the_right_way() {
     assert!(svg.contains("<svg") && svg.contains("coverage, test"));
     let png = std::fs::read(fig.with_extension("png")).unwrap();
     assert_eq!(&png[..4], b"\x89PNG");
+}
+
+#[test]
+fn the_sim_to_real_sweep_stops_at_once_without_the_recordings_and_runs_with_them() {
+    let d = tempfile::tempdir().unwrap();
+    let runs = d.path().join("runs");
+    let t = std::time::Instant::now();
+    let o = dlo(&runs, "", &["sweep", "run", "sim-to-real", "--quick", "--quiet"]);
+    assert!(!o.status.success());
+    let err = text(&o);
+    assert!(
+        err.contains("recorded-two-wire-50") && err.contains("dlo dataset fetch paper"),
+        "{err}"
+    );
+    assert!(t.elapsed().as_secs() < 30, "it simulated something first");
+    assert!(!runs.join("experiments/sim-to-real/quick-data/two-wire-50").exists());
+
+    // With the recordings installed (from a copy of the archive), a small variant runs: the
+    // generated-data model evaluated on every recorded set, then fine-tuned on the recording.
+    let zip = d.path().join("paper.zip");
+    std::fs::write(&zip, archive(&paper_sets(), None)).unwrap();
+    let o = dlo(&runs, "", &["dataset", "import", zip.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", text(&o));
+    let shipped = std::fs::read_to_string(
+        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("experiments/sim-to-real.toml"),
+    )
+    .unwrap();
+    let spec = d.path().join("s2r.toml");
+    std::fs::write(
+        &spec,
+        shipped
+            .replace("name = \"sim-to-real\"", "name = \"s2r\"")
+            .replace(
+                "models = [\"mlp\", \"transformer\", \"jacmlp\", \"inbilstm\"]",
+                "models = [\"mlp\"]",
+            )
+            .replace("fractions = [1.0, 0.1, 0.01, 0.001]", "fractions = [0.1]"),
+    )
+    .unwrap();
+    let o = dlo(&runs, "", &["sweep", "run", spec.to_str().unwrap(), "--quick", "--quiet"]);
+    assert!(o.status.success(), "{}", text(&o));
+    let csv = std::fs::read_to_string(runs.join("experiments/s2r/results.csv")).unwrap();
+    for set in ALL {
+        assert!(
+            csv.lines()
+                .any(|l| l.starts_with("mlp-two-wire-50-s0,") && l.contains(&format!(",{set},"))),
+            "the generated-data model is not evaluated on {set}:\n{csv}"
+        );
+    }
+    assert!(csv.contains("mlp-recorded-two-wire-50-10pct-pre-s0"), "{csv}");
 }

@@ -5,28 +5,12 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result, bail};
 
 use super::Globals;
-use crate::dataset::recorded::{self, Installed, Outcome, Source};
+use crate::dataset::recorded::{self, Installed, Source};
 use crate::dataset::registry;
 
 fn report(i: &Installed) {
-    if let Some(h) = &i.archive_sha256 {
-        println!("archive SHA-256 {h}");
-    }
-    for s in &i.sets {
-        let what = match s.outcome {
-            Outcome::Installed => "installed",
-            Outcome::Replaced => "replaced",
-            Outcome::AlreadyThere => "already there (--force replaces it)",
-        };
-        println!(
-            "{:<22} {what}: {} (from {:?}; train {}, val {}, test {})",
-            s.name,
-            s.dir.display(),
-            s.folder,
-            s.sizes[0],
-            s.sizes[1],
-            s.sizes[2]
-        );
+    for line in recorded::summary(i) {
+        println!("{line}");
     }
 }
 
@@ -38,57 +22,35 @@ pub fn fetch(g: &Globals, what: &str, only: &[String], force: bool, quiet: bool)
             "dataset fetch {what:?}: the only published archive known is `paper` (the authors' recordings)"
         );
     }
-    let url = recorded::paper_data_url();
-    let downloads = g.runs.join("downloads");
-    let archive = downloads.join("paper-data.zip");
-    if force && archive.exists() {
-        std::fs::remove_file(&archive)
-            .with_context(|| format!("removing {}", archive.display()))?;
-    }
-    if archive.exists() {
-        println!("{}: already downloaded", archive.display());
-    } else {
-        let bar = (!quiet).then(|| {
-            let b = indicatif::ProgressBar::new(0);
-            b.set_style(
-                indicatif::ProgressStyle::with_template(
-                    "{msg} {bar:30} {bytes}/{total_bytes} {bytes_per_sec} {eta} left",
-                )
-                .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
-            );
-            b.set_message("downloading");
-            b
-        });
-        eprintln!("downloading {url}");
-        let res = recorded::download(&url, &archive, &mut |done, total| {
-            if let Some(b) = &bar {
-                if let Some(t) = total {
-                    b.set_length(t);
-                }
-                b.set_position(done);
+    let bar = (!quiet).then(|| {
+        let b = indicatif::ProgressBar::new(0);
+        b.set_style(
+            indicatif::ProgressStyle::with_template(
+                "{msg} {bar:30} {bytes}/{total_bytes} {bytes_per_sec} {eta} left",
+            )
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+        );
+        b.set_message("downloading");
+        b
+    });
+    let res = recorded::fetch_paper(&g.runs, only, force, &mut |done, total| {
+        if let Some(b) = &bar {
+            if let Some(t) = total {
+                b.set_length(t);
             }
-        });
-        if let Some(b) = bar {
-            b.finish_and_clear();
+            b.set_position(done);
         }
-        res?;
+    });
+    if let Some(b) = bar {
+        b.finish_and_clear();
     }
-    let sha = recorded::file_sha256(&archive)?;
-    std::fs::write(
-        downloads.join("paper-data.zip.sha256"),
-        format!("{sha}  paper-data.zip\n"),
-    )
-    .with_context(|| format!("writing {}", downloads.display()))?;
-    let i = recorded::install(
-        &Source::Download {
-            url,
-            archive: archive.clone(),
-        },
-        &registry::datasets_dir(&g.runs),
-        only,
-        force,
-    )?;
-    report(&i);
+    let f = res?;
+    if f.already_downloaded {
+        println!("{}: already downloaded", f.archive.display());
+    } else {
+        println!("downloaded {} to {}", f.url, f.archive.display());
+    }
+    report(&f.installed);
     Ok(())
 }
 

@@ -506,6 +506,81 @@ fn install_staged(
     })
 }
 
+/// What `dlo dataset fetch paper` did: whether the archive was already downloaded, and the
+/// install.
+#[derive(Debug, Clone)]
+pub struct Fetched {
+    pub url: String,
+    pub archive: PathBuf,
+    pub already_downloaded: bool,
+    pub installed: Installed,
+}
+
+/// Downloads the authors' archive into `runs/downloads/paper-data.zip` (continuing a broken
+/// download; `force` downloads it again), records its SHA-256 beside it, and installs its sets
+/// under `runs/datasets/` ([`install`]). `progress(done, total)` follows the download.
+pub fn fetch_paper(
+    runs: &Path,
+    only: &[String],
+    force: bool,
+    progress: &mut dyn FnMut(u64, Option<u64>),
+) -> Result<Fetched, RecordedError> {
+    let url = paper_data_url();
+    let downloads = runs.join("downloads");
+    let archive = downloads.join("paper-data.zip");
+    if force && archive.exists() {
+        std::fs::remove_file(&archive).map_err(io(&archive))?;
+    }
+    let already_downloaded = archive.exists();
+    if !already_downloaded {
+        download(&url, &archive, progress)?;
+    }
+    let sha = file_sha256(&archive)?;
+    let record = downloads.join("paper-data.zip.sha256");
+    crate::fsutil::write_atomic_bytes(&record, format!("{sha}  paper-data.zip\n").as_bytes())
+        .map_err(io(&record))?;
+    let installed = install(
+        &Source::Download {
+            url: url.clone(),
+            archive: archive.clone(),
+        },
+        &super::registry::datasets_dir(runs),
+        only,
+        force,
+    )?;
+    Ok(Fetched {
+        url,
+        archive,
+        already_downloaded,
+        installed,
+    })
+}
+
+/// One line per set: what was done with it.
+pub fn summary(i: &Installed) -> Vec<String> {
+    let mut out = Vec::new();
+    if let Some(h) = &i.archive_sha256 {
+        out.push(format!("archive SHA-256 {h}"));
+    }
+    for s in &i.sets {
+        let what = match s.outcome {
+            Outcome::Installed => "installed",
+            Outcome::Replaced => "replaced",
+            Outcome::AlreadyThere => "already there (--force replaces it)",
+        };
+        out.push(format!(
+            "{:<22} {what}: {} (from {:?}; train {}, val {}, test {})",
+            s.name,
+            s.dir.display(),
+            s.folder,
+            s.sizes[0],
+            s.sizes[1],
+            s.sizes[2]
+        ));
+    }
+    out
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -13,7 +13,7 @@ pub use spec::{Cell, CellWork, ExperimentSpec, Kind};
 
 /// The example specs shipped in `experiments/` (compiled in, so the workbench offers them
 /// wherever it runs).
-pub(crate) const SHIPPED: [(&str, &str); 6] = [
+pub(crate) const SHIPPED: [(&str, &str); 7] = [
     (
         "baseline-paper",
         include_str!("../../experiments/baseline-paper.toml"),
@@ -26,4 +26,5 @@ pub(crate) const SHIPPED: [(&str, &str); 6] = [
     ("transfer", include_str!("../../experiments/transfer.toml")),
     ("timing", include_str!("../../experiments/timing.toml")),
     ("planning", include_str!("../../experiments/planning.toml")),
+    ("sim-to-real", include_str!("../../experiments/sim-to-real.toml")),
 ];

@@ -174,6 +174,37 @@ fn io<'a>(path: &'a Path) -> impl FnOnce(std::io::Error) -> SweepError + 'a {
     }
 }
 
+/// Whether a dataset name is one of the paper's real recordings (`dlo dataset fetch paper`).
+fn is_recorded(name: &str) -> bool {
+    crate::dataset::recorded::KNOWN_SETS
+        .iter()
+        .any(|k| k.name == name)
+}
+
+/// A quick sweep's copy of a recorded set: the first rows of each split (as many as a quick
+/// generated set has, at least 16), with its `meta.json`.
+fn quick_copy(full: &Path, dir: &Path) -> Result<(), crate::dataset::DatasetError> {
+    let ds = Dataset::load(full)?;
+    let take = |v: &[crate::dataset::Sample]| {
+        let n = ((v.len() as f64 * QUICK_SCALE * 10.0).ceil() as usize).clamp(16.min(v.len()), v.len());
+        v[..n].to_vec()
+    };
+    let tmp = dir.with_extension("tmp");
+    let _ = std::fs::remove_dir_all(&tmp);
+    let copy = Dataset {
+        dir: tmp.clone(),
+        meta: ds.meta.clone(),
+        train: take(&ds.train),
+        val: take(&ds.val),
+        test: take(&ds.test),
+    };
+    copy.write()?;
+    std::fs::rename(&tmp, dir).map_err(|e| crate::dataset::DatasetError::Io {
+        path: dir.to_path_buf(),
+        source: e,
+    })
+}
+
 /// Resolves (making it if needed) every dataset the sweep uses: name to folder.
 pub(crate) fn prepare_datasets(
     spec: &ExperimentSpec,
@@ -185,6 +216,20 @@ pub(crate) fn prepare_datasets(
     let mut out = BTreeMap::new();
     let rig = crate::robot::Rig::builtin();
     let union = (spec.kind == Kind::Length && spec.union).then(|| spec.union_name());
+    // Recorded sets cannot be simulated: every one the sweep needs must be installed before
+    // anything else runs.
+    for name in spec.datasets_used() {
+        let full = registry::datasets_dir(runs).join(&name);
+        if is_recorded(&name) && !spec.datasets.contains_key(&name) && !full.join("test.tsv").exists() {
+            return Err(SweepError::Dataset {
+                name: name.clone(),
+                message: format!(
+                    "{name} is the paper's real recording and is not installed under {}: fetch it with `dlo dataset fetch paper` (or, without internet, `dlo dataset import ARCHIVE|DIR`)",
+                    registry::datasets_dir(runs).display()
+                ),
+            });
+        }
+    }
     for name in spec.datasets_used() {
         if Some(&name) == union.as_ref() {
             continue;
@@ -195,6 +240,17 @@ pub(crate) fn prepare_datasets(
         } else {
             full.clone()
         };
+        if quick && is_recorded(&name) && !spec.datasets.contains_key(&name) {
+            // A quick sweep takes the first rows of each split of the installed recording.
+            if !dir.join("test.tsv").exists() {
+                quick_copy(&full, &dir).map_err(|e| SweepError::Dataset {
+                    name: name.clone(),
+                    message: e.to_string(),
+                })?;
+            }
+            out.insert(name, dir);
+            continue;
+        }
         if !dir.join("test.tsv").exists() {
             let recipe = spec.datasets.get(&name).cloned().unwrap_or_else(|| Recipe {
                 preset: name.clone(),

@@ -98,7 +98,8 @@ pub struct ExperimentSpec {
     /// baseline, planning: the dataset (default two-wire-50).
     #[serde(default = "two_wire_50")]
     pub dataset: String,
-    /// length: training sets, test sets, and whether to train on their union too.
+    /// length: training sets, test sets, and whether to train on their union too. transfer:
+    /// `test_sets` are further sets the source model is evaluated on.
     #[serde(default)]
     pub train_sets: Vec<String>,
     #[serde(default)]
@@ -353,6 +354,14 @@ impl ExperimentSpec {
                             dataset: t.clone(),
                             scaled: false,
                         }));
+                        for t in &self.test_sets {
+                            if !evals.iter().any(|e| e.dataset == *t) {
+                                evals.push(EvalSpec {
+                                    dataset: t.clone(),
+                                    scaled: false,
+                                });
+                            }
+                        }
                         out.push(Cell {
                             id: src.clone(),
                             work: train(&self.source, m, r, a, seed, 1.0, None, evals),

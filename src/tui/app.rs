@@ -81,6 +81,7 @@ impl Tab {
         match self {
             Tab::Datasets => &[
                 ("g", "generate"),
+                ("f", "fetch the paper's recordings"),
                 ("t", "train"),
                 ("[ ]", "sample"),
                 ("r", "refresh"),
@@ -636,6 +637,7 @@ impl App {
     fn on_datasets_key(&mut self, k: KeyEvent) {
         match k.code {
             KeyCode::Char('g') => self.mode = Mode::Form(Form::generate()),
+            KeyCode::Char('f') => self.start_job(super::jobs::JobSpec::FetchPaper),
             KeyCode::Char('t') => match self.selected_dataset() {
                 Some(d) => self.mode = Mode::Form(Form::train(&d.dir, None)),
                 None => self.message = "no dataset selected: generate one first (g)".into(),

@@ -38,6 +38,8 @@ pub enum JobSpec {
         spec: ExperimentSpec,
         quick: bool,
     },
+    /// Download and install the paper's real recordings (`dlo dataset fetch paper`).
+    FetchPaper,
 }
 
 impl JobSpec {
@@ -70,6 +72,7 @@ impl JobSpec {
                 if *quick { " (quick)" } else { "" }
             ),
             JobSpec::SlurmSubmit { spec, .. } => format!("submit {} to Slurm", spec.name),
+            JobSpec::FetchPaper => "fetch the paper's recordings".into(),
         }
     }
 
@@ -248,6 +251,29 @@ impl Job {
 /// The work of a job (no printing: everything goes through the reporter).
 pub(crate) fn run_job(spec: &JobSpec, runs: &Path, reporter: &Reporter) -> anyhow::Result<String> {
     match spec {
+        JobSpec::FetchPaper => {
+            reporter.stage(
+                format!("downloading {}", crate::dataset::recorded::paper_data_url()),
+                0,
+            );
+            let mut staged = false;
+            let f = crate::dataset::recorded::fetch_paper(runs, &[], false, &mut |done, total| {
+                if let (false, Some(t)) = (staged, total) {
+                    reporter.stage("downloading the paper's recordings [bytes]", t);
+                    staged = true;
+                }
+                reporter.progress(done, total.unwrap_or(0));
+            })?;
+            let lines = crate::dataset::recorded::summary(&f.installed);
+            for l in &lines {
+                reporter.log(l.clone());
+            }
+            Ok(format!(
+                "the paper's recordings: {} sets under {}",
+                f.installed.sets.len(),
+                crate::dataset::registry::datasets_dir(runs).display()
+            ))
+        }
         JobSpec::Generate { spec, out } => {
             let rig = crate::robot::Rig::builtin();
             let jobs = std::thread::available_parallelism()

@@ -208,7 +208,12 @@ fn datasets(f: &mut Frame, app: &App, area: Rect) {
                     .map(|n| n.to_string())
                     .unwrap_or_else(|| "-".into())
             };
-            (d.name.clone(), format!("{}/{}/{}", n(0), n(1), n(2)))
+            let recorded = d
+                .meta
+                .as_ref()
+                .is_some_and(|m| m.origin == crate::dataset::Origin::Recorded);
+            let mark = if recorded { "recorded " } else { "" };
+            (d.name.clone(), format!("{mark}{}/{}/{}", n(0), n(1), n(2)))
         })
         .collect();
     list(

@@ -1,6 +1,8 @@
 //! Shared test fixtures.
 #![allow(dead_code)]
 
+pub mod archive;
+
 use std::path::PathBuf;
 use std::sync::OnceLock;
 

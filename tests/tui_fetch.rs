@@ -1,0 +1,63 @@
+//! The TUI's `f` in the Datasets tab fetches the paper's recordings as a job with progress,
+//! and the Datasets list marks recorded sets. Its own test binary: it points
+//! `DLO_PAPER_DATA_URL` at a loopback server by setting this process's environment, which no
+//! other test may read at the same time.
+
+mod common;
+
+use common::archive::{ALL, Mode, archive, paper_sets, serve};
+use dlo::tui::app::{App, Tab};
+use dlo::tui::jobs::JobStatus;
+use dlo::tui::ui;
+use ratatui::Terminal;
+use ratatui::backend::TestBackend;
+use ratatui::crossterm::event::{KeyCode, KeyEvent, KeyModifiers};
+
+fn screen(app: &App, w: u16, h: u16) -> String {
+    let mut t = Terminal::new(TestBackend::new(w, h)).unwrap();
+    t.draw(|f| ui::draw(f, app)).unwrap();
+    let buf = t.backend().buffer().clone();
+    let mut s = String::new();
+    for y in 0..buf.area.height {
+        for x in 0..buf.area.width {
+            s.push_str(buf[(x, y)].symbol());
+        }
+        s.push('\n');
+    }
+    s
+}
+
+#[test]
+fn f_fetches_the_recordings_as_a_job_and_the_list_marks_them() {
+    let (url, _) = serve(archive(&paper_sets(), None), Mode::Serve);
+    // SAFETY: the only test of this binary, before the job thread that reads it starts.
+    unsafe { std::env::set_var("DLO_PAPER_DATA_URL", &url) };
+    let dir = tempfile::tempdir().unwrap();
+    let runs = dir.path();
+    let mut app = App::new(runs);
+    app.on_key(KeyEvent::new(KeyCode::Char('f'), KeyModifiers::NONE));
+    assert_eq!(app.tab, Tab::Jobs, "starting a job shows it");
+    let start = std::time::Instant::now();
+    while app.jobs[0].status == JobStatus::Running {
+        app.tick();
+        let _ = screen(&app, 100, 30);
+        assert!(start.elapsed().as_secs() < 120, "the fetch finishes");
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    app.tick();
+    let s = screen(&app, 120, 30);
+    assert!(s.contains("[done] fetch the paper's recordings"), "{s}");
+    for name in ALL {
+        assert!(runs.join("datasets").join(name).join("meta.json").is_file(), "{name}");
+    }
+    app.on_key(KeyEvent::new(KeyCode::Char('1'), KeyModifiers::NONE));
+    while app.scanning() {
+        app.take_scan();
+        std::thread::sleep(std::time::Duration::from_millis(10));
+    }
+    let s = screen(&app, 120, 30);
+    assert!(
+        s.contains("recorded-braided-50") && s.contains("recorded 3674/1042/1420"),
+        "{s}"
+    );
+}
