@@ -313,5 +313,5 @@ fn the_sweep_examples_in_the_docs_parse() {
         assert!(!spec.cells().is_empty(), "{body}");
         n += 1;
     }
-    assert_eq!(n, 5, "one example per kind");
+    assert_eq!(n, 6, "one example per kind, and sim-to-real");
 }

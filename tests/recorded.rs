@@ -58,8 +58,6 @@ fn sha256(bytes: &[u8]) -> String {
         .collect()
 }
 
-
-
 #[test]
 fn fetch_installs_every_set_and_a_second_run_says_what_is_there() {
     let zip = archive(&paper_sets(), None);
@@ -370,7 +368,11 @@ fn the_sim_to_real_sweep_stops_at_once_without_the_recordings_and_runs_with_them
     let d = tempfile::tempdir().unwrap();
     let runs = d.path().join("runs");
     let t = std::time::Instant::now();
-    let o = dlo(&runs, "", &["sweep", "run", "sim-to-real", "--quick", "--quiet"]);
+    let o = dlo(
+        &runs,
+        "",
+        &["sweep", "run", "sim-to-real", "--quick", "--quiet"],
+    );
     assert!(!o.status.success());
     let err = text(&o);
     assert!(
@@ -378,7 +380,11 @@ fn the_sim_to_real_sweep_stops_at_once_without_the_recordings_and_runs_with_them
         "{err}"
     );
     assert!(t.elapsed().as_secs() < 30, "it simulated something first");
-    assert!(!runs.join("experiments/sim-to-real/quick-data/two-wire-50").exists());
+    assert!(
+        !runs
+            .join("experiments/sim-to-real/quick-data/two-wire-50")
+            .exists()
+    );
 
     // With the recordings installed (from a copy of the archive), a small variant runs: the
     // generated-data model evaluated on every recorded set, then fine-tuned on the recording.
@@ -402,7 +408,11 @@ fn the_sim_to_real_sweep_stops_at_once_without_the_recordings_and_runs_with_them
             .replace("fractions = [1.0, 0.1, 0.01, 0.001]", "fractions = [0.1]"),
     )
     .unwrap();
-    let o = dlo(&runs, "", &["sweep", "run", spec.to_str().unwrap(), "--quick", "--quiet"]);
+    let o = dlo(
+        &runs,
+        "",
+        &["sweep", "run", spec.to_str().unwrap(), "--quick", "--quiet"],
+    );
     assert!(o.status.success(), "{}", text(&o));
     let csv = std::fs::read_to_string(runs.join("experiments/s2r/results.csv")).unwrap();
     for set in ALL {
@@ -412,5 +422,8 @@ fn the_sim_to_real_sweep_stops_at_once_without_the_recordings_and_runs_with_them
             "the generated-data model is not evaluated on {set}:\n{csv}"
         );
     }
-    assert!(csv.contains("mlp-recorded-two-wire-50-10pct-pre-s0"), "{csv}");
+    assert!(
+        csv.contains("mlp-recorded-two-wire-50-10pct-pre-s0"),
+        "{csv}"
+    );
 }

@@ -48,7 +48,10 @@ fn f_fetches_the_recordings_as_a_job_and_the_list_marks_them() {
     let s = screen(&app, 120, 30);
     assert!(s.contains("[done] fetch the paper's recordings"), "{s}");
     for name in ALL {
-        assert!(runs.join("datasets").join(name).join("meta.json").is_file(), "{name}");
+        assert!(
+            runs.join("datasets").join(name).join("meta.json").is_file(),
+            "{name}"
+        );
     }
     app.on_key(KeyEvent::new(KeyCode::Char('1'), KeyModifiers::NONE));
     while app.scanning() {

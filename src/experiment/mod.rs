@@ -26,5 +26,8 @@ pub(crate) const SHIPPED: [(&str, &str); 7] = [
     ("transfer", include_str!("../../experiments/transfer.toml")),
     ("timing", include_str!("../../experiments/timing.toml")),
     ("planning", include_str!("../../experiments/planning.toml")),
-    ("sim-to-real", include_str!("../../experiments/sim-to-real.toml")),
+    (
+        "sim-to-real",
+        include_str!("../../experiments/sim-to-real.toml"),
+    ),
 ];

@@ -186,7 +186,8 @@ fn is_recorded(name: &str) -> bool {
 fn quick_copy(full: &Path, dir: &Path) -> Result<(), crate::dataset::DatasetError> {
     let ds = Dataset::load(full)?;
     let take = |v: &[crate::dataset::Sample]| {
-        let n = ((v.len() as f64 * QUICK_SCALE * 10.0).ceil() as usize).clamp(16.min(v.len()), v.len());
+        let n =
+            ((v.len() as f64 * QUICK_SCALE * 10.0).ceil() as usize).clamp(16.min(v.len()), v.len());
         v[..n].to_vec()
     };
     let tmp = dir.with_extension("tmp");
@@ -220,7 +221,10 @@ pub(crate) fn prepare_datasets(
     // anything else runs.
     for name in spec.datasets_used() {
         let full = registry::datasets_dir(runs).join(&name);
-        if is_recorded(&name) && !spec.datasets.contains_key(&name) && !full.join("test.tsv").exists() {
+        if is_recorded(&name)
+            && !spec.datasets.contains_key(&name)
+            && !full.join("test.tsv").exists()
+        {
             return Err(SweepError::Dataset {
                 name: name.clone(),
                 message: format!(

@@ -130,7 +130,6 @@ pub fn serve(body: Vec<u8>, mode: Mode) -> (String, Arc<AtomicUsize>) {
     (url, ranges)
 }
 
-
 /// The names every set of [`paper_sets`] is installed under, sorted.
 pub const ALL: [&str; 6] = [
     "recorded-braided-50",
