@@ -5,27 +5,12 @@
 
 mod common;
 
+use common::screen;
+
 use common::archive::{ALL, Mode, archive, paper_sets, serve};
 use dlo::tui::app::{App, Tab};
 use dlo::tui::jobs::JobStatus;
-use dlo::tui::ui;
-use ratatui::Terminal;
-use ratatui::backend::TestBackend;
 use ratatui::crossterm::event::{KeyCode, KeyEvent, KeyModifiers};
-
-fn screen(app: &App, w: u16, h: u16) -> String {
-    let mut t = Terminal::new(TestBackend::new(w, h)).unwrap();
-    t.draw(|f| ui::draw(f, app)).unwrap();
-    let buf = t.backend().buffer().clone();
-    let mut s = String::new();
-    for y in 0..buf.area.height {
-        for x in 0..buf.area.width {
-            s.push_str(buf[(x, y)].symbol());
-        }
-        s.push('\n');
-    }
-    s
-}
 
 #[test]
 fn f_fetches_the_recordings_as_a_job_and_the_list_marks_them() {

@@ -81,7 +81,7 @@ impl Tab {
         match self {
             Tab::Datasets => &[
                 ("g", "generate"),
-                ("f", "fetch the paper's recordings"),
+                ("f", "fetch data"),
                 ("t", "train"),
                 ("[ ]", "sample"),
                 ("r", "refresh"),

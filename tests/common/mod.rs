@@ -96,3 +96,20 @@ pub fn perturbed_model(
     p.write_to(&model.params).unwrap();
     model
 }
+
+/// The workbench drawn into a `w` x `h` TestBackend, as text.
+pub fn screen(app: &dlo::tui::app::App, w: u16, h: u16) -> String {
+    use ratatui::Terminal;
+    use ratatui::backend::TestBackend;
+    let mut t = Terminal::new(TestBackend::new(w, h)).unwrap();
+    t.draw(|f| dlo::tui::ui::draw(f, app)).unwrap();
+    let buf = t.backend().buffer().clone();
+    let mut s = String::new();
+    for y in 0..buf.area.height {
+        for x in 0..buf.area.width {
+            s.push_str(buf[(x, y)].symbol());
+        }
+        s.push('\n');
+    }
+    s
+}
