@@ -16,7 +16,20 @@ use ratatui::crossterm::event::{KeyCode, KeyEvent, KeyModifiers};
 fn f_fetches_the_recordings_as_a_job_and_the_list_marks_them() {
     let (url, _) = serve(archive(&paper_sets(), None), Mode::Serve);
     // SAFETY: the only test of this binary, before the job thread that reads it starts.
-    unsafe { std::env::set_var("DLO_PAPER_DATA_URL", &url) };
+    unsafe {
+        std::env::set_var("DLO_PAPER_DATA_URL", &url);
+        // The loopback server is reached directly, whatever proxy the machine names.
+        for v in [
+            "ALL_PROXY",
+            "HTTPS_PROXY",
+            "HTTP_PROXY",
+            "all_proxy",
+            "https_proxy",
+            "http_proxy",
+        ] {
+            std::env::remove_var(v);
+        }
+    }
     let dir = tempfile::tempdir().unwrap();
     let runs = dir.path();
     let mut app = App::new(runs);
