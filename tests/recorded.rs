@@ -127,8 +127,15 @@ fn fetch_installs_every_set_and_a_second_run_says_what_is_there() {
     assert!(o.status.success(), "{}", text(&o));
     assert!(text(&o).contains("recorded-two-wire-40") && text(&o).contains("replaced"));
     assert!(!text(&o).contains("recorded-solar-50"));
-    // Nothing is left of the staging folders.
+    // Nothing is left of the staging folders, in the datasets folder or beside it.
     assert_eq!(installed(&runs), ALL);
+    let left: Vec<_> = std::fs::read_dir(&runs)
+        .unwrap()
+        .flatten()
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|n| n.contains("staging"))
+        .collect();
+    assert!(left.is_empty(), "{left:?}");
 }
 
 #[test]

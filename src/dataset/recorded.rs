@@ -3,7 +3,7 @@
 //! check every row, and install the sets under `runs/datasets/` with a `meta.json` that says
 //! where they came from.
 //!
-//! Installing is atomic: the archive is unpacked into a staging folder beside the datasets, every
+//! Installing is atomic: the archive is unpacked into a staging folder beside `runs/datasets/`, every
 //! set in it is identified and checked there, and only then are the sets renamed into place. A
 //! folder that cannot be identified, or a bad row anywhere, installs nothing. A download that
 //! breaks off leaves its bytes in a `.part` file that the next run continues with an HTTP range
@@ -363,7 +363,9 @@ pub fn install(
         }
     }
     std::fs::create_dir_all(datasets).map_err(io(datasets))?;
-    let staging = datasets.join(format!(".recorded-staging-{}", std::process::id()));
+    // Beside the datasets folder (so on its file system, for the renames), not in it: nothing
+    // appears there until it is whole and checked.
+    let staging = datasets.with_file_name(format!(".recorded-staging-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&staging);
     std::fs::create_dir_all(&staging).map_err(io(&staging))?;
     let result = install_staged(source, datasets, &staging, only, force);
