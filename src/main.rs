@@ -441,6 +441,11 @@ struct TrainCli {
     /// Epochs without validation improvement before stopping.
     #[arg(long, default_value_t = 10, value_parser = dlo::cli::values::at_least_one)]
     patience: usize,
+    /// The fewest optimiser steps before early stopping may end the run (the epoch cap is
+    /// raised to reach them): a small set then trains as many steps as a large one, keeping
+    /// its best validation epoch. 0: no floor.
+    #[arg(long, default_value_t = 0)]
+    min_steps: usize,
     /// Samples per optimiser step.
     #[arg(long, default_value_t = 128, value_parser = dlo::cli::values::at_least_one)]
     batch_size: usize,
@@ -888,6 +893,7 @@ fn run(args: Args) -> anyhow::Result<()> {
                 seed: t.seed,
                 train_fraction: t.train_fraction,
                 time_limit_s: t.time_limit,
+                min_steps: t.min_steps,
                 init_from: t.init_from,
                 out: t.out,
                 quiet: t.quiet || t.json,

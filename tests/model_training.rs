@@ -562,3 +562,43 @@ fn unusable_optimiser_settings_are_refused_and_a_diverging_run_stops_naming_epoc
         before
     );
 }
+
+/// A floor in optimiser steps: early stopping may not end a run on a small set before it has
+/// trained `min_steps` steps (the epoch cap is raised to reach them), and the best validation
+/// epoch is still what is kept. Without the floor the same run ends where patience says.
+#[test]
+fn a_step_floor_trains_small_sets_as_long_as_large_ones() {
+    let out = tempfile::tempdir().unwrap();
+    // 256 samples in batches of 32: 8 steps an epoch.
+    let mut s = spec(tiny_dir(), ModelKind::Mlp, 3);
+    s.patience = 1;
+    let plain = train(&s, &out.path().join("plain"), &Reporter::silent()).unwrap();
+    assert!(plain.epochs <= 3, "{}", plain.epochs);
+    s.min_steps = 80;
+    assert_eq!(dlo::train::epoch_cap(&s, 8), 10);
+    let floored = train(&s, &out.path().join("floored"), &Reporter::silent()).unwrap();
+    assert!(
+        floored.epochs >= 10,
+        "early stopping before 80 steps: {} epochs",
+        floored.epochs
+    );
+    assert!(floored.best_epoch <= floored.epochs);
+    let (_, man) = checkpoint::load(&out.path().join("floored")).unwrap();
+    assert_eq!(
+        man.epoch, floored.best_epoch,
+        "the best epoch is the checkpoint"
+    );
+    // A floor a large set passes on its own changes nothing: the same run, epoch for epoch.
+    s.min_steps = 8;
+    let same = train(&s, &out.path().join("same"), &Reporter::silent()).unwrap();
+    s.min_steps = 0;
+    let again = train(&s, &out.path().join("again"), &Reporter::silent()).unwrap();
+    assert_eq!(
+        (same.epochs, same.best_epoch),
+        (again.epochs, again.best_epoch)
+    );
+    assert_eq!(
+        std::fs::read(out.path().join("same/model.safetensors")).unwrap(),
+        std::fs::read(out.path().join("again/model.safetensors")).unwrap()
+    );
+}

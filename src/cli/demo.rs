@@ -71,6 +71,7 @@ pub fn demo(g: &Globals, rig: &Rig) -> Result<()> {
             g,
             &TrainArgs {
                 json: false,
+                min_steps: 0,
                 dataset: dir.display().to_string(),
                 model: ModelKind::Mlp,
                 rotation: None,

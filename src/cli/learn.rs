@@ -27,6 +27,8 @@ pub struct TrainArgs {
     pub seed: u64,
     pub train_fraction: f64,
     pub time_limit_s: Option<f64>,
+    /// The fewest optimiser steps before early stopping may end the run.
+    pub min_steps: usize,
     pub init_from: Option<PathBuf>,
     pub out: Option<PathBuf>,
     pub quiet: bool,
@@ -71,6 +73,7 @@ pub fn train_cmd(g: &Globals, a: &TrainArgs) -> Result<()> {
     spec.seed = a.seed;
     spec.train_fraction = a.train_fraction;
     spec.time_limit_s = a.time_limit_s;
+    spec.min_steps = a.min_steps;
     spec.init_from = a.init_from.clone();
     spec.precision = a.precision;
     let out = a.out.clone().unwrap_or_else(|| {

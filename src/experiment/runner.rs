@@ -392,6 +392,7 @@ pub(crate) fn train_spec(
         t.patience = spec.budget.patience;
         t.batch_size = spec.budget.batch_size;
         t.time_limit_s = spec.budget.time_limit_s;
+        t.min_steps = spec.budget.min_steps;
     }
     Some(t)
 }

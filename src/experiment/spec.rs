@@ -43,6 +43,9 @@ pub struct Budget {
     pub time_limit_s: Option<f64>,
     #[serde(default = "batch")]
     pub batch_size: usize,
+    /// The fewest optimiser steps before early stopping may end a cell (0: no floor).
+    #[serde(default)]
+    pub min_steps: usize,
     /// The arithmetic of the cells' matrix products: `f32` (the default) or `bf16`.
     #[serde(default)]
     pub precision: crate::model::fast::bf16::Precision,
@@ -65,6 +68,7 @@ impl Default for Budget {
             patience: patience(),
             time_limit_s: None,
             batch_size: batch(),
+            min_steps: 0,
             precision: Default::default(),
         }
     }

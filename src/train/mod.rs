@@ -63,6 +63,13 @@ pub struct TrainSpec {
     pub optimizer: AdamParams,
     /// Epochs without validation improvement before stopping.
     pub patience: usize,
+    /// The fewest optimiser steps before early stopping may end the run; the epoch cap is
+    /// raised to reach them where needed. Counted in steps, so that a small set (a few batches
+    /// an epoch) is trained as long as a large one before patience decides, while the best
+    /// validation epoch is still what is kept. 0 (the default, and specs written before it):
+    /// no floor.
+    #[serde(default)]
+    pub min_steps: usize,
     pub seed: u64,
     /// Use this fraction of the training split (a subset drawn by `subset_seed`).
     pub train_fraction: f64,
@@ -98,6 +105,7 @@ impl TrainSpec {
             batch_size: 128,
             optimizer: AdamParams::default(),
             patience: 10,
+            min_steps: 0,
             seed: 0,
             train_fraction: 1.0,
             subset_seed: 0,
@@ -422,6 +430,12 @@ fn read_resume(dir: &Path) -> Option<ResumeState> {
     serde_json::from_str(&text).ok()
 }
 
+/// The epoch cap of a run: `epochs`, raised so that at least `min_steps` optimiser steps fit.
+pub fn epoch_cap(spec: &TrainSpec, steps_per_epoch: usize) -> usize {
+    spec.epochs
+        .max(spec.min_steps.div_ceil(steps_per_epoch.max(1)))
+}
+
 /// Trains a model into the checkpoint folder `out`; a run already there with the same spec
 /// is resumed from its last finished epoch.
 pub fn train(
@@ -522,11 +536,14 @@ fn train_in_precision(
     let mut stopped = Stopped::Epochs;
     let mut samples_seen = 0usize;
     let over_time = |limit: f64| t_offset + started.elapsed().as_secs_f64() >= limit;
+    let steps_per_epoch = n.div_ceil(spec.batch_size).max(1);
+    let epoch_cap = epoch_cap(spec, steps_per_epoch);
+    let below_floor = |epochs: usize| epochs * steps_per_epoch < spec.min_steps;
     reporter.stage(
         format!("training {} on {}", spec.model.kind().label(), ds.name()),
-        spec.epochs as u64,
+        epoch_cap as u64,
     );
-    while state.epoch < spec.epochs {
+    while state.epoch < epoch_cap {
         if reporter.is_cancelled() {
             stopped = Stopped::Cancelled;
             break;
@@ -535,7 +552,7 @@ fn train_in_precision(
             stopped = Stopped::TimeLimit;
             break;
         }
-        if state.since_best >= spec.patience && state.best.is_some() {
+        if state.since_best >= spec.patience && state.best.is_some() && !below_floor(state.epoch) {
             stopped = Stopped::EarlyStopping;
             break;
         }
@@ -655,13 +672,12 @@ fn train_in_precision(
         })?;
         remove_stale_resume_files(&state, &resume_dir)?;
         reporter.emit(Event::Epoch(report));
-        reporter.progress(epoch as u64, spec.epochs as u64);
+        reporter.progress(epoch as u64, epoch_cap as u64);
         if stopped == Stopped::TimeLimit {
             break;
         }
     }
-    if state.since_best >= spec.patience && stopped == Stopped::Epochs && state.epoch < spec.epochs
-    {
+    if state.since_best >= spec.patience && stopped == Stopped::Epochs && state.epoch < epoch_cap {
         stopped = Stopped::EarlyStopping;
     }
     let (best_epoch, best) = state
