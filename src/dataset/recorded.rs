@@ -302,13 +302,27 @@ fn find_sets(root: &Path) -> Vec<(PathBuf, String)> {
     out
 }
 
-/// Lines of a file (its samples: one a line, blank lines aside).
+/// Lines of a file (its samples: one a line, blank lines aside), read in blocks: a split of
+/// the real two-wire 50 set is about 400 MB.
 fn count_lines(path: &Path) -> Result<usize, RecordedError> {
-    let text = std::fs::read(path).map_err(io(path))?;
-    Ok(text
-        .split(|b| *b == b'\n')
-        .filter(|l| l.iter().any(|b| !b.is_ascii_whitespace()))
-        .count())
+    let mut f = std::fs::File::open(path).map_err(io(path))?;
+    let mut buf = vec![0u8; 1 << 20];
+    let (mut lines, mut content) = (0usize, false);
+    loop {
+        let n = f.read(&mut buf).map_err(io(path))?;
+        if n == 0 {
+            break;
+        }
+        for &b in &buf[..n] {
+            if b == b'\n' {
+                lines += usize::from(content);
+                content = false;
+            } else if !b.is_ascii_whitespace() {
+                content = true;
+            }
+        }
+    }
+    Ok(lines + usize::from(content))
 }
 
 /// Where the sets came from.
