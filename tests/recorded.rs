@@ -189,6 +189,25 @@ fn a_404_is_a_clear_error_with_nothing_written() {
     assert!(!runs.join("downloads/paper-data.zip.part").exists());
     assert!(!runs.join("downloads/paper-data.zip").exists());
     assert!(installed(&runs).is_empty());
+    // A set name that is not one of the archive's is refused before anything is downloaded.
+    let o = dlo(
+        &runs,
+        &url,
+        &[
+            "dataset",
+            "fetch",
+            "paper",
+            "--quiet",
+            "--only",
+            "recorded-two-wire-60",
+        ],
+    );
+    assert!(!o.status.success());
+    let t = text(&o);
+    assert!(
+        t.contains("--only recorded-two-wire-60: not a set") && !t.contains("404"),
+        "{t}"
+    );
 }
 
 #[test]

@@ -361,6 +361,17 @@ pub struct Installed {
     pub sets: Vec<InstalledSet>,
 }
 
+/// Refuses a name in `--only` that is not one of the archive's sets.
+fn check_only(only: &[String]) -> Result<(), RecordedError> {
+    for o in only {
+        if !KNOWN_SETS.iter().any(|k| k.name == o) {
+            let names: Vec<&str> = KNOWN_SETS.iter().map(|k| k.name).collect();
+            return Err(RecordedError::NotASet(o.clone(), names.join(", ")));
+        }
+    }
+    Ok(())
+}
+
 /// Unpacks (or reads) `source`, identifies and checks every set in it, and installs those
 /// named in `only` (all when empty) under `datasets`. A set already there is left as it is
 /// unless `force`.
@@ -370,12 +381,7 @@ pub fn install(
     only: &[String],
     force: bool,
 ) -> Result<Installed, RecordedError> {
-    for o in only {
-        if !KNOWN_SETS.iter().any(|k| k.name == o) {
-            let names: Vec<&str> = KNOWN_SETS.iter().map(|k| k.name).collect();
-            return Err(RecordedError::NotASet(o.clone(), names.join(", ")));
-        }
-    }
+    check_only(only)?;
     std::fs::create_dir_all(datasets).map_err(io(datasets))?;
     // Beside the datasets folder (so on its file system, for the renames), not in it: nothing
     // appears there until it is whole and checked.
@@ -541,6 +547,8 @@ pub fn fetch_paper(
     force: bool,
     progress: &mut dyn FnMut(u64, Option<u64>),
 ) -> Result<Fetched, RecordedError> {
+    // Before any download: a misspelt name should not cost the archive's gigabytes.
+    check_only(only)?;
     let url = paper_data_url();
     let downloads = runs.join("downloads");
     let archive = downloads.join("paper-data.zip");
