@@ -53,21 +53,26 @@ pub const SPLIT_FILES: [&str; 3] = ["train.tsv", "val.tsv", "test.tsv"];
 pub fn dataset_sha256(dir: &Path) -> std::io::Result<String> {
     let mut listing = String::new();
     for f in SPLIT_FILES {
-        let path = dir.join(f);
-        let mut file = std::fs::File::open(&path)
-            .map_err(|e| std::io::Error::new(e.kind(), format!("{}: {e}", path.display())))?;
-        let mut h = Sha256::new();
-        let mut buf = vec![0u8; 1 << 20];
-        loop {
-            let n = file.read(&mut buf)?;
-            if n == 0 {
-                break;
-            }
-            h.update(&buf[..n]);
-        }
-        listing.push_str(&format!("{}  {f}\n", hex(&h.finalize())));
+        listing.push_str(&format!("{}  {f}\n", file_sha256(&dir.join(f))?));
     }
     Ok(hex(&Sha256::digest(listing.as_bytes())))
+}
+
+/// The SHA-256 of a file, hex, read in 1 MB blocks; an error names the file.
+pub fn file_sha256(path: &Path) -> std::io::Result<String> {
+    let named =
+        |e: std::io::Error| std::io::Error::new(e.kind(), format!("{}: {e}", path.display()));
+    let mut file = std::fs::File::open(path).map_err(named)?;
+    let mut h = Sha256::new();
+    let mut buf = vec![0u8; 1 << 20];
+    loop {
+        let n = file.read(&mut buf).map_err(named)?;
+        if n == 0 {
+            break;
+        }
+        h.update(&buf[..n]);
+    }
+    Ok(hex(&h.finalize()))
 }
 
 fn hex(bytes: &[u8]) -> String {

@@ -27,30 +27,16 @@ pub struct Quantiles {
 }
 
 impl Quantiles {
+    /// The finite values' quantiles, by the workbench's one percentile rule
+    /// ([`crate::stats::percentile_sorted`]).
     pub fn of(values: &[f64]) -> Quantiles {
         let mut v: Vec<f64> = values.iter().copied().filter(|x| x.is_finite()).collect();
         v.sort_by(|a, b| a.total_cmp(b));
-        let at = |p: f64| {
-            if v.is_empty() {
-                return f64::NAN;
-            }
-            let x = p * (v.len() - 1) as f64;
-            let (i, f) = (x.floor() as usize, x - x.floor());
-            if i + 1 < v.len() {
-                v[i] * (1.0 - f) + v[i + 1] * f
-            } else {
-                v[i]
-            }
-        };
         Quantiles {
-            q: QUANTILES.map(at),
-            mean: if v.is_empty() {
-                f64::NAN
-            } else {
-                v.iter().sum::<f64>() / v.len() as f64
-            },
+            q: QUANTILES.map(|p| crate::stats::percentile_sorted(&v, 100.0 * p)),
+            mean: crate::stats::mean(&v),
             n: v.len(),
-            sorted: v.clone(),
+            sorted: v,
         }
     }
 

@@ -12,8 +12,6 @@
 use std::io::{Read, Write};
 use std::path::{Path, PathBuf};
 
-use sha2::{Digest, Sha256};
-
 use super::folder::{Meta, Origin, Split};
 
 /// Where the authors publish the archive of their prepared datasets (their `get_data.sh`).
@@ -160,17 +158,7 @@ pub fn identify(folder: &str, sizes: [usize; 3]) -> Option<&'static KnownSet> {
 
 /// The SHA-256 of a file, hex.
 pub fn file_sha256(path: &Path) -> Result<String, RecordedError> {
-    let mut f = std::fs::File::open(path).map_err(io(path))?;
-    let mut h = Sha256::new();
-    let mut buf = vec![0u8; 1 << 20];
-    loop {
-        let n = f.read(&mut buf).map_err(io(path))?;
-        if n == 0 {
-            break;
-        }
-        h.update(&buf[..n]);
-    }
-    Ok(h.finalize().iter().map(|b| format!("{b:02x}")).collect())
+    crate::provenance::file_sha256(path).map_err(io(path))
 }
 
 /// Downloads `url` to `dest`, continuing a `dest.part` left by an earlier run with a range
@@ -328,8 +316,12 @@ fn count_lines(path: &Path) -> Result<usize, RecordedError> {
 /// Where the sets came from.
 #[derive(Debug, Clone)]
 pub enum Source {
-    /// Downloaded from this address into this archive.
-    Download { url: String, archive: PathBuf },
+    /// Downloaded from this address into this archive, whose SHA-256 is known.
+    Download {
+        url: String,
+        archive: PathBuf,
+        sha256: String,
+    },
     /// A zip archive copied by hand.
     Archive(PathBuf),
     /// A folder (an unpacked archive, or sets copied by hand).
@@ -400,25 +392,30 @@ fn install_staged(
     only: &[String],
     force: bool,
 ) -> Result<Installed, RecordedError> {
-    let (root, source_name, archive, url) = match source {
-        Source::Download { url, archive } => {
-            let unpacked = staging.join("unpacked");
+    let unpacked = staging.join("unpacked");
+    let (root, source_name, archive, url, archive_sha256) = match source {
+        Source::Download {
+            url,
+            archive,
+            sha256,
+        } => {
             unzip(archive, &unpacked)?;
+            let name = archive.display().to_string();
             (
                 unpacked,
-                archive.display().to_string(),
-                Some(archive.clone()),
+                name,
+                Some(archive),
                 Some(url.clone()),
+                Some(sha256.clone()),
             )
         }
         Source::Archive(a) => {
-            let unpacked = staging.join("unpacked");
             unzip(a, &unpacked)?;
-            (unpacked, a.display().to_string(), Some(a.clone()), None)
+            let sha = file_sha256(a)?;
+            (unpacked, a.display().to_string(), Some(a), None, Some(sha))
         }
-        Source::Folder(d) => (d.clone(), d.display().to_string(), None, None),
+        Source::Folder(d) => (d.clone(), d.display().to_string(), None, None, None),
     };
-    let archive_sha256 = archive.as_deref().map(file_sha256).transpose()?;
     let found = find_sets(&root);
     if found.is_empty() {
         return Err(RecordedError::NoSets {
@@ -567,6 +564,7 @@ pub fn fetch_paper(
         &Source::Download {
             url: url.clone(),
             archive: archive.clone(),
+            sha256: sha,
         },
         &super::registry::datasets_dir(runs),
         only,
