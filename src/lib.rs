@@ -16,6 +16,7 @@ pub mod fsutil;
 pub mod geometry;
 pub mod measure;
 pub mod model;
+pub mod onnx;
 pub mod par;
 pub mod plan;
 pub mod progress;

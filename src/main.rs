@@ -45,6 +45,8 @@ enum Command {
     Train(TrainCli),
     /// Evaluate a checkpoint (or the no-motion baseline) on a split.
     Eval(EvalCli),
+    /// Export a checkpoint as an ONNX model (input: the paper's row up to the move, 234 floats; output: the predicted s_1, 64 x 3), checked in tract before it is written.
+    Export(cli::export::ExportCli),
     /// Predict one sample with a checkpoint.
     Predict {
         /// Checkpoint folder (runs/checkpoints/...).
@@ -996,6 +998,7 @@ fn run(args: Args) -> anyhow::Result<()> {
             false,
         )
         .map(|_| ()),
+        Command::Export(e) => e.run(&g).map(|_| ()),
         Command::Predict {
             checkpoint,
             dataset,

@@ -3,6 +3,7 @@
 
 pub mod demo;
 pub mod docs;
+pub mod export;
 pub mod learn;
 pub mod plan;
 pub mod progress_bar;

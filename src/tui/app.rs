@@ -89,6 +89,7 @@ impl Tab {
             Tab::Checkpoints => &[
                 ("e", "evaluate"),
                 ("t", "fine-tune"),
+                ("x", "export"),
                 ("[ ]", "sample"),
                 ("r", "refresh"),
             ],
@@ -649,7 +650,7 @@ impl App {
     /// `t` fine-tune, `e` evaluate the selected checkpoint.
     fn on_checkpoints_key(&mut self, k: KeyEvent) {
         let Some(c) = self.selected_checkpoint() else {
-            if matches!(k.code, KeyCode::Char('t' | 'e')) {
+            if matches!(k.code, KeyCode::Char('t' | 'e' | 'x')) {
                 self.message = "no checkpoint selected".into();
             }
             return;
@@ -670,6 +671,7 @@ impl App {
                     .collect();
                 self.mode = Mode::Form(Form::eval(&c.dir, names));
             }
+            KeyCode::Char('x') => self.mode = Mode::Form(Form::export(&c.dir)),
             _ => {}
         }
     }

@@ -22,6 +22,9 @@ pub enum FormKind {
     Eval {
         checkpoint: PathBuf,
     },
+    Export {
+        checkpoint: PathBuf,
+    },
     Sweep,
 }
 
@@ -193,6 +196,30 @@ impl Form {
         }
     }
 
+    /// `dlo export` of a checkpoint: the file (default `model.onnx` in the checkpoint), an
+    /// optional length to scale to, the opset, and whether to replace an existing file.
+    pub fn export(checkpoint: &Path) -> Form {
+        Form {
+            kind: FormKind::Export {
+                checkpoint: checkpoint.to_path_buf(),
+            },
+            title: format!(
+                "Export {} to ONNX",
+                checkpoint
+                    .file_name()
+                    .map(|n| n.to_string_lossy().into_owned())
+                    .unwrap_or_default()
+            ),
+            fields: vec![
+                Field::text("file", &checkpoint.join("model.onnx").display().to_string()),
+                Field::text("scale to length [m]", ""),
+                Field::text("opset", &crate::onnx::DEFAULT_OPSET.to_string()),
+                Field::choice("replace", strings(&["no", "yes"]), "no"),
+            ],
+            focus: 0,
+        }
+    }
+
     pub fn sweep() -> Form {
         let specs: Vec<String> = crate::experiment::SHIPPED
             .iter()
@@ -329,6 +356,39 @@ impl Form {
                 checkpoint: checkpoint.clone(),
                 dataset: PathBuf::from(self.get("dataset")),
             }),
+            FormKind::Export { checkpoint } => {
+                let file = self.get("file").trim();
+                if file.is_empty() {
+                    return Err("file: give the ONNX file to write".into());
+                }
+                let scale_to_length = if self.get("scale to length [m]").trim().is_empty() {
+                    None
+                } else {
+                    let l = num("scale to length [m]")?;
+                    if !(l.is_finite() && l > 0.0) {
+                        return Err(format!(
+                            "scale to length [m]: must be a positive length, not {l}"
+                        ));
+                    }
+                    Some(l)
+                };
+                let opset = num("opset")?;
+                let range = crate::onnx::graph::MIN_OPSET..=crate::onnx::graph::MAX_OPSET;
+                if opset.fract() != 0.0 || !range.contains(&(opset as i64)) {
+                    return Err(format!(
+                        "opset: {opset} is not one of {} to {}",
+                        range.start(),
+                        range.end()
+                    ));
+                }
+                Ok(JobSpec::Export {
+                    checkpoint: checkpoint.clone(),
+                    onnx: PathBuf::from(file),
+                    scale_to_length,
+                    opset: opset as i64,
+                    force: self.get("replace") == "yes",
+                })
+            }
             FormKind::Sweep => {
                 let name = self.get("experiment");
                 let text = crate::experiment::SHIPPED

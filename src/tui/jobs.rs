@@ -40,6 +40,14 @@ pub enum JobSpec {
     },
     /// Download and install the paper's real recordings (`dlo dataset fetch paper`).
     FetchPaper,
+    /// Export a checkpoint as an ONNX model (`dlo export`).
+    Export {
+        checkpoint: PathBuf,
+        onnx: PathBuf,
+        scale_to_length: Option<f64>,
+        opset: i64,
+        force: bool,
+    },
 }
 
 impl JobSpec {
@@ -73,6 +81,16 @@ impl JobSpec {
             ),
             JobSpec::SlurmSubmit { spec, .. } => format!("submit {} to Slurm", spec.name),
             JobSpec::FetchPaper => "fetch the paper's recordings".into(),
+            JobSpec::Export {
+                checkpoint, onnx, ..
+            } => format!(
+                "export {} -> {}",
+                checkpoint
+                    .file_name()
+                    .map(|n| n.to_string_lossy().into_owned())
+                    .unwrap_or_default(),
+                onnx.display()
+            ),
         }
     }
 
@@ -303,6 +321,28 @@ pub(crate) fn run_job(spec: &JobSpec, runs: &Path, reporter: &Reporter) -> anyho
                 o.stopped_detail(),
                 100.0 * o.best.median_rel
             ))
+        }
+        JobSpec::Export {
+            checkpoint,
+            onnx,
+            scale_to_length,
+            opset,
+            force,
+        } => {
+            reporter.stage("exporting to ONNX and checking it in tract", 1);
+            let e = crate::cli::export::ExportCli {
+                scale_to_length: *scale_to_length,
+                opset: *opset,
+                force: *force,
+                ..crate::cli::export::ExportCli::new(checkpoint, onnx)
+            };
+            let (report, manifest) = e.export(runs)?;
+            reporter.progress(1, 1);
+            reporter.log(format!(
+                "checked in tract on {}: largest difference {:.2e} m",
+                report.checked_against, report.largest_difference_m
+            ));
+            Ok(crate::cli::export::ExportCli::describe(&report, &manifest))
         }
         JobSpec::Eval {
             checkpoint,
