@@ -45,7 +45,7 @@ enum Command {
     Train(TrainCli),
     /// Evaluate a checkpoint (or the no-motion baseline) on a split.
     Eval(EvalCli),
-    /// Export a checkpoint as an ONNX model (input: the paper's row up to the move, 234 floats; output: the predicted s_1, 64 x 3), checked in tract before it is written.
+    /// Export a checkpoint as an ONNX model (in: the paper's row up to the move; out: the predicted s_1), checked in tract before it is written.
     Export(cli::export::ExportCli),
     /// Predict one sample with a checkpoint.
     Predict {

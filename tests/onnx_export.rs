@@ -1,7 +1,8 @@
 //! ONNX export (`dlo export`): every architecture on its paper representation and the MLP on
 //! all 12 representations, from perturbed weights, run in ONNX Runtime (Python's
 //! `onnxruntime`, installed by scripts/test into its virtual environment) and in tract, at
-//! batch 1 and 64, must match the workbench's predictions to 1e-5 m. The Python example's
+//! batch 1 and 64 on the 256 rows of a generated set's training split, must match the
+//! workbench's predictions to 1e-5 m. The Python example's
 //! median is `dlo eval`'s. Bad inputs are refused and leave nothing behind.
 
 mod common;
@@ -16,8 +17,8 @@ use dlo::rng::Rng;
 use dlo::train::checkpoint::{self, Manifest};
 
 const TOL_M: f64 = 1e-5;
-/// Rows of the tiny set's test split each model runs on (all 64 of them).
-const ROWS: usize = 64;
+/// Rows of the tiny set's training split each model runs on (all 256 of them).
+const ROWS: usize = 256;
 
 fn dlo(args: &[&str]) -> std::process::Output {
     Command::new(env!("CARGO_BIN_EXE_dlo"))
@@ -107,8 +108,8 @@ fn perturbed_checkpoint(dir: &Path, kind: ModelKind, rep: Representation, seed: 
     ck
 }
 
-/// The workbench's predictions (`dlo eval`'s predictions.tsv) of the tiny set's test split,
-/// as `[n, 192]`.
+/// The workbench's predictions (`dlo eval`'s predictions.tsv) of the tiny set's training
+/// split, as `[n, 192]`.
 fn dlo_predictions(ck: &Path, scale_to: Option<&str>) -> Vec<f64> {
     let ds = common::tiny_dataset();
     let out = ck.join(format!("eval-{}", scale_to.unwrap_or("plain")));
@@ -118,6 +119,8 @@ fn dlo_predictions(ck: &Path, scale_to: Option<&str>) -> Vec<f64> {
         ck.to_str().unwrap(),
         "--dataset",
         ds.dir.to_str().unwrap(),
+        "--split",
+        "train",
         "--out",
         out.to_str().unwrap(),
         "--no-rrd",
@@ -137,10 +140,10 @@ fn dlo_predictions(ck: &Path, scale_to: Option<&str>) -> Vec<f64> {
         .collect()
 }
 
-/// The workbench's predictions of the test rows rounded to float.
+/// The workbench's predictions of the rows rounded to float.
 fn rounded_predictions(ck: &Path) -> Vec<f64> {
     let (model, _) = checkpoint::load(ck).unwrap();
-    let rows = dlo::onnx::rounded_to_f32(&common::tiny_dataset().test[..ROWS]);
+    let rows = dlo::onnx::rounded_to_f32(&common::tiny_dataset().train[..ROWS]);
     model
         .predict_states(&rows, 64)
         .unwrap()
@@ -224,7 +227,7 @@ fn largest(a: &[f64], b: &[f64]) -> (f64, usize) {
 
 fn test_rows() -> Vec<f64> {
     let ds = common::tiny_dataset();
-    dlo::onnx::input_rows(&ds.test[..ROWS])
+    dlo::onnx::input_rows(&ds.train[..ROWS])
 }
 
 /// Each case: a label, the ONNX file, the workbench's predictions `[n, 192]` of the test rows
@@ -236,6 +239,14 @@ fn check_all(cases: &[Case], dir: &Path) {
     let models: Vec<PathBuf> = cases.iter().map(|c| c.1.clone()).collect();
     let ort = onnxruntime(&models, &rows, dir);
     for ((label, onnx, want, input), (b1, b64)) in cases.iter().zip(&ort) {
+        let bytes = std::fs::read(onnx).unwrap();
+        let tract = dlo::onnx::run_tract(&bytes, &rows, *input).unwrap();
+        eprintln!(
+            "{label}: largest difference from dlo [m]: ONNX Runtime {:.1e} (batch 1), {:.1e} (batch 64); tract {:.1e}",
+            largest(b1, want).0,
+            largest(b64, want).0,
+            largest(&tract, want).0
+        );
         for (batch, got) in [("1", b1), ("64", b64)] {
             let (d, i) = largest(got, want);
             assert!(
@@ -243,8 +254,6 @@ fn check_all(cases: &[Case], dir: &Path) {
                 "{label}: ONNX Runtime at batch {batch} differs from dlo by {d:e} m (output {i})"
             );
         }
-        let bytes = std::fs::read(onnx).unwrap();
-        let tract = dlo::onnx::run_tract(&bytes, &rows, *input).unwrap();
         let (d, i) = largest(&tract, want);
         assert!(
             d <= TOL_M,

@@ -312,3 +312,55 @@ fn tables_fit_at_80_and_160_columns() {
         assert!(row.contains("timing-mlp") || row.contains("mlp"), "{row}");
     }
 }
+
+/// `x` on a checkpoint opens the export form; Enter exports it to ONNX as a job (checked in
+/// tract), and the file is where the form said.
+#[test]
+fn the_export_key_writes_an_onnx_model() {
+    let dir = tempfile::tempdir().unwrap();
+    let runs = dir.path();
+    fixture(runs);
+    let mut app = App::new(runs);
+    while app.scanning() {
+        app.take_scan();
+        std::thread::sleep(std::time::Duration::from_millis(10));
+    }
+    app.on_key(key(KeyCode::Char('2')));
+    app.on_key(key(KeyCode::Char('x')));
+    let s = screen(&app, 80, 24);
+    assert!(matches!(app.mode, Mode::Form(_)), "x opens a form:\n{s}");
+    assert!(
+        s.contains("Export mlp-fixture to ONNX") && s.contains("opset"),
+        "{s}"
+    );
+    app.on_key(key(KeyCode::Enter));
+    assert_eq!(app.tab, Tab::Jobs, "the export runs as a job");
+    let start = std::time::Instant::now();
+    while app.jobs[0].status == dlo::tui::jobs::JobStatus::Running {
+        app.tick();
+        assert!(start.elapsed().as_secs() < 120, "the export finishes");
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    app.tick();
+    let s = screen(&app, 120, 30);
+    assert!(s.contains("[done] export mlp-fixture"), "{s}");
+    let onnx = runs.join("checkpoints/mlp-fixture/model.onnx");
+    assert!(onnx.exists());
+    // A second export to the same file is refused unless the form says to replace it.
+    app.on_key(key(KeyCode::Char('2')));
+    app.on_key(key(KeyCode::Char('x')));
+    app.on_key(key(KeyCode::Enter));
+    let start = std::time::Instant::now();
+    while app
+        .jobs
+        .iter()
+        .any(|j| j.status == dlo::tui::jobs::JobStatus::Running)
+    {
+        app.tick();
+        assert!(start.elapsed().as_secs() < 120);
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    app.tick();
+    let s = screen(&app, 120, 30);
+    assert!(s.contains("exists") || s.contains("failed"), "{s}");
+}

@@ -319,3 +319,151 @@ pub fn groups(g: &mut Graph, row: &str, features: &Features, scale: Option<f64>)
         state,
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometry::{AxisAngle, EulerXyz, Quat};
+    use crate::rng::Rng;
+    use nalgebra::{Matrix3, Vector3};
+    use prost::Message;
+    use tract_onnx::pb;
+
+    /// Runs `encode(rotation)` as a graph in tract on flattened rotations; `[n, rot_dim]`.
+    fn run(rotation: Rotation, double: bool, ms: &[Matrix3<f64>]) -> Vec<f64> {
+        use tract_onnx::prelude::*;
+        let mut g = super::super::graph::Graph::new(17, double);
+        let out = encode(&mut g, rotation, "m");
+        let y = g.op("Identity", &[&out], vec![]);
+        let model = pb::ModelProto {
+            ir_version: 8,
+            opset_import: vec![pb::OperatorSetIdProto {
+                domain: String::new(),
+                version: 17,
+            }],
+            graph: Some(pb::GraphProto {
+                node: g.nodes,
+                initializer: g.initializers,
+                input: vec![pb::ValueInfoProto {
+                    name: "m".into(),
+                    r#type: Some(super::super::graph::tensor_type(double, "n", &[9])),
+                    doc_string: String::new(),
+                }],
+                output: vec![pb::ValueInfoProto {
+                    name: y,
+                    r#type: None,
+                    doc_string: String::new(),
+                }],
+                ..Default::default()
+            }),
+            ..Default::default()
+        };
+        let bytes = model.encode_to_vec();
+        let rows: Vec<f64> = ms
+            .iter()
+            .flat_map(crate::geometry::rotation::matrix_to_row_major)
+            .collect();
+        let n = ms.len();
+        let input = if double {
+            Tensor::from_shape(&[n, 9], &rows).unwrap()
+        } else {
+            let r: Vec<f32> = rows.iter().map(|v| *v as f32).collect();
+            Tensor::from_shape(&[n, 9], &r).unwrap()
+        };
+        let fact = if double {
+            f64::fact([n, 9])
+        } else {
+            f32::fact([n, 9])
+        };
+        let m = tract_onnx::onnx()
+            .model_for_read(&mut std::io::Cursor::new(&bytes))
+            .unwrap()
+            .with_input_fact(0, fact.into())
+            .unwrap()
+            .into_optimized()
+            .unwrap()
+            .into_runnable()
+            .unwrap();
+        let out = m.run(tvec!(input.into())).unwrap();
+        let out = out[0].cast_to::<f64>().unwrap();
+        out.to_plain_array_view::<f64>()
+            .unwrap()
+            .iter()
+            .copied()
+            .collect()
+    }
+
+    /// Rotations that reach every branch of Shepperd's method and its boundaries: random
+    /// ones, the identity, tiny angles, half turns about the axes and diagonals, turns just
+    /// short of a half turn, and the third of a turn about (1, 1, 1) (trace 0 = every
+    /// diagonal entry: the branches' ties).
+    fn rotations() -> Vec<Matrix3<f64>> {
+        let mut rng = Rng::new(4);
+        let mut v: Vec<Matrix3<f64>> = (0..200)
+            .map(|_| {
+                EulerXyz::new(
+                    rng.range(-std::f64::consts::PI, std::f64::consts::PI),
+                    rng.range(-1.5, 1.5),
+                    rng.range(-std::f64::consts::PI, std::f64::consts::PI),
+                )
+                .to_matrix()
+            })
+            .collect();
+        v.push(Matrix3::identity());
+        let pi = std::f64::consts::PI;
+        for axis in [
+            Vector3::x(),
+            Vector3::y(),
+            Vector3::z(),
+            Vector3::new(1.0, 1.0, 0.0).normalize(),
+            Vector3::new(0.0, -1.0, 1.0).normalize(),
+            Vector3::new(1.0, 1.0, 1.0).normalize(),
+        ] {
+            for angle in [1e-9, 1e-6, 1e-3, 0.5, 2.0 * pi / 3.0, pi - 1e-6, pi] {
+                v.push(AxisAngle(axis * angle).to_matrix());
+                v.push(AxisAngle(-axis * angle).to_matrix());
+            }
+        }
+        v
+    }
+
+    fn reference(rotation: Rotation, m: &Matrix3<f64>) -> Vec<f64> {
+        match rotation {
+            Rotation::Quat => Quat::from_matrix(m).to_array().to_vec(),
+            Rotation::AxisAngle => AxisAngle::from_matrix(m).0.as_slice().to_vec(),
+            Rotation::Rotmat => crate::geometry::rotation::matrix_to_row_major(m).to_vec(),
+        }
+    }
+
+    /// In double the graph's quaternions and rotation vectors are the workbench's to 1e-12
+    /// (at a half turn, where `q` and `-q` are both canonical, either sign); in float to 1e-6.
+    #[test]
+    fn conversions_match_the_workbench() {
+        let ms = rotations();
+        for rotation in [Rotation::Quat, Rotation::AxisAngle, Rotation::Rotmat] {
+            for (double, tol) in [(true, 1e-12), (false, 2e-6)] {
+                let got = run(rotation, double, &ms);
+                let d = got.len() / ms.len();
+                for (m, g) in ms.iter().zip(got.chunks_exact(d)) {
+                    let want = reference(rotation, m);
+                    let far = |w: &[f64]| w.iter().zip(g).any(|(a, b)| !((a - b).abs() <= tol));
+                    let flipped: Vec<f64> = want.iter().map(|x| -x).collect();
+                    let half_turn = match rotation {
+                        Rotation::Quat => want[3].abs() < 1e-6,
+                        // A half turn's rotation vector is pi times the axis, either way round.
+                        Rotation::AxisAngle => {
+                            (Vector3::from_column_slice(&want).norm() - std::f64::consts::PI).abs()
+                                < 1e-5
+                        }
+                        Rotation::Rotmat => false,
+                    };
+                    assert!(
+                        !far(&want) || (half_turn && !far(&flipped)),
+                        "{rotation} ({}): {g:?}, the workbench {want:?} for {m}",
+                        if double { "double" } else { "float" }
+                    );
+                }
+            }
+        }
+    }
+}

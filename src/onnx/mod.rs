@@ -65,7 +65,9 @@ pub enum ExportError {
 }
 
 /// The type of the model's input and output.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Serialize, serde::Deserialize,
+)]
 #[serde(rename_all = "lowercase")]
 pub enum InputType {
     /// double: the representation conversions run in double, as in the workbench, so that
@@ -160,6 +162,7 @@ pub fn metadata(
                 .unwrap_or_else(|| "unknown".into()),
         ),
         ("dlo.exporter_version".into(), crate::provenance::version()),
+        ("dlo.input_type".into(), input.onnx_name().into()),
         ("dlo.exporter_commit".into(), crate::provenance::commit()),
         (
             "dlo.input".into(),

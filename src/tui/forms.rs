@@ -197,7 +197,8 @@ impl Form {
     }
 
     /// `dlo export` of a checkpoint: the file (default `model.onnx` in the checkpoint), an
-    /// optional length to scale to, the opset, and whether to replace an existing file.
+    /// optional length to scale to, the opset, the input type, and whether to replace an
+    /// existing file.
     pub fn export(checkpoint: &Path) -> Form {
         Form {
             kind: FormKind::Export {
@@ -214,6 +215,7 @@ impl Form {
                 Field::text("file", &checkpoint.join("model.onnx").display().to_string()),
                 Field::text("scale to length [m]", ""),
                 Field::text("opset", &crate::onnx::DEFAULT_OPSET.to_string()),
+                Field::choice("input", strings(&["f64", "f32"]), "f64"),
                 Field::choice("replace", strings(&["no", "yes"]), "no"),
             ],
             focus: 0,
@@ -386,6 +388,11 @@ impl Form {
                     onnx: PathBuf::from(file),
                     scale_to_length,
                     opset: opset as i64,
+                    input: if self.get("input") == "f32" {
+                        crate::onnx::InputType::F32
+                    } else {
+                        crate::onnx::InputType::F64
+                    },
                     force: self.get("replace") == "yes",
                 })
             }

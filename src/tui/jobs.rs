@@ -46,6 +46,7 @@ pub enum JobSpec {
         onnx: PathBuf,
         scale_to_length: Option<f64>,
         opset: i64,
+        input: crate::onnx::InputType,
         force: bool,
     },
 }
@@ -327,12 +328,14 @@ pub(crate) fn run_job(spec: &JobSpec, runs: &Path, reporter: &Reporter) -> anyho
             onnx,
             scale_to_length,
             opset,
+            input,
             force,
         } => {
             reporter.stage("exporting to ONNX and checking it in tract", 1);
             let e = crate::cli::export::ExportCli {
                 scale_to_length: *scale_to_length,
                 opset: *opset,
+                input: *input,
                 force: *force,
                 ..crate::cli::export::ExportCli::new(checkpoint, onnx)
             };
