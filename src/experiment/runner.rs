@@ -3,9 +3,8 @@
 //! Re-running skips done cells and resumes interrupted trainings; a failed cell records its
 //! error in `failed.json` and the sweep goes on.
 
-use std::collections::{BTreeMap, HashMap};
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use std::sync::{Arc, Mutex};
 
 use serde::{Deserialize, Serialize};
 
@@ -74,7 +73,7 @@ pub struct CellResult {
 }
 
 /// The state of a cell on disk.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum CellState {
     Done,
@@ -129,6 +128,10 @@ pub enum SweepError {
     },
     #[error("dataset {name}: {message}")]
     Dataset { name: String, message: String },
+    /// A worker panicked while it held the scheduler's lock; the cells' markers on disk are
+    /// intact, so running the sweep again resumes it.
+    #[error("{}: a sweep worker panicked while scheduling cells; run the sweep again to resume", path.display())]
+    Poisoned { path: PathBuf },
 }
 
 /// Why a cell failed (written to its `failed.json`).
@@ -652,8 +655,74 @@ pub(crate) fn run_single(
     ))
 }
 
+/// Where a cell of this run stands, for the scheduler.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum Slot {
+    /// Not started in this run (and not done before it).
+    Open,
+    /// Taken by a worker of this run.
+    InFlight,
+    /// Finished, or done before this run.
+    Finished(CellState),
+}
+
+/// What a sweep worker does next ([`next_cell`]).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub(crate) enum Next {
+    /// Run the cell at this index.
+    Run(usize),
+    /// No open cell can start until a cell in flight finishes.
+    Wait,
+    /// Nothing in flight and nothing that can start: these open cells (indices) wait on cells
+    /// that did not finish, so they never can.
+    Finished(Vec<usize>),
+}
+
+/// The scheduling rule, a pure function: the first open cell whose needs are all done runs;
+/// else the worker waits while a cell is in flight (its end may free others); else what is
+/// left open can never run.
+pub(crate) fn next_cell(cells: &[Cell], slots: &[Slot]) -> Next {
+    let done = |id: &str| {
+        cells
+            .iter()
+            .zip(slots)
+            .any(|(c, s)| c.id == id && *s == Slot::Finished(CellState::Done))
+    };
+    let open = || {
+        slots
+            .iter()
+            .enumerate()
+            .filter(|(_, s)| **s == Slot::Open)
+            .map(|(i, _)| i)
+    };
+    if let Some(i) = open().find(|&i| cells[i].needs().iter().all(|n| done(n))) {
+        return Next::Run(i);
+    }
+    if slots.contains(&Slot::InFlight) {
+        return Next::Wait;
+    }
+    Next::Finished(open().collect())
+}
+
+/// The state every worker shares, behind one lock.
+struct Scheduler {
+    slots: Vec<Slot>,
+    summary: RunSummary,
+}
+
+fn lock<'a>(
+    m: &'a std::sync::Mutex<Scheduler>,
+    sweep: &Path,
+) -> Result<std::sync::MutexGuard<'a, Scheduler>, SweepError> {
+    m.lock().map_err(|_| SweepError::Poisoned {
+        path: sweep.to_path_buf(),
+    })
+}
+
 /// Runs the sweep: prepares its datasets, then every cell not done yet (`jobs` at a time,
-/// each after the cells it needs).
+/// each after the cells it needs). Workers take cells by [`next_cell`] under one lock, and
+/// wait on a condition variable, woken when a cell finishes, while the cells left need a
+/// cell in flight.
 pub fn run(
     spec: &ExperimentSpec,
     runs: &Path,
@@ -663,24 +732,17 @@ pub fn run(
     let sweep = sweep_dir(runs, &spec.name);
     let data = prepare(spec, runs, opts, reporter)?;
     let cells = spec.cells();
-    let state: Arc<Mutex<HashMap<String, CellState>>> = Arc::new(Mutex::new(
-        cells
-            .iter()
-            .map(|c| (c.id.clone(), cell_state(&sweep, &c.id)))
-            .collect(),
-    ));
-    let summary = Arc::new(Mutex::new(RunSummary::default()));
-    {
-        let s = state.lock().map_err(|_| SweepError::Spec {
-            path: sweep.clone(),
-            message: "poisoned".into(),
-        })?;
-        let mut sm = summary.lock().map_err(|_| SweepError::Spec {
-            path: sweep.clone(),
-            message: "poisoned".into(),
-        })?;
-        sm.skipped = s.values().filter(|v| **v == CellState::Done).count();
-    }
+    let slots: Vec<Slot> = cells
+        .iter()
+        .map(|c| match cell_state(&sweep, &c.id) {
+            CellState::Done => Slot::Finished(CellState::Done),
+            _ => Slot::Open,
+        })
+        .collect();
+    let summary = RunSummary {
+        skipped: slots.iter().filter(|s| **s != Slot::Open).count(),
+        ..Default::default()
+    };
     let total = cells.len() as u64;
     reporter.stage(
         format!(
@@ -690,102 +752,64 @@ pub fn run(
         ),
         total,
     );
-    let queue = Arc::new(Mutex::new(cells.clone()));
-    let jobs = opts.jobs.max(1);
-    std::thread::scope(|scope| {
-        for _ in 0..jobs {
-            let (queue, state, summary, sweep, data) = (
-                queue.clone(),
-                state.clone(),
-                summary.clone(),
-                sweep.clone(),
-                &data,
-            );
-            scope.spawn(move || {
-                loop {
-                    if reporter.is_cancelled() {
-                        return;
+    let scheduler = std::sync::Mutex::new(Scheduler { slots, summary });
+    let finished = std::sync::Condvar::new();
+    let worker = || -> Result<(), SweepError> {
+        let mut s = lock(&scheduler, &sweep)?;
+        loop {
+            if reporter.is_cancelled() {
+                return Ok(());
+            }
+            match next_cell(&cells, &s.slots) {
+                Next::Run(i) => {
+                    s.slots[i] = Slot::InFlight;
+                    drop(s);
+                    let state = execute(spec, &cells[i], &data, &sweep, opts, reporter);
+                    s = lock(&scheduler, &sweep)?;
+                    s.slots[i] = Slot::Finished(state);
+                    match state {
+                        CellState::Done => s.summary.done += 1,
+                        CellState::Failed => s.summary.failed += 1,
+                        _ => {}
                     }
-                    // Take the first cell that is not done and whose needs are done.
-                    let next = {
-                        let mut q = match queue.lock() {
-                            Ok(q) => q,
-                            Err(_) => return,
-                        };
-                        let st = match state.lock() {
-                            Ok(s) => s,
-                            Err(_) => return,
-                        };
-                        let mut pick = None;
-                        let mut blocked = false;
-                        for (i, c) in q.iter().enumerate() {
-                            if st.get(&c.id) == Some(&CellState::Done) {
-                                continue;
-                            }
-                            let needs = c.needs();
-                            if needs.iter().all(|n| st.get(n) == Some(&CellState::Done)) {
-                                pick = Some(i);
-                                break;
-                            }
-                            if needs.iter().any(|n| {
-                                matches!(
-                                    st.get(n),
-                                    Some(CellState::Running)
-                                        | Some(CellState::Interrupted)
-                                        | Some(CellState::Pending)
-                                )
-                            }) {
-                                blocked = true;
-                            }
-                        }
-                        match pick {
-                            Some(i) => Some(q.remove(i)),
-                            None => {
-                                // Whatever is left waits on a running cell, or on a failed one.
-                                let left: Vec<Cell> = q
-                                    .drain(..)
-                                    .filter(|c| st.get(&c.id) != Some(&CellState::Done))
-                                    .collect();
-                                if blocked && !left.is_empty() {
-                                    q.extend(left);
-                                    drop(st);
-                                    drop(q);
-                                    std::thread::sleep(std::time::Duration::from_millis(200));
-                                    continue;
-                                }
-                                for c in left {
-                                    let _ = record_failure(&sweep, &c, "a cell it needs failed");
-                                    if let Ok(mut sm) = summary.lock() {
-                                        sm.failed += 1;
-                                    }
-                                }
-                                None
-                            }
-                        }
-                    };
-                    let Some(cell) = next else { return };
-                    if let Ok(mut st) = state.lock() {
-                        st.insert(cell.id.clone(), CellState::Running);
-                    }
-                    let final_state = execute(spec, &cell, data, &sweep, opts, reporter);
-                    if let Ok(mut sm) = summary.lock() {
-                        match final_state {
-                            CellState::Done => sm.done += 1,
-                            CellState::Failed => sm.failed += 1,
-                            _ => {}
-                        }
-                    }
-                    if let Ok(mut st) = state.lock() {
-                        st.insert(cell.id.clone(), final_state);
-                        let done = st.values().filter(|v| **v == CellState::Done).count() as u64;
-                        reporter.progress(done, total);
-                    }
+                    let done = s
+                        .slots
+                        .iter()
+                        .filter(|v| **v == Slot::Finished(CellState::Done))
+                        .count();
+                    reporter.progress(done as u64, total);
+                    finished.notify_all();
                 }
-            });
+                Next::Wait => {
+                    s = finished.wait(s).map_err(|_| SweepError::Poisoned {
+                        path: sweep.clone(),
+                    })?;
+                }
+                Next::Finished(never) => {
+                    for i in never {
+                        let _ = record_failure(
+                            &sweep,
+                            &cells[i],
+                            "a cell it needs did not finish (failed or interrupted)",
+                        );
+                        s.slots[i] = Slot::Finished(CellState::Failed);
+                        s.summary.failed += 1;
+                    }
+                    finished.notify_all();
+                    return Ok(());
+                }
+            }
         }
-    });
-    let s = summary.lock().map(|s| s.clone()).unwrap_or_default();
-    Ok(s)
+    };
+    std::thread::scope(|scope| {
+        let workers: Vec<_> = (0..opts.jobs.max(1)).map(|_| scope.spawn(worker)).collect();
+        workers
+            .into_iter()
+            .map(|w| w.join().unwrap_or_else(|p| std::panic::resume_unwind(p)))
+            .collect::<Result<Vec<()>, SweepError>>()
+    })?;
+    let summary = lock(&scheduler, &sweep)?.summary.clone();
+    Ok(summary)
 }
 
 fn write_done(dir: &Path, r: &CellResult) -> Result<(), CellError> {
@@ -827,4 +851,92 @@ pub(crate) fn stored_spec(sweep: &Path) -> Result<ExperimentSpec, SweepError> {
         path: p,
         message: e.to_string(),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The shipped transfer sweep's cells: trainings from scratch, and fine-tunings that need
+    /// the two-wire model they start from.
+    fn cells() -> Vec<Cell> {
+        let text = crate::experiment::SHIPPED
+            .iter()
+            .find(|(n, _)| *n == "transfer")
+            .map(|(_, t)| *t)
+            .unwrap();
+        ExperimentSpec::parse(text).unwrap().cells()
+    }
+
+    fn index(cells: &[Cell], id: &str) -> usize {
+        cells.iter().position(|c| c.id == id).unwrap()
+    }
+
+    /// A cell that needs another, and the index of that other.
+    fn dependent(cells: &[Cell]) -> (usize, usize) {
+        let d = cells.iter().position(|c| !c.needs().is_empty()).unwrap();
+        (d, index(cells, &cells[d].needs()[0]))
+    }
+
+    #[test]
+    fn the_first_open_cell_whose_needs_are_done_runs() {
+        let cells = cells();
+        let (d, need) = dependent(&cells);
+        let mut slots = vec![Slot::Open; cells.len()];
+        let first_free = (0..cells.len())
+            .find(|&i| cells[i].needs().is_empty())
+            .unwrap();
+        assert_eq!(next_cell(&cells, &slots), Next::Run(first_free));
+        // Everything else done or taken: the dependent waits while its need is in flight ...
+        for (i, s) in slots.iter_mut().enumerate() {
+            if i != d {
+                *s = Slot::Finished(CellState::Done);
+            }
+        }
+        slots[need] = Slot::InFlight;
+        assert_eq!(next_cell(&cells, &slots), Next::Wait);
+        // ... and runs once the need is done.
+        slots[need] = Slot::Finished(CellState::Done);
+        assert_eq!(next_cell(&cells, &slots), Next::Run(d));
+        slots[d] = Slot::InFlight;
+        assert_eq!(next_cell(&cells, &slots), Next::Wait, "one in flight");
+        slots[d] = Slot::Finished(CellState::Done);
+        assert_eq!(next_cell(&cells, &slots), Next::Finished(vec![]));
+    }
+
+    /// A need that failed or was interrupted, with nothing in flight: the dependents can never
+    /// run, however deep the chain (the runner this replaced polled such a chain every 200 ms
+    /// until it was cancelled).
+    #[test]
+    fn cells_behind_a_failed_need_are_reported_not_waited_on() {
+        let cells = cells();
+        let (d, need) = dependent(&cells);
+        for end in [CellState::Failed, CellState::Interrupted] {
+            let mut slots = vec![Slot::Finished(CellState::Done); cells.len()];
+            slots[need] = Slot::Finished(end);
+            slots[d] = Slot::Open;
+            assert_eq!(
+                next_cell(&cells, &slots),
+                Next::Finished(vec![d]),
+                "{end:?}"
+            );
+        }
+        // Every dependent of a failed need, while an unrelated cell is still in flight: wait
+        // for it (it might be what something needs), then report them.
+        let mut slots = vec![Slot::Finished(CellState::Done); cells.len()];
+        slots[need] = Slot::Finished(CellState::Failed);
+        let waiting: Vec<usize> = (0..cells.len())
+            .filter(|&i| cells[i].needs().contains(&cells[need].id))
+            .collect();
+        for &i in &waiting {
+            slots[i] = Slot::Open;
+        }
+        let other = (0..cells.len())
+            .find(|&i| i != need && !waiting.contains(&i))
+            .unwrap();
+        slots[other] = Slot::InFlight;
+        assert_eq!(next_cell(&cells, &slots), Next::Wait);
+        slots[other] = Slot::Finished(CellState::Done);
+        assert_eq!(next_cell(&cells, &slots), Next::Finished(waiting));
+    }
 }
