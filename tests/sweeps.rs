@@ -46,6 +46,23 @@ fn assert_report_has_all_cells(runs: &Path, name: &str, expected: usize) -> Stri
         );
     }
     assert!(md.contains("Quick run"), "the report says it was quick");
+    // report.json holds the tables report.md shows, each with a row per line there.
+    let tables = dlo::experiment::report::read_tables(&sweep).unwrap();
+    assert!(!tables.is_empty(), "{name}: no tables in report.json");
+    for t in &tables {
+        assert!(
+            md.contains(&format!("## {}", t.title)),
+            "{name}: {}",
+            t.title
+        );
+        for r in &t.rows {
+            assert_eq!(r.len(), t.header.len(), "{name}: {r:?}");
+            assert!(
+                md.contains(&format!("| {} |", r.join(" | "))),
+                "{name}: {r:?}"
+            );
+        }
+    }
     let csv = std::fs::read_to_string(sweep.join("results.csv")).unwrap();
     assert!(csv.lines().count() > 1);
     md

@@ -6,6 +6,8 @@ use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
+use serde::{Deserialize, Serialize};
+
 use super::figures::{self, Dash, Figure, Line, Panel};
 use super::paper;
 use super::runner::{
@@ -78,7 +80,55 @@ pub struct ReportFiles {
     pub recording: Option<PathBuf>,
 }
 
-/// Writes the report of sweep `name`.
+/// A table of the report: its section's title, header and rows (markdown inline code kept, as
+/// in `report.md`). `report.md` is rendered from these, and `report.json` holds them all, which
+/// the TUI reads.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ReportTable {
+    pub title: String,
+    pub header: Vec<String>,
+    pub rows: Vec<Vec<String>>,
+}
+
+impl ReportTable {
+    fn new(title: impl Into<String>, header: Vec<String>) -> ReportTable {
+        ReportTable {
+            title: title.into(),
+            header,
+            rows: Vec::new(),
+        }
+    }
+
+    /// `## title`, the header, the separator and the rows, then a blank line.
+    fn markdown(&self, md: &mut String) {
+        let row = |cells: &[String]| format!("| {} |", cells.join(" | "));
+        let _ = writeln!(
+            md,
+            "## {}\n\n{}\n|{}",
+            self.title,
+            row(&self.header),
+            "---|".repeat(self.header.len())
+        );
+        for r in &self.rows {
+            let _ = writeln!(md, "{}", row(r));
+        }
+        let _ = writeln!(md);
+    }
+}
+
+/// The file beside `report.md` that holds its tables.
+pub const TABLES_JSON: &str = "report.json";
+
+/// Reads a report's tables (`report.json`).
+pub fn read_tables(sweep: &Path) -> std::io::Result<Vec<ReportTable>> {
+    let text = std::fs::read_to_string(sweep.join(TABLES_JSON))?;
+    serde_json::from_str(&text).map_err(std::io::Error::other)
+}
+
+fn strings(v: &[&str]) -> Vec<String> {
+    v.iter().map(|s| s.to_string()).collect()
+}
+
 /// Why a report could not be written.
 #[derive(Debug, thiserror::Error)]
 pub enum ReportError {
@@ -149,12 +199,16 @@ pub fn write(runs: &Path, name: &str) -> Result<ReportFiles, ReportError> {
     );
     let mut figs: Vec<(String, Figure)> = Vec::new();
     let mut bars: Vec<(String, Vec<f64>)> = Vec::new();
+    let mut tables: Vec<ReportTable> = Vec::new();
     match spec.kind {
-        Kind::Baseline => baseline(&sweep, &spec, &res, &mut md, &mut figs, &mut bars),
-        Kind::Length => length(&spec, &res, &lens, &mut md, &mut figs, &mut bars),
-        Kind::Transfer => transfer(&spec, &res, &mut md, &mut figs, &mut bars),
-        Kind::Timing => timing(&spec, &res, &mut md, &mut figs, &mut bars),
-        Kind::Planning => planning(&res, &mut md, &mut bars),
+        Kind::Baseline => baseline(&sweep, &spec, &res, &mut tables, &mut figs, &mut bars),
+        Kind::Length => length(&spec, &res, &lens, &mut tables, &mut figs, &mut bars),
+        Kind::Transfer => transfer(&spec, &res, &mut tables, &mut figs, &mut bars),
+        Kind::Timing => timing(&spec, &res, &mut tables, &mut figs, &mut bars),
+        Kind::Planning => planning(&res, &mut tables, &mut bars),
+    }
+    for t in &tables {
+        t.markdown(&mut md);
     }
     // Failures, with their errors.
     let failed: Vec<String> = cells
@@ -241,6 +295,11 @@ pub fn write(runs: &Path, name: &str) -> Result<ReportFiles, ReportError> {
     }
     let md_path = sweep.join("report.md");
     write_file(&md_path, &md)?;
+    let json = serde_json::to_string_pretty(&tables).map_err(|e| ReportError::Io {
+        path: sweep.join(TABLES_JSON),
+        source: std::io::Error::other(e),
+    })?;
+    write_file(&sweep.join(TABLES_JSON), format!("{json}\n"))?;
     let csv_path = sweep.join("results.csv");
     write_file(&csv_path, csv(&sweep, &res))?;
     let recording = if bars.is_empty() {
@@ -394,14 +453,20 @@ fn baseline(
     sweep: &Path,
     spec: &ExperimentSpec,
     res: &[CellResult],
-    md: &mut String,
+    tables: &mut Vec<ReportTable>,
     figs: &mut Vec<(String, Figure)>,
     bars: &mut Vec<(String, Vec<f64>)>,
 ) {
-    let _ = writeln!(
-        md,
-        "## Baseline on `{}`\n\n| model | representation | no augmentation: median / mean | zero-motion: median / mean | test samples | seeds |\n|---|---|---|---|---|---|",
-        spec.dataset
+    let mut table = ReportTable::new(
+        format!("Baseline on `{}`", spec.dataset),
+        strings(&[
+            "model",
+            "representation",
+            "no augmentation: median / mean",
+            "zero-motion: median / mean",
+            "test samples",
+            "seeds",
+        ]),
     );
     let mut groups = Vec::new();
     let mut box_none = Vec::new();
@@ -453,18 +518,22 @@ fn baseline(
             let paper = (rep == m.paper_representation())
                 .then(|| paper::baseline(m))
                 .flatten();
-            let _ = writeln!(
-                md,
-                "| {} | {} | {} / {} | {} / {} | {} | {} |",
-                m.label(),
-                rep,
-                with_paper(&nm, paper.map(|p| p.0.0)),
-                with_paper(&nmean, paper.map(|p| p.0.1)),
-                with_paper(&am, paper.map(|p| p.1.0)),
-                with_paper(&amean, paper.map(|p| p.1.1)),
-                ns.max(as_),
-                n_cells.len().max(a_cells.len())
-            );
+            table.rows.push(vec![
+                m.label().to_string(),
+                rep.to_string(),
+                format!(
+                    "{} / {}",
+                    with_paper(&nm, paper.map(|p| p.0.0)),
+                    with_paper(&nmean, paper.map(|p| p.0.1))
+                ),
+                format!(
+                    "{} / {}",
+                    with_paper(&am, paper.map(|p| p.1.0)),
+                    with_paper(&amean, paper.map(|p| p.1.1))
+                ),
+                ns.max(as_).to_string(),
+                n_cells.len().max(a_cells.len()).to_string(),
+            ]);
             if rep == m.paper_representation() {
                 groups.push(m.label().to_string());
                 let pool = |cells: &[&CellResult]| -> Vec<f64> {
@@ -485,6 +554,7 @@ fn baseline(
             }
         }
     }
+    tables.push(table);
     figs.push((
         "relative_error_by_model".into(),
         Figure::Boxes {
@@ -504,22 +574,15 @@ fn length(
     spec: &ExperimentSpec,
     res: &[CellResult],
     lens: &BTreeMap<String, f64>,
-    md: &mut String,
+    tables: &mut Vec<ReportTable>,
     figs: &mut Vec<(String, Figure)>,
     bars: &mut Vec<(String, Vec<f64>)>,
 ) {
-    let _ = writeln!(md, "## Length generalisation (median relative error %)\n");
     let models: Vec<ModelKind> = spec.models.clone();
-    let _ = writeln!(
-        md,
-        "| test set | trained on | {} | test samples |\n|---|---|{}---|",
-        models
-            .iter()
-            .map(|m| m.label())
-            .collect::<Vec<_>>()
-            .join(" | "),
-        "---|".repeat(models.len())
-    );
+    let mut header = strings(&["test set", "trained on"]);
+    header.extend(models.iter().map(|m| m.label().to_string()));
+    header.push("test samples".into());
+    let mut table = ReportTable::new("Length generalisation (median relative error %)", header);
     let mut rows: Vec<(String, String, bool)> = Vec::new();
     for r in res {
         if let Some((_, _, _, _, train)) = train_parts(r) {
@@ -591,8 +654,12 @@ fn length(
             all.extend(vals.first().copied());
         }
         let tr = format!("{train}{}", if *scaled { ", scaled" } else { "" });
-        let _ = writeln!(md, "| {test} | {tr} | {} | {n} |", cols.join(" | "));
+        let mut row = vec![test.clone(), tr];
+        row.extend(cols);
+        row.push(n.to_string());
+        table.rows.push(row);
     }
+    tables.push(table);
     for l in panels.iter_mut().flat_map(|p| &mut p.lines) {
         l.points.sort_by(|a, b| a.0.total_cmp(&b.0));
     }
@@ -613,28 +680,27 @@ fn length(
 fn transfer(
     spec: &ExperimentSpec,
     res: &[CellResult],
-    md: &mut String,
+    tables: &mut Vec<ReportTable>,
     figs: &mut Vec<(String, Figure)>,
     bars: &mut Vec<(String, Vec<f64>)>,
 ) {
     let mut all = Vec::new();
     let mut panels = Vec::new();
     for target in &spec.targets {
-        let _ = writeln!(md, "## Transfer to `{target}` (median relative error %)\n");
-        let mut head = String::from("| model |");
-        let mut sep = String::from("|---|");
+        let mut header = strings(&["model"]);
         for f in &spec.fractions {
-            let _ = write!(head, " {} | {} pre |", fraction_tag(*f), fraction_tag(*f));
-            sep.push_str("---|---|");
+            header.push(fraction_tag(*f));
+            header.push(format!("{} pre", fraction_tag(*f)));
         }
-        let _ = writeln!(
-            md,
-            "{head} only {} | test samples |\n{sep}---|---|",
-            spec.source
+        header.push(format!("only {}", spec.source));
+        header.push("test samples".into());
+        let mut table = ReportTable::new(
+            format!("Transfer to `{target}` (median relative error %)"),
+            header,
         );
         let mut lines = Vec::new();
         for (mi, &m) in spec.models.iter().enumerate() {
-            let mut row = format!("| {} |", m.label());
+            let mut row = vec![m.label().to_string()];
             let mut n = 0;
             let (mut scratch_pts, mut pre_pts) = (Vec::new(), Vec::new());
             for &f in &spec.fractions {
@@ -647,11 +713,7 @@ fn transfer(
                             100.0 * e.median_rel
                         }))
                         .collect();
-                    let _ = write!(
-                        row,
-                        " {} |",
-                        with_paper(&vals, paper::transfer(m, target, Some(f), pre))
-                    );
+                    row.push(with_paper(&vals, paper::transfer(m, target, Some(f), pre)));
                     if let Some(v) = vals.first() {
                         (if pre { &mut pre_pts } else { &mut scratch_pts }).push((100.0 * f, *v));
                         all.push(*v);
@@ -663,12 +725,9 @@ fn transfer(
                 .filter(|r| matches!(train_parts(r), Some((mm, _, _, _, ref d)) if mm == m && *d == spec.source))
                 .flat_map(|r| r.evals.iter().filter(|e| &e.dataset == target).map(|e| 100.0 * e.median_rel))
                 .collect();
-            let _ = writeln!(
-                row,
-                " {} | {n} |",
-                with_paper(&only, paper::transfer(m, target, None, false))
-            );
-            md.push_str(&row);
+            row.push(with_paper(&only, paper::transfer(m, target, None, false)));
+            row.push(n.to_string());
+            table.rows.push(row);
             let label = m.label().to_string();
             let xs: Vec<f64> = spec.fractions.iter().map(|f| 100.0 * f).collect();
             let line = |name: String, dash, points| Line {
@@ -687,7 +746,7 @@ fn transfer(
                 ));
             }
         }
-        let _ = writeln!(md);
+        tables.push(table);
         panels.push(Panel {
             title: format!("to {target}"),
             lines,
@@ -710,7 +769,7 @@ fn transfer(
 fn timing(
     spec: &ExperimentSpec,
     res: &[CellResult],
-    md: &mut String,
+    tables: &mut Vec<ReportTable>,
     figs: &mut Vec<(String, Figure)>,
     bars: &mut Vec<(String, Vec<f64>)>,
 ) {
@@ -720,19 +779,11 @@ fn timing(
         .collect();
     batches.sort_unstable();
     batches.dedup();
-    let _ = writeln!(
-        md,
-        "## Inference time [ms per call] (this machine; the paper's TensorFlow figures in parentheses)\n"
-    );
-    let _ = writeln!(
-        md,
-        "| model | {} |\n|---|{}",
-        batches
-            .iter()
-            .map(|b| format!("batch {b}"))
-            .collect::<Vec<_>>()
-            .join(" | "),
-        "---|".repeat(batches.len())
+    let mut header = strings(&["model"]);
+    header.extend(batches.iter().map(|b| format!("batch {b}")));
+    let mut table = ReportTable::new(
+        "Inference time [ms per call] (this machine; the paper's TensorFlow figures in parentheses)",
+        header,
     );
     let mut lines = Vec::new();
     let mut all = Vec::new();
@@ -750,7 +801,9 @@ fn timing(
                 None => "-".into(),
             })
             .collect();
-        let _ = writeln!(md, "| {} | {} |", model.label(), cols.join(" | "));
+        let mut row = vec![model.label().to_string()];
+        row.extend(cols);
+        table.rows.push(row);
         lines.push(Line {
             name: format!("{} ({})", model.label(), spec.budget.precision),
             color: i,
@@ -759,6 +812,7 @@ fn timing(
         });
         all.extend(r.timing.iter().map(|t| t.1));
     }
+    tables.push(table);
     figs.push((
         "inference_time".into(),
         Figure::Lines {
@@ -776,14 +830,18 @@ fn timing(
     bars.push(("inference_ms".into(), all));
 }
 
-fn planning(res: &[CellResult], md: &mut String, bars: &mut Vec<(String, Vec<f64>)>) {
-    let _ = writeln!(
-        md,
-        "## Planning (executed in the simulator; L3 in cm; the paper's real robot: about 1.5 cm)\n"
-    );
-    let _ = writeln!(
-        md,
-        "| model | targets | no motion median | one plan median / p95 | closed loop median / p95 | under 1 / 1.5 / 2 cm | plan ms |\n|---|---|---|---|---|---|---|"
+fn planning(res: &[CellResult], tables: &mut Vec<ReportTable>, bars: &mut Vec<(String, Vec<f64>)>) {
+    let mut table = ReportTable::new(
+        "Planning (executed in the simulator; L3 in cm; the paper's real robot: about 1.5 cm)",
+        strings(&[
+            "model",
+            "targets",
+            "no motion median",
+            "one plan median / p95",
+            "closed loop median / p95",
+            "under 1 / 1.5 / 2 cm",
+            "plan ms",
+        ]),
     );
     let mut all = Vec::new();
     for r in res {
@@ -801,22 +859,51 @@ fn planning(res: &[CellResult], md: &mut String, bars: &mut Vec<(String, Vec<f64
                 .map(|v| format!("{:.0}%", 100.0 * v))
                 .unwrap_or_else(|| "-".into())
         };
-        let _ = writeln!(
-            md,
-            "| {} | {} | {} | {} / {} | {} / {} | {} / {} / {} | {} |",
-            model.label(),
-            p["targets"],
+        table.rows.push(vec![
+            model.label().to_string(),
+            p["targets"].to_string(),
             f("median_no_motion_cm"),
-            f("median_executed_first_cm"),
-            f("p95_executed_first_cm"),
-            f("median_executed_final_cm"),
-            f("p95_executed_final_cm"),
-            pct("success_1cm"),
-            pct("success_1_5cm"),
-            pct("success_2cm"),
-            f("median_plan_ms")
-        );
+            format!(
+                "{} / {}",
+                f("median_executed_first_cm"),
+                f("p95_executed_first_cm")
+            ),
+            format!(
+                "{} / {}",
+                f("median_executed_final_cm"),
+                f("p95_executed_final_cm")
+            ),
+            format!(
+                "{} / {} / {}",
+                pct("success_1cm"),
+                pct("success_1_5cm"),
+                pct("success_2cm")
+            ),
+            f("median_plan_ms"),
+        ]);
         all.extend(p["median_executed_final_cm"].as_f64());
     }
+    tables.push(table);
     bars.push(("planning_executed_cm".into(), all));
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_table_renders_as_markdown_with_one_separator_per_column() {
+        let mut t = ReportTable::new("Transfer to `solar-50`", strings(&["model", "100 %", "n"]));
+        t.rows.push(strings(&["MLP", "20.1 (24.2)", "19"]));
+        t.rows.push(strings(&["JacMLP", "-", "19"]));
+        let mut md = String::new();
+        t.markdown(&mut md);
+        assert_eq!(
+            md,
+            "## Transfer to `solar-50`\n\n| model | 100 % | n |\n|---|---|---|\n| MLP | 20.1 (24.2) | 19 |\n| JacMLP | - | 19 |\n\n"
+        );
+        let back: Vec<ReportTable> =
+            serde_json::from_str(&serde_json::to_string(&[t.clone()]).unwrap()).unwrap();
+        assert_eq!(back, [t]);
+    }
 }

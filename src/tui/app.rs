@@ -189,7 +189,8 @@ pub struct ExperimentEntry {
     pub cells: Vec<CellRow>,
     /// The scheduler's state of submitted cells (when the sweep went to Slurm).
     pub slurm: HashMap<String, String>,
-    /// The main tables of its `report.md` (written when the sweep finished or was reported).
+    /// The main tables of its report (`report.json`, written with `report.md` when the sweep
+    /// finished or was reported; none for a report written before it was).
     pub tables: Vec<crate::tui::cable_view::ReportTable>,
 }
 
@@ -311,9 +312,7 @@ pub(crate) fn find_experiments(runs: &Path) -> Vec<ExperimentEntry> {
                     .file_name()
                     .map(|n| n.to_string_lossy().into_owned())
                     .unwrap_or_default(),
-                tables: std::fs::read_to_string(d.join("report.md"))
-                    .map(|md| crate::tui::cable_view::report_tables(&md))
-                    .unwrap_or_default(),
+                tables: crate::experiment::report::read_tables(&d).unwrap_or_default(),
                 dir: d,
                 spec,
                 cells,

@@ -268,57 +268,18 @@ pub fn baseline_table(
     )
 }
 
-/// A table of a sweep's `report.md`: its section's title, header and rows.
-#[derive(Debug, Clone, PartialEq)]
-pub struct ReportTable {
-    pub title: String,
-    pub header: Vec<String>,
-    pub rows: Vec<Vec<String>>,
-}
+pub use crate::experiment::report::ReportTable;
 
-/// The main tables of a report: the first table of each `## ` section, except the cell list
-/// and the failures (shown from the cells themselves).
-pub fn report_tables(md: &str) -> Vec<ReportTable> {
-    let split = |l: &str| -> Vec<String> {
-        l.trim()
-            .trim_matches('|')
-            .split('|')
-            .map(|c| c.trim().replace('`', ""))
-            .collect()
-    };
-    let mut out = Vec::new();
-    let mut title: Option<String> = None;
-    let mut lines = md.lines().peekable();
-    while let Some(l) = lines.next() {
-        if let Some(t) = l.strip_prefix("## ") {
-            let t = t.trim();
-            title = (t != "Cells" && t != "Failed cells").then(|| t.replace('`', ""));
-            continue;
-        }
-        let Some(t) = &title else { continue };
-        let is_sep = |l: &str| l.starts_with("|-") || l.starts_with("|:");
-        if l.starts_with('|') && lines.peek().is_some_and(|n| is_sep(n)) {
-            let header = split(l);
-            lines.next();
-            let mut rows = Vec::new();
-            while let Some(r) = lines.peek().filter(|r| r.starts_with('|')) {
-                rows.push(split(r));
-                lines.next();
-            }
-            out.push(ReportTable {
-                title: t.clone(),
-                header,
-                rows,
-            });
-            title = None;
-        }
-    }
-    out
-}
-
-/// A report table as a widget: each column as wide as its widest entry (at most 28), so that
-/// a pane too narrow cuts the last columns instead of wrapping rows.
+/// A report table (`report.json`) as a widget, without markdown's inline-code marks: each
+/// column as wide as its widest entry (at most 28), so that a pane too narrow cuts the last
+/// columns instead of wrapping rows.
 pub fn report_table_widget(t: &ReportTable) -> Table<'static> {
+    let plain = |v: &[String]| -> Vec<String> { v.iter().map(|c| c.replace('`', "")).collect() };
+    let t = ReportTable {
+        title: t.title.replace('`', ""),
+        header: plain(&t.header),
+        rows: t.rows.iter().map(|r| plain(r)).collect(),
+    };
     let n = t.header.len();
     let widths: Vec<Constraint> = (0..n)
         .map(|c| {
@@ -398,22 +359,6 @@ pub fn draw_losses(f: &mut Frame, area: Rect, epochs: &[EpochReport], title: &st
 mod tests {
     use super::*;
 
-    #[test]
-    fn a_report_gives_its_main_tables_without_the_cell_list() {
-        let md = "# Sweep `t` (Transfer)\n\nintro\n\n## Transfer to `solar-50` (median relative error %)\n\n| model | 100 % | 100 % pre |\n|---|---|---|\n| MLP | 20.1 (24.2) | 19.0 |\n| JacMLP | - | 21.5 |\n\n## Transfer to `braided-50` (median relative error %)\n\n| model | 100 % |\n|---|---|\n| MLP | 30.0 |\n\n## Cells\n\n| cell | state |\n|---|---|\n| `a` | Done |\n";
-        let t = report_tables(md);
-        assert_eq!(t.len(), 2, "{t:?}");
-        assert_eq!(t[0].title, "Transfer to solar-50 (median relative error %)");
-        assert_eq!(t[0].header, ["model", "100 %", "100 % pre"]);
-        assert_eq!(
-            t[0].rows,
-            [
-                vec!["MLP", "20.1 (24.2)", "19.0"],
-                vec!["JacMLP", "-", "21.5"]
-            ]
-        );
-        assert_eq!(t[1].rows, [vec!["MLP", "30.0"]]);
-    }
     use ratatui::Terminal;
     use ratatui::backend::TestBackend;
 
