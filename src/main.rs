@@ -42,9 +42,9 @@ enum Command {
     #[command(subcommand)]
     Robot(RobotCmd),
     /// Train a model on a dataset (resumes an interrupted run in the same folder).
-    Train(TrainCli),
+    Train(cli::learn::TrainArgs),
     /// Evaluate a checkpoint (or the no-motion baseline) on a split.
-    Eval(EvalCli),
+    Eval(cli::learn::EvalArgs),
     /// Export a checkpoint as an ONNX model (in: the paper's row up to the move; out: the predicted s_1), checked in tract before it is written.
     Export(cli::export::ExportCli),
     /// Predict one sample with a checkpoint.
@@ -201,20 +201,6 @@ impl ClapArgs for CableOverrides {
     }
 }
 
-/// Where a command writes its Rerun recording.
-#[derive(ClapArgs, Clone, Default)]
-struct RrdArgs {
-    /// Recording file (default: in the run's folder).
-    #[arg(long)]
-    rrd: Option<PathBuf>,
-    /// Write no recording.
-    #[arg(long, conflicts_with = "rrd")]
-    no_rrd: bool,
-    /// Also stream the recording to a running viewer (default rerun+http://127.0.0.1:9876/proxy).
-    #[arg(long, num_args = 0..=1)]
-    connect: Option<Option<String>>,
-}
-
 #[derive(ClapArgs)]
 struct PlanCli {
     /// The model's checkpoint folder (runs/checkpoints/...).
@@ -261,7 +247,7 @@ struct PlanCli {
     #[arg(long, default_value = "f32")]
     precision: dlo::model::fast::bf16::Precision,
     #[command(flatten)]
-    rrd: RrdArgs,
+    rrd: cli::record::RrdArgs,
 }
 
 impl PlanCli {
@@ -282,12 +268,7 @@ impl PlanCli {
             threshold: self.threshold,
             scale_to_length: self.scale_to_length,
             out: self.out,
-            rrd: (!self.rrd.no_rrd).then(|| {
-                (
-                    self.rrd.rrd.clone(),
-                    cli::record::connect_url(&self.rrd.connect),
-                )
-            }),
+            rrd: self.rrd.target(),
             json: self.json,
             precision: self.precision,
         }
@@ -415,105 +396,6 @@ enum RecordCmd {
         #[arg(long, num_args = 0..=1)]
         connect: Option<Option<String>>,
     },
-}
-
-#[derive(ClapArgs)]
-struct TrainCli {
-    /// Dataset folder or name under runs/datasets/.
-    #[arg(long)]
-    dataset: String,
-    /// Architecture: mlp, transformer, jacmlp or inbilstm.
-    #[arg(long)]
-    model: dlo::model::ModelKind,
-    /// Orientation representation (default: the paper's best for the model).
-    #[arg(long)]
-    rotation: Option<dlo::features::Rotation>,
-    /// Move representation: end-pose or difference.
-    #[arg(long = "move")]
-    move_: Option<dlo::features::Move>,
-    /// Cable representation: points or edges.
-    #[arg(long)]
-    cable: Option<dlo::features::Cable>,
-    /// Data augmentation: none or zero-motion.
-    #[arg(long, default_value = "none")]
-    augment: dlo::train::Augment,
-    /// Most epochs (the cap; early stopping usually ends training first).
-    #[arg(long, default_value_t = 100, value_parser = dlo::cli::values::at_least_one)]
-    epochs: usize,
-    /// Epochs without validation improvement before stopping.
-    #[arg(long, default_value_t = 10, value_parser = dlo::cli::values::at_least_one)]
-    patience: usize,
-    /// The fewest optimiser steps before early stopping may end the run (the epoch cap is
-    /// raised to reach them): a small set then trains as many steps as a large one, keeping
-    /// its best validation epoch. 0: no floor.
-    #[arg(long, default_value_t = 0)]
-    min_steps: usize,
-    /// Samples per optimiser step.
-    #[arg(long, default_value_t = 128, value_parser = dlo::cli::values::at_least_one)]
-    batch_size: usize,
-    /// Adam's learning rate.
-    #[arg(long, default_value_t = 5e-4, value_parser = dlo::cli::values::positive)]
-    learning_rate: f64,
-    /// Random seed (initial weights, batch order, training subset).
-    #[arg(long, default_value_t = 0)]
-    seed: u64,
-    /// Train on this fraction of the training split (a seeded subset).
-    #[arg(long, default_value_t = 1.0, value_parser = dlo::cli::values::fraction)]
-    train_fraction: f64,
-    /// Stop after this many seconds (the batch under way finishes; the epoch is cut there and validated).
-    #[arg(long, value_parser = dlo::cli::values::non_negative)]
-    time_limit: Option<f64>,
-    /// Start from a pretrained checkpoint (same model and representation).
-    #[arg(long)]
-    init_from: Option<PathBuf>,
-    /// Checkpoint folder (default runs/checkpoints/<dataset>-<model>-<representation>[-aug]-seed<N>).
-    #[arg(long)]
-    out: Option<PathBuf>,
-    /// No progress bar or epoch lines.
-    #[arg(long)]
-    quiet: bool,
-    /// Print the final summary as JSON (progress stays on stderr).
-    #[arg(long)]
-    json: bool,
-    /// The arithmetic of the matrix products: f32, or bf16 (bf16 inputs, f32 accumulation,
-    /// on the AMX tiles or AVX-512 BF16 where the CPU has them; f32 elsewhere, with a note).
-    #[arg(long, default_value = "f32")]
-    precision: dlo::model::fast::bf16::Precision,
-    /// Validation samples (with predictions) drawn into the recording after training.
-    #[arg(long, default_value_t = 8, value_parser = dlo::cli::values::count)]
-    record_samples: usize,
-    #[command(flatten)]
-    rrd: RrdArgs,
-}
-
-#[derive(ClapArgs)]
-struct EvalCli {
-    /// Checkpoint folder (runs/checkpoints/...).
-    #[arg(long, required_unless_present = "no_motion")]
-    checkpoint: Option<PathBuf>,
-    /// Evaluate the no-motion baseline (predicts that the cable does not move).
-    #[arg(long)]
-    no_motion: bool,
-    /// Dataset folder, or the name of one under runs/datasets/.
-    #[arg(long)]
-    dataset: String,
-    /// Split: train, val or test.
-    #[arg(long, default_value = "test")]
-    split: dlo::dataset::Split,
-    /// Test-time length scaling to a cable of this length [m] (from the checkpoint's).
-    #[arg(long, value_parser = dlo::cli::values::positive)]
-    scale_to_length: Option<f64>,
-    /// Output folder (default <checkpoint>/eval/<dataset>-<split>).
-    #[arg(long)]
-    out: Option<PathBuf>,
-    /// Print the summary as JSON.
-    #[arg(long)]
-    json: bool,
-    /// The arithmetic of the model's products: f32, or bf16 (bf16 inputs, f32 accumulation).
-    #[arg(long, default_value = "f32")]
-    precision: dlo::model::fast::bf16::Precision,
-    #[command(flatten)]
-    rrd: RrdArgs,
 }
 
 // Parsed once per run: the size of the largest variant does not matter.
@@ -879,49 +761,8 @@ fn run(args: Args) -> anyhow::Result<()> {
             start_joints.as_deref(),
             json,
         ),
-        Command::Train(t) => cli::learn::train_cmd(
-            &g,
-            &cli::learn::TrainArgs {
-                dataset: t.dataset,
-                model: t.model,
-                rotation: t.rotation,
-                move_: t.move_,
-                cable: t.cable,
-                augment: t.augment,
-                epochs: t.epochs,
-                patience: t.patience,
-                batch_size: t.batch_size,
-                learning_rate: t.learning_rate,
-                seed: t.seed,
-                train_fraction: t.train_fraction,
-                time_limit_s: t.time_limit,
-                min_steps: t.min_steps,
-                init_from: t.init_from,
-                out: t.out,
-                quiet: t.quiet || t.json,
-                json: t.json,
-                precision: t.precision,
-                record_samples: t.record_samples,
-                rrd: (!t.rrd.no_rrd)
-                    .then(|| (t.rrd.rrd.clone(), cli::record::connect_url(&t.rrd.connect))),
-            },
-        ),
-        Command::Eval(e) => cli::learn::eval_cmd(
-            &g,
-            &cli::learn::EvalArgs {
-                checkpoint: e.checkpoint,
-                no_motion: e.no_motion,
-                dataset: e.dataset,
-                split: e.split,
-                scale_to_length: e.scale_to_length,
-                out: e.out,
-                json: e.json,
-                precision: e.precision,
-                rrd: (!e.rrd.no_rrd)
-                    .then(|| (e.rrd.rrd.clone(), cli::record::connect_url(&e.rrd.connect))),
-            },
-        )
-        .map(|_| ()),
+        Command::Train(t) => cli::learn::train_cmd(&g, &t),
+        Command::Eval(e) => cli::learn::eval_cmd(&g, &e).map(|_| ()),
         Command::Sweep(SweepCmd::Run {
             spec,
             jobs,

@@ -84,13 +84,13 @@ pub fn demo(g: &Globals, rig: &Rig) -> Result<()> {
                 learning_rate: 5e-4,
                 seed: 0,
                 train_fraction: 1.0,
-                time_limit_s: Some(TRAIN_SECONDS),
+                time_limit: Some(TRAIN_SECONDS),
                 init_from: None,
                 out: Some(ckpt.clone()),
                 quiet: false,
                 precision: Default::default(),
                 record_samples: 0,
-                rrd: None,
+                rrd: super::record::RrdArgs::none(),
             },
         )?;
     }
@@ -98,7 +98,11 @@ pub fn demo(g: &Globals, rig: &Rig) -> Result<()> {
     println!("\n== 3/3 evaluation on the test split");
     let eval = |checkpoint: Option<std::path::PathBuf>| {
         let no_motion = checkpoint.is_none();
-        let rrd = checkpoint.as_ref().map(|_| (None, None));
+        let rrd = if checkpoint.is_some() {
+            super::record::RrdArgs::default()
+        } else {
+            super::record::RrdArgs::none()
+        };
         eval_cmd(
             g,
             &EvalArgs {

@@ -10,36 +10,77 @@ use crate::eval::{EvalSummary, predict, results, summarize, write_outputs};
 use crate::features::{Cable, Move, Representation, Rotation};
 use crate::model::{ModelKind, ModelSpec};
 use crate::progress::Reporter;
-use crate::train::{Augment, TrainSpec, checkpoint, train};
+use crate::train::{TrainSpec, checkpoint, train};
 
-/// Options of `dlo train`.
+/// Options of `dlo train`: the command line's, and what the demo and scripts build; turned
+/// into a [`TrainSpec`] by [`TrainArgs::spec`] alone.
+#[derive(Debug, Clone, clap::Args)]
 pub struct TrainArgs {
+    /// Dataset folder or name under runs/datasets/.
+    #[arg(long)]
     pub dataset: String,
-    pub model: ModelKind,
-    pub rotation: Option<Rotation>,
-    pub move_: Option<Move>,
-    pub cable: Option<Cable>,
-    pub augment: Augment,
+    /// Architecture: mlp, transformer, jacmlp or inbilstm.
+    #[arg(long)]
+    pub model: crate::model::ModelKind,
+    /// Orientation representation (default: the paper's best for the model).
+    #[arg(long)]
+    pub rotation: Option<crate::features::Rotation>,
+    /// Move representation: end-pose or difference.
+    #[arg(long = "move")]
+    pub move_: Option<crate::features::Move>,
+    /// Cable representation: points or edges.
+    #[arg(long)]
+    pub cable: Option<crate::features::Cable>,
+    /// Data augmentation: none or zero-motion.
+    #[arg(long, default_value = "none")]
+    pub augment: crate::train::Augment,
+    /// Most epochs (the cap; early stopping usually ends training first).
+    #[arg(long, default_value_t = 100, value_parser = crate::cli::values::at_least_one)]
     pub epochs: usize,
+    /// Epochs without validation improvement before stopping.
+    #[arg(long, default_value_t = 10, value_parser = crate::cli::values::at_least_one)]
     pub patience: usize,
-    pub batch_size: usize,
-    pub learning_rate: f64,
-    pub seed: u64,
-    pub train_fraction: f64,
-    pub time_limit_s: Option<f64>,
-    /// The fewest optimiser steps before early stopping may end the run.
+    /// The fewest optimiser steps before early stopping may end the run (the epoch cap is
+    /// raised to reach them): a small set then trains as many steps as a large one, keeping
+    /// its best validation epoch. 0: no floor.
+    #[arg(long, default_value_t = 0)]
     pub min_steps: usize,
+    /// Samples per optimiser step.
+    #[arg(long, default_value_t = 128, value_parser = crate::cli::values::at_least_one)]
+    pub batch_size: usize,
+    /// Adam's learning rate.
+    #[arg(long, default_value_t = 5e-4, value_parser = crate::cli::values::positive)]
+    pub learning_rate: f64,
+    /// Random seed (initial weights, batch order, training subset).
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Train on this fraction of the training split (a seeded subset).
+    #[arg(long, default_value_t = 1.0, value_parser = crate::cli::values::fraction)]
+    pub train_fraction: f64,
+    /// Stop after this many seconds (the batch under way finishes; the epoch is cut there and validated).
+    #[arg(long, value_parser = crate::cli::values::non_negative)]
+    pub time_limit: Option<f64>,
+    /// Start from a pretrained checkpoint (same model and representation).
+    #[arg(long)]
     pub init_from: Option<PathBuf>,
+    /// Checkpoint folder (default runs/checkpoints/<dataset>-<model>-<representation>[-aug]-seed<N>).
+    #[arg(long)]
     pub out: Option<PathBuf>,
+    /// No progress bar or epoch lines.
+    #[arg(long)]
     pub quiet: bool,
-    /// Print the final summary as JSON (on stdout; progress stays on stderr).
+    /// Print the final summary as JSON (progress stays on stderr).
+    #[arg(long)]
     pub json: bool,
-    /// The arithmetic of the matrix products.
+    /// The arithmetic of the matrix products: f32, or bf16 (bf16 inputs, f32 accumulation,
+    /// on the AMX tiles or AVX-512 BF16 where the CPU has them; f32 elsewhere, with a note).
+    #[arg(long, default_value = "f32")]
     pub precision: crate::model::fast::bf16::Precision,
-    /// Validation samples drawn into the recording after training.
+    /// Validation samples (with predictions) drawn into the recording after training.
+    #[arg(long, default_value_t = 8, value_parser = crate::cli::values::count)]
     pub record_samples: usize,
-    /// `(path, viewer)` of the recording, if any (path default `<checkpoint>/train.rrd`).
-    pub rrd: Option<(Option<PathBuf>, Option<String>)>,
+    #[command(flatten)]
+    pub rrd: super::record::RrdArgs,
 }
 
 /// The representation: the paper's best for the model, with any part overridden.
@@ -57,38 +98,50 @@ pub fn representation(
     }
 }
 
+impl TrainArgs {
+    /// The training these options describe, and the checkpoint folder it trains into
+    /// (`--out`, else `runs/checkpoints/<run name>`).
+    pub fn spec(&self, runs: &Path) -> (TrainSpec, PathBuf) {
+        let dir = registry::resolve(&self.dataset, runs);
+        let rep = representation(self.model, self.rotation, self.move_, self.cable);
+        let mut spec =
+            TrainSpec::paper(dir.clone(), ModelSpec::paper(self.model), rep, self.augment);
+        spec.epochs = self.epochs;
+        spec.patience = self.patience;
+        spec.batch_size = self.batch_size;
+        spec.optimizer.learning_rate = self.learning_rate;
+        spec.seed = self.seed;
+        spec.train_fraction = self.train_fraction;
+        spec.time_limit_s = self.time_limit;
+        spec.min_steps = self.min_steps;
+        spec.init_from = self.init_from.clone();
+        spec.precision = self.precision;
+        let out = self.out.clone().unwrap_or_else(|| {
+            runs.join("checkpoints").join(crate::train::run_name(
+                &dir.display().to_string(),
+                self.model,
+                &rep,
+                self.augment,
+                self.seed,
+            ))
+        });
+        (spec, out)
+    }
+}
+
 pub fn train_cmd(g: &Globals, a: &TrainArgs) -> Result<()> {
     if a.model == ModelKind::NoMotion {
         bail!(
             "the no-motion baseline has nothing to train; evaluate it with `dlo eval --model no-motion`"
         );
     }
-    let dir = registry::resolve(&a.dataset, &g.runs);
-    let rep = representation(a.model, a.rotation, a.move_, a.cable);
-    let mut spec = TrainSpec::paper(dir.clone(), ModelSpec::paper(a.model), rep, a.augment);
-    spec.epochs = a.epochs;
-    spec.patience = a.patience;
-    spec.batch_size = a.batch_size;
-    spec.optimizer.learning_rate = a.learning_rate;
-    spec.seed = a.seed;
-    spec.train_fraction = a.train_fraction;
-    spec.time_limit_s = a.time_limit_s;
-    spec.min_steps = a.min_steps;
-    spec.init_from = a.init_from.clone();
-    spec.precision = a.precision;
-    let out = a.out.clone().unwrap_or_else(|| {
-        g.runs.join("checkpoints").join(crate::train::run_name(
-            &dir.display().to_string(),
-            a.model,
-            &rep,
-            a.augment,
-            a.seed,
-        ))
-    });
+    let (spec, out) = a.spec(&g.runs);
+    let dir = spec.dataset.clone();
+    let quiet = a.quiet || a.json;
     let (reporter, rx) = Reporter::channel();
-    let recorder = match &a.rrd {
+    let recorder = match a.rrd.target() {
         Some((path, connect)) => {
-            let p = path.clone().unwrap_or_else(|| out.join("train.rrd"));
+            let p = path.unwrap_or_else(|| out.join("train.rrd"));
             Some(std::sync::Arc::new(crate::record::Recorder::create(
                 "dlo_train",
                 &p,
@@ -102,7 +155,7 @@ pub fn train_cmd(g: &Globals, a: &TrainArgs) -> Result<()> {
             let r = r.clone();
             progress_bar::spawn_with(
                 rx,
-                a.quiet,
+                quiet,
                 Box::new(move |ev| {
                     if let crate::progress::Event::Epoch(report) = ev {
                         let _ = crate::record::scene::log_epoch(&r.rec, report);
@@ -110,7 +163,7 @@ pub fn train_cmd(g: &Globals, a: &TrainArgs) -> Result<()> {
                 }),
             )
         }
-        None => progress_bar::spawn(rx, a.quiet),
+        None => progress_bar::spawn(rx, quiet),
     };
     let res = train(&spec, &out, &reporter);
     drop(reporter);
@@ -172,19 +225,34 @@ pub fn train_cmd(g: &Globals, a: &TrainArgs) -> Result<()> {
 }
 
 /// Options of `dlo eval`.
+#[derive(Debug, Clone, clap::Args)]
 pub struct EvalArgs {
+    /// Checkpoint folder (runs/checkpoints/...).
+    #[arg(long, required_unless_present = "no_motion")]
     pub checkpoint: Option<PathBuf>,
-    /// Evaluate the no-motion baseline instead of a checkpoint.
+    /// Evaluate the no-motion baseline (predicts that the cable does not move).
+    #[arg(long)]
     pub no_motion: bool,
+    /// Dataset folder, or the name of one under runs/datasets/.
+    #[arg(long)]
     pub dataset: String,
-    pub split: Split,
+    /// Split: train, val or test.
+    #[arg(long, default_value = "test")]
+    pub split: crate::dataset::Split,
+    /// Test-time length scaling to a cable of this length [m] (from the checkpoint's).
+    #[arg(long, value_parser = crate::cli::values::positive)]
     pub scale_to_length: Option<f64>,
+    /// Output folder (default <checkpoint>/eval/<dataset>-<split>).
+    #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Print the summary as JSON.
+    #[arg(long)]
     pub json: bool,
-    /// The arithmetic of the model's products.
+    /// The arithmetic of the model's products: f32, or bf16 (bf16 inputs, f32 accumulation).
+    #[arg(long, default_value = "f32")]
     pub precision: crate::model::fast::bf16::Precision,
-    /// `(path, viewer)` of a recording of the 5th / 50th / 95th percentile samples.
-    pub rrd: Option<(Option<PathBuf>, Option<String>)>,
+    #[command(flatten)]
+    pub rrd: super::record::RrdArgs,
 }
 
 pub fn eval_cmd(g: &Globals, a: &EvalArgs) -> Result<EvalSummary> {
@@ -256,8 +324,8 @@ pub fn eval_cmd(g: &Globals, a: &EvalArgs) -> Result<EvalSummary> {
         ))
     });
     let files = write_outputs(&out, &summary, &res, samples, &preds)?;
-    if let (Some((path, connect)), Some(c)) = (&a.rrd, &a.checkpoint) {
-        let p = path.clone().unwrap_or_else(|| out.join("eval.rrd"));
+    if let (Some((path, connect)), Some(c)) = (a.rrd.target(), &a.checkpoint) {
+        let p = path.unwrap_or_else(|| out.join("eval.rrd"));
         let quiet = a.json;
         let recorded = super::record::record_eval_cmd(
             g,

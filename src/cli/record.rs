@@ -9,6 +9,35 @@ use crate::dataset::{Dataset, Split, registry};
 use crate::record::views::{percentile_indices, record_dataset, record_samples};
 use crate::record::{DEFAULT_VIEWER, Recorder};
 
+/// Where a command writes its Rerun recording (`--rrd`, `--no-rrd`, `--connect`).
+#[derive(Debug, clap::Args, Clone, Default)]
+pub struct RrdArgs {
+    /// Recording file (default: in the run's folder).
+    #[arg(long)]
+    pub rrd: Option<PathBuf>,
+    /// Write no recording.
+    #[arg(long, conflicts_with = "rrd")]
+    pub no_rrd: bool,
+    /// Also stream the recording to a running viewer (default rerun+http://127.0.0.1:9876/proxy).
+    #[arg(long, num_args = 0..=1)]
+    pub connect: Option<Option<String>>,
+}
+
+impl RrdArgs {
+    /// No recording.
+    pub fn none() -> RrdArgs {
+        RrdArgs {
+            no_rrd: true,
+            ..Default::default()
+        }
+    }
+
+    /// `(path, viewer)` of the recording, `None` for none (path `None`: the command's default).
+    pub fn target(&self) -> Option<(Option<PathBuf>, Option<String>)> {
+        (!self.no_rrd).then(|| (self.rrd.clone(), connect_url(&self.connect)))
+    }
+}
+
 /// `--connect` given without a value means the default viewer address.
 pub fn connect_url(connect: &Option<Option<String>>) -> Option<String> {
     connect
