@@ -48,27 +48,11 @@ enum Command {
     /// Export a checkpoint as an ONNX model (in: the paper's row up to the move; out: the predicted s_1), checked in tract before it is written.
     Export(cli::export::ExportCli),
     /// Predict one sample with a checkpoint.
-    Predict {
-        /// Checkpoint folder (runs/checkpoints/...).
-        #[arg(long)]
-        checkpoint: PathBuf,
-        /// Dataset folder, or the name of one under runs/datasets/.
-        #[arg(long)]
-        dataset: String,
-        /// Split: train, val or test.
-        #[arg(long, default_value = "test")]
-        split: dlo::dataset::Split,
-        /// The sample's index in the split (0-based).
-        #[arg(long)]
-        index: usize,
-        /// Print JSON instead of text.
-        #[arg(long)]
-        json: bool,
-    },
+    Predict(cli::learn::PredictArgs),
     /// Plan gripper moves that bring the cable to targets (CEM with a model), executed in the simulator.
-    Plan(PlanCli),
+    Plan(cli::plan::PlanCli),
     /// Closed-loop shaping: plan, execute, observe, repeat until close to the target.
-    Shape(PlanCli),
+    Shape(cli::plan::PlanCli),
     /// Experiment sweeps: run (resumable), status, report.
     #[command(subcommand)]
     Sweep(SweepCmd),
@@ -201,80 +185,6 @@ impl ClapArgs for CableOverrides {
     }
 }
 
-#[derive(ClapArgs)]
-struct PlanCli {
-    /// The model's checkpoint folder (runs/checkpoints/...).
-    #[arg(long)]
-    checkpoint: PathBuf,
-    /// Dataset folder, or the name of one under runs/datasets/ (its samples are the targets).
-    #[arg(long)]
-    dataset: String,
-    /// Split the targets come from: train, val or test.
-    #[arg(long, default_value = "test")]
-    split: dlo::dataset::Split,
-    /// Targets: the s_1 of these samples (start: their s_0); indices or ranges that include
-    /// their end, as bash's {0..99} does (`0..99` is 100 targets; `0..<99` leaves 99 out).
-    #[arg(long, num_args = 1.., required = true, value_parser = dlo::cli::values::indices)]
-    indices: Vec<Vec<usize>>,
-    /// CEM population.
-    #[arg(long, default_value_t = 64, value_parser = dlo::cli::values::at_least_one)]
-    samples: usize,
-    /// CEM elites: the best candidates the next iteration's distribution is fitted to.
-    #[arg(long, default_value_t = 8, value_parser = dlo::cli::values::at_least_one)]
-    elites: usize,
-    /// CEM iterations per plan.
-    #[arg(long, default_value_t = 10, value_parser = dlo::cli::values::at_least_one)]
-    iterations: usize,
-    /// Random seed of the CEM sampling.
-    #[arg(long, default_value_t = 0)]
-    seed: u64,
-    /// Closed loop (`shape`): most plans per target.
-    #[arg(long, default_value_t = 5, value_parser = dlo::cli::values::at_least_one)]
-    rounds: usize,
-    /// Closed loop: stop when the executed L3 is below this [m].
-    #[arg(long, default_value_t = 0.01, value_parser = dlo::cli::values::positive)]
-    threshold: f64,
-    /// Test-time length scaling to a cable of this length [m].
-    #[arg(long, value_parser = dlo::cli::values::positive)]
-    scale_to_length: Option<f64>,
-    /// Output folder (default runs/plans/<checkpoint>-<dataset>-<split>).
-    #[arg(long)]
-    out: Option<PathBuf>,
-    /// Print the summary as JSON.
-    #[arg(long)]
-    json: bool,
-    /// The arithmetic of the model's products: f32, or bf16 (bf16 inputs, f32 accumulation).
-    #[arg(long, default_value = "f32")]
-    precision: dlo::model::fast::bf16::Precision,
-    #[command(flatten)]
-    rrd: cli::record::RrdArgs,
-}
-
-impl PlanCli {
-    fn args(self, closed_loop: bool) -> cli::plan::PlanArgs {
-        cli::plan::PlanArgs {
-            checkpoint: self.checkpoint,
-            dataset: self.dataset,
-            split: self.split,
-            indices: self.indices.concat(),
-            cem: dlo::plan::CemSpec {
-                samples: self.samples,
-                elites: self.elites,
-                iterations: self.iterations,
-                seed: self.seed,
-                ..Default::default()
-            },
-            rounds: if closed_loop { self.rounds } else { 1 },
-            threshold: self.threshold,
-            scale_to_length: self.scale_to_length,
-            out: self.out,
-            rrd: self.rrd.target(),
-            json: self.json,
-            precision: self.precision,
-        }
-    }
-}
-
 #[derive(Subcommand)]
 enum SweepCmd {
     /// Run every cell not done yet (interrupted cells resume); writes the report at the end.
@@ -346,7 +256,7 @@ enum SweepCmd {
         #[arg(long)]
         quick: bool,
     },
-    /// Write report.md, results.csv, figures/*.svg and sweep.rrd.
+    /// Write report.md (and its tables as report.json), results.csv, figures/*.svg and sweep.rrd.
     Report {
         /// The sweep's name, or its spec file.
         name: String,
@@ -840,13 +750,7 @@ fn run(args: Args) -> anyhow::Result<()> {
         )
         .map(|_| ()),
         Command::Export(e) => e.run(&g).map(|_| ()),
-        Command::Predict {
-            checkpoint,
-            dataset,
-            split,
-            index,
-            json,
-        } => cli::learn::predict_cmd(&g, &checkpoint, &dataset, split, index, json),
+        Command::Predict(p) => p.run(&g),
         Command::Metric(MetricCmd::L3 { a, b, json }) => cli::metric_l3(&a, &b, json),
         Command::Bench(BenchCmd::Io { megabytes, json }) => {
             bench_out(dlo::bench::dataset_io(megabytes)?, json)

@@ -359,7 +359,40 @@ pub fn eval_cmd(g: &Globals, a: &EvalArgs) -> Result<EvalSummary> {
     Ok(summary)
 }
 
-pub fn predict_cmd(
+/// Options of `dlo predict`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct PredictArgs {
+    /// Checkpoint folder (runs/checkpoints/...).
+    #[arg(long)]
+    pub checkpoint: PathBuf,
+    /// Dataset folder, or the name of one under runs/datasets/.
+    #[arg(long)]
+    pub dataset: String,
+    /// Split: train, val or test.
+    #[arg(long, default_value = "test")]
+    pub split: Split,
+    /// The sample's index in the split (0-based).
+    #[arg(long)]
+    pub index: usize,
+    /// Print JSON instead of text.
+    #[arg(long)]
+    pub json: bool,
+}
+
+impl PredictArgs {
+    pub fn run(&self, g: &Globals) -> Result<()> {
+        predict_cmd(
+            g,
+            &self.checkpoint,
+            &self.dataset,
+            self.split,
+            self.index,
+            self.json,
+        )
+    }
+}
+
+fn predict_cmd(
     g: &Globals,
     checkpoint_dir: &Path,
     dataset: &str,

@@ -27,6 +27,83 @@ pub struct PlanArgs {
     pub precision: crate::model::fast::bf16::Precision,
 }
 
+/// The options of `dlo plan` and `dlo shape` (the closed loop's `--rounds` and
+/// `--threshold` matter to `shape` only).
+#[derive(Debug, Clone, clap::Args)]
+pub struct PlanCli {
+    /// The model's checkpoint folder (runs/checkpoints/...).
+    #[arg(long)]
+    pub checkpoint: PathBuf,
+    /// Dataset folder, or the name of one under runs/datasets/ (its samples are the targets).
+    #[arg(long)]
+    pub dataset: String,
+    /// Split the targets come from: train, val or test.
+    #[arg(long, default_value = "test")]
+    pub split: crate::dataset::Split,
+    /// Targets: the s_1 of these samples (start: their s_0); indices or ranges that include
+    /// their end, as bash's {0..99} does (`0..99` is 100 targets; `0..<99` leaves 99 out).
+    #[arg(long, num_args = 1.., required = true, value_parser = crate::cli::values::indices)]
+    pub indices: Vec<Vec<usize>>,
+    /// CEM population.
+    #[arg(long, default_value_t = 64, value_parser = crate::cli::values::at_least_one)]
+    pub samples: usize,
+    /// CEM elites: the best candidates the next iteration's distribution is fitted to.
+    #[arg(long, default_value_t = 8, value_parser = crate::cli::values::at_least_one)]
+    pub elites: usize,
+    /// CEM iterations per plan.
+    #[arg(long, default_value_t = 10, value_parser = crate::cli::values::at_least_one)]
+    pub iterations: usize,
+    /// Random seed of the CEM sampling.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Closed loop (`shape`): most plans per target.
+    #[arg(long, default_value_t = 5, value_parser = crate::cli::values::at_least_one)]
+    pub rounds: usize,
+    /// Closed loop: stop when the executed L3 is below this [m].
+    #[arg(long, default_value_t = 0.01, value_parser = crate::cli::values::positive)]
+    pub threshold: f64,
+    /// Test-time length scaling to a cable of this length [m].
+    #[arg(long, value_parser = crate::cli::values::positive)]
+    pub scale_to_length: Option<f64>,
+    /// Output folder (default runs/plans/<checkpoint>-<dataset>-<split>).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Print the summary as JSON.
+    #[arg(long)]
+    pub json: bool,
+    /// The arithmetic of the model's products: f32, or bf16 (bf16 inputs, f32 accumulation).
+    #[arg(long, default_value = "f32")]
+    pub precision: crate::model::fast::bf16::Precision,
+    #[command(flatten)]
+    pub rrd: super::record::RrdArgs,
+}
+
+impl PlanCli {
+    /// What `plan` (`closed_loop` false) or `shape` runs.
+    pub fn args(self, closed_loop: bool) -> PlanArgs {
+        PlanArgs {
+            checkpoint: self.checkpoint,
+            dataset: self.dataset,
+            split: self.split,
+            indices: self.indices.concat(),
+            cem: crate::plan::CemSpec {
+                samples: self.samples,
+                elites: self.elites,
+                iterations: self.iterations,
+                seed: self.seed,
+                ..Default::default()
+            },
+            rounds: if closed_loop { self.rounds } else { 1 },
+            threshold: self.threshold,
+            scale_to_length: self.scale_to_length,
+            out: self.out,
+            rrd: self.rrd.target(),
+            json: self.json,
+            precision: self.precision,
+        }
+    }
+}
+
 fn pts(v: &[[f64; 3]]) -> State {
     std::array::from_fn(|i| nalgebra::Vector3::from(v[i]))
 }
