@@ -55,7 +55,7 @@ enum Command {
     Shape(cli::plan::PlanCli),
     /// Experiment sweeps: run (resumable), status, report.
     #[command(subcommand)]
-    Sweep(SweepCmd),
+    Sweep(cli::sweep::SweepCmd),
     /// Rerun recordings (.rrd) of dataset samples and evaluations.
     #[command(subcommand)]
     Record(RecordCmd),
@@ -183,84 +183,6 @@ impl ClapArgs for CableOverrides {
     fn augment_args_for_update(cmd: clap::Command) -> clap::Command {
         Self::augment_args(cmd)
     }
-}
-
-#[derive(Subcommand)]
-enum SweepCmd {
-    /// Run every cell not done yet (interrupted cells resume); writes the report at the end.
-    Run {
-        /// Experiment spec (TOML; examples in experiments/).
-        spec: PathBuf,
-        /// Parallel work units: sweep cells run at once (each gets cores / jobs threads).
-        #[arg(long, default_value_t = 1, value_parser = dlo::cli::values::at_least_one)]
-        jobs: usize,
-        /// Tiny datasets and 2 epochs per cell: the whole sweep in minutes.
-        #[arg(long)]
-        quick: bool,
-        /// No progress bars.
-        #[arg(long)]
-        quiet: bool,
-    },
-    /// Cells and their states: done, running, failed (with the error), interrupted, pending;
-    /// merged with Slurm's view (squeue / sacct) for submitted cells.
-    Status {
-        /// The sweep's name, or its spec file.
-        name: String,
-        /// Print JSON instead of text.
-        #[arg(long)]
-        json: bool,
-    },
-    /// Run exactly one cell (what each Slurm array task runs).
-    Cell {
-        /// Experiment spec (TOML).
-        spec: PathBuf,
-        /// The cell's index in the spec's cell list (0-based).
-        #[arg(long)]
-        index: usize,
-        /// The --quick variant of the sweep.
-        #[arg(long)]
-        quick: bool,
-    },
-    /// Submit the cells as Slurm job arrays (one task per cell).
-    Submit {
-        /// Experiment spec (TOML).
-        spec: PathBuf,
-        /// Use Slurm (the only scheduler supported).
-        #[arg(long, required = true)]
-        slurm: bool,
-        /// Slurm partition (sbatch --partition).
-        #[arg(long)]
-        partition: Option<String>,
-        /// Time limit per task, HH:MM:SS.
-        #[arg(long)]
-        time: Option<String>,
-        /// Cores per task (sbatch --cpus-per-task).
-        #[arg(long, value_parser = dlo::cli::values::at_least_one)]
-        cpus_per_task: Option<usize>,
-        /// Memory per task (sbatch --mem, e.g. 8G).
-        #[arg(long)]
-        mem: Option<String>,
-        /// Generic resources per task (sbatch --gres).
-        #[arg(long)]
-        gres: Option<String>,
-        /// The dlo binary the nodes run (default: this one).
-        #[arg(long)]
-        dlo: Option<PathBuf>,
-        /// Print the scripts instead of submitting.
-        #[arg(long)]
-        dry_run: bool,
-        /// Only cells that are not done, pending or running (after failures or timeouts).
-        #[arg(long)]
-        missing: bool,
-        /// The --quick variant of the sweep.
-        #[arg(long)]
-        quick: bool,
-    },
-    /// Write report.md (and its tables as report.json), results.csv, figures/*.svg and sweep.rrd.
-    Report {
-        /// The sweep's name, or its spec file.
-        name: String,
-    },
 }
 
 #[derive(Subcommand)]
@@ -673,46 +595,7 @@ fn run(args: Args) -> anyhow::Result<()> {
         ),
         Command::Train(t) => cli::learn::train_cmd(&g, &t),
         Command::Eval(e) => cli::learn::eval_cmd(&g, &e).map(|_| ()),
-        Command::Sweep(SweepCmd::Run {
-            spec,
-            jobs,
-            quick,
-            quiet,
-        }) => cli::sweep::run(&g, &spec, jobs, quick, quiet),
-        Command::Sweep(SweepCmd::Status { name, json }) => cli::sweep::status(&g, &name, json),
-        Command::Sweep(SweepCmd::Cell { spec, index, quick }) => {
-            cli::sweep::cell(&g, &spec, index, quick)
-        }
-        Command::Sweep(SweepCmd::Submit {
-            spec,
-            slurm: _,
-            partition,
-            time,
-            cpus_per_task,
-            mem,
-            gres,
-            dlo,
-            dry_run,
-            missing,
-            quick,
-        }) => cli::sweep::submit(
-            &g,
-            &spec,
-            &cli::sweep::SubmitArgs {
-                quick,
-                slurm: dlo::experiment::slurm::SlurmOptions {
-                    partition,
-                    time,
-                    cpus_per_task,
-                    mem,
-                    gres,
-                    dlo,
-                },
-                dry_run,
-                missing,
-            },
-        ),
-        Command::Sweep(SweepCmd::Report { name }) => cli::sweep::report(&g, &name),
+        Command::Sweep(s) => s.run(&g),
         Command::Plan(p) => cli::plan::run(&g, &p.args(false)).map(|_| ()),
         Command::Shape(p) => cli::plan::run(&g, &p.args(true)).map(|_| ()),
         Command::Record(RecordCmd::Dataset {

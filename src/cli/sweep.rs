@@ -1,6 +1,6 @@
 //! `dlo sweep run|status|report`.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
 
@@ -20,6 +20,130 @@ pub(crate) fn load_spec(path: &Path) -> Result<ExperimentSpec> {
         None => std::fs::read_to_string(path).with_context(|| format!("{}", path.display()))?,
     };
     ExperimentSpec::parse(&text).map_err(|m| anyhow::anyhow!("{}: {m}", path.display()))
+}
+
+/// `dlo sweep …`.
+#[derive(Debug, Clone, clap::Subcommand)]
+pub enum SweepCmd {
+    /// Run every cell not done yet (interrupted cells resume); writes the report at the end.
+    Run {
+        /// Experiment spec (TOML; examples in experiments/).
+        spec: PathBuf,
+        /// Parallel work units: sweep cells run at once (each gets cores / jobs threads).
+        #[arg(long, default_value_t = 1, value_parser = crate::cli::values::at_least_one)]
+        jobs: usize,
+        /// Tiny datasets and 2 epochs per cell: the whole sweep in minutes.
+        #[arg(long)]
+        quick: bool,
+        /// No progress bars.
+        #[arg(long)]
+        quiet: bool,
+    },
+    /// Cells and their states: done, running, failed (with the error), interrupted, pending;
+    /// merged with Slurm's view (squeue / sacct) for submitted cells.
+    Status {
+        /// The sweep's name, or its spec file.
+        name: String,
+        /// Print JSON instead of text.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Run exactly one cell (what each Slurm array task runs).
+    Cell {
+        /// Experiment spec (TOML).
+        spec: PathBuf,
+        /// The cell's index in the spec's cell list (0-based).
+        #[arg(long)]
+        index: usize,
+        /// The --quick variant of the sweep.
+        #[arg(long)]
+        quick: bool,
+    },
+    /// Submit the cells as Slurm job arrays (one task per cell).
+    Submit {
+        /// Experiment spec (TOML).
+        spec: PathBuf,
+        /// Use Slurm (the only scheduler supported).
+        #[arg(long, required = true)]
+        slurm: bool,
+        /// Slurm partition (sbatch --partition).
+        #[arg(long)]
+        partition: Option<String>,
+        /// Time limit per task, HH:MM:SS.
+        #[arg(long)]
+        time: Option<String>,
+        /// Cores per task (sbatch --cpus-per-task).
+        #[arg(long, value_parser = crate::cli::values::at_least_one)]
+        cpus_per_task: Option<usize>,
+        /// Memory per task (sbatch --mem, e.g. 8G).
+        #[arg(long)]
+        mem: Option<String>,
+        /// Generic resources per task (sbatch --gres).
+        #[arg(long)]
+        gres: Option<String>,
+        /// The dlo binary the nodes run (default: this one).
+        #[arg(long)]
+        dlo: Option<PathBuf>,
+        /// Print the scripts instead of submitting.
+        #[arg(long)]
+        dry_run: bool,
+        /// Only cells that are not done, pending or running (after failures or timeouts).
+        #[arg(long)]
+        missing: bool,
+        /// The --quick variant of the sweep.
+        #[arg(long)]
+        quick: bool,
+    },
+    /// Write report.md (and its tables as report.json), results.csv, figures/*.svg and sweep.rrd.
+    Report {
+        /// The sweep's name, or its spec file.
+        name: String,
+    },
+}
+
+impl SweepCmd {
+    pub fn run(self, g: &Globals) -> Result<()> {
+        match self {
+            SweepCmd::Run {
+                spec,
+                jobs,
+                quick,
+                quiet,
+            } => run(g, &spec, jobs, quick, quiet),
+            SweepCmd::Status { name, json } => status(g, &name, json),
+            SweepCmd::Cell { spec, index, quick } => cell(g, &spec, index, quick),
+            SweepCmd::Submit {
+                spec,
+                slurm: _,
+                partition,
+                time,
+                cpus_per_task,
+                mem,
+                gres,
+                dlo,
+                dry_run,
+                missing,
+                quick,
+            } => submit(
+                g,
+                &spec,
+                &SubmitArgs {
+                    quick,
+                    slurm: crate::experiment::slurm::SlurmOptions {
+                        partition,
+                        time,
+                        cpus_per_task,
+                        mem,
+                        gres,
+                        dlo,
+                    },
+                    dry_run,
+                    missing,
+                },
+            ),
+            SweepCmd::Report { name } => report(g, &name),
+        }
+    }
 }
 
 pub fn run(g: &Globals, spec_path: &Path, jobs: usize, quick: bool, quiet: bool) -> Result<()> {
