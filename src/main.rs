@@ -58,7 +58,7 @@ enum Command {
     Sweep(cli::sweep::SweepCmd),
     /// Rerun recordings (.rrd) of dataset samples and evaluations.
     #[command(subcommand)]
-    Record(RecordCmd),
+    Record(cli::record::RecordCmd),
     /// Open a recording: in Rerun's viewer where there is a display, otherwise (and with
     /// --web) in Rerun's web viewer served on local ports, with the ssh line that forwards
     /// them to your laptop. Needs the `rerun` tool (pip install rerun-sdk==0.36.3).
@@ -77,10 +77,10 @@ enum Command {
     },
     /// Metrics, for checking by hand.
     #[command(subcommand)]
-    Metric(MetricCmd),
+    Metric(cli::MetricCmd),
     /// Benchmarks that print timings.
     #[command(subcommand)]
-    Bench(BenchCmd),
+    Bench(cli::bench::BenchCmd),
     /// Shell completions for bash, zsh or fish, generated from this command tree.
     Completions {
         /// The shell.
@@ -110,23 +110,6 @@ enum DocsCmd {
         #[arg(long)]
         check: bool,
     },
-}
-
-/// A dataset, named by `--dataset D` or, as before, by the positional argument.
-#[derive(ClapArgs, Clone)]
-struct DatasetArg {
-    /// Dataset folder, or the name of one under runs/datasets/ (the same as --dataset).
-    #[arg(value_name = "DATASET", required_unless_present = "dataset")]
-    dir: Option<String>,
-    /// Dataset folder, or the name of one under runs/datasets/.
-    #[arg(long = "dataset", value_name = "DATASET", conflicts_with = "dir")]
-    dataset: Option<String>,
-}
-
-impl DatasetArg {
-    fn get(self) -> String {
-        self.dataset.or(self.dir).unwrap_or_default()
-    }
 }
 
 /// Cable parameters that override a preset's (SI units): one option per
@@ -185,51 +168,6 @@ impl ClapArgs for CableOverrides {
     }
 }
 
-#[derive(Subcommand)]
-enum RecordCmd {
-    /// Dataset samples: both arms, s_0 and s_1.
-    Dataset {
-        #[command(flatten)]
-        dataset: DatasetArg,
-        /// Split: train, val or test.
-        #[arg(long, default_value = "test")]
-        split: dlo::dataset::Split,
-        /// The first N samples (default 20).
-        #[arg(long, conflicts_with = "indices", value_parser = dlo::cli::values::at_least_one)]
-        samples: Option<usize>,
-        /// These samples (indices or ranges that include their end, e.g. 0..9).
-        #[arg(long, num_args = 1.., value_parser = dlo::cli::values::indices)]
-        indices: Vec<Vec<usize>>,
-        /// Recording file (default: in the dataset's folder).
-        #[arg(long)]
-        rrd: Option<PathBuf>,
-        /// Also stream the recording to a running viewer (default rerun+http://127.0.0.1:9876/proxy).
-        #[arg(long, num_args = 0..=1)]
-        connect: Option<Option<String>>,
-    },
-    /// The best, median and worst (5th / 50th / 95th percentile) samples of an evaluation.
-    Eval {
-        /// Checkpoint folder (runs/checkpoints/...).
-        #[arg(long)]
-        checkpoint: PathBuf,
-        /// Dataset folder, or the name of one under runs/datasets/.
-        #[arg(long)]
-        dataset: String,
-        /// Split: train, val or test.
-        #[arg(long, default_value = "test")]
-        split: dlo::dataset::Split,
-        /// Further samples to include (indices or ranges that include their end).
-        #[arg(long, num_args = 1.., value_parser = dlo::cli::values::indices)]
-        indices: Vec<Vec<usize>>,
-        /// Recording file (default: in the checkpoint's folder).
-        #[arg(long)]
-        rrd: Option<PathBuf>,
-        /// Also stream the recording to a running viewer (default rerun+http://127.0.0.1:9876/proxy).
-        #[arg(long, num_args = 0..=1)]
-        connect: Option<Option<String>>,
-    },
-}
-
 // Parsed once per run: the size of the largest variant does not matter.
 #[allow(clippy::large_enum_variant)]
 #[derive(Subcommand)]
@@ -237,7 +175,7 @@ enum DatasetCmd {
     /// Validate every split of a dataset folder; exits non-zero at the first bad file.
     Check {
         #[command(flatten)]
-        dataset: DatasetArg,
+        dataset: cli::DatasetArg,
         /// Print JSON instead of text.
         #[arg(long)]
         json: bool,
@@ -245,7 +183,7 @@ enum DatasetCmd {
     /// Sample counts, cable length and motion statistics of a dataset.
     Info {
         #[command(flatten)]
-        dataset: DatasetArg,
+        dataset: cli::DatasetArg,
         /// Print JSON instead of a table.
         #[arg(long)]
         json: bool,
@@ -398,90 +336,6 @@ enum RobotCmd {
     },
 }
 
-#[derive(Subcommand)]
-enum MetricCmd {
-    /// L3 distance between two point lists (files with one `x y z` per line).
-    L3 {
-        /// The first point file.
-        a: PathBuf,
-        /// The second point file (as many points as the first).
-        b: PathBuf,
-        /// Print JSON instead of the number alone.
-        #[arg(long)]
-        json: bool,
-    },
-}
-
-#[derive(Subcommand)]
-enum BenchCmd {
-    /// Write and read a synthetic split of the given size.
-    Io {
-        /// Size of the synthetic split [MB].
-        #[arg(long, default_value_t = 30.0, value_parser = dlo::cli::values::positive)]
-        megabytes: f64,
-        /// Print JSON instead of text.
-        #[arg(long)]
-        json: bool,
-    },
-    /// Training throughput (samples/s) of a model at batch 128.
-    Train {
-        /// Architecture: mlp, transformer, jacmlp or inbilstm.
-        #[arg(long, default_value = "mlp")]
-        model: dlo::model::ModelKind,
-        /// Timed optimiser steps.
-        #[arg(long, default_value_t = 100, value_parser = dlo::cli::values::at_least_one)]
-        steps: usize,
-        /// Threads a step is split over.
-        #[arg(long, default_value_t = 2, value_parser = dlo::cli::values::at_least_one)]
-        threads: usize,
-        /// f32, or bf16 (which also runs f32 in the same process and prints the ratio).
-        #[arg(long, default_value = "f32")]
-        precision: dlo::model::fast::bf16::Precision,
-        /// Print JSON instead of text.
-        #[arg(long)]
-        json: bool,
-    },
-    /// Inference time per call of each model at batch 1, 16, 128, 512.
-    Infer {
-        /// One model (default: all four).
-        #[arg(long)]
-        model: Option<dlo::model::ModelKind>,
-        /// Threads a call is split over (at batch 1 and from batch 16).
-        #[arg(long, default_value_t = 2, value_parser = dlo::cli::values::at_least_one)]
-        threads: usize,
-        /// f32, or bf16 (which also times f32 in the same process and prints the ratio).
-        #[arg(long, default_value = "f32")]
-        precision: dlo::model::fast::bf16::Precision,
-        /// Print JSON instead of text.
-        #[arg(long)]
-        json: bool,
-    },
-    /// CEM plan time with an MLP at the paper's settings.
-    Plan {
-        /// Timed plans.
-        #[arg(long, default_value_t = 50, value_parser = dlo::cli::values::at_least_one)]
-        plans: usize,
-        /// A trained MLP checkpoint (default: an untrained one of the same size).
-        #[arg(long)]
-        checkpoint: Option<PathBuf>,
-        /// f32, or bf16 (which also times f32 in the same process and prints the ratio).
-        #[arg(long, default_value = "f32")]
-        precision: dlo::model::fast::bf16::Precision,
-        /// Print JSON instead of text.
-        #[arg(long)]
-        json: bool,
-    },
-    /// Equilibrium solves of the two-wire 50 cable from a warm start.
-    Sim {
-        /// Timed solves.
-        #[arg(long, default_value_t = 200, value_parser = dlo::cli::values::at_least_one)]
-        solves: usize,
-        /// Print JSON instead of text.
-        #[arg(long)]
-        json: bool,
-    },
-}
-
 fn cores() -> usize {
     std::thread::available_parallelism()
         .map(|n| n.get())
@@ -598,79 +452,11 @@ fn run(args: Args) -> anyhow::Result<()> {
         Command::Sweep(s) => s.run(&g),
         Command::Plan(p) => cli::plan::run(&g, &p.args(false)).map(|_| ()),
         Command::Shape(p) => cli::plan::run(&g, &p.args(true)).map(|_| ()),
-        Command::Record(RecordCmd::Dataset {
-            dataset,
-            split,
-            samples,
-            indices,
-            rrd,
-            connect,
-        }) => cli::record::record_dataset_cmd(
-            &g,
-            &dataset.get(),
-            split,
-            samples,
-            &indices.concat(),
-            rrd,
-            cli::record::connect_url(&connect),
-        ),
-        Command::Record(RecordCmd::Eval {
-            checkpoint,
-            dataset,
-            split,
-            indices,
-            rrd,
-            connect,
-        }) => cli::record::record_eval_cmd(
-            &g,
-            &checkpoint,
-            &dataset,
-            split,
-            &indices.concat(),
-            rrd,
-            cli::record::connect_url(&connect),
-            false,
-        )
-        .map(|_| ()),
+        Command::Record(r) => r.run(&g),
         Command::Export(e) => e.run(&g).map(|_| ()),
         Command::Predict(p) => p.run(&g),
-        Command::Metric(MetricCmd::L3 { a, b, json }) => cli::metric_l3(&a, &b, json),
-        Command::Bench(BenchCmd::Io { megabytes, json }) => {
-            bench_out(dlo::bench::dataset_io(megabytes)?, json)
-        }
-        Command::Bench(BenchCmd::Train {
-            model,
-            steps,
-            threads,
-            precision,
-            json,
-        }) => bench_out(
-            dlo::bench::train_throughput(model, steps, threads, precision)?,
-            json,
-        ),
-        Command::Bench(BenchCmd::Infer {
-            model,
-            threads,
-            precision,
-            json,
-        }) => {
-            let kinds = model
-                .map(|m| vec![m])
-                .unwrap_or_else(dlo::model::ModelKind::learned);
-            bench_out(dlo::bench::inference(&kinds, threads, precision)?, json)
-        }
-        Command::Bench(BenchCmd::Plan {
-            plans,
-            checkpoint,
-            precision,
-            json,
-        }) => bench_out(
-            dlo::bench::plan_time(plans, checkpoint.as_deref(), precision)?,
-            json,
-        ),
-        Command::Bench(BenchCmd::Sim { solves, json }) => {
-            bench_out(dlo::bench::sim_solve(&g.rig()?, solves)?, json)
-        }
+        Command::Metric(cli::MetricCmd::L3 { a, b, json }) => cli::metric_l3(&a, &b, json),
+        Command::Bench(b) => b.run(&g),
         Command::Completions { shell } => {
             clap_complete::generate(shell, &mut command_tree(), "dlo", &mut std::io::stdout());
             Ok(())
@@ -684,15 +470,6 @@ fn run(args: Args) -> anyhow::Result<()> {
 }
 
 /// A benchmark's text, or its figures as JSON.
-fn bench_out(out: dlo::bench::BenchOutput, json: bool) -> anyhow::Result<()> {
-    if json {
-        println!("{}", serde_json::to_string_pretty(&out.json)?);
-    } else {
-        print!("{}", out.text);
-    }
-    Ok(())
-}
-
 /// The whole command tree, as `dlo` parses it.
 fn command_tree() -> clap::Command {
     use clap::CommandFactory;

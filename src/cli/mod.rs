@@ -1,6 +1,7 @@
 //! The command-line front end: each function runs one `dlo` command and prints its result.
 //! Argument parsing lives in `main.rs`; the work lives in the library modules.
 
+pub mod bench;
 pub mod demo;
 pub mod docs;
 pub mod export;
@@ -20,6 +21,38 @@ use anyhow::{Context, Result};
 
 use crate::dataset::{self, Dataset, DatasetInfo, registry};
 use crate::geometry::l3;
+
+/// A dataset, named by `--dataset D` or, as before, by the positional argument.
+#[derive(Debug, clap::Args, Clone)]
+pub struct DatasetArg {
+    /// Dataset folder, or the name of one under runs/datasets/ (the same as --dataset).
+    #[arg(value_name = "DATASET", required_unless_present = "dataset")]
+    pub dir: Option<String>,
+    /// Dataset folder, or the name of one under runs/datasets/.
+    #[arg(long = "dataset", value_name = "DATASET", conflicts_with = "dir")]
+    pub dataset: Option<String>,
+}
+
+impl DatasetArg {
+    pub fn get(self) -> String {
+        self.dataset.or(self.dir).unwrap_or_default()
+    }
+}
+
+/// `dlo metric …`.
+#[derive(Debug, Clone, clap::Subcommand)]
+pub enum MetricCmd {
+    /// L3 distance between two point lists (files with one `x y z` per line).
+    L3 {
+        /// The first point file.
+        a: PathBuf,
+        /// The second point file (as many points as the first).
+        b: PathBuf,
+        /// Print JSON instead of the number alone.
+        #[arg(long)]
+        json: bool,
+    },
+}
 
 /// Global options shared by all commands.
 #[derive(Debug, Clone)]

@@ -38,6 +38,93 @@ impl RrdArgs {
     }
 }
 
+/// `dlo record …`.
+#[derive(Debug, Clone, clap::Subcommand)]
+pub enum RecordCmd {
+    /// Dataset samples: both arms, s_0 and s_1.
+    Dataset {
+        #[command(flatten)]
+        dataset: super::DatasetArg,
+        /// Split: train, val or test.
+        #[arg(long, default_value = "test")]
+        split: crate::dataset::Split,
+        /// The first N samples (default 20).
+        #[arg(long, conflicts_with = "indices", value_parser = crate::cli::values::at_least_one)]
+        samples: Option<usize>,
+        /// These samples (indices or ranges that include their end, e.g. 0..9).
+        #[arg(long, num_args = 1.., value_parser = crate::cli::values::indices)]
+        indices: Vec<Vec<usize>>,
+        /// Recording file (default: in the dataset's folder).
+        #[arg(long)]
+        rrd: Option<PathBuf>,
+        /// Also stream the recording to a running viewer (default rerun+http://127.0.0.1:9876/proxy).
+        #[arg(long, num_args = 0..=1)]
+        connect: Option<Option<String>>,
+    },
+    /// The best, median and worst (5th / 50th / 95th percentile) samples of an evaluation.
+    Eval {
+        /// Checkpoint folder (runs/checkpoints/...).
+        #[arg(long)]
+        checkpoint: PathBuf,
+        /// Dataset folder, or the name of one under runs/datasets/.
+        #[arg(long)]
+        dataset: String,
+        /// Split: train, val or test.
+        #[arg(long, default_value = "test")]
+        split: crate::dataset::Split,
+        /// Further samples to include (indices or ranges that include their end).
+        #[arg(long, num_args = 1.., value_parser = crate::cli::values::indices)]
+        indices: Vec<Vec<usize>>,
+        /// Recording file (default: in the checkpoint's folder).
+        #[arg(long)]
+        rrd: Option<PathBuf>,
+        /// Also stream the recording to a running viewer (default rerun+http://127.0.0.1:9876/proxy).
+        #[arg(long, num_args = 0..=1)]
+        connect: Option<Option<String>>,
+    },
+}
+
+impl RecordCmd {
+    pub fn run(self, g: &Globals) -> Result<()> {
+        match self {
+            RecordCmd::Dataset {
+                dataset,
+                split,
+                samples,
+                indices,
+                rrd,
+                connect,
+            } => record_dataset_cmd(
+                g,
+                &dataset.get(),
+                split,
+                samples,
+                &indices.concat(),
+                rrd,
+                connect_url(&connect),
+            ),
+            RecordCmd::Eval {
+                checkpoint,
+                dataset,
+                split,
+                indices,
+                rrd,
+                connect,
+            } => record_eval_cmd(
+                g,
+                &checkpoint,
+                &dataset,
+                split,
+                &indices.concat(),
+                rrd,
+                connect_url(&connect),
+                false,
+            )
+            .map(|_| ()),
+        }
+    }
+}
+
 /// `--connect` given without a value means the default viewer address.
 pub fn connect_url(connect: &Option<Option<String>>) -> Option<String> {
     connect
