@@ -1,12 +1,10 @@
 //! `dlo`: command-line entry point. Parses arguments and calls the library; nothing else.
 
-use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-use clap::{Args as ClapArgs, Parser, Subcommand};
+use clap::{Parser, Subcommand};
 use dlo::cli::{self, Globals};
-use dlo::robot::ArmSide;
 
 #[derive(Parser)]
 #[command(
@@ -34,13 +32,13 @@ enum Command {
     Demo,
     /// Dataset files in the paper's format.
     #[command(subcommand)]
-    Dataset(DatasetCmd),
+    Dataset(cli::dataset::DatasetCmd),
     /// The cable simulation.
     #[command(subcommand)]
-    Sim(SimCmd),
+    Sim(cli::sim::SimCmd),
     /// The UR3 arms: forward and inverse kinematics.
     #[command(subcommand)]
-    Robot(RobotCmd),
+    Robot(cli::robot::RobotCmd),
     /// Train a model on a dataset (resumes an interrupted run in the same folder).
     Train(cli::learn::TrainArgs),
     /// Evaluate a checkpoint (or the no-motion baseline) on a split.
@@ -112,236 +110,6 @@ enum DocsCmd {
     },
 }
 
-/// Cable parameters that override a preset's (SI units): one option per
-/// [`dlo::sim::presets::PARAMETERS`] entry (`--bending-stiffness 4e-3`), checked against its
-/// range.
-#[derive(Clone, Default)]
-struct CableOverrides(BTreeMap<String, f64>);
-
-impl CableOverrides {
-    fn map(&self) -> BTreeMap<String, f64> {
-        self.0.clone()
-    }
-
-    fn parser(range: dlo::sim::presets::Range) -> fn(&str) -> Result<f64, String> {
-        use dlo::sim::presets::Range;
-        match range {
-            Range::Positive => dlo::cli::values::positive,
-            Range::NonNegative => dlo::cli::values::non_negative,
-            Range::UnitInterval => dlo::cli::values::unit_interval,
-        }
-    }
-}
-
-impl clap::FromArgMatches for CableOverrides {
-    fn from_arg_matches(m: &clap::ArgMatches) -> Result<Self, clap::Error> {
-        let mut o = CableOverrides::default();
-        o.update_from_arg_matches(m)?;
-        Ok(o)
-    }
-
-    fn update_from_arg_matches(&mut self, m: &clap::ArgMatches) -> Result<(), clap::Error> {
-        for p in dlo::sim::presets::PARAMETERS {
-            if let Some(v) = m.get_one::<f64>(p.name) {
-                self.0.insert(p.name.to_string(), *v);
-            }
-        }
-        Ok(())
-    }
-}
-
-impl ClapArgs for CableOverrides {
-    fn augment_args(cmd: clap::Command) -> clap::Command {
-        dlo::sim::presets::PARAMETERS.iter().fold(cmd, |cmd, p| {
-            cmd.arg(
-                clap::Arg::new(p.name)
-                    .long(p.flag())
-                    .value_name(p.name.to_uppercase())
-                    .help(p.doc)
-                    .value_parser(clap::builder::ValueParser::new(Self::parser(p.range))),
-            )
-        })
-    }
-
-    fn augment_args_for_update(cmd: clap::Command) -> clap::Command {
-        Self::augment_args(cmd)
-    }
-}
-
-// Parsed once per run: the size of the largest variant does not matter.
-#[allow(clippy::large_enum_variant)]
-#[derive(Subcommand)]
-enum DatasetCmd {
-    /// Validate every split of a dataset folder; exits non-zero at the first bad file.
-    Check {
-        #[command(flatten)]
-        dataset: cli::DatasetArg,
-        /// Print JSON instead of text.
-        #[arg(long)]
-        json: bool,
-    },
-    /// Sample counts, cable length and motion statistics of a dataset.
-    Info {
-        #[command(flatten)]
-        dataset: cli::DatasetArg,
-        /// Print JSON instead of a table.
-        #[arg(long)]
-        json: bool,
-    },
-    /// Datasets under runs/datasets/ and any folders given.
-    List {
-        /// Further dataset folders to list.
-        dirs: Vec<PathBuf>,
-        /// Print JSON instead of a table.
-        #[arg(long)]
-        json: bool,
-    },
-    /// Download the paper's real recordings and install each set under runs/datasets/
-    /// (recorded-two-wire-50, ...): resumable, checked, atomic.
-    Fetch {
-        /// The archive: `paper` (the authors' recordings; DLO_PAPER_DATA_URL overrides the address).
-        what: String,
-        /// Install only these sets (e.g. recorded-two-wire-50); default all.
-        #[arg(long, num_args = 1..)]
-        only: Vec<String>,
-        /// Download again and replace the sets already installed.
-        #[arg(long)]
-        force: bool,
-        /// No progress bar.
-        #[arg(long)]
-        quiet: bool,
-    },
-    /// Install the paper's sets from an archive or a folder copied by hand (no internet).
-    Import {
-        /// The zip archive, or a folder holding the sets' folders.
-        path: PathBuf,
-        /// Install only these sets (e.g. recorded-two-wire-50); default all.
-        #[arg(long, num_args = 1..)]
-        only: Vec<String>,
-        /// Replace the sets already installed.
-        #[arg(long)]
-        force: bool,
-    },
-    /// Two datasets side by side: sizes, sequences, motion, TCP distance, sag, curvature, wrist
-    /// rotations, and coverage (each val/test state's distance to the nearest training state).
-    Compare {
-        /// The first dataset (folder or name under runs/datasets/).
-        a: String,
-        /// The second dataset.
-        b: String,
-        /// Print JSON instead of a table.
-        #[arg(long)]
-        json: bool,
-        /// Also draw the distributions overlaid, as PATH.svg and PATH.png.
-        #[arg(long)]
-        figure: Option<PathBuf>,
-    },
-    /// Simulate a dataset of the paper's form (written atomically, resumable).
-    Generate {
-        /// Cable preset (see `dlo sim presets`).
-        #[arg(long, default_value = "two-wire-50", conflicts_with = "all")]
-        preset: String,
-        /// All five presets.
-        #[arg(long)]
-        all: bool,
-        /// Size factor on the paper's split sizes (1 = the paper's).
-        #[arg(long, default_value_t = 1.0, value_parser = dlo::cli::values::positive)]
-        scale: f64,
-        /// Random seed of the generator (start states, moves, sensing noise).
-        #[arg(long, default_value_t = 0)]
-        seed: u64,
-        /// Output folder (default runs/datasets/<preset>[-x<scale>][-seed<seed>]).
-        #[arg(long)]
-        out: Option<PathBuf>,
-        /// Parallel work units: sequences simulated at once (default: all cores).
-        #[arg(long, value_parser = dlo::cli::values::at_least_one)]
-        jobs: Option<usize>,
-        /// Replace an existing dataset or a partial run with other parameters.
-        #[arg(long)]
-        force: bool,
-        /// No progress bar.
-        #[arg(long)]
-        quiet: bool,
-        #[command(flatten)]
-        cable: CableOverrides,
-    },
-}
-
-// Parsed once per run: the size of the largest variant does not matter.
-#[allow(clippy::large_enum_variant)]
-#[derive(Subcommand)]
-enum SimCmd {
-    /// The cable presets and their physical parameters.
-    Presets {
-        /// Print JSON instead of a table.
-        #[arg(long)]
-        json: bool,
-        /// Solve each preset at the standard pose and print its mid-span sag.
-        #[arg(long)]
-        sag: bool,
-    },
-    /// Equilibrium of a cable held at two TCP poses (right arm base frame, dataset convention).
-    Solve {
-        /// Cable preset (see `dlo sim presets`).
-        #[arg(long, default_value = "two-wire-50")]
-        preset: String,
-        /// Right TCP pose "x y z qx qy qz qw".
-        #[arg(long, allow_hyphen_values = true)]
-        right_tcp: String,
-        /// Left TCP pose "x y z qx qy qz qw".
-        #[arg(long, allow_hyphen_values = true)]
-        left_tcp: String,
-        /// Print JSON instead of text.
-        #[arg(long)]
-        json: bool,
-        #[command(flatten)]
-        cable: CableOverrides,
-    },
-}
-
-#[derive(Subcommand)]
-enum RobotCmd {
-    /// Flange and TCP pose for joint values.
-    Fk {
-        /// Which arm: left or right.
-        #[arg(long)]
-        arm: ArmSide,
-        /// Six joint values [rad], base to wrist 3.
-        #[arg(long, num_args = 6, allow_hyphen_values = true)]
-        joints: Vec<f64>,
-        /// Print JSON instead of text.
-        #[arg(long)]
-        json: bool,
-    },
-    /// Joint values for a TCP (or flange) pose in the arm's base frame.
-    Ik {
-        /// Which arm: left or right.
-        #[arg(long)]
-        arm: ArmSide,
-        /// Target pose "x y z qx qy qz qw".
-        #[arg(long, allow_hyphen_values = true)]
-        pose: String,
-        /// The pose is in the dataset's base frame (default: the controller's DH base frame).
-        #[arg(long)]
-        dataset_frame: bool,
-        /// The pose is the flange's, not the TCP's.
-        #[arg(long)]
-        flange: bool,
-        /// Joint values [rad] to start from and stay close to (six, base to wrist 3).
-        #[arg(long, num_args = 6, allow_hyphen_values = true)]
-        start_joints: Option<Vec<f64>>,
-        /// Print JSON instead of text.
-        #[arg(long)]
-        json: bool,
-    },
-}
-
-fn cores() -> usize {
-    std::thread::available_parallelism()
-        .map(|n| n.get())
-        .unwrap_or(2)
-}
-
 fn run(args: Args) -> anyhow::Result<()> {
     let g = Globals {
         runs: args.runs,
@@ -366,87 +134,9 @@ fn run(args: Args) -> anyhow::Result<()> {
             },
         ),
         Command::Demo => cli::demo::demo(&g, &g.rig()?),
-        Command::Dataset(DatasetCmd::Check { dataset, json }) => {
-            cli::dataset_check(&g, &dataset.get(), json)
-        }
-        Command::Dataset(DatasetCmd::Info { dataset, json }) => {
-            cli::dataset_info(&g, &dataset.get(), json)
-        }
-        Command::Dataset(DatasetCmd::List { dirs, json }) => cli::dataset_list(&g, &dirs, json),
-        Command::Dataset(DatasetCmd::Fetch {
-            what,
-            only,
-            force,
-            quiet,
-        }) => cli::recorded::fetch(&g, &what, &only, force, quiet),
-        Command::Dataset(DatasetCmd::Import { path, only, force }) => {
-            cli::recorded::import(&g, &path, &only, force)
-        }
-        Command::Dataset(DatasetCmd::Compare { a, b, json, figure }) => {
-            cli::recorded::compare(&g, &a, &b, json, figure.as_ref())
-        }
-        Command::Dataset(DatasetCmd::Generate {
-            preset,
-            all,
-            scale,
-            seed,
-            out,
-            jobs,
-            force,
-            quiet,
-            cable,
-        }) => {
-            let presets = if all {
-                dlo::sim::presets().into_iter().map(|p| p.name).collect()
-            } else {
-                vec![preset]
-            };
-            let a = cli::sim::GenerateArgs {
-                presets,
-                overrides: cable.map(),
-                scale,
-                seed,
-                out,
-                jobs: jobs.unwrap_or_else(cores),
-                force,
-                quiet,
-            };
-            cli::sim::dataset_generate(&g, &g.rig()?, &a).map(|_| ())
-        }
-        Command::Sim(SimCmd::Presets { json, sag }) => cli::sim::list_presets(&g.rig()?, json, sag),
-        Command::Sim(SimCmd::Solve {
-            preset,
-            right_tcp,
-            left_tcp,
-            json,
-            cable,
-        }) => cli::sim::solve(
-            &g.rig()?,
-            &preset,
-            &cable.map(),
-            &right_tcp,
-            &left_tcp,
-            json,
-        ),
-        Command::Robot(RobotCmd::Fk { arm, joints, json }) => {
-            cli::robot::fk(&g.rig()?, arm, &joints, json)
-        }
-        Command::Robot(RobotCmd::Ik {
-            arm,
-            pose,
-            dataset_frame,
-            flange,
-            start_joints,
-            json,
-        }) => cli::robot::ik(
-            &g.rig()?,
-            arm,
-            &pose,
-            dataset_frame,
-            flange,
-            start_joints.as_deref(),
-            json,
-        ),
+        Command::Dataset(d) => d.run(&g),
+        Command::Sim(s) => s.run(&g),
+        Command::Robot(r) => r.run(&g),
         Command::Train(t) => cli::learn::train_cmd(&g, &t),
         Command::Eval(e) => cli::learn::eval_cmd(&g, &e).map(|_| ()),
         Command::Sweep(s) => s.run(&g),
@@ -469,7 +159,6 @@ fn run(args: Args) -> anyhow::Result<()> {
     }
 }
 
-/// A benchmark's text, or its figures as JSON.
 /// The whole command tree, as `dlo` parses it.
 fn command_tree() -> clap::Command {
     use clap::CommandFactory;
@@ -588,7 +277,8 @@ mod tests {
             let m = command_tree().try_get_matches_from(argv).unwrap();
             let a = Args::from_arg_matches(&m).unwrap();
             let Some(Command::Dataset(
-                DatasetCmd::Check { dataset, .. } | DatasetCmd::Info { dataset, .. },
+                cli::dataset::DatasetCmd::Check { dataset, .. }
+                | cli::dataset::DatasetCmd::Info { dataset, .. },
             )) = a.command
             else {
                 panic!("{argv:?}");
@@ -598,7 +288,7 @@ mod tests {
         let m = command_tree()
             .try_get_matches_from(["dlo", "dataset", "check", "--dataset", "E"])
             .unwrap();
-        let Some(Command::Dataset(DatasetCmd::Check { dataset, .. })) =
+        let Some(Command::Dataset(cli::dataset::DatasetCmd::Check { dataset, .. })) =
             Args::from_arg_matches(&m).unwrap().command
         else {
             panic!()

@@ -2,6 +2,7 @@
 //! Argument parsing lives in `main.rs`; the work lives in the library modules.
 
 pub mod bench;
+pub mod dataset;
 pub mod demo;
 pub mod docs;
 pub mod export;
@@ -19,7 +20,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
 
-use crate::dataset::{self, Dataset, DatasetInfo, registry};
+use crate::dataset::{Dataset, DatasetInfo, registry};
 use crate::geometry::l3;
 
 /// A dataset, named by `--dataset D` or, as before, by the positional argument.
@@ -75,7 +76,7 @@ impl Globals {
 /// `dlo dataset check DIR`.
 pub fn dataset_check(g: &Globals, dir: &str, json: bool) -> Result<()> {
     let dir = registry::resolve(dir, &g.runs);
-    let (meta, counts) = dataset::check(&dir)?;
+    let (meta, counts) = crate::dataset::check(&dir)?;
     if json {
         let splits: serde_json::Map<String, serde_json::Value> = counts
             .iter()
@@ -179,8 +180,8 @@ pub fn dataset_list(g: &Globals, extra: &[PathBuf], json: bool) -> Result<()> {
 
 /// `dlo metric l3 A B`.
 pub fn metric_l3(a: &Path, b: &Path, json: bool) -> Result<()> {
-    let pa = dataset::points::read_points(a)?;
-    let pb = dataset::points::read_points(b)?;
+    let pa = crate::dataset::points::read_points(a)?;
+    let pb = crate::dataset::points::read_points(b)?;
     let d = l3(&pa, &pb);
     if json {
         let v = serde_json::json!({ "a": a, "b": b, "points": pa.len(), "l3_m": d });

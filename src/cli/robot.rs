@@ -71,6 +71,68 @@ fn from_dataset(p: &Isometry3<f64>) -> Isometry3<f64> {
     to_dataset(p)
 }
 
+#[derive(Debug, Clone, clap::Subcommand)]
+/// `dlo robot …`.
+pub enum RobotCmd {
+    /// Flange and TCP pose for joint values.
+    Fk {
+        /// Which arm: left or right.
+        #[arg(long)]
+        arm: ArmSide,
+        /// Six joint values [rad], base to wrist 3.
+        #[arg(long, num_args = 6, allow_hyphen_values = true)]
+        joints: Vec<f64>,
+        /// Print JSON instead of text.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Joint values for a TCP (or flange) pose in the arm's base frame.
+    Ik {
+        /// Which arm: left or right.
+        #[arg(long)]
+        arm: ArmSide,
+        /// Target pose "x y z qx qy qz qw".
+        #[arg(long, allow_hyphen_values = true)]
+        pose: String,
+        /// The pose is in the dataset's base frame (default: the controller's DH base frame).
+        #[arg(long)]
+        dataset_frame: bool,
+        /// The pose is the flange's, not the TCP's.
+        #[arg(long)]
+        flange: bool,
+        /// Joint values [rad] to start from and stay close to (six, base to wrist 3).
+        #[arg(long, num_args = 6, allow_hyphen_values = true)]
+        start_joints: Option<Vec<f64>>,
+        /// Print JSON instead of text.
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+impl RobotCmd {
+    pub fn run(self, g: &super::Globals) -> Result<()> {
+        match self {
+            RobotCmd::Fk { arm, joints, json } => fk(&g.rig()?, arm, &joints, json),
+            RobotCmd::Ik {
+                arm,
+                pose,
+                dataset_frame,
+                flange,
+                start_joints,
+                json,
+            } => ik(
+                &g.rig()?,
+                arm,
+                &pose,
+                dataset_frame,
+                flange,
+                start_joints.as_deref(),
+                json,
+            ),
+        }
+    }
+}
+
 /// `dlo robot fk`.
 pub fn fk(rig: &Rig, side: ArmSide, joints: &[f64], json: bool) -> Result<()> {
     let q: Joints = joints

@@ -21,6 +21,117 @@ pub(crate) fn standard_sag(rig: &Rig, p: &CablePreset) -> Result<f64> {
     Ok(right.translation.z - nodes[nodes.len() / 2].z)
 }
 
+/// Cable parameters that override a preset's (SI units): one option per
+/// [`crate::sim::presets::PARAMETERS`] entry (`--bending-stiffness 4e-3`), checked against its
+/// range.
+#[derive(Debug, Clone, Default)]
+pub struct CableOverrides(BTreeMap<String, f64>);
+
+impl CableOverrides {
+    pub fn map(&self) -> BTreeMap<String, f64> {
+        self.0.clone()
+    }
+
+    fn parser(range: crate::sim::presets::Range) -> fn(&str) -> Result<f64, String> {
+        use crate::sim::presets::Range;
+        match range {
+            Range::Positive => crate::cli::values::positive,
+            Range::NonNegative => crate::cli::values::non_negative,
+            Range::UnitInterval => crate::cli::values::unit_interval,
+        }
+    }
+}
+
+impl clap::FromArgMatches for CableOverrides {
+    fn from_arg_matches(m: &clap::ArgMatches) -> Result<Self, clap::Error> {
+        let mut o = CableOverrides::default();
+        o.update_from_arg_matches(m)?;
+        Ok(o)
+    }
+
+    fn update_from_arg_matches(&mut self, m: &clap::ArgMatches) -> Result<(), clap::Error> {
+        for p in crate::sim::presets::PARAMETERS {
+            if let Some(v) = m.get_one::<f64>(p.name) {
+                self.0.insert(p.name.to_string(), *v);
+            }
+        }
+        Ok(())
+    }
+}
+
+impl clap::Args for CableOverrides {
+    fn augment_args(cmd: clap::Command) -> clap::Command {
+        crate::sim::presets::PARAMETERS.iter().fold(cmd, |cmd, p| {
+            cmd.arg(
+                clap::Arg::new(p.name)
+                    .long(p.flag())
+                    .value_name(p.name.to_uppercase())
+                    .help(p.doc)
+                    .value_parser(clap::builder::ValueParser::new(Self::parser(p.range))),
+            )
+        })
+    }
+
+    fn augment_args_for_update(cmd: clap::Command) -> clap::Command {
+        Self::augment_args(cmd)
+    }
+}
+
+// Parsed once per run: the size of the largest variant does not matter.
+#[allow(clippy::large_enum_variant)]
+#[derive(Debug, Clone, clap::Subcommand)]
+/// `dlo sim …`.
+pub enum SimCmd {
+    /// The cable presets and their physical parameters.
+    Presets {
+        /// Print JSON instead of a table.
+        #[arg(long)]
+        json: bool,
+        /// Solve each preset at the standard pose and print its mid-span sag.
+        #[arg(long)]
+        sag: bool,
+    },
+    /// Equilibrium of a cable held at two TCP poses (right arm base frame, dataset convention).
+    Solve {
+        /// Cable preset (see `dlo sim presets`).
+        #[arg(long, default_value = "two-wire-50")]
+        preset: String,
+        /// Right TCP pose "x y z qx qy qz qw".
+        #[arg(long, allow_hyphen_values = true)]
+        right_tcp: String,
+        /// Left TCP pose "x y z qx qy qz qw".
+        #[arg(long, allow_hyphen_values = true)]
+        left_tcp: String,
+        /// Print JSON instead of text.
+        #[arg(long)]
+        json: bool,
+        #[command(flatten)]
+        cable: CableOverrides,
+    },
+}
+
+impl SimCmd {
+    pub fn run(self, g: &Globals) -> Result<()> {
+        match self {
+            SimCmd::Presets { json, sag } => list_presets(&g.rig()?, json, sag),
+            SimCmd::Solve {
+                preset,
+                right_tcp,
+                left_tcp,
+                json,
+                cable,
+            } => solve(
+                &g.rig()?,
+                &preset,
+                &cable.map(),
+                &right_tcp,
+                &left_tcp,
+                json,
+            ),
+        }
+    }
+}
+
 /// `dlo sim presets`.
 pub fn list_presets(rig: &Rig, json: bool, sag: bool) -> Result<()> {
     let all = presets();
