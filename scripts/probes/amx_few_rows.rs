@@ -1,8 +1,7 @@
-//! Probe behind the README's note on the IN-biLSTM's recurrent products (not part of the
-//! crate; x86_64 Linux with AMX-BF16 and AVX-512 BF16):
+//! Probe behind the README's note on the IN-biLSTM's recurrent products (built as the
+//! crate's example `amx_few_rows`; x86_64 Linux with AMX-BF16 and AVX-512 BF16):
 //!
-//!     rustc -O -C target-cpu=native scripts/probes/amx_few_rows.rs -o /tmp/amx_few_rows
-//!     /tmp/amx_few_rows
+//!     cargo run --release --example amx_few_rows
 //!
 //! It prints the time of one `m x 64 x 256` product (c += a b, the recurrent step's shape)
 //! with a hand-written AMX tile kernel (bf16 inputs, f32 accumulation), with and without the
@@ -32,8 +31,21 @@ fn cfg(m: usize) -> Cfg {
 }
 
 /// `c (m x n, row stride ldc) += a (m x 64 bf16) b` with `b` in pair layout `[32][n][2]`.
-unsafe fn amx<const CONFIGURE: bool>(m: usize, n: usize, a: &[u16], bv: &[u16], c: &mut [f32], ldc: usize) {
-    assert!(m <= 16 && n % 64 == 0 && a.len() >= m * 64 && bv.len() >= 64 * n && c.len() >= (m - 1) * ldc + n);
+unsafe fn amx<const CONFIGURE: bool>(
+    m: usize,
+    n: usize,
+    a: &[u16],
+    bv: &[u16],
+    c: &mut [f32],
+    ldc: usize,
+) {
+    assert!(
+        m <= 16
+            && n.is_multiple_of(64)
+            && a.len() >= m * 64
+            && bv.len() >= 64 * n
+            && c.len() >= (m - 1) * ldc + n
+    );
     let cf = cfg(m);
     unsafe {
         if CONFIGURE {
@@ -79,10 +91,17 @@ unsafe fn amx<const CONFIGURE: bool>(m: usize, n: usize, a: &[u16], bv: &[u16], 
     }
 }
 
-
 /// `c (rows as configured, row stride ldc) += ah bh + al bh + ah bl`: both operands split into
 /// two bf16 parts (`ah`, `al`: rows x 64; `bh`, `bl`: pair layout `[32][n][2]`).
-unsafe fn amx_split(n: usize, ah: &[u16], al: &[u16], bh: &[u16], bl: &[u16], c: &mut [f32], ldc: usize) {
+unsafe fn amx_split(
+    n: usize,
+    ah: &[u16],
+    al: &[u16],
+    bh: &[u16],
+    bl: &[u16],
+    c: &mut [f32],
+    ldc: usize,
+) {
     unsafe {
         let sa = 128usize;
         let (sb, sc) = (n * 4, ldc * 4);
@@ -102,9 +121,19 @@ unsafe fn amx_split(n: usize, ah: &[u16], al: &[u16], bh: &[u16], bl: &[u16], c:
                     asm!("tileloadd tmm6, [{p} + {s}*1]", p = in(reg) ph, s = in(reg) sb);
                     asm!("tileloadd tmm7, [{p} + {s}*1]", p = in(reg) ph.add(32), s = in(reg) sb);
                     if half == 0 {
-                        asm!("tdpbf16ps tmm0, tmm4, tmm6", "tdpbf16ps tmm1, tmm4, tmm7", "tdpbf16ps tmm0, tmm5, tmm6", "tdpbf16ps tmm1, tmm5, tmm7");
+                        asm!(
+                            "tdpbf16ps tmm0, tmm4, tmm6",
+                            "tdpbf16ps tmm1, tmm4, tmm7",
+                            "tdpbf16ps tmm0, tmm5, tmm6",
+                            "tdpbf16ps tmm1, tmm5, tmm7"
+                        );
                     } else {
-                        asm!("tdpbf16ps tmm2, tmm4, tmm6", "tdpbf16ps tmm3, tmm4, tmm7", "tdpbf16ps tmm2, tmm5, tmm6", "tdpbf16ps tmm3, tmm5, tmm7");
+                        asm!(
+                            "tdpbf16ps tmm2, tmm4, tmm6",
+                            "tdpbf16ps tmm3, tmm4, tmm7",
+                            "tdpbf16ps tmm2, tmm5, tmm6",
+                            "tdpbf16ps tmm3, tmm5, tmm7"
+                        );
                     }
                     asm!("tileloadd tmm6, [{p} + {s}*1]", p = in(reg) pl, s = in(reg) sb);
                     asm!("tileloadd tmm7, [{p} + {s}*1]", p = in(reg) pl.add(32), s = in(reg) sb);
@@ -127,7 +156,7 @@ unsafe fn amx_split(n: usize, ah: &[u16], al: &[u16], bh: &[u16], bl: &[u16], c:
 /// The fast path's f32 kernel for 4 rows (`ops::rows_avx512::<4>`): 64 columns at a time.
 #[target_feature(enable = "avx512f")]
 unsafe fn rows4(n: usize, k: usize, a: &[f32], b: &[f32], c: &mut [f32]) {
-    assert!(a.len() >= 4 * k && b.len() >= k * n && c.len() >= 4 * n && n % 64 == 0);
+    assert!(a.len() >= 4 * k && b.len() >= k * n && c.len() >= 4 * n && n.is_multiple_of(64));
     let mut j = 0;
     unsafe {
         while j < n {
@@ -139,7 +168,12 @@ unsafe fn rows4(n: usize, k: usize, a: &[f32], b: &[f32], c: &mut [f32]) {
             }
             for i in 0..k {
                 let br = b.as_ptr().add(i * n + j);
-                let w = [_mm512_loadu_ps(br), _mm512_loadu_ps(br.add(16)), _mm512_loadu_ps(br.add(32)), _mm512_loadu_ps(br.add(48))];
+                let w = [
+                    _mm512_loadu_ps(br),
+                    _mm512_loadu_ps(br.add(16)),
+                    _mm512_loadu_ps(br.add(32)),
+                    _mm512_loadu_ps(br.add(48)),
+                ];
                 for r in 0..4 {
                     let x = _mm512_set1_ps(*a.as_ptr().add(r * k + i));
                     for q in 0..4 {
@@ -207,7 +241,9 @@ fn main() {
     }
     assert_eq!(r, 0, "Linux refused the AMX tile state");
     let (n, k) = (256usize, 64usize);
-    let b: Vec<f32> = (0..k * n).map(|i| ((i * 53 % 97) as f32 - 48.0) / 48.0).collect();
+    let b: Vec<f32> = (0..k * n)
+        .map(|i| ((i * 53 % 97) as f32 - 48.0) / 48.0)
+        .collect();
     let b16: Vec<u16> = b.iter().map(|&x| bf(x)).collect();
     let mut bv = vec![0u16; k * n];
     for p in 0..k / 2 {
@@ -219,14 +255,19 @@ fn main() {
     }
     let it = 200_000;
     for m in [4usize, 8, 16] {
-        let a: Vec<f32> = (0..m * k).map(|i| ((i * 37 % 101) as f32 - 50.0) / 50.0).collect();
+        let a: Vec<f32> = (0..m * k)
+            .map(|i| ((i * 37 % 101) as f32 - 50.0) / 50.0)
+            .collect();
         let a16: Vec<u16> = a.iter().map(|&x| bf(x)).collect();
         let mut c = vec![1.0f32; m * n];
         unsafe { amx::<true>(m, n, &a16, &bv, &mut c, n) };
         let mut err = 0.0f64;
         for r in 0..m {
             for j in 0..n {
-                let want = 1.0 + (0..k).map(|i| fb(a16[r * k + i]) as f64 * fb(b16[i * n + j]) as f64).sum::<f64>();
+                let want = 1.0
+                    + (0..k)
+                        .map(|i| fb(a16[r * k + i]) as f64 * fb(b16[i * n + j]) as f64)
+                        .sum::<f64>();
                 err = err.max((want - c[r * n + j] as f64).abs());
             }
         }
@@ -235,34 +276,52 @@ fn main() {
         unsafe { asm!("ldtilecfg [{0}]", in(reg) cf.0.as_ptr()) };
         let without = per_call_us(it, || unsafe { amx::<false>(m, n, &a16, &bv, &mut c, n) });
         unsafe { asm!("tilerelease") };
-        print!("{m} x {k} x {n}: AMX {with_cfg:.3} us (configured per call), {without:.3} us (once); max error against f64 {err:.1e}");
+        print!(
+            "{m} x {k} x {n}: AMX {with_cfg:.3} us (configured per call), {without:.3} us (once); max error against f64 {err:.1e}"
+        );
         if m == 4 {
             let mut c = vec![0.0f32; m * n];
-            let f32_us = per_call_us(it, || unsafe { rows4(n, k, std::hint::black_box(&a), &b, &mut c) });
+            let f32_us = per_call_us(it, || unsafe {
+                rows4(n, k, std::hint::black_box(&a), &b, &mut c)
+            });
             print!("; f32 4-row kernel {f32_us:.3} us");
             // The split parts: hi = bf16(x), lo = bf16(x - hi).
             let lo = |x: f32, h: u16| bf(x - fb(h));
             let al16: Vec<u16> = a.iter().zip(&a16).map(|(&x, &h)| lo(x, h)).collect();
             let mut bl = vec![0u16; k * n];
-            for p in 0..k / 2 { for i in 0..2 { for j in 0..n {
-                let x = b[(2 * p + i) * n + j];
-                bl[(p * n + j) * 2 + i] = lo(x, b16[(2 * p + i) * n + j]);
-            } } }
+            for p in 0..k / 2 {
+                for i in 0..2 {
+                    for j in 0..n {
+                        let x = b[(2 * p + i) * n + j];
+                        bl[(p * n + j) * 2 + i] = lo(x, b16[(2 * p + i) * n + j]);
+                    }
+                }
+            }
             let cf = cfg(m);
             unsafe { asm!("ldtilecfg [{0}]", in(reg) cf.0.as_ptr()) };
             let mut cs = vec![0.0f32; m * n];
             unsafe { amx_split(n, &a16, &al16, &bv, &bl, &mut cs, n) };
-            let mut serr = 0.0f64; let mut ferr = 0.0f64; let mut scale = 0.0f64;
+            let mut serr = 0.0f64;
+            let mut ferr = 0.0f64;
+            let mut scale = 0.0f64;
             let mut cf32 = vec![0.0f32; m * n];
             unsafe { rows4(n, k, &a, &b, &mut cf32) };
-            for r in 0..m { for j in 0..n {
-                let want: f64 = (0..k).map(|i| a[r * k + i] as f64 * b[i * n + j] as f64).sum();
-                let sc: f64 = (0..k).map(|i| (a[r * k + i] as f64 * b[i * n + j] as f64).abs()).sum();
-                scale = scale.max(sc);
-                serr = serr.max((want - cs[r * n + j] as f64).abs() / sc);
-                ferr = ferr.max((want - cf32[r * n + j] as f64).abs() / sc);
-            } }
-            let split_us = per_call_us(it, || unsafe { amx_split(n, &a16, &al16, &bv, &bl, &mut cs, n) });
+            for r in 0..m {
+                for j in 0..n {
+                    let want: f64 = (0..k)
+                        .map(|i| a[r * k + i] as f64 * b[i * n + j] as f64)
+                        .sum();
+                    let sc: f64 = (0..k)
+                        .map(|i| (a[r * k + i] as f64 * b[i * n + j] as f64).abs())
+                        .sum();
+                    scale = scale.max(sc);
+                    serr = serr.max((want - cs[r * n + j] as f64).abs() / sc);
+                    ferr = ferr.max((want - cf32[r * n + j] as f64).abs() / sc);
+                }
+            }
+            let split_us = per_call_us(it, || unsafe {
+                amx_split(n, &a16, &al16, &bv, &bl, &mut cs, n)
+            });
             unsafe { asm!("tilerelease") };
             print!("; split AMX {split_us:.3} us (rel. error {serr:.1e}, f32 kernel {ferr:.1e})");
         }

@@ -1,8 +1,8 @@
-//! Probe behind the README's note on the IN-biLSTM's recurrent products in f32 (not part of
-//! the crate; x86_64 with AVX-512F):
+//! Probe behind the README's note on the IN-biLSTM's recurrent products in f32 (built as
+//! the crate's example `f32_few_rows`; x86_64 with AVX-512F):
 //!
-//!     rustc -O --edition 2024 scripts/probes/f32_few_rows.rs -o /tmp/f32_few_rows
-//!     taskset -c 0 /tmp/f32_few_rows
+//!     cargo build --release --example f32_few_rows
+//!     taskset -c 0 target/release/examples/f32_few_rows
 //!
 //! It times, on one core with warm operands, the f32 few-row kernel of the fast path
 //! (`ops::rows_avx512`: `M` rows, `16 W` output columns per block, each block of the weights
@@ -14,16 +14,15 @@ use std::arch::x86_64::*;
 use std::time::Instant;
 
 #[target_feature(enable = "avx512f,avx2,fma")]
+/// `c += a b` for dense row-major `a` (`M x k`), `b` (`k x n`) and `c` (`M x n`).
 unsafe fn rows<const M: usize, const W: usize>(
     n: usize,
     k: usize,
     a: &[f32],
-    lda: usize,
     b: &[f32],
-    ldb: usize,
     c: &mut [f32],
-    ldc: usize,
 ) {
+    let (lda, ldb, ldc) = (k, n, n);
     unsafe {
         let mut j = 0;
         while j + 16 * W <= n {
@@ -69,20 +68,28 @@ fn time(it: usize, mut f: impl FnMut()) -> f64 {
 }
 
 fn main() {
+    assert!(
+        is_x86_feature_detected!("avx512f"),
+        "this probe needs AVX-512F (its kernel is the fast path's AVX-512 one)"
+    );
     for &(k, n) in &[(64usize, 256usize), (256, 64)] {
         let a: Vec<f32> = (0..16 * k).map(|i| (i % 7) as f32 * 0.1).collect();
         let b: Vec<f32> = (0..k * n).map(|i| (i % 5) as f32 * 0.1).collect();
         let mut c = vec![0f32; 16 * n];
         let it = 20000;
-        let t44 = time(it, || unsafe { rows::<4, 4>(n, k, &a, k, &b, n, &mut c, n) });
-        let t42 = time(it, || unsafe { rows::<4, 2>(n, k, &a, k, &b, n, &mut c, n) });
-        let t82 = time(it, || unsafe { rows::<8, 2>(n, k, &a, k, &b, n, &mut c, n) });
-        let t63 = time(it, || unsafe { rows::<6, 4>(n, k, &a, k, &b, n, &mut c, n) });
-        let t16 = time(it, || unsafe { rows::<16, 1>(n, k, &a, k, &b, n, &mut c, n) });
+        let t44 = time(it, || unsafe { rows::<4, 4>(n, k, &a, &b, &mut c) });
+        let t42 = time(it, || unsafe { rows::<4, 2>(n, k, &a, &b, &mut c) });
+        let t82 = time(it, || unsafe { rows::<8, 2>(n, k, &a, &b, &mut c) });
+        let t63 = time(it, || unsafe { rows::<6, 4>(n, k, &a, &b, &mut c) });
+        let t16 = time(it, || unsafe { rows::<16, 1>(n, k, &a, &b, &mut c) });
         let fl = |m: usize, t: f64| 2.0 * (m * n * k) as f64 / t / 1e3;
         println!(
             "k {k} n {n}: M4xW4 {t44:.3} us ({:.0} GF/s); M4xW2 {t42:.3} ({:.0}); M8xW2 {t82:.3} ({:.0}); M6xW4 {t63:.3} ({:.0}); M16xW1 {t16:.3} ({:.0})",
-            fl(4, t44), fl(4, t42), fl(8, t82), fl(6, t63), fl(16, t16)
+            fl(4, t44),
+            fl(4, t42),
+            fl(8, t82),
+            fl(6, t63),
+            fl(16, t16)
         );
     }
 }

@@ -1,8 +1,8 @@
-//! Probe behind the README's f32 peak of one core on a CPU without AVX-512 (not part of the
-//! crate; x86_64 with AVX2 and FMA):
+//! Probe behind the README's f32 peak of one core on a CPU without AVX-512 (built as the
+//! crate's example `f32_peak`; x86_64 with AVX2 and FMA):
 //!
-//!     rustc -O --edition 2024 scripts/probes/f32_peak.rs -o /tmp/f32_peak
-//!     taskset -c 0 /tmp/f32_peak
+//!     cargo build --release --example f32_peak
+//!     taskset -c 0 target/release/examples/f32_peak
 //!
 //! Twelve independent chains of 256-bit fused multiply-adds on registers (no memory
 //! traffic): enough chains to cover the FMA latency on both FMA units, so the rate is the
