@@ -1,6 +1,7 @@
 //! ONNX export (`dlo export`): every architecture on its paper representation and the MLP on
-//! all 12 representations, from perturbed weights, run in ONNX Runtime (Python's
-//! `onnxruntime`, installed by scripts/test into its virtual environment) and in tract, at
+//! all 12 representations, from perturbed weights, pass the ONNX checker and run in ONNX
+//! Runtime (Python's `onnx` and `onnxruntime`, installed by scripts/test into its virtual
+//! environment) and in tract, at
 //! batch 1 and 64 on the 256 rows of a generated set's training split, must match the
 //! workbench's predictions to 1e-5 m. The Python example's
 //! median is `dlo eval`'s. Bad inputs are refused and leave nothing behind.
@@ -164,8 +165,9 @@ fn export(ck: &Path, onnx: &Path, extra: &[&str]) -> String {
     ok(&dlo(&args))
 }
 
-/// Runs each model in ONNX Runtime on the same rows at batch 1 and at batch 64 (one Python
-/// process); returns, per model, the two outputs `[n, 192]`.
+/// Checks each model with the ONNX checker (`onnx.checker`, with shape inference) and runs it in
+/// ONNX Runtime on the same rows at batch 1 and at batch 64 (one Python process); returns, per
+/// model, the two outputs `[n, 192]`.
 fn onnxruntime(models: &[PathBuf], rows: &[f64], dir: &Path) -> Vec<(Vec<f64>, Vec<f64>)> {
     let input = dir.join("rows.f64");
     std::fs::write(
@@ -176,9 +178,11 @@ fn onnxruntime(models: &[PathBuf], rows: &[f64], dir: &Path) -> Vec<(Vec<f64>, V
     )
     .unwrap();
     let script = r#"
-import sys, numpy as np, onnxruntime as ort
+import sys, numpy as np, onnx, onnxruntime as ort
 rows64 = np.fromfile(sys.argv[1], dtype=np.float64).reshape(-1, 234)
 for path in sys.argv[2:]:
+    # The ONNX checker first, with shape inference (full_check): the file follows the spec.
+    onnx.checker.check_model(onnx.load(path), full_check=True)
     s = ort.InferenceSession(path, providers=["CPUExecutionProvider"])
     dtype = np.float64 if s.get_inputs()[0].type == "tensor(double)" else np.float32
     rows = rows64.astype(dtype)
@@ -190,11 +194,11 @@ for path in sys.argv[2:]:
     let mut cmd = Command::new("python3");
     cmd.arg("-c").arg(script).arg(&input).args(models);
     let o = cmd.output().expect(
-        "python3 with onnxruntime is needed for this test: pip install onnxruntime numpy (scripts/test installs them)",
+        "python3 with onnxruntime is needed for this test: pip install onnxruntime onnx numpy (scripts/test installs them)",
     );
     assert!(
         o.status.success(),
-        "onnxruntime failed (scripts/test installs it: pip install onnxruntime numpy): {}",
+        "the ONNX checker or ONNX Runtime failed (scripts/test installs them: pip install onnxruntime onnx numpy): {}",
         String::from_utf8_lossy(&o.stderr)
     );
     let read = |p: PathBuf| -> Vec<f64> {
@@ -304,7 +308,7 @@ fn every_architecture_on_its_paper_representation() {
             F32,
         ));
     }
-    // The Transformer below opset 17, where layer norm is written out.
+    // The Transformer below opset 17, where layer norm is written out, and at the newest opset.
     let ck = dir.path().join(format!(
         "transformer-{}",
         ModelKind::Transformer
@@ -317,6 +321,14 @@ fn every_architecture_on_its_paper_representation() {
     cases.push((
         "transformer, opset 13".into(),
         old,
+        dlo_predictions(&ck, None),
+        F64,
+    ));
+    let new = dir.path().join("transformer-opset21.onnx");
+    export(&ck, &new, &["--opset", "21"]);
+    cases.push((
+        "transformer, opset 21".into(),
+        new,
         dlo_predictions(&ck, None),
         F64,
     ));

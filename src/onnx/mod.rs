@@ -274,7 +274,8 @@ pub fn model_proto(
         ..Default::default()
     };
     Ok(pb::ModelProto {
-        // IR version 8 reads opsets up to 21 in ONNX Runtime and onnx.checker alike.
+        // IR version 8: ONNX Runtime, tract and onnx.checker (full check) take it with every
+        // opset from 13 to 21 (the tests export at 13, 17 and 21).
         ir_version: 8,
         opset_import: vec![pb::OperatorSetIdProto {
             domain: String::new(),
@@ -360,8 +361,12 @@ pub fn run_tract(bytes: &[u8], rows: &[f64], input: InputType) -> Result<Vec<f64
     run().map_err(|e| ExportError::Runtime(format!("{e:#}")))
 }
 
-/// The largest elementwise difference between predicted states and flat outputs, with its row.
+/// The largest elementwise difference between predicted states and flat outputs, with its row
+/// (infinite where the outputs are not 192 a state).
 pub fn largest_difference(want: &[State], got: &[f64]) -> (f64, usize) {
+    if got.len() != 192 * want.len() {
+        return (f64::INFINITY, 0);
+    }
     let mut worst = (0.0f64, 0usize);
     for (i, (s, g)) in want.iter().zip(got.chunks_exact(192)).enumerate() {
         for (p, q) in s.iter().zip(g.chunks_exact(3)) {
@@ -418,6 +423,13 @@ pub fn export(
     let want = crate::eval::predict(model, &check, scale)
         .map_err(|e| ExportError::Model(e.to_string()))?;
     let got = run_tract(&bytes, &input_rows(&check), options.input)?;
+    if got.len() != 192 * check.len() {
+        return Err(ExportError::Runtime(format!(
+            "{} outputs for {} rows, not 192 a row",
+            got.len(),
+            check.len()
+        )));
+    }
     let (diff, row) = largest_difference(&want, &got);
     if !(diff <= TOLERANCE_M) {
         return Err(ExportError::Mismatch { diff, row });
