@@ -362,5 +362,5 @@ fn the_export_key_writes_an_onnx_model() {
     }
     app.tick();
     let s = screen(&app, 120, 30);
-    assert!(s.contains("exists") || s.contains("failed"), "{s}");
+    assert!(s.contains("[failed] export mlp-fixture") && s.contains("exists"), "{s}");
 }
