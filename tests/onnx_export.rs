@@ -165,6 +165,19 @@ fn export(ck: &Path, onnx: &Path, extra: &[&str]) -> String {
     ok(&dlo(&args))
 }
 
+/// `dlo export` of `ck` to `onnx` with `extra` options, which must fail: its stderr.
+fn refused(ck: &Path, onnx: &Path, extra: &[&str]) -> String {
+    let mut args = vec![
+        "export",
+        "--checkpoint",
+        ck.to_str().unwrap(),
+        "--onnx",
+        onnx.to_str().unwrap(),
+    ];
+    args.extend_from_slice(extra);
+    err(&dlo(&args))
+}
+
 /// Checks each model with the ONNX checker (`onnx.checker`, with shape inference) and runs it in
 /// ONNX Runtime on the same rows at batch 1 and at batch 64 (one Python process); returns, per
 /// model, the two outputs `[n, 192]`.
@@ -463,13 +476,7 @@ fn bad_inputs_are_refused_and_nothing_is_written() {
     let onnx = dir.path().join("out.onnx");
     let not_ck = dir.path().join("not-a-checkpoint");
     std::fs::create_dir_all(&not_ck).unwrap();
-    let e = err(&dlo(&[
-        "export",
-        "--checkpoint",
-        not_ck.to_str().unwrap(),
-        "--onnx",
-        onnx.to_str().unwrap(),
-    ]));
+    let e = refused(&not_ck, &onnx, &[]);
     assert!(
         e.contains("not a checkpoint folder") && e.contains("manifest.json"),
         "{e}"
@@ -483,40 +490,18 @@ fn bad_inputs_are_refused_and_nothing_is_written() {
         1,
     );
     // --scale-to-length 0, and an opset outside 13..=21.
-    let e = err(&dlo(&[
-        "export",
-        "--checkpoint",
-        ck.to_str().unwrap(),
-        "--onnx",
-        onnx.to_str().unwrap(),
-        "--scale-to-length",
-        "0",
-    ]));
+    let e = refused(&ck, &onnx, &["--scale-to-length", "0"]);
     assert!(
         e.contains("--scale-to-length") && e.contains("positive"),
         "{e}"
     );
-    let e = err(&dlo(&[
-        "export",
-        "--checkpoint",
-        ck.to_str().unwrap(),
-        "--onnx",
-        onnx.to_str().unwrap(),
-        "--opset",
-        "9",
-    ]));
+    let e = refused(&ck, &onnx, &["--opset", "9"]);
     assert!(e.contains("--opset"), "{e}");
     assert!(!onnx.exists(), "a refused export wrote its file");
 
     // An existing file is kept without --force, replaced with it.
     std::fs::write(&onnx, b"precious").unwrap();
-    let e = err(&dlo(&[
-        "export",
-        "--checkpoint",
-        ck.to_str().unwrap(),
-        "--onnx",
-        onnx.to_str().unwrap(),
-    ]));
+    let e = refused(&ck, &onnx, &[]);
     assert!(e.contains("exists") && e.contains("--force"), "{e}");
     assert_eq!(std::fs::read(&onnx).unwrap(), b"precious");
     export(&ck, &onnx, &["--force"]);
@@ -526,13 +511,7 @@ fn bad_inputs_are_refused_and_nothing_is_written() {
     let weights = ck.join("model.safetensors");
     std::fs::remove_file(&weights).unwrap();
     let other = dir.path().join("other.onnx");
-    let e = err(&dlo(&[
-        "export",
-        "--checkpoint",
-        ck.to_str().unwrap(),
-        "--onnx",
-        other.to_str().unwrap(),
-    ]));
+    let e = refused(&ck, &other, &[]);
     assert!(
         e.contains("model.safetensors") && e.contains("no weights"),
         "{e}"

@@ -362,5 +362,8 @@ fn the_export_key_writes_an_onnx_model() {
     }
     app.tick();
     let s = screen(&app, 120, 30);
-    assert!(s.contains("[failed] export mlp-fixture") && s.contains("exists"), "{s}");
+    assert!(
+        s.contains("[failed] export mlp-fixture") && s.contains("exists"),
+        "{s}"
+    );
 }
