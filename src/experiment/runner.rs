@@ -704,6 +704,19 @@ pub(crate) fn next_cell(cells: &[Cell], slots: &[Slot]) -> Next {
     Next::Finished(open().collect())
 }
 
+/// `work`'s state, or `Failed` after `failed` is told the panic's message where it panics.
+pub(crate) fn guarded(work: impl FnOnce() -> CellState, failed: impl FnOnce(&str)) -> CellState {
+    std::panic::catch_unwind(std::panic::AssertUnwindSafe(work)).unwrap_or_else(|p| {
+        let why = p
+            .downcast_ref::<String>()
+            .cloned()
+            .or_else(|| p.downcast_ref::<&str>().map(|s| s.to_string()))
+            .unwrap_or_default();
+        failed(&why);
+        CellState::Failed
+    })
+}
+
 /// The state every worker shares, behind one lock.
 struct Scheduler {
     slots: Vec<Slot>,
@@ -764,7 +777,14 @@ pub fn run(
                 Next::Run(i) => {
                     s.slots[i] = Slot::InFlight;
                     drop(s);
-                    let state = execute(spec, &cells[i], &data, &sweep, opts, reporter);
+                    // A cell that panics (a bug) fails alone: its slot must not stay in
+                    // flight, or the workers waiting on it would wait for ever.
+                    let state = guarded(
+                        || execute(spec, &cells[i], &data, &sweep, opts, reporter),
+                        |why| {
+                            let _ = record_failure(&sweep, &cells[i], &format!("panicked: {why}"));
+                        },
+                    );
                     s = lock(&scheduler, &sweep)?;
                     s.slots[i] = Slot::Finished(state);
                     match state {
@@ -902,6 +922,19 @@ mod tests {
         assert_eq!(next_cell(&cells, &slots), Next::Wait, "one in flight");
         slots[d] = Slot::Finished(CellState::Done);
         assert_eq!(next_cell(&cells, &slots), Next::Finished(vec![]));
+    }
+
+    #[test]
+    fn a_panicking_cell_fails_with_its_message() {
+        let mut told = String::new();
+        let state = guarded(
+            || panic!("index 7 out of range"),
+            |why| told = why.to_string(),
+        );
+        assert_eq!(state, CellState::Failed);
+        assert_eq!(told, "index 7 out of range");
+        let state = guarded(|| CellState::Done, |_| panic!("not called"));
+        assert_eq!(state, CellState::Done);
     }
 
     /// A need that failed or was interrupted, with nothing in flight: the dependents can never
