@@ -14,7 +14,6 @@ use std::process::Command;
 use dlo::features::{Cable, Move, Representation, Rotation};
 use dlo::model::ModelKind;
 use dlo::onnx::InputType::{self, F32, F64};
-use dlo::rng::Rng;
 use dlo::train::checkpoint::{self, Manifest};
 
 const TOL_M: f64 = 1e-5;
@@ -47,9 +46,10 @@ fn err(o: &std::process::Output) -> String {
     String::from_utf8_lossy(&o.stderr).into_owned()
 }
 
-/// A checkpoint of `kind` on `rep`, trained one epoch on the tiny set and then perturbed as
-/// the fast-path tests perturb models (kernels by 30 % of their spread, biases, layer-norm
-/// parameters and LSTM biases by about 0.1), its manifest updated to the new weights.
+/// A checkpoint of `kind` on `rep`: trained one epoch on the tiny set (for its folder, manifest
+/// and whitening), then given the weights the fast-path tests use (`common::perturbed_model`:
+/// kernels moved by 30 % of their spread, biases, layer-norm parameters and LSTM biases by
+/// about 0.1), its manifest updated to them.
 fn perturbed_checkpoint(dir: &Path, kind: ModelKind, rep: Representation, seed: u64) -> PathBuf {
     let ds = common::tiny_dataset();
     let ck = dir.join(format!(
@@ -85,25 +85,11 @@ fn perturbed_checkpoint(dir: &Path, kind: ModelKind, rep: Representation, seed: 
     let man_path = ck.join("manifest.json");
     let mut man: Manifest =
         serde_json::from_str(&std::fs::read_to_string(&man_path).unwrap()).unwrap();
+    // The perturbed weights of common::perturbed_model (a model with the checkpoint's
+    // whitening), written in place of the trained ones.
+    let model = common::perturbed_model(kind, &man.features, seed);
     let w = ck.join(&man.weights.file);
-    let tensors = checkpoint::read_tensors(&w, Some(&man.weights)).unwrap();
-    let mut rng = Rng::new(seed);
-    let mut names: Vec<&String> = tensors.keys().collect();
-    names.sort();
-    let mut out = std::collections::HashMap::new();
-    for name in names {
-        let t = &tensors[name];
-        let mut v = t.flatten_all().unwrap().to_vec1::<f32>().unwrap();
-        let rms = (v.iter().map(|x| (x * x) as f64).sum::<f64>() / v.len() as f64).sqrt();
-        let unit = v.iter().all(|x| (*x - 1.0).abs() < 0.05);
-        let spread = if unit || rms < 1e-3 { 0.1 } else { 0.3 * rms };
-        v.iter_mut()
-            .for_each(|x| *x += (spread * rng.normal()) as f32);
-        out.insert(
-            name.clone(),
-            candle_core::Tensor::from_vec(v, t.dims(), &candle_core::Device::Cpu).unwrap(),
-        );
-    }
+    let out: std::collections::HashMap<_, _> = model.params.tensors().into_iter().collect();
     man.weights = checkpoint::write_tensors(&w, &out).unwrap();
     std::fs::write(&man_path, serde_json::to_string_pretty(&man).unwrap()).unwrap();
     ck
@@ -153,7 +139,8 @@ fn rounded_predictions(ck: &Path) -> Vec<f64> {
         .collect()
 }
 
-fn export(ck: &Path, onnx: &Path, extra: &[&str]) -> String {
+/// `dlo export` of `ck` to `onnx` with `extra` options.
+fn run_export(ck: &Path, onnx: &Path, extra: &[&str]) -> std::process::Output {
     let mut args = vec![
         "export",
         "--checkpoint",
@@ -162,20 +149,17 @@ fn export(ck: &Path, onnx: &Path, extra: &[&str]) -> String {
         onnx.to_str().unwrap(),
     ];
     args.extend_from_slice(extra);
-    ok(&dlo(&args))
+    dlo(&args)
 }
 
-/// `dlo export` of `ck` to `onnx` with `extra` options, which must fail: its stderr.
+/// An export that must succeed: its stdout.
+fn export(ck: &Path, onnx: &Path, extra: &[&str]) -> String {
+    ok(&run_export(ck, onnx, extra))
+}
+
+/// An export that must fail: its stderr.
 fn refused(ck: &Path, onnx: &Path, extra: &[&str]) -> String {
-    let mut args = vec![
-        "export",
-        "--checkpoint",
-        ck.to_str().unwrap(),
-        "--onnx",
-        onnx.to_str().unwrap(),
-    ];
-    args.extend_from_slice(extra);
-    err(&dlo(&args))
+    err(&run_export(ck, onnx, extra))
 }
 
 /// Checks each model with the ONNX checker (`onnx.checker`, with shape inference) and runs it in
